@@ -271,13 +271,19 @@ class PlantClient:
         c = [float(x) for x in currents]
         if len(c) != 3:
             raise ValueError(f"currents must hold 3 values (u1, u2, u3 in A); got {len(c)}")
+        return self._hold_period(c, n)
+
+    def _hold_period(self, c: list, n: int) -> P.SensorBlock:
+        """:meth:`hold_block` for checked arguments (``c`` three floats, ``1 <= n <= MAX_HOLD``):
+        the runner's once-per-period call."""
         i = self.last.tick
         epoch = self.epoch
+        first = i + 1
         pkt = self._retry(P.pack_hold(epoch, i, n, c, self.key),
-                          lambda p: isinstance(p, P.SensorBlock) and p.epoch == epoch and p.first == i + 1)
+                          lambda p: p.__class__ is P.SensorBlock and p.epoch == epoch and p.first == first)
         if pkt is not None:
-            self.last = pkt.packets[-1] if pkt.n == 1 else P.SensorBlock(
-                pkt.status, pkt.epoch, pkt.nonce, pkt.first + pkt.n - 1, 1, pkt.rows[-80:]).packets[0]
+            f = P.BLOCK_ROW_UNPACK(pkt.rows, (pkt.n - 1) * P.BLOCK_ROW_DTYPE.itemsize)
+            self.last = P.SensorPacket(f[0], epoch, pkt.nonce, i + pkt.n, f[1], f[2:7], f[7:10])
             return pkt
         raise TimeoutError(f"no SENSOR_BLOCK after tick {i} from the plant server at {self.address} within "
                            f"timeout={self.timeout} s ({self.retries + 1} tries)")
@@ -448,29 +454,43 @@ class UdpPlantRunner:
     def _run_periods(self, pkt: P.SensorPacket, meas: np.ndarray, applied: np.ndarray) -> tuple:
         """Lockstep, one HOLD per controller period: the same records as the per-tick loop
         (reading of tick i into ``meas[i]``, its currents into ``applied[i - 1]``, stop at the
-        first reading that shows a trip). Returns ``(last packet, fault, tripped)``."""
+        first reading that shows a trip). Returns ``(last packet, fault, tripped)``.
+
+        Per period only the block's bytes are kept (one slice copy) and the controller's
+        reading is unpacked from its last row; the records are read from all the blocks in
+        one vectorised pass at the end.
+        """
         N, F = self.n_samples, self.fine
         ctrl, client = self.controller_block, self.client
-        s = pkt.sensors
-        meas[0] = s
+        meas[0] = pkt.sensors
         if pkt.status & P.TRIP_MASK:
             return pkt, None, True
+        size = P.BLOCK_ROW_DTYPE.itemsize
+        buf = bytearray(N * F * size)  # the rows of ticks 1 .. N F, in order
+        unpack, off_last, span = P.BLOCK_ROW_UNPACK, (F - 1) * size, F * size
+        hold = client._hold_period
+        s: Any = pkt.sensors
+        trip_row = None  # the row, within the last block, of the first reading that shows a trip
+        k = 0
         for k in range(N):
-            i = k * F
-            blk = client.hold_block(ctrl.sample(k, s).tolist(), F)
-            rows = blk.arrays()
-            # trip bits are latched: a block whose last row (the header's status) has none has none
-            bad = np.flatnonzero(rows["status"] & P.TRIP_MASK) if blk.status & P.TRIP_MASK else _NONE
-            m = int(bad[0]) + 1 if bad.size else F  # readings to record (through the tripped one)
-            hi = min(i + 1 + m, len(meas))  # (the reading of the last tick has no row in meas)
-            meas[i + 1:hi] = rows["sensors"][:hi - i - 1]
-            applied[i:i + m] = rows["currents"][:m]
-            if bad.size:
-                r = rows[m - 1]
-                last = P.SensorPacket(int(r["status"]), blk.epoch, blk.nonce, i + m, float(r["time"]),
-                                      tuple(r["sensors"].tolist()), tuple(r["currents"].tolist()))
-                return last, None, True
-            s = rows["sensors"][F - 1]
+            blk = hold(ctrl.sample(k, s).tolist(), F)
+            o = k * span
+            buf[o:o + span] = blk.rows
+            if blk.status & P.TRIP_MASK:  # trip bits are latched: the last row has them if any row has
+                st = np.frombuffer(blk.rows, dtype=P.BLOCK_ROW_DTYPE)["status"]
+                trip_row = int(np.flatnonzero(st & P.TRIP_MASK)[0])
+                break
+            s = unpack(blk.rows, off_last)[2:7]
+        rows = np.frombuffer(buf, dtype=P.BLOCK_ROW_DTYPE)
+        m = N * F if trip_row is None else k * F + trip_row + 1  # readings to record
+        hi = min(m + 1, len(meas))  # (the reading of the last tick has no row in meas)
+        meas[1:hi] = rows["sensors"][:hi - 1]
+        applied[:m] = rows["currents"][:m]
+        if trip_row is not None:
+            r = rows[m - 1]
+            last = P.SensorPacket(int(r["status"]), blk.epoch, blk.nonce, m, float(r["time"]),
+                                  tuple(r["sensors"].tolist()), tuple(r["currents"].tolist()))
+            return last, None, True
         return client.last, None, bool(client.last.status & P.TRIP_MASK)
 
     def run_trial(self, u_ff: np.ndarray) -> TrialResult:

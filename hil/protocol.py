@@ -76,6 +76,7 @@ __all__ = [
     "StatsReply",
     "SensorBlock",
     "BLOCK_ROW_DTYPE",
+    "BLOCK_ROW_UNPACK",
     "ProtocolError",
     "decode",
     "pack_sensor",
@@ -122,6 +123,8 @@ _STATS_HEAD = struct.Struct("<4sBBHII")          # 16 bytes + JSON
 _RELEASE = struct.Struct("<4sBBHII")             # 16 bytes: reserved, epoch, nonce
 _BLOCK_HEAD = struct.Struct("<4sBBHIIQH6x")      # 32 bytes: status, epoch, nonce, first tick, n
 _BLOCK_ROW = struct.Struct("<H6xd5d3d")          # 80 bytes: status, time, 5 sensors, 3 currents
+#: unpack one SENSOR_BLOCK row at an offset: (status, time, 5 sensors, 3 currents)
+BLOCK_ROW_UNPACK = _BLOCK_ROW.unpack_from
 #: Fixed sizes of the fixed-size types (version 1; version 2 adds TAG_SIZE).
 SIZES = {SENSOR: _SENSOR.size, COMMAND: _COMMAND.size, RESET: _RESET.size,
          STATS_REQUEST: _STATS_REQUEST.size, HOLD: _COMMAND.size, RELEASE: _RELEASE.size}

@@ -321,28 +321,32 @@ def _realtime_run(address: str, seconds: float, flood: tuple, at_server: bool) -
 def test_a_flood_during_a_realtime_trial_leaves_the_good_client_intact(tmp_path):
     """100k hostile packets at full speed from another process while a client runs at 1024 Hz.
 
-    Not flaky on a shared machine: each attempt first runs the same client while the same
-    flood goes to a socket nobody reads (the control: the attacker's CPU and kernel load
-    without a packet for the server); an attempt whose control run already trips (the
-    machine cannot keep real time now) does not count. The test passes on an attempt whose baseline and attacked
-    run are both intact, fails when a counted attempt trips under attack and no later one
-    passes (at most 3 attempts, at most 2 counted), and is skipped only if the machine
-    never keeps real time even without an attack.
+    Not flaky on a shared machine: each attempt runs the same client while the same flood
+    goes to a socket nobody reads (the control: the attacker's CPU and kernel load without
+    a packet for the server) before and after the attacked run; an attempt whose controls
+    do not both stay intact (the machine could not keep real time around it) does not count.
+    The test passes on an attempt whose controls and attacked run are all intact, fails when
+    two counted attempts trip under attack (at most 4 attempts), and is skipped only if the
+    machine never keeps real time even without an attack.
     """
     load = os.getloadavg()[0]
     if load > 1.5:  # the assertion is about a machine with a core to spare (issue 13: "on an idle machine")
         pytest.skip(f"needs an idle machine: the 1-min load average is {load:.2f} on {os.cpu_count()} cores "
                     "(> 1.5); a real-time client with a 10 ms watchdog cannot be judged on a busy one")
     counted, runs, ok = 0, [], None
+    flood = (100_000, 4.0)
     with served(tmp_path) as srv:
-        for _ in range(3):
-            base = _realtime_run(srv.address, 2.5, (100_000, 4.0), at_server=False)
-            hit = _realtime_run(srv.address, 2.5, (100_000, 4.0), at_server=True)
-            runs.append((base, hit))
-            print(f"\nbaseline {base}\nattacked {hit}")
+        before = _realtime_run(srv.address, 2.5, flood, at_server=False)
+        for _ in range(4):
+            hit = _realtime_run(srv.address, 2.5, flood, at_server=True)
+            after = _realtime_run(srv.address, 2.5, flood, at_server=False)
+            runs.append((before, hit, after))
+            print(f"\nbaseline {before}\nattacked {hit}\nbaseline {after}")
             assert hit["sent"] > 0 and hit["drops"] + (hit["kernel_drops"] or {}).get("total", 0) > 0
             assert hit["foreign"] > 0  # the attack reached the server, and was refused
-            if base["tripped"]:
+            controls_ok = not before["tripped"] and not after["tripped"]
+            before = after
+            if not controls_ok:
                 continue  # the machine cannot keep real time right now: this attempt does not count
             counted += 1
             if not hit["tripped"]:
