@@ -46,9 +46,6 @@ from .plant.safety import Fault
 __all__ = ["PlantClient", "UdpPlantRunner", "PlantTripped"]
 
 
-_NONE = np.zeros(0, dtype=np.intp)
-
-
 class PlantTripped(RuntimeError):
     """Raised by :meth:`PlantClient.require_ok` when the plant shows a latched trip."""
 
@@ -280,7 +277,8 @@ class PlantClient:
         epoch = self.epoch
         first = i + 1
         pkt = self._retry(P.pack_hold(epoch, i, n, c, self.key),
-                          lambda p: p.__class__ is P.SensorBlock and p.epoch == epoch and p.first == first)
+                          lambda p: p.__class__ is P.SensorBlock and p.epoch == epoch and p.first == first
+                          and p.n == n)
         if pkt is not None:
             f = P.BLOCK_ROW_UNPACK(pkt.rows, (pkt.n - 1) * P.BLOCK_ROW_DTYPE.itemsize)
             self.last = P.SensorPacket(f[0], epoch, pkt.nonce, i + pkt.n, f[1], f[2:7], f[7:10])

@@ -141,6 +141,44 @@ def test_client_without_server_fails_clearly():
             c.connect()
 
 
+def test_client_ignores_a_sensor_block_of_the_wrong_length():
+    """A HOLD of n ticks accepts only a SENSOR_BLOCK of n readings: a shorter one (a buggy or
+    hostile server) is counted as ignored and the HOLD ends in a TimeoutError, never in
+    records shifted against their ticks."""
+    import threading
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.settimeout(5.0)
+    port = srv.getsockname()[1]
+    row = (P.Status.LOCKSTEP, 0.0, [0.0] * 5, [0.0] * 3)
+
+    def fake() -> None:  # RESET -> SENSOR of tick 0; every HOLD -> a block one reading short
+        try:
+            while True:
+                data, addr = srv.recvfrom(2048)
+                pkt = P.decode(data)
+                if isinstance(pkt, P.ResetPacket):
+                    srv.sendto(P.pack_sensor(P.Status.LOCKSTEP, 7, pkt.nonce, 0, 0.0, [0.0] * 5, [0.0] * 3), addr)
+                elif isinstance(pkt, P.HoldPacket):
+                    srv.sendto(P.pack_sensor_block(7, 0, pkt.tick + 1, [row] * (pkt.n - 1)), addr)
+        except (OSError, TimeoutError):
+            return
+
+    t = threading.Thread(target=fake, daemon=True)
+    t.start()
+    try:
+        with PlantClient(f"udp://127.0.0.1:{port}", timeout=0.2, retries=1) as c:
+            c.reset()
+            with pytest.raises(TimeoutError, match="no SENSOR_BLOCK after tick 0"):
+                c.hold_block([0.0, 0.0, 0.0], 8)
+            assert c.ignored == 2  # one short block per try
+            assert c.last.tick == 0  # nothing recorded
+    finally:
+        srv.close()
+        t.join(5)
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--bind", "999.1.1.1"], "--bind"),
     (["--port", "70000"], "--port"),
