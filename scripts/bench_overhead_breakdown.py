@@ -9,6 +9,9 @@ rigid-body feedforward, 1 um quantisation), interleaved over ``--repeats`` round
   sequence of ``mj_step2`` / ``mj_step(substeps)`` / ``mj_step1`` calls as
   :meth:`hil.plant.core.PlantCore._physics`, with no other Python in between: the cost of
   reading the sensors at every tick and switching the command at every sample;
+* ``rollout``: the same controls through MuJoCo's own C loop, one ``mujoco.rollout``
+  call per sample (``F * substeps`` steps from the sample's state, every step's sensors
+  recorded): what a compiled per-tick loop would cost;
 * ``loop``: the in-process trial (:meth:`hil.loop.EmulatorRunner.run_emulator_trial`).
 
 and, separately, the per-sample Python of the loop with MuJoCo's step functions replaced by
@@ -31,6 +34,7 @@ import time
 import types
 
 import mujoco
+import numpy as np
 
 
 def main() -> None:
@@ -77,14 +81,34 @@ def main() -> None:
             step1(m, d)
         return time.perf_counter() - t0
 
+    from mujoco.rollout import Rollout
+
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    x0 = np.empty((1, mujoco.mj_stateSize(m, spec)))
+    warm = np.empty((1, m.nv))
+    ctrl_in = np.empty((1, F * ss, m.nu))
+    sens = np.empty((1, F * ss, m.nsensordata))
+    roller = Rollout(nthread=0)
+
+    def rollout() -> float:
+        core.start(0)
+        t0 = time.perf_counter()
+        for k in range(N):
+            mujoco.mj_getState(m, d, x0[0], spec)
+            warm[0] = d.qacc_warmstart
+            ctrl_in[0] = forces[k]
+            roller.rollout([m], [d], x0, ctrl_in, control_spec=mujoco.mjtState.mjSTATE_CTRL.value,
+                           skip_checks=True, nstep=F * ss, initial_warmstart=warm, state=None, sensordata=sens)
+        return time.perf_counter() - t0
+
     def loop() -> float:
         t0 = time.perf_counter()
         runner.run_emulator_trial(u_ff)
         return time.perf_counter() - t0
 
-    walls: dict[str, list[float]] = {"raw": [], "replay": [], "loop": []}
+    walls: dict[str, list[float]] = {"raw": [], "replay": [], "rollout": [], "loop": []}
     for _ in range(args.repeats):
-        for name, f in (("raw", raw), ("replay", replay), ("loop", loop)):
+        for name, f in (("raw", raw), ("replay", replay), ("rollout", rollout), ("loop", loop)):
             walls[name].append(f())
     med = {k: statistics.median(v) for k, v in walls.items()}
 
@@ -132,7 +156,7 @@ def main() -> None:
     res = {
         "n_samples": N, "ticks_per_sample": F, "substeps": ss, "repeats": args.repeats,
         "wall_ms_median": {k: 1e3 * v for k, v in med.items()},
-        "overhead_over_raw": {k: med[k] / med["raw"] - 1.0 for k in ("replay", "loop")},
+        "overhead_over_raw": {k: med[k] / med["raw"] - 1.0 for k in ("replay", "rollout", "loop")},
         "raw_us_per_sample": 1e6 * med["raw"] / N,
         "python_us_per_sample_physics_stubbed": python_us,
     }
@@ -140,7 +164,8 @@ def main() -> None:
         print(json.dumps(res, indent=2))
         return
     print(f"raw mj_step {res['wall_ms_median']['raw']:.1f} ms ({res['raw_us_per_sample']:.0f} us per sample); "
-          f"replay of the same controls per tick {res['overhead_over_raw']['replay']:+.1%}; "
+          f"replay of the same controls per tick {res['overhead_over_raw']['replay']:+.1%}, through one "
+          f"rollout per sample {res['overhead_over_raw']['rollout']:+.1%}; "
           f"in-process trial {res['overhead_over_raw']['loop']:+.1%}")
     print("per-sample Python with the physics stubbed out (min over runs):")
     for p, v in python_us.items():
