@@ -43,8 +43,10 @@ is used.
   with all signals batched, is used instead (exact, slower).
 
 Both paths simulate decoupled subsystems (connected components of the state graph, e.g.
-the axes of a diagonal model with a diagonal controller) separately and skip signals that
-are identically zero on a subsystem's inputs (and have no initial state there). Initial
+the axes of a diagonal model with a diagonal controller) separately; the modal path also
+skips signals that are identically zero on a subsystem's inputs (and have no initial state
+there), the block path computes their (zero) response, which costs about what finding them
+would. Initial
 states (``x0``) and final states (``final_state=True``, the state after the last sample)
 are supported, so a recursion can be split into pieces (used by the Riccati sweeps of
 :mod:`sdff.lifted_ilc`). ``"loop"`` is the plain recursion (reference).
