@@ -11,25 +11,25 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "IO_TICK": "beam", "BeamParameters": "beam", "decoupling_matrices": "beam",
-    "default_model_path": "beam", "generate_mjcf": "beam", "load_model": "beam",
-    "CampaignError": "campaign", "run_campaign": "campaign",
-    "design_feedback": "control_design", "nominal_rigid_body_model": "control_design",
-    "CONTROL_TS": "defaults",
-    "BeamEmulator": "emulator",
+    "IO_TICK": "model.beam", "BeamParameters": "model.beam", "decoupling_matrices": "model.beam",
+    "default_model_path": "model.beam", "generate_mjcf": "model.beam", "load_model": "model.beam",
+    "CampaignError": "campaign.learn", "run_campaign": "campaign.learn",
+    "design_feedback": "linear.control_design", "nominal_rigid_body_model": "linear.control_design",
+    "CONTROL_TS": "model.conditions",
+    "BeamEmulator": "loop.emulator",
     "PlantCore": "plant.core", "Block": "plant.core",
     "ActuatorModel": "plant.io", "SensorModel": "plant.io",
     "Fault": "plant.safety", "SafetyLimits": "plant.safety",
     "Effects": "plant.effects", "profile_effects": "plant.effects",
     "ControllerBlock": "loop.controller", "EmulatorTrial": "loop.trial", "run_trial": "loop.trial",
-    "EmulatorRunner": "loop.runner", "BatchedRunner": "loop.runner", "TrialJob": "loop.runner",
+    "EmulatorRunner": "loop.batch", "BatchedRunner": "loop.batch", "TrialJob": "loop.batch",
     "CampaignInfo": "sinks.base", "CampaignSink": "sinks.base", "TrialRecord": "sinks.base",
-    "RunFolder": "runfolder", "RunFolderCorrupt": "runfolder", "RunFolderLocked": "runfolder",
-    "ScenarioError": "scenario", "resolve_scenario": "scenario",
-    "TrialSetup": "trial", "run_default_trial": "trial",
-    "final_theta": "reuse", "run_with_theta": "reuse",
-    "PlantClient": "client", "UdpPlantRunner": "client",
-    "PlantServer": "server", "ServerConfig": "server",
+    "RunFolder": "campaign.runfolder", "RunFolderCorrupt": "campaign.runfolder", "RunFolderLocked": "campaign.runfolder",
+    "ScenarioError": "campaign.scenario", "resolve_scenario": "campaign.scenario",
+    "TrialSetup": "campaign.setup", "run_default_trial": "campaign.setup",
+    "final_theta": "campaign.reuse", "run_with_theta": "campaign.reuse",
+    "PlantClient": "net.client", "UdpPlantRunner": "net.client",
+    "PlantServer": "net.server", "ServerConfig": "net.server",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -21,9 +21,9 @@ import statistics
 import time
 from pathlib import Path
 
-from hil.campaign import run_campaign
-from hil.figures import compare_figure
-from hil.scenario import resolve_scenario
+from hil.campaign.learn import run_campaign
+from hil.campaign.figures import compare_figure
+from hil.campaign.scenario import resolve_scenario
 
 
 def main() -> None:

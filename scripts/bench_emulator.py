@@ -30,7 +30,7 @@ import numpy as np
 
 def _setup(noise: float = 0.0):
     from hil.plant.io import SensorModel
-    from hil.trial import TrialSetup, nominal_theta
+    from hil.campaign.setup import TrialSetup, nominal_theta
 
     setup = TrialSetup.build(sensor=SensorModel(resolution=1e-6, noise_std=noise))
     u_ff = setup.structure.feedforward(setup.Psi, nominal_theta(setup.structure))

@@ -135,9 +135,9 @@ def main(argv=None) -> int:
                 updates.append(time.perf_counter() - t0)
             del ilc
         peak_build = _peak_mb(lambda: _build(args.learner, SG, N, Psi, args.method))
-        ilc, _ = _build(args.learner, SG, N, Psi, args.method)
-        peak_update = _peak_mb(lambda: ilc.update(x, e))
-        del ilc
+        learner, _ = _build(args.learner, SG, N, Psi, args.method)
+        peak_update = _peak_mb(lambda: learner.update(x, e))
+        learner = None  # free it before the next size
         med = {k: statistics.median(b[k] for b in builds) for k in builds[0]}
         rows.append({
             "N": N, "n_theta": args.n_theta if args.learner == "basis" else None, "repeats": reps,

@@ -48,7 +48,7 @@ def main() -> None:
     import hil.plant.core as core_module
     from hil.loop import EmulatorRunner
     from hil.plant.io import SensorModel
-    from hil.trial import TrialSetup, nominal_theta
+    from hil.campaign.setup import TrialSetup, nominal_theta
 
     setup = TrialSetup.build(sensor=SensorModel(resolution=1e-6))
     u_ff = setup.structure.feedforward(setup.Psi, nominal_theta(setup.structure))
@@ -115,7 +115,7 @@ def main() -> None:
     # the per-sample Python, with the physics replaced by no-ops
     noop = lambda *a: None  # noqa: E731
     fake = types.SimpleNamespace(mj_step=noop, mj_step1=noop, mj_step2=noop, mj_getState=noop, mj_setState=noop)
-    r, rf = runner._r, runner._r_fine
+    r = runner._r
 
     def stub(part: str) -> float:
         core.start(0, capacity=N * F)

@@ -31,7 +31,7 @@ import numpy as np
 
 def _prepare(path: Path) -> None:
     """Everything that needs python-control, computed natively once."""
-    from hil.trial import TrialSetup, nominal_theta
+    from hil.campaign.setup import TrialSetup, nominal_theta
 
     s = TrialSetup.build()
     K = s.feedback.K

@@ -3,7 +3,7 @@
 
 * lockstep throughput: ticks per second of the default paper-like trial (2 s, PD + notch
   feedback, rigid-body feedforward, 1 um quantisation) run through a lockstep server with
-  :class:`hil.client.UdpPlantRunner`, one COMMAND per tick and one HOLD per controller
+  :class:`hil.net.client.UdpPlantRunner`, one COMMAND per tick and one HOLD per controller
   period (8 ticks), vs the same trial in-process (``BeamEmulator.run``); medians over
   ``--repeats`` and the speed-up of the period lockstep;
 * realtime: a client answering every 1024 Hz SENSOR packet for ``--rt-seconds`` (a zero
@@ -87,8 +87,8 @@ def realtime_run(address: str, seconds: float, flood: tuple, at_server: bool) ->
     ``flood=(count, max_s)`` datagrams from tick 100 on (the client runs until it is done) to
     the server's port (``at_server``) or to a socket nobody reads (the control run: the same
     CPU and kernel load, no packet for the server)."""
-    from hil import protocol as P
-    from hil.client import PlantClient
+    from hil.net import protocol as P
+    from hil.net.client import PlantClient
 
     proc = None
     sink = None
@@ -201,8 +201,8 @@ def main() -> None:
     if not args.rt_seconds > 0:
         ap.error(f"--rt-seconds must be > 0; got {args.rt_seconds}")
 
-    from hil.client import PlantClient, UdpPlantRunner
-    from hil.trial import TrialSetup, nominal_theta
+    from hil.net.client import PlantClient, UdpPlantRunner
+    from hil.campaign.setup import TrialSetup, nominal_theta
 
     setup = TrialSetup.build()
     emu, N, K = setup.emulator, setup.n_samples, setup.feedback.K

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Where a lockstep exchange of the served plant goes, without the network (wall clock).
 
-A lockstep :class:`hil.server.PlantServer` is fed its own packets in process (its sends
+A lockstep :class:`hil.net.server.PlantServer` is fed its own packets in process (its sends
 captured, no socket traffic): one trial of ``--samples`` controller periods, interleaved
 over ``--repeats`` rounds,
 
@@ -43,9 +43,9 @@ def main() -> None:
     if args.repeats < 1:
         ap.error(f"--repeats must be an integer >= 1; got {args.repeats}")
 
-    from hil import protocol as P
-    from hil.emulator import BeamEmulator
-    from hil.server import PlantServer, ServerConfig
+    from hil.net import protocol as P
+    from hil.loop.emulator import BeamEmulator
+    from hil.net.server import PlantServer, ServerConfig
 
     srv = PlantServer(config=ServerConfig(mode="lockstep", port=0))
     sent: list[bytes] = []

@@ -6,7 +6,7 @@ Usage: ``python scripts/bench_sweep.py [--points 8] [--trials 20] [--out runs/be
 All in one run, on the default campaign (the paper's section 6.2: 20 trials of 2 s),
 ``--points`` points differing only in the noise seed:
 
-* in process: the campaigns one by one with :func:`hil.campaign.run_campaign` (wall and
+* in process: the campaigns one by one with :func:`hil.campaign.learn.run_campaign` (wall and
   physics time from the campaign's own timers);
 * the control: the same campaigns in 1 and in 2 plain Python processes started together
   (no Dask), for the machine's own parallel efficiency (a campaign's physics alone and
@@ -34,7 +34,7 @@ import statistics
 import time
 from pathlib import Path
 
-from hil.campaign import run_campaign
+from hil.campaign.learn import run_campaign
 from hil.sweep import ResultsTable, parse_spec, run_sweep
 
 
@@ -62,8 +62,8 @@ def _sweep(spec, out: Path, workers: int) -> dict:
 _CONTROL = """
 import json, sys, time
 from pathlib import Path
-from hil.campaign import run_campaign
-from hil.scenario import resolve_scenario
+from hil.campaign.learn import run_campaign
+from hil.campaign.scenario import resolve_scenario
 out, seeds, trials = Path(sys.argv[1]), [int(x) for x in sys.argv[2].split(",")], int(sys.argv[3])
 res = []
 for s in seeds:

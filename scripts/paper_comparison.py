@@ -44,9 +44,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's hil, not an installed one
 
-from hil.campaign import run_campaign  # noqa: E402
+from hil.campaign.learn import run_campaign  # noqa: E402
 from hil.plant.effects import EFFECT_NAMES  # noqa: E402
-from hil.scenario import resolve_scenario  # noqa: E402
+from hil.campaign.scenario import resolve_scenario  # noqa: E402
 
 #: The paper's numbers (sections 6.4-6.5): simulation and experiment.
 PAPER = {

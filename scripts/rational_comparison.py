@@ -14,7 +14,7 @@ ZOH differentiator (23), and the same learning model S G_d:
   Steiglitz-McBride/Gauss-Newton step of :mod:`sdff.rational`, every input's denominator
   starting at (1 + tau0 delta)^order.
 
-On the emulator (``--plant emulator``, :func:`hil.flexibility.emulator_case`) the plant
+On the emulator (``--plant emulator``, :func:`hil.campaign.task_flexibility.emulator_case`) the plant
 has the flexible beam's modes, which the rigid-body polynomial structure cannot
 represent; the rational basis can shape its feedforward with the learned poles. The
 printed table has one row per trial: RMS e(t) per axis for each learner (RMS e[k] on a
@@ -45,7 +45,7 @@ import numpy as np
 
 def _case(args: argparse.Namespace) -> dict[str, Any]:
     if args.plant == "emulator":
-        from hil.flexibility import emulator_case
+        from hil.campaign.task_flexibility import emulator_case
 
         return emulator_case(profile=args.profile, rational=True, rational_den_order=args.den_order,
                              rational_tau0=args.tau0)

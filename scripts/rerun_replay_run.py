@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     frozen = tuple(n for n in names if all(t["theta"][n] == 0 for t in summary["trials"]))
     groups, point_names, model = {}, (), None
     if trials and "qpos" in np.load(trials[0]).files:
-        from hil.beam import load_model
+        from hil.model.beam import load_model
 
         model = load_model()
         _, groups, point_names = mujoco_beam_points(model, np.load(trials[0])["qpos"][:1])

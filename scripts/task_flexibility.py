@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     if args.trials < 1:
         ap.error("--trials must be >= 1")
     if args.plant == "emulator":
-        from hil.flexibility import emulator_case
+        from hil.campaign.task_flexibility import emulator_case
 
         case = emulator_case(profile=args.profile)
     else:

@@ -11,8 +11,8 @@ from typing import Sequence
 
 import numpy as np
 
-from ._validation import check_finite_array, check_int
-from .differentiators import Differentiator
+from sdff._validation import check_finite_array, check_int
+from sdff.differentiators import Differentiator
 
 __all__ = ["basis_matrix", "lpff"]
 

@@ -27,8 +27,8 @@ import control
 import numpy as np
 from scipy.signal import lfilter
 
-from ._validation import check_int, check_positive
-from .sampling import multirate_sample, zoh_integrator
+from sdff._validation import check_int, check_positive
+from sdff.sampling import multirate_sample, zoh_integrator
 
 __all__ = [
     "Differentiator",

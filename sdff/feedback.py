@@ -41,7 +41,7 @@ from typing import Any, Sequence
 import control
 import numpy as np
 
-from ._validation import check_positive
+from sdff._validation import check_positive
 
 __all__ = [
     "FeedbackWarning",

@@ -28,9 +28,9 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from ._validation import check_int
-from .ilc import run_ilc
-from .runner import PlantRunner, TrialResult
+from sdff._validation import check_int
+from sdff.ilc import run_ilc
+from sdff.runner import PlantRunner, TrialResult
 
 __all__ = ["LearnerFactory", "FlexibilityRow", "FlexibilityTable", "task_flexibility", "linear_beam_case"]
 
@@ -238,7 +238,7 @@ def linear_beam_case(*, Ts: float = 1.0 / 128.0, fine: int = 8, settle: float = 
                      lifted_W_dff: float = 1e-6, rational_tau0: float = 1e-3) -> dict[str, Any]:
     """References, runner factory and learner factories for the section-6 linear model.
 
-    Plant, feedback, learning model and basis as :func:`sdff.ilc_demo.demo_setup` (2x2
+    Plant, feedback, learning model and basis as :func:`sdff.paper.ilc_demo.demo_setup` (2x2
     beam, PD + notch, ``S G_d`` with the diagonal rigid-body ``G_d``, full structure (58)
     with the multirate ZOH differentiator). Trials last ``max(2 s, t_end + settle)``.
 
@@ -256,16 +256,16 @@ def linear_beam_case(*, Ts: float = 1.0 / 128.0, fine: int = 8, settle: float = 
     """
     import warnings
 
-    from .differentiators import make_differentiator
-    from .feedback import design_beam_feedback
-    from .ilc import NormOptimalILC, process_sensitivity
-    from .ilc_demo import REFERENCE_BOUNDS
-    from .lifted_ilc import LiftedILC
-    from .plants import beam_model
-    from .rational import RationalBasisILC
-    from .runner import LinearPlantRunner
-    from .structure import FeedforwardStructure
-    from .trajectory import Reference, ZeroTrajectory, plan_point_to_point
+    from sdff.differentiators import make_differentiator
+    from sdff.feedback import design_beam_feedback
+    from sdff.ilc import NormOptimalILC, process_sensitivity
+    from sdff.paper.ilc_demo import REFERENCE_BOUNDS
+    from sdff.lifted_ilc import LiftedILC
+    from sdff.plants import beam_model
+    from sdff.rational import RationalBasisILC
+    from sdff.runner import LinearPlantRunner
+    from sdff.structure import FeedforwardStructure
+    from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
 
     bm = beam_model(Ts)
     with warnings.catch_warnings():

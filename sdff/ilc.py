@@ -53,9 +53,9 @@ from typing import Any, Callable, Sequence
 import control
 import numpy as np
 
-from ._validation import check_finite_array, check_int, check_positive
-from .lti import lti_response
-from .runner import PlantRunner, TrialResult
+from sdff._validation import check_finite_array, check_int, check_positive
+from sdff.lti import lti_response
+from sdff.runner import PlantRunner, TrialResult
 
 __all__ = [
     "ConvergenceError",
@@ -811,7 +811,7 @@ def run_ilc(
     names_ax = tuple(axis_names) if axis_names is not None else tuple(f"e{i}" for i in range(ilc.n_y))
     if len(names_ax) != ilc.n_y:
         raise ValueError(f"axis_names must have n_y={ilc.n_y} entries; got {len(names_ax)}")
-    from .learning import CallbackObserver, NormDivergence, learn  # the one learning loop
+    from sdff.learning import CallbackObserver, NormDivergence, learn  # the one learning loop
 
     thetas, ek, et, ab, kept, kept_idx = [], [], [], [], [], []
     last: list[TrialResult] = []

@@ -19,8 +19,8 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from ._validation import check_int, check_positive
-from .sampling import multirate_sample, zoh_discretize
+from sdff._validation import check_int, check_positive
+from sdff.sampling import multirate_sample, zoh_discretize
 
 __all__ = ["MultirateFeedforward"]
 

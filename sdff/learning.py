@@ -26,8 +26,8 @@ from typing import Any, Callable, Iterable, Protocol, Sequence, runtime_checkabl
 
 import numpy as np
 
-from ._validation import check_int, check_positive
-from .runner import PlantRunner, TrialResult
+from sdff._validation import check_int, check_positive
+from sdff.runner import PlantRunner, TrialResult
 
 __all__ = ["Learner", "TrialObserver", "StopRule", "NormDivergence", "RmsGrowth", "LearningOutcome",
            "learn", "CallbackObserver"]

@@ -63,9 +63,9 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from ._validation import check_finite_array, check_int, check_positive
-from .ilc import _discrete_ss, _weight, lifted_weight
-from .lti import lti_response
+from sdff._validation import check_finite_array, check_int, check_positive
+from sdff.ilc import _discrete_ss, _weight, lifted_weight
+from sdff.lti import lti_response
 
 __all__ = ["LiftedILC", "LiftedReport", "dense_lifted_update"]
 
@@ -182,7 +182,7 @@ class LiftedILC:
                  delay: int | None = None, riccati_tol: float = 1e-13, on_violation: str = "raise"):
         import warnings
 
-        from .ilc import ConvergenceError, ConvergenceWarning
+        from sdff.ilc import ConvergenceError, ConvergenceWarning
 
         G = _discrete_ss(model, "model")
         self.N = check_int("N", N, minimum=1)

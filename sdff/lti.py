@@ -62,7 +62,7 @@ import numpy as np
 from scipy.linalg import eigvals
 from scipy.signal import lfilter, sosfilt, zpk2sos
 
-from ._validation import check_finite_array
+from sdff._validation import check_finite_array
 
 __all__ = ["lti_response", "state_components"]
 

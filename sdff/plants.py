@@ -14,7 +14,7 @@ import control
 import numpy as np
 import scipy.linalg
 
-from ._validation import check_finite_array, check_nonnegative, check_positive
+from sdff._validation import check_finite_array, check_nonnegative, check_positive
 
 __all__ = [
     "modal_model",

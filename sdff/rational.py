@@ -58,8 +58,8 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.signal import lfilter
 
-from ._validation import check_finite_array, check_int
-from .ilc import _discrete_ss, _weight, simulate_columns
+from sdff._validation import check_finite_array, check_int
+from sdff.ilc import _discrete_ss, _weight, simulate_columns
 
 __all__ = ["RationalBasisILC", "RationalReport", "denominator_coefficients"]
 

@@ -27,7 +27,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ._validation import check_finite_array, check_int, check_positive
+from sdff._validation import check_finite_array, check_int, check_positive
 
 __all__ = ["TrialResult", "PlantRunner", "LinearPlantRunner", "DiscretePlantRunner", "check_u_ff"]
 
@@ -162,7 +162,7 @@ class LinearPlantRunner:
 
     def run_trial(self, u_ff: np.ndarray) -> TrialResult:
         """Simulate one trial; a non-finite simulation is returned as an aborted trial."""
-        from .simulate import simulate_sampled_data
+        from sdff.simulate import simulate_sampled_data
 
         u = check_u_ff(u_ff, self.n_samples, self.n_u)
         try:

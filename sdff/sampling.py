@@ -13,7 +13,7 @@ import control
 import numpy as np
 from scipy.linalg import expm
 
-from ._validation import check_int, check_positive
+from sdff._validation import check_int, check_positive
 
 __all__ = [
     "sample",

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from ._validation import check_finite_array, check_int, check_positive
-from .sampling import zoh_discretize
-from .trajectory import Reference, as_reference
+from sdff._validation import check_finite_array, check_int, check_positive
+from sdff.sampling import zoh_discretize
+from sdff.trajectory import as_reference
 
 __all__ = ["SampledDataResult", "simulate_sampled_data", "as_reference"]
 

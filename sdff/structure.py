@@ -36,7 +36,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ._validation import check_finite_array, check_int
+from sdff._validation import check_finite_array, check_int
 
 __all__ = [
     "Parameter",
@@ -429,7 +429,7 @@ class FeedforwardStructure:
         -------
         ndarray, shape (N, n_u, n_theta); ``u_ff = Psi @ theta``.
         """
-        from .basis import basis_matrix
+        from sdff.basis import basis_matrix
 
         N = check_int("n_samples", n_samples, minimum=1)
         if hasattr(reference, "axis") and hasattr(reference, "n_axes"):

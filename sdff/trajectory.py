@@ -31,7 +31,7 @@ from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from ._validation import check_finite_array, check_int, check_positive
+from sdff._validation import check_finite_array, check_int, check_positive
 
 __all__ = [
     "as_reference",

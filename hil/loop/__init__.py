@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from .controller import ControllerBlock, controller_matrices
-from .runner import BatchedRunner, EmulatorRunner, TrialJob
-from .trial import EmulatorTrial, assemble_trial, run_trial, to_trial_result
+from hil.loop.controller import ControllerBlock, controller_matrices
+from hil.loop.batch import BatchedRunner, EmulatorRunner, TrialJob
+from hil.loop.trial import EmulatorTrial, assemble_trial, run_trial, to_trial_result
 
 __all__ = ["ControllerBlock", "controller_matrices", "BatchedRunner", "EmulatorRunner", "TrialJob",
            "EmulatorTrial", "assemble_trial", "run_trial", "to_trial_result"]

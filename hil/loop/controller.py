@@ -25,8 +25,8 @@ import numpy as np
 from sdff._validation import check_finite_array, check_int, check_integer_ratio, check_positive
 from sdff.trajectory import as_reference
 
-from ..beam import IO_TICK, BeamParameters, decoupling_matrices
-from ..defaults import CONTROL_TS
+from hil.model.beam import IO_TICK, BeamParameters, decoupling_matrices
+from hil.model.conditions import CONTROL_TS
 
 __all__ = ["ControllerBlock", "controller_matrices", "SampleLog"]
 

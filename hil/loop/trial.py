@@ -21,9 +21,9 @@ import numpy as np
 
 from sdff.runner import TrialResult
 
-from ..plant.core import PlantCore
-from ..plant.safety import Fault
-from .controller import ControllerBlock
+from hil.plant.core import PlantCore
+from hil.plant.safety import Fault
+from hil.loop.controller import ControllerBlock
 
 __all__ = ["EmulatorTrial", "run_trial", "assemble_trial", "to_trial_result", "abort_sample"]
 

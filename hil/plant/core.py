@@ -47,10 +47,10 @@ import numpy as np
 
 from sdff._validation import check_int, check_integer_ratio, check_positive
 
-from ..beam import IO_TICK, BeamParameters, default_model_path, generate_mjcf, load_model, sensor_y_indices
-from .effects import EFFECT_IDS, Effects, FloorStream, NoiseStream, model_with_masses
-from .io import ActuatorModel, SensorModel
-from .safety import (Fault, SafetyLimits, non_finite_reason, overcurrent_reason,
+from hil.model.beam import IO_TICK, BeamParameters, default_model_path, generate_mjcf, load_model, sensor_y_indices
+from hil.plant.effects import EFFECT_IDS, Effects, FloorStream, NoiseStream, model_with_masses
+from hil.plant.io import ActuatorModel, SensorModel
+from hil.plant.safety import (Fault, SafetyLimits, non_finite_reason, overcurrent_reason,
                      stroke_reason)
 
 __all__ = ["PlantCore", "Block", "N_SENSORS", "BEAM_POINT_GROUPS"]

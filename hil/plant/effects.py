@@ -342,7 +342,7 @@ def model_with_masses(xml: str, masses: tuple[tuple[float, float], ...]) -> Any:
     Parameters
     ----------
     xml : str
-        The beam MJCF (:func:`hil.beam.generate_mjcf`).
+        The beam MJCF (:func:`hil.model.beam.generate_mjcf`).
     masses : tuple of (mass kg, x m)
         Each mass is added to the ``<inertial>`` of the segment body ``seg*`` whose box
         holds x (parallel-axis theorem; a point mass on the beam axis).

@@ -9,7 +9,7 @@ same tick and reads the same everywhere.
   auto-reset is disabled so that it shows);
 * ``overcurrent``: an actuator clipped to the amplifier's current limit for more than
   ``ActuatorModel.max_saturated_ticks`` consecutive I/O ticks (counted per tick);
-* ``watchdog``: the served plant only (:mod:`hil.server`), no valid command in time.
+* ``watchdog``: the served plant only (:mod:`hil.net.server`), no valid command in time.
 
 A fault is latched: from its tick on the amplifier drives zero current until the plant is
 restarted (or, on the served plant, the fault is cleared).

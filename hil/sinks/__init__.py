@@ -6,8 +6,8 @@ arrays and JSON-friendly dicts, never the physics engine.
 
 from __future__ import annotations
 
-from .base import CampaignInfo, CampaignSink, TrialRecord
-from .progress import ProgressSink
-from .runfolder import RunFolderSink
+from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord
+from hil.sinks.callback import ProgressSink
+from hil.sinks.persist import RunFolderSink
 
 __all__ = ["CampaignInfo", "CampaignSink", "TrialRecord", "ProgressSink", "RunFolderSink"]

@@ -52,7 +52,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .base import CampaignInfo, TrialRecord
+from hil.sinks.base import CampaignInfo, TrialRecord
 
 __all__ = ["RerunSink", "parse_rerun_mode", "blueprint", "web_viewer_url", "DISPLACEMENT_SCALE", "APP_ID",
            "TIMELINE", "DEFAULT_WEB_PORT", "DEFAULT_GRPC_PORT", "SERVE_LINGER_S", "COLORS"]

@@ -1,7 +1,7 @@
 """Sweeps: many ILC campaigns over noise realisations, plant variations and settings, on Dask.
 
 ``hil sweep SPEC.toml [--workers N | --scheduler tcp://HOST:PORT] [--out DIR] [--resume]``
-runs one campaign (:func:`hil.campaign.run_campaign`) per point of the SPEC, on a Dask
+runs one campaign (:func:`hil.campaign.learn.run_campaign`) per point of the SPEC, on a Dask
 LocalCluster of N worker processes (default) or on an existing cluster, into a sweep
 folder with one run folder per point, a results table with one row per point and a
 summary figure.
@@ -30,10 +30,10 @@ The SPEC (TOML)::
     plant.youngs_modulus = { dist = "lognormal", median = 210e9, sigma = 0.1 }
     seed = { dist = "integers", low = 0, high = 1_000_000 }             # a noise realisation per draw
 
-KEY is any scenario key (:mod:`hil.scenario`: ``structure``, ``differentiator``,
+KEY is any scenario key (:mod:`hil.campaign.scenario`: ``structure``, ``differentiator``,
 ``initial``, ``seed``, ``trials``, ``weights.*``, ``reference.*``, ``sensor.*``,
 ``plant.*`` and keys added later); a point's scenario is ``[base]`` with the point's
-values and must pass :func:`hil.scenario.validate_scenario`. Distributions:
+values and must pass :func:`hil.campaign.scenario.validate_scenario`. Distributions:
 ``uniform(low, high)``, ``normal(mean, std)``, ``lognormal(median, sigma)`` (sigma of
 ln x), ``integers(low, high)`` (both included), ``choice(values)``; ``normal`` and
 ``lognormal`` take optional ``low`` / ``high`` bounds (truncation by rejection). A
@@ -50,10 +50,10 @@ the workers), :mod:`~hil.sweep.engine` (the Dask client), :mod:`~hil.sweep.progr
 
 from __future__ import annotations
 
-from .engine import SweepError, run_sweep
-from .folder import SweepFolder, SweepFolderError
-from .spec import Point, SweepSpec, SweepSpecError, load_spec, parse_spec
-from .table import ResultsTable
+from hil.sweep.engine import SweepError, run_sweep
+from hil.sweep.folder import SweepFolder, SweepFolderError
+from hil.sweep.spec import Point, SweepSpec, SweepSpecError, load_spec, parse_spec
+from hil.sweep.table import ResultsTable
 
 __all__ = ["SweepError", "SweepFolder", "SweepFolderError", "SweepSpec", "SweepSpecError", "Point",
            "ResultsTable", "load_spec", "parse_spec", "run_sweep"]

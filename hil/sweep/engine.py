@@ -31,11 +31,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .folder import SweepFolder, SweepFolderError
-from .progress import SweepProgress
-from .spec import Point, SweepSpec
-from .table import ResultsTable, table_columns
-from .worker import WarmUp, run_point
+from hil.sweep.folder import SweepFolder, SweepFolderError
+from hil.sweep.progress import SweepProgress
+from hil.sweep.spec import Point, SweepSpec
+from hil.sweep.table import ResultsTable, table_columns
+from hil.sweep.worker import WarmUp, run_point
 
 __all__ = ["SweepError", "run_sweep", "default_workers"]
 
@@ -52,7 +52,7 @@ def default_workers() -> int:
 
 
 def _theta_names(points: list[Point]) -> list[str]:
-    from ..trial import make_structure
+    from hil.campaign.setup import make_structure
 
     names: list[str] = []
     for kind in dict.fromkeys(p.scenario["structure"] for p in points):
@@ -89,7 +89,7 @@ class _Session:
         run_dir = self.folder.point_dir(p.index)
         trials_run = res.get("trials_run")
         if res["status"] == "failed" and not trials_run:
-            from ..runfolder import RunFolder
+            from hil.campaign.runfolder import RunFolder
 
             trials_run = len(RunFolder(run_dir).completed_trials()) if run_dir.is_dir() else 0
         row = {"point": p.index, "variant": p.variant, "sample": p.sample, "status": res["status"],
@@ -205,7 +205,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
             folder.unlock()
     fig = None
     if figure and status == "completed" and rows:
-        from .figure import sweep_figure
+        from hil.sweep.figure import sweep_figure
 
         fig = str(sweep_figure(folder.results_path, folder.figure_path, spec))
     by_status: dict[str, int] = {}

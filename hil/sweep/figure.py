@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..runfolder import atomic_write_bytes
-from .spec import SweepSpec
-from .table import METRIC_COLUMNS, ResultsTable
+from hil.campaign.runfolder import atomic_write_bytes
+from hil.sweep.spec import SweepSpec
+from hil.sweep.table import METRIC_COLUMNS, ResultsTable
 
 __all__ = ["sweep_figure", "influence"]
 

@@ -9,9 +9,9 @@ Layout::
       status.json       the last session: status, counts, timing (written at its end)
       sweep.png         the summary figure (:mod:`hil.sweep.figure`)
       sweep.lock        exclusive lock of the sweep client using the folder (fcntl.flock)
-      points/p00000/    point 0's campaign run folder (:mod:`hil.runfolder`), ...
+      points/p00000/    point 0's campaign run folder (:mod:`hil.campaign.runfolder`), ...
 
-The sweep folder itself is made by :func:`hil.runfolder.unique_run_dir` (unless ``--out``
+The sweep folder itself is made by :func:`hil.campaign.runfolder.unique_run_dir` (unless ``--out``
 names it), so two sweeps started in the same microsecond get two folders. Inside it the
 point folders have fixed names (``points/p{index:05d}``): the folder is locked by one sweep
 client, and a point that runs again (its worker died, or the sweep is resumed) must find
@@ -30,8 +30,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ..runfolder import atomic_write_bytes, atomic_write_json, unique_run_dir
-from .spec import SweepSpec
+from hil.campaign.runfolder import atomic_write_bytes, atomic_write_json, unique_run_dir
+from hil.sweep.spec import SweepSpec
 
 __all__ = ["SweepFolder", "SweepFolderError", "SWEEP_FORMAT_VERSION"]
 

@@ -16,7 +16,7 @@ compared on the same plants and noise seeds). Every random key has its own strea
 leaves the draws of the others unchanged and raising ``samples`` keeps the first draws.
 
 Every error is a one-line :class:`SweepSpecError` naming the SPEC key, the expectation
-and the value; every point's scenario is validated (:func:`hil.scenario.validate_scenario`)
+and the value; every point's scenario is validated (:func:`hil.campaign.scenario.validate_scenario`)
 before anything runs.
 """
 
@@ -34,8 +34,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from ..runfolder import scenario_hash
-from ..scenario import PLANT_RANGES, ScenarioError, load_scenario, validate_scenario
+from hil.campaign.runfolder import scenario_hash
+from hil.campaign.scenario import PLANT_RANGES, ScenarioError, load_scenario, validate_scenario
 
 __all__ = ["SweepSpecError", "SweepSpec", "Point", "DISTRIBUTIONS", "load_spec", "parse_spec"]
 

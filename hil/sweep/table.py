@@ -32,7 +32,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from ..runfolder import atomic_write_bytes
+from hil.campaign.runfolder import atomic_write_bytes
 
 __all__ = ["HEAD_COLUMNS", "METRIC_COLUMNS", "TAIL_COLUMNS", "ResultsTable", "format_cell", "table_columns"]
 

@@ -1,6 +1,6 @@
 """What a sweep's Dask workers run: one point = one campaign in process, into its run folder.
 
-:func:`run_point` is the task. It runs :func:`hil.campaign.run_campaign` in the worker
+:func:`run_point` is the task. It runs :func:`hil.campaign.learn.run_campaign` in the worker
 process (no figures, no import cost after the first task: :class:`WarmUp` imports the
 campaign stack when the worker starts), into the point's run folder, whose writes are
 atomic. When the folder already holds the point's campaign (the task runs again after its
@@ -41,14 +41,14 @@ _cache_lock = threading.Lock()
 
 
 def install_setup_cache(maxsize: int = _CACHE_SIZE) -> None:
-    """Cache :func:`hil.control_design.design_feedback` per process, as the set-up calls it.
+    """Cache :func:`hil.linear.control_design.design_feedback` per process, as the set-up calls it.
 
-    :meth:`hil.trial.TrialSetup.build` calls ``design_feedback(params, Ts)``; the result is
-    a pure function of the (frozen, hashable) :class:`hil.beam.BeamParameters` and Ts, and
+    :meth:`hil.campaign.setup.TrialSetup.build` calls ``design_feedback(params, Ts)``; the result is
+    a pure function of the (frozen, hashable) :class:`hil.model.beam.BeamParameters` and Ts, and
     is only read afterwards. The wrapper keeps the ``maxsize`` most recent designs; calls
     with other arguments go to the original. Idempotent.
     """
-    from .. import trial as trial_module
+    from hil.campaign import setup as trial_module
 
     if getattr(trial_module.design_feedback, "sweep_cache", None) is not None:
         return
@@ -86,8 +86,8 @@ class WarmUp(WorkerPlugin):
     idempotent = True
 
     def setup(self, worker: Any = None) -> None:
-        """Import :mod:`hil.campaign` and install :func:`install_setup_cache`."""
-        import hil.campaign  # noqa: F401  (numpy, scipy, control, mujoco, the emulator)
+        """Import :mod:`hil.campaign.learn` and install :func:`install_setup_cache`."""
+        import hil.campaign.learn  # noqa: F401  (numpy, scipy, control, mujoco, the emulator)
 
         install_setup_cache()
 
@@ -162,7 +162,7 @@ def _metrics(summary: dict[str, Any]) -> dict[str, float | None]:
 
 
 def _run_with_lock_wait(fn: Any, wait_s: float) -> Any:
-    from ..campaign import CampaignError
+    from hil.campaign.learn import CampaignError
 
     deadline = time.monotonic() + wait_s
     while True:
@@ -208,9 +208,9 @@ def run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: st
                 "wall_s": 0.0}
     try:
         install_setup_cache()
-        from ..campaign import run_campaign
-        from ..runfolder import RunFolder
-        from ..scenario import validate_scenario
+        from hil.campaign.learn import run_campaign
+        from hil.campaign.runfolder import RunFolder
+        from hil.campaign.scenario import validate_scenario
 
         rf = RunFolder(run_dir)
         resume = rf.exists()

@@ -1,0 +1,166 @@
+"""The default, paper-like trial of the emulated machine (section 6.2 conditions).
+
+y follows a 4th-order point-to-point profile (the bounds of
+:data:`hil.model.conditions.REFERENCE_BOUNDS`, those of the linear section-6 demo), R_z = 0; Ts = 1/128 s, I/O at
+1024 Hz; diagonal PD + notch feedback with 5 Hz bandwidth; the feedforward is either
+zero or the rigid-body feedforward from the nominal model (theta_a11 = m,
+theta_a22 = J, theta_p = suspension stiffness, theta_v = suspension damping) with the
+multirate ZOH differentiator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sdff._validation import check_positive
+from sdff.differentiators import make_differentiator
+from sdff.metrics import rms_per_axis
+from sdff.structure import FeedforwardStructure
+from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
+
+from hil.model.beam import BeamParameters
+from hil.linear.control_design import design_feedback, nominal_mass_inertia
+from hil.model.conditions import AXES, MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION
+from hil.loop.emulator import BeamEmulator
+from hil.loop.trial import EmulatorTrial
+from hil.plant.io import SensorModel
+
+__all__ = ["TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
+           "run_default_trial", "TRIAL_DURATION", "MOTION_START"]
+
+
+
+_BOUND_ORDER = {"v_max": 1, "a_max": 2, "j_max": 3, "s_max": 4}
+
+
+def default_reference(bounds: dict | None = None, *, t_start: float = MOTION_START, order: int = 4,
+                      rz_distance: float = 0.0) -> Reference:
+    """The paper-like reference: an ``order``-th order point-to-point profile on y (4th by
+    default), and R_z = 0 or an R_z move of ``rz_distance`` rad with the same timing.
+
+    Parameters
+    ----------
+    bounds : dict, optional
+        ``distance`` (m) and the bounds ``v_max``, ``a_max``, ``j_max``, ``s_max`` (SI);
+        bounds above ``order`` are not used.
+    t_start : float
+        Start of the move, s.
+    order : int
+        Order of the profile, 1..4.
+    rz_distance : float
+        R_z move, rad; its bounds are y's scaled by ``rz_distance / distance``, so that
+        both moves have the same timing.
+    """
+    b = dict(REFERENCE_BOUNDS if bounds is None else bounds)
+    b.pop("order", None)
+    b.pop("rz_distance", None)
+    d = b.pop("distance")
+    use = {k: v for k, v in b.items() if _BOUND_ORDER.get(k, 0) <= order}
+    ry = plan_point_to_point(d, order, t_start=t_start, **use)
+    if rz_distance:
+        if d == 0:
+            raise ValueError(f"rz_distance needs a y move to take its timing from; got distance=0, "
+                             f"rz_distance={rz_distance!r}")
+        s = abs(rz_distance / d)
+        rz = plan_point_to_point(rz_distance, order, t_start=t_start, **{k: v * s for k, v in use.items()})
+    else:
+        rz = ZeroTrajectory()
+    return Reference([ry, rz], names=AXES)
+
+
+def make_structure(kind: str = "full") -> FeedforwardStructure:
+    """Fixed structure (57) or (58) with orders (0, 1, 2, 4) on (F_y, T_z) -> (y, R_z)."""
+    return FeedforwardStructure(kind, (0, 1, 2, 4), input_names=("F_y", "T_z"), output_names=AXES,
+                                input_units=("N", "N m"), output_units=("m", "rad"))
+
+
+def nominal_theta(structure: FeedforwardStructure, params: BeamParameters | None = None) -> np.ndarray:
+    """Rigid-body feedforward parameters of the nominal model (diagonal entries only)."""
+    p = BeamParameters() if params is None else params
+    m, J = nominal_mass_inertia(p)
+    return structure.theta(matrices={
+        0: np.diag([p.suspension_stiffness_y, p.suspension_stiffness_rz]),
+        1: np.diag([p.suspension_damping_y, p.suspension_damping_rz]),
+        2: np.diag([m, J]),
+    })
+
+
+@dataclass
+class TrialSetup:
+    """Emulator, reference, feedback and feedforward basis of a trial / campaign."""
+
+    emulator: BeamEmulator
+    reference: Reference
+    n_samples: int
+    feedback: Any
+    structure: FeedforwardStructure
+    differentiator: Any
+    Psi: np.ndarray
+
+    @classmethod
+    def build(cls, *, structure: str = "full", differentiator: str = "multirate",
+              sensor: SensorModel | None = None, params: BeamParameters | None = None,
+              bounds: dict | None = None, duration: float = TRIAL_DURATION,
+              t_start: float = MOTION_START, order: int = 4, rz_distance: float = 0.0,
+              profile: str = "ideal", effects: dict[str, bool] | None = None) -> "TrialSetup":
+        """Assemble the default set-up (see module docstring).
+
+        ``profile`` (``"ideal"`` or ``"experiment"``) and ``effects`` (switches of single
+        effects, e.g. ``{"floor": False}``) select the plant's realism effects
+        (:func:`hil.plant.effects.profile_effects`).
+        """
+        from hil.plant.effects import profile_effects
+
+        duration = check_positive("duration", duration)
+        emu = BeamEmulator(params, sensor=sensor, effects=profile_effects(profile, effects))
+        ref = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance)
+        N = int(round(duration / emu.Ts))
+        if ref.t_end > N * emu.Ts:
+            raise ValueError(f"duration must cover the motion (ends at {ref.t_end:.3f} s); got duration={duration}")
+        fb = design_feedback(params, emu.Ts)
+        st = make_structure(structure)
+        diff = make_differentiator(differentiator, emu.Ts)
+        return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
+                   differentiator=diff, Psi=st.basis(ref, diff, N))
+
+
+def trial_summary(tr: EmulatorTrial) -> dict:
+    """JSON-friendly summary: RMS of e[k] and e(t) per axis, abort status."""
+    ok = ~np.isnan(tr.e).any(axis=1)
+    okf = ~np.isnan(tr.e_fine).any(axis=1)
+    out = {
+        "rms_ek": rms_per_axis(tr.e[ok], AXES) if ok.any() else {a: None for a in AXES},
+        "rms_et": rms_per_axis(tr.e_fine[okf], AXES) if okf.any() else {a: None for a in AXES},
+        "rms_et_true": (rms_per_axis(tr.e_fine_true[okf], AXES) if okf.any() and np.isfinite(tr.e_fine_true[okf]).all()
+                        else {a: None for a in AXES}),
+        "max_abs_et": {a: float(np.max(np.abs(tr.e_fine[okf, i]))) if okf.any() else None
+                       for i, a in enumerate(AXES)},
+        "aborted": bool(tr.aborted),
+        "abort_reason": tr.abort_reason,
+        "abort_time": tr.abort_time,
+    }
+    return out
+
+
+def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None = None,
+                      structure: str = "full", differentiator: str = "multirate",
+                      profile: str = "ideal") -> tuple[dict, EmulatorTrial, TrialSetup]:
+    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup)."""
+    if feedforward not in ("model", "none"):
+        raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
+    setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
+    theta = nominal_theta(setup.structure) if feedforward == "model" else np.zeros(setup.structure.n_theta)
+    u_ff = setup.structure.feedforward(setup.Psi, theta)
+    tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    summary = trial_summary(tr)
+    summary["config"] = {
+        "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,
+        "Ts": setup.emulator.Ts, "io_tick": setup.emulator.tick, "substeps": setup.emulator.substeps,
+        "n_samples": setup.n_samples, "reference": dict(REFERENCE_BOUNDS, t_start=MOTION_START),
+        "sensor": {k: v for k, v in setup.emulator.sensor.__dict__.items()},
+        "theta": setup.structure.as_dict(theta),
+    }
+    return summary, tr, setup

@@ -1,0 +1,329 @@
+"""Pre-flight checks of the ``hil`` command line and its one error-handling wrapper.
+
+Every check here runs before anything is computed or written, and turns a user's
+mistake into one line on stderr with the exit code of :mod:`sdff.cli.usererrors`
+(2 bad input, 3 safety abort / divergence, 4 run-folder problem, 5 plant unreachable,
+130 interrupted). :class:`HilGroup` is the ``hil`` group: it maps the library's own
+exceptions (:class:`~hil.campaign.scenario.ScenarioError`, :class:`~hil.campaign.runfolder.RunFolderCorrupt`,
+:class:`~hil.campaign.runfolder.RunFolderLocked`, :class:`~hil.campaign.learn.CampaignError`, a plant
+that stops answering) to the same codes when they surface later.
+
+Heavy modules (numpy, MuJoCo) are imported inside the functions, so ``hil --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+from sdff.cli.usererrors import (EXIT_PLANT, BadInput, OneLineErrorGroup, PlantUnreachable, RunFolderProblem,
+                             UserError, check_out_dir, check_out_file)
+
+__all__ = ["HilGroup", "translate", "SCENARIO_FLAGS", "scenario_from", "check_campaign_out",
+           "check_resume_dir", "check_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
+
+#: Scenario key -> the ``hil campaign`` flag that sets it.
+SCENARIO_FLAGS: dict[str, str] = {
+    "trials": "--trials", "structure": "--structure", "differentiator": "--differentiator",
+    "initial": "--initial", "seed": "--seed", "weights.W_e": "--W-e", "weights.W_ff": "--W-ff",
+    "weights.W_dff": "--W-dff", "reference.distance": "--distance", "reference.duration": "--duration",
+    "sensor.quantization": "--quantization", "sensor.noise": "--noise", "sensor.delay_ticks": "--delay",
+}
+
+#: Names a run folder may hold (anything else means the folder is someone else's).
+RUN_FOLDER_ENTRIES: frozenset[str] = frozenset({
+    "run.json", "run.lock", "scenario.json", "trials", "trials.jsonl", "summary.json", "figures", "campaign.rrd",
+})
+
+
+def _loaded(module: str, name: str) -> type | None:
+    """The class ``module.name`` if the module is already imported (an exception of a module
+    that was never imported cannot have been raised)."""
+    mod = sys.modules.get(module)
+    return getattr(mod, name, None) if mod is not None else None
+
+
+def translate(exc: Exception) -> UserError | None:
+    """Map a library exception raised by a ``hil`` command to a one-line :class:`UserError`.
+
+    Parameters
+    ----------
+    exc : Exception
+        The exception.
+
+    Returns
+    -------
+    UserError or None
+        ``None`` for anything that is not a user's mistake (a bug keeps its traceback).
+    """
+    classes = [(_loaded("hil.campaign.scenario", "ScenarioError"), BadInput),
+               (_loaded("hil.campaign.runfolder", "RunFolderCorrupt"), RunFolderProblem),
+               (_loaded("hil.campaign.runfolder", "RunFolderLocked"), RunFolderProblem),
+               (_loaded("hil.campaign.learn", "CampaignError"), RunFolderProblem)]
+    for cls, user in classes:
+        if cls is not None and isinstance(exc, cls):
+            return user(str(exc))
+    if isinstance(exc, (ConnectionError, TimeoutError)) and "hil.net.client" in sys.modules:
+        return PlantUnreachable(f"the served plant must keep answering; {exc} (the completed trials are in "
+                                "the run folder: continue with hil campaign --resume RUN_DIR)")
+    return None
+
+
+class HilGroup(OneLineErrorGroup):
+    """The ``hil`` command group: one-line errors, documented exit codes (:func:`translate`)."""
+
+    def translate(self, exc: Exception) -> UserError | None:
+        return translate(exc)
+
+
+def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Resolve a scenario, naming the flag when a command-line value is at fault.
+
+    Parameters
+    ----------
+    scenario_file : Path or None
+        ``--scenario``.
+    overrides : dict
+        Dotted scenario keys -> flag values (``None`` = not given).
+
+    Returns
+    -------
+    dict
+        The resolved scenario.
+
+    Raises
+    ------
+    BadInput
+        Exit 2, with the flag (``--duration``) or ``--scenario FILE`` named.
+    """
+    from hil.campaign.scenario import ScenarioError, resolve_scenario
+
+    try:
+        return resolve_scenario(scenario_file, overrides)
+    except ScenarioError as exc:
+        key = (exc.key or "").split("[")[0]
+        flag = SCENARIO_FLAGS.get(key)
+        if flag is not None and overrides.get(key) is not None:
+            raise BadInput(f"{flag}: {exc}") from None
+        if scenario_file is not None:
+            raise BadInput(f"--scenario: {exc}") from None
+        raise BadInput(str(exc)) from None
+
+
+def _foreign_entries(p: Path) -> list[str]:
+    return sorted(e.name for e in p.iterdir() if e.name not in RUN_FOLDER_ENTRIES
+                  and not (e.name.startswith(".") and e.name.endswith(".tmp")))
+
+
+def check_campaign_out(out_dir: Path | None, *, resume_hint: bool = True) -> str:
+    """Check ``--out`` of a new campaign: writable, and new, empty or an unused run folder.
+
+    Parameters
+    ----------
+    out_dir : Path or None
+        ``--out``; ``None`` checks that ``runs/`` can be created here.
+    resume_hint : bool
+        Mention ``--resume`` in the message about a folder holding a campaign.
+
+    Returns
+    -------
+    str
+        ``"new"`` (nothing there, or an empty folder / a run folder without trials) -- the
+        only value returned; anything else raises.
+
+    Raises
+    ------
+    BadInput
+        Exit 2: a file, a folder on the way is a file, or not writable.
+    RunFolderProblem
+        Exit 4: the folder holds a campaign's trials, or files that are not a run folder's.
+    """
+    if out_dir is None:
+        check_out_dir(Path("runs"), "--out (default runs/)")
+        return "new"
+    check_out_dir(out_dir, "--out")
+    if not out_dir.is_dir():
+        return "new"
+    from hil.campaign.runfolder import RunFolder
+
+    rf = RunFolder(out_dir)
+    n = len(rf.completed_trials())
+    if n or ((out_dir / "trials").is_dir() and any((out_dir / "trials").glob("trial_*.npz"))):
+        hint = (f"continue or extend it with hil campaign --resume {out_dir} [--trials N], or "
+                if resume_hint else "")
+        raise RunFolderProblem(f"--out must be a new or empty folder; {str(out_dir)!r} already holds a campaign "
+                               f"({n} completed trials): {hint}choose another --out")
+    foreign = _foreign_entries(out_dir)
+    if foreign:
+        raise RunFolderProblem(f"--out must be a new or empty folder, or a run folder; {str(out_dir)!r} holds "
+                               f"other files ({', '.join(foreign[:3])}{' ...' if len(foreign) > 3 else ''}): "
+                               "choose another --out")
+    return "new"
+
+
+def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
+    """Check ``--resume RUN_DIR`` read-only (as the campaign will) and return its scenario.
+
+    Parameters
+    ----------
+    resume_dir : Path
+        The run folder.
+    trials : int or None
+        ``--trials N`` to extend to; must be >= the completed trials (and valid).
+
+    Returns
+    -------
+    dict
+        The folder's scenario, with ``trials`` replaced when extending.
+
+    Raises
+    ------
+    RunFolderProblem
+        Exit 4: missing, not a run folder, a corrupt / truncated file (the message names it
+        and says how to recover), not writable.
+    BadInput
+        Exit 2: ``--trials`` below the completed trials or out of range.
+    """
+    if not resume_dir.exists():
+        raise RunFolderProblem(f"--resume must name an existing run folder; got {str(resume_dir)!r} (no such folder)")
+    if not resume_dir.is_dir():
+        raise RunFolderProblem(f"--resume must name a run folder; got {str(resume_dir)!r}, which is a file")
+    from hil.campaign.runfolder import RunFolder, RunFolderCorrupt
+    from hil.campaign.scenario import ScenarioError, validate_scenario
+
+    rf = RunFolder(resume_dir)
+    if not rf.exists():
+        raise RunFolderProblem(f"--resume must name a campaign's run folder (with scenario.json); got "
+                               f"{str(resume_dir)!r}, which has none")
+    try:
+        done = rf.verify()
+        scenario = validate_scenario(rf.read_scenario())
+    except RunFolderCorrupt as exc:
+        raise RunFolderProblem(str(exc)) from None
+    except ScenarioError as exc:
+        raise RunFolderProblem(f"{rf.scenario_path} must hold a valid scenario; {exc}: restore it (summary.json "
+                               "holds a copy under 'scenario') or start a new run folder") from None
+    try:
+        check_out_dir(resume_dir, "--resume")
+    except BadInput as exc:
+        raise RunFolderProblem(str(exc)) from None
+    if trials is not None:
+        if trials < len(done):
+            raise BadInput(f"--trials must be >= the {len(done)} trials already completed in {str(resume_dir)!r} "
+                           f"(a campaign is extended, never shortened); got --trials={trials}")
+        try:
+            scenario = validate_scenario({**scenario, "trials": trials})
+        except ScenarioError as exc:
+            raise BadInput(f"--trials: {exc}") from None
+    return scenario
+
+
+def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
+    """Check ``--plant``: the address parses and a ``hil serve`` answers there with a matching sensor.
+
+    Parameters
+    ----------
+    address : str or None
+        ``udp://HOST:PORT``; ``None`` (the in-process emulator) passes.
+    scenario : dict
+        The resolved scenario (its sensor model must be the server's).
+
+    Raises
+    ------
+    BadInput
+        Exit 2: a malformed address, or a server whose sensor model differs.
+    PlantUnreachable
+        Exit 5: no answer within a few seconds.
+    """
+    if address is None:
+        return
+    import dataclasses
+
+    from hil.net.protocol import parse_address
+
+    try:
+        parse_address(address, "--plant")
+    except ValueError as exc:
+        raise BadInput(str(exc)) from None
+    from hil.net.client import PlantClient
+    from hil.plant.io import SensorModel
+
+    try:
+        with PlantClient(address, timeout=1.0, retries=2) as client:
+            info = client.connect()
+    except (ConnectionError, TimeoutError, OSError) as exc:
+        raise PlantUnreachable(f"--plant must name a running plant server (hil serve); got --plant={address!r}, "
+                               f"which does not answer ({exc})", EXIT_PLANT) from None
+    sen = scenario["sensor"]
+    want = dataclasses.asdict(SensorModel(resolution=sen["quantization"], noise_std=sen["noise"],
+                                          delay_ticks=sen["delay_ticks"], seed=scenario["seed"]))
+    got = dict((info.get("config") or {}).get("sensor") or {})
+    if got and want != got:
+        diff = ", ".join(f"{k} {got.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(want) | set(got))
+                         if got.get(k) != want.get(k))
+        raise BadInput(f"the scenario's sensor model must match the server's at {address} (start hil serve with "
+                       f"matching --quantization/--noise/--delay/--seed); server vs scenario: {diff}")
+
+
+def check_rerun_save(rerun_mode: str) -> None:
+    """Check the file of ``--rerun save=PATH.rrd`` (a file path in a writable place)."""
+    if rerun_mode.startswith("save="):
+        check_out_file(rerun_mode[len("save="):], "--rerun save=PATH")
+
+
+def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
+    """A run folder's summary for ``hil compare``, checked for the keys compare reads.
+
+    Parameters
+    ----------
+    run_dir : Path
+        The run folder.
+    name : str
+        The argument's name, for the message.
+
+    Returns
+    -------
+    dict
+        The summary; every trial has ``rms_ek``, ``rms_et`` (``y``, ``rz``), ``theta``, ``aborted``.
+
+    Raises
+    ------
+    RunFolderProblem
+        Exit 4: missing, not a run folder, or ``summary.json`` corrupt, truncated or lacking keys
+        (the message names the file and how to recover).
+    """
+    from hil.campaign.runfolder import RunFolder, RunFolderCorrupt
+
+    if not run_dir.is_dir():
+        raise RunFolderProblem(f"{name} must be a campaign run folder; got {str(run_dir)!r} "
+                               f"({'a file' if run_dir.exists() else 'no such folder'})")
+    rf = RunFolder(run_dir)
+    try:
+        s = rf.read_summary()
+    except FileNotFoundError:
+        raise RunFolderProblem(f"{name} must be a campaign run folder with summary.json; got {str(run_dir)!r}, "
+                               "which has none") from None
+    except RunFolderCorrupt as exc:
+        raise RunFolderProblem(str(exc)) from None
+    recover = f"delete it and run hil campaign --resume {run_dir} to rebuild it from the trial files"
+    try:
+        sc = s["scenario"]
+        for k in ("structure", "differentiator"):
+            if not isinstance(sc[k], str):
+                raise TypeError(f"scenario.{k} is not a string")
+        float(sc["sensor"]["quantization"])
+        for j, t in enumerate(s["trials"]):
+            for k in ("rms_ek", "rms_et"):
+                for a in ("y", "rz"):
+                    v = t[k][a]
+                    if v is not None:
+                        float(v)
+            if not isinstance(t["theta"], dict):
+                raise TypeError(f"trials[{j}].theta is not an object")
+            bool(t["aborted"])
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        what = f"lacks {exc}" if isinstance(exc, KeyError) else f"is malformed ({exc})"
+        raise RunFolderProblem(f"{rf.summary_path} must hold the campaign's scenario and per-trial RMS, theta and "
+                               f"aborted; it {what}: {recover}") from None
+    return s

@@ -1,0 +1,615 @@
+"""Command line of the emulator: ``hil demo | campaign | compare | sweep | trial | validate | serve``.
+
+``--json`` prints exactly one JSON object on stdout; messages go to stderr. A user's
+mistake is one line on stderr and a documented exit code (:mod:`sdff.cli.usererrors`: 2 bad
+input, 3 safety abort / divergence, 4 run-folder problem, 5 plant unreachable, 130
+interrupted), checked before anything is computed or written (:mod:`hil.cli.checks`).
+Trials are numbered from 0 everywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from sdff.registry import describe as _describe
+from sdff.registry import names as _names
+from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteFloat, RunFolderProblem,
+                             check_out_file, out_dir_callback)
+
+from hil.cli import checks
+
+__all__ = ["main"]
+
+
+def emit_json(obj) -> None:
+    """Print exactly one JSON object on stdout (numpy scalars as floats; NaN refused).
+
+    Kept here rather than imported from sdff.cli.main so that ``hil`` (e.g. ``hil serve``)
+    starts without importing the control stack.
+    """
+    click.echo(json.dumps(obj, indent=2, allow_nan=False, default=float))
+
+
+
+def _sensor(quantization: float, noise: float, delay: int, seed: int):
+    from hil.plant.io import SensorModel
+
+    return SensorModel(resolution=quantization, noise_std=noise, delay_ticks=delay, seed=seed)
+
+
+sensor_options = [
+    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=1e-6, show_default=True,
+                 help="Sensor quantization step in m (0 = off)."),
+    click.option("--noise", type=FiniteFloat(0, 1e-4), default=0.0, show_default=True,
+                 help="Sensor noise standard deviation in m."),
+    click.option("--delay", type=click.IntRange(0, 1024), default=0, show_default=True,
+                 help="Sensor delay in 1024 Hz ticks."),
+    click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True, help="Noise seed."),
+]
+
+
+def with_sensor_options(f):
+    for opt in reversed(sensor_options):
+        f = opt(f)
+    return f
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("sdff-hil")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "unknown"
+
+
+@click.group(cls=checks.HilGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(_version(), "--version", prog_name="hil", message="%(prog)s (sdff-hil) %(version)s")
+def main() -> None:
+    """MuJoCo HIL emulator of the flexible-beam setup (Mae et al. 2025, section 6).
+
+    Exit status: 0 success, 2 bad input, 3 safety abort or divergence, 4 run-folder
+    problem, 5 plant unreachable, 130 interrupted. Trials are numbered from 0.
+    """
+
+
+@main.command(short_help="Run one paper-like trial and report its RMS errors.")
+@click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
+              help="Rigid-body feedforward from the nominal model, or none.")
+@click.option("--structure", type=click.Choice(_names("structure")), default="full", show_default=True,
+              help=_describe("structure"))
+@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default="multirate",
+              show_default=True, help=_describe("differentiator", campaign=True))
+@with_sensor_options
+@click.option("--theta-from", "theta_from", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Use the final theta (or f) a campaign learned, from its run folder, on the reference "
+                   "given by the options below; the trial's run folder records where it came from.")
+@click.option("--distance", type=float, default=None, help="With --theta-from: y move in m.")
+@click.option("--duration", type=float, default=None, help="With --theta-from: trial length in s.")
+@click.option("--order", type=click.IntRange(1, 4), default=None, help="With --theta-from: profile order 1..4.")
+@click.option("--rz-distance", type=float, default=None, help="With --theta-from: an R_z move in rad.")
+@click.option("--v-max", type=float, default=None, help="With --theta-from: velocity bound in m/s.")
+@click.option("--a-max", type=float, default=None, help="With --theta-from: acceleration bound in m/s^2.")
+@click.option("--j-max", type=float, default=None, help="With --theta-from: jerk bound in m/s^3.")
+@click.option("--s-max", type=float, default=None, help="With --theta-from: snap bound in m/s^4.")
+@click.option("--t-start", type=float, default=None, help="With --theta-from: start of the move in s.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="With --theta-from: run folder of the trial [runs/<time>_<random>_trial].")
+@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None,
+              help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
+                   "[ideal; with --theta-from: the campaign's].")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, distance, duration,
+          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, as_json) -> None:
+    """Run one paper-like trial and report RMS e[k] and e(t) per axis.
+
+    The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
+    feedforward. With --theta-from RUN_DIR: the feedforward a campaign learned, on the
+    reference of that campaign changed by the reference options.
+    """
+    ref_opts = {"distance": distance, "duration": duration, "order": order, "rz_distance": rz_distance,
+                "v_max": v_max, "a_max": a_max, "j_max": j_max, "s_max": s_max, "t_start": t_start}
+    ref_opts = {k: v for k, v in ref_opts.items() if v is not None}
+    if theta_from is None:
+        if ref_opts or out_dir is not None:
+            raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
+        from hil.campaign.setup import run_default_trial
+
+        summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
+                                           differentiator=differentiator,
+                                           sensor=_sensor(quantization, noise, delay, seed),
+                                           profile=profile or "ideal")
+    else:
+        from hil.campaign.reuse import run_with_theta
+        from hil.campaign.runfolder import RunFolderCorrupt
+        from hil.campaign.scenario import ScenarioError
+
+        try:
+            res = run_with_theta(theta_from, ref_opts, out=out_dir, profile=profile)
+        except (RunFolderCorrupt, FileNotFoundError, FileExistsError) as exc:
+            raise RunFolderProblem(str(exc)) from None
+        except (ScenarioError, ValueError) as exc:
+            raise BadInput(str(exc)) from None
+        rec = res["trials"][0]
+        summary = {k: rec[k] for k in ("rms_ek", "rms_et", "rms_et_true", "aborted", "abort_reason")}
+        summary.update(theta_from=res["theta_from"], run_dir=res["run_dir"], reference=res["scenario"]["reference"])
+    if as_json:
+        emit_json(summary)
+    else:
+        for key, what in (("rms_ek", "RMS e[k] (128 Hz)"), ("rms_et", "RMS e(t) measured (1024 Hz)"),
+                          ("rms_et_true", "RMS e(t) true")):
+            if summary.get(key) and summary[key].get("y") is not None:
+                click.echo(f"{what}: y = {summary[key]['y']:.4e} m, rz = {summary[key]['rz']:.4e} rad")
+        if theta_from is not None:
+            src = summary["theta_from"]
+            click.echo(f"theta from {src['run_dir']} (trial {src['trial']}, learner {src['learner']}): "
+                       f"{src['transfer']}")
+            click.echo(f"run folder: {summary['run_dir']}")
+        if summary["aborted"]:
+            click.echo(f"ABORTED: {summary['abort_reason']}")
+    if summary["aborted"]:
+        sys.exit(EXIT_ABORT)
+
+
+@main.command(short_help="Validate the emulator against two linear models (Fig. 9).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              callback=out_dir_callback("--out"),
+              help="Write validate_bode.png and the measured FRF validate_frf.npz here "
+                   "(read it with hil.linear.validate.load_frf).")
+@click.option("--period", "period_s", type=FiniteFloat(1.0, 60.0), default=8.0, show_default=True,
+              help="Multisine period in s (frequency resolution 1/period).")
+@click.option("--periods", type=click.IntRange(2, 20), default=3, show_default=True,
+              help="Periods per experiment; the first is discarded as transient.")
+@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+              help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects (the FRF gets those that belong in it).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def validate(out_dir, period_s, periods, profile, as_json) -> None:
+    """Validate the emulator: modes and 2x2 FRF vs MuJoCo linearization vs Euler-Bernoulli model."""
+    import time
+
+    from hil.linear.validate import validate as run
+
+    t0 = time.monotonic()
+    res = run(out_dir=out_dir, period_s=period_s, periods=periods, profile=profile,
+              progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}", err=True))
+    click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
+    if as_json:
+        emit_json(res)
+        return
+    click.echo(_validate_table(res))
+    if out_dir is not None:
+        click.echo(f"wrote {res['figure']} and {res['frf_file']} (load it with hil.linear.validate.load_frf)", err=True)
+
+
+def _validate_table(res: dict) -> str:
+    """Human-readable ``hil validate`` result: modes, then the largest relative FRF errors."""
+    lines = [f"{'mode':>4}  {'MuJoCo [Hz]':>11}  {'linear model [Hz]':>17}  difference"]
+    for i, (a, b) in enumerate(zip(res["modes_hz"]["mujoco"], res["modes_hz"]["linear_model"]), start=1):
+        lines.append(f"{i:>4}  {a:11.3f}  {b:17.3f}  {a / b - 1:+9.2%}")
+    frf = res["frf"]
+    below, around = frf["max_rel_error_below_hz"], frf["max_rel_error_around_first_resonance"]
+    lo, hi = around["band_hz"]
+    c1, c2 = f"below {below['f_hz']:.1f} Hz", f"{lo:.1f}-{hi:.1f} Hz"
+    lines += ["", f"{'largest relative 2x2 FRF error ||Ga - Gb|| / ||Gb||':52s} {c1:>14}  {c2:>14}"]
+    names = {"frf_vs_mujoco_linearization": "FRF data vs MuJoCo linearization",
+             "frf_vs_linear_model": "FRF data vs Euler-Bernoulli model",
+             "mujoco_linearization_vs_linear_model": "MuJoCo linearization vs Euler-Bernoulli"}
+    for key, label in names.items():
+        b = around.get(key)
+        lines.append(f"{label:52s} {below[key]:14.3g}  {'-' if b is None else f'{b:.3g}':>14}")
+    lines.append(f"first bending mode {frf['first_bending_hz']:.2f} Hz; {frf['n_lines']} lines from "
+                 f"{frf['f_range_hz'][0]:.3g} to {frf['f_range_hz'][1]:.3g} Hz; peak displacement "
+                 f"{frf['peak_displacement_m']:.3g} m")
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    return "   -     " if v is None else f"{v:9.3e}"
+
+
+def _summary_table(summary: dict) -> str:
+    lines = ["RMS tracking error per trial (trials numbered from 0)",
+             f"{'trial':>5} {'e[k] y [m]':>10} {'e(t) y [m]':>10} {'e[k] rz':>10} {'e(t) rz':>10}  aborted",
+             f"{'':>5} {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}"]
+    for t in summary["trials"]:
+        lines.append(f"{t['trial']:5d} {_fmt(t['rms_ek']['y']):>10} {_fmt(t['rms_et']['y']):>10} "
+                     f"{_fmt(t['rms_ek']['rz']):>10} {_fmt(t['rms_et']['rz']):>10}  {'yes' if t['aborted'] else ''}")
+    if summary["trials"]:
+        last = summary["trials"][-1]["theta"]
+        units = summary.get("units", {})
+        lines.append("")
+        lines.append(f"{'parameter':>10} {'value':>12}  unit   (used in the last trial)")
+        for name, v in last.items():
+            if v != 0.0:
+                lines.append(f"{'theta_' + name:>10} {v:12.5e}  {units.get(name, '')}")
+    learner = summary.get("learner") or {}
+    if learner.get("reference_specific"):
+        lines.append(f"learner {learner['name']}: {learner['note']}")
+    lines.append(f"status: {summary['status']}" + (f" ({summary['stop_reason']})" if summary.get("stop_reason") else ""))
+    lines.append(f"run folder: {summary['run_dir']}")
+    return "\n".join(lines)
+
+
+@main.command(short_help="Run N ILC trials on the emulator into a run folder.")
+@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="TOML scenario file (flags override it).")
+@click.option("--trials", type=int, default=None, help="Number of ILC trials [20].")
+@click.option("--structure", type=click.Choice(_names("structure")), default=None,
+              help=_describe("structure") + " [full]")
+@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default=None,
+              help=_describe("differentiator", campaign=True) + " [multirate]")
+@click.option("--initial", type=click.Choice(_names("initial")), default=None,
+              help=_describe("initial") + " [zero]")
+@click.option("--learner", type=click.Choice(_names("learner", campaign=True)), default=None,
+              help=_describe("learner", campaign=True) + " [basis]")
+@click.option("--W-e", "W_e", type=float, default=None, help="Error weight W_e > 0 [1].")
+@click.option("--W-ff", "W_ff", type=float, default=None, help="Feedforward weight W_ff >= 0 [0].")
+@click.option("--W-dff", "W_dff", type=float, default=None, help="Change weight W_dff >= 0 [0].")
+@click.option("--distance", type=float, default=None, help="y move in m [1e-3].")
+@click.option("--duration", type=float, default=None, help="Trial length in s [2].")
+@click.option("--quantization", type=float, default=None, help="Sensor quantization in m, 0 = off [1e-6].")
+@click.option("--noise", type=float, default=None, help="Sensor noise std in m [0].")
+@click.option("--delay", "delay_ticks", type=int, default=None, help="Sensor delay in 1024 Hz ticks [0].")
+@click.option("--seed", type=int, default=None, help="Noise seed [0].")
+@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None, show_default=False,
+              help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects [ideal].")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Run folder [runs/<time>_<structure>_<differentiator>].")
+@click.option("--resume", "resume_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Continue the campaign in this run folder from its last completed trial "
+                   "(with --trials N: extend it to N trials).")
+@click.option("--rerun", "rerun_mode", default="off", show_default=True,
+              help="Stream to Rerun: off | spawn | connect[=ADDR] | serve[=PORT] | save=PATH.rrd.")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator.")
+@click.option("--figures/--no-figures", default=True, show_default=True,
+              help="Write the PNG figures into the run folder at the end.")
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
+def campaign(scenario_file, trials, structure, differentiator, initial, learner, W_e, W_ff, W_dff, distance, duration,
+             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, figures,
+             as_json) -> None:
+    """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
+
+    Trials are numbered from 0. Everything is checked before anything is computed or
+    written. Exit status: 0 completed, 2 bad input, 3 stopped by a safety abort or
+    divergence (the trials up to it are in the run folder), 4 run-folder problem (e.g.
+    --out already holds a campaign: continue it with --resume), 5 --plant does not
+    answer, 130 interrupted (continue with --resume RUN_DIR).
+    """
+    import signal
+
+    # Ctrl-C must end the campaign cleanly (status interrupted, exit 130) even when the
+    # shell that started us ignored SIGINT (a background job of a script does)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if rerun_mode != "off":
+        from hil.sinks.rerun import parse_rerun_mode
+
+        try:
+            parse_rerun_mode(rerun_mode)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--rerun") from None
+        checks.check_rerun_save(rerun_mode)
+    overrides = {"trials": trials, "structure": structure, "differentiator": differentiator,
+                 "initial": initial, "learner": learner, "seed": seed, "weights.W_e": W_e, "weights.W_ff": W_ff,
+                 "weights.W_dff": W_dff, "reference.distance": distance, "reference.duration": duration,
+                 "sensor.quantization": quantization, "sensor.noise": noise, "sensor.delay_ticks": delay_ticks,
+                 "profile": profile}
+    if resume_dir is not None:
+        if scenario_file is not None or out_dir is not None or any(
+                v is not None for k, v in overrides.items() if k != "trials"):
+            raise click.UsageError("--resume continues the run folder's own scenario in that folder; drop the other "
+                                   "options (only --trials N, to extend it, is allowed)")
+        scenario, run_dir = checks.check_resume_dir(resume_dir, trials), resume_dir
+    else:
+        scenario = checks.scenario_from(scenario_file, overrides)
+        checks.check_campaign_out(out_dir)
+        run_dir = out_dir
+    checks.check_plant(plant, scenario)  # reached before the run folder is created
+    from hil.campaign.learn import run_campaign
+
+    bar = {"obj": None}
+
+    def progress(j, n, t):
+        if bar["obj"] is None:
+            bar["obj"] = click.progressbar(length=n, label="ILC trials", file=sys.stderr,
+                                           show_pos=True, item_show_func=lambda s: s)
+            bar["obj"].__enter__()
+            bar["obj"].update(j)
+        msg = (f"trial {j}: RMS e[k] y {_fmt(t['rms_ek']['y'])} m, rz {_fmt(t['rms_ek']['rz'])} rad | "
+               f"e(t) y {_fmt(t['rms_et']['y'])} m, rz {_fmt(t['rms_et']['rz'])} rad")
+        bar["obj"].update(1, msg)
+
+    try:
+        summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
+                               resume=resume_dir is not None, rerun=rerun_mode,
+                               plant=plant, progress=progress, figures=figures,
+                               trials=trials if resume_dir is not None else None)
+    finally:
+        if bar["obj"] is not None:
+            bar["obj"].__exit__(None, None, None)
+    table = _summary_table(summary)
+    if as_json:
+        click.echo(table, err=True)
+        emit_json({"run_dir": summary["run_dir"], "status": summary["status"],
+                    "trials": [{k: t[k] for k in ("rms_ek", "rms_et", "theta", "aborted")} for t in summary["trials"]]})
+    else:
+        click.echo(table)
+    if rerun_mode.startswith("save="):
+        click.echo(f"open the recording with: rerun {rerun_mode[5:]}   (rerun is in .venv/bin)", err=True)
+    codes = {"completed": 0, "aborted": EXIT_ABORT, "diverged": EXIT_ABORT, "interrupted": EXIT_INTERRUPTED}
+    if codes.get(summary["status"], 1):
+        sys.exit(codes.get(summary["status"], 1))
+
+
+@main.command(short_help="Run the default 20-trial campaign with a Rerun recording.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Run folder [runs/<time>_full_multirate]. If it already holds the demo campaign, "
+                   "that campaign is continued (or, when complete, shown again).")
+@click.pass_context
+def demo(ctx, out_dir) -> None:
+    """The newcomer's main job: the default 20-trial campaign, saved with a Rerun recording.
+
+    Run twice with the same --out, the second run continues the demo campaign in that
+    folder (an interrupted one resumes; a complete one is reported again, its figures and
+    recording rewritten). A folder holding another campaign is refused (exit 4).
+    """
+    from hil.campaign.learn import default_run_dir
+    from hil.campaign.runfolder import RunFolder
+
+    default = checks.scenario_from(None, {})
+    resume = out_dir is not None and RunFolder(out_dir).exists()
+    if resume:
+        if checks.check_resume_dir(out_dir, None) != default:
+            raise RunFolderProblem(f"--out {str(out_dir)!r} holds a campaign that is not the demo's (its scenario "
+                                   "differs from the defaults): continue it with hil campaign --resume, or choose "
+                                   "another --out")
+    else:
+        checks.check_campaign_out(out_dir, resume_hint=False)
+    run = out_dir or default_run_dir(default)
+    rrd = Path(run) / "campaign.rrd"
+    if resume:
+        n = len(RunFolder(run).completed_trials())
+        click.echo(f"{run} already holds the demo campaign ({n} of {default['trials']} trials done): "
+                   + ("continuing it" if n < default["trials"] else "showing it again"), err=True)
+    else:
+        click.echo(f"running the default campaign (20 ILC trials on the MuJoCo emulator) into {run}", err=True)
+    ctx.invoke(campaign, scenario_file=None, trials=None, structure=None, differentiator=None, initial=None,
+               learner=None,
+               W_e=None, W_ff=None, W_dff=None, distance=None, duration=None, quantization=None, noise=None,
+               delay_ticks=None, seed=None, profile=None, out_dir=None if resume else Path(run),
+               resume_dir=Path(run) if resume else None, rerun_mode=f"save={rrd}",
+               plant=None, figures=True, as_json=False)
+    click.echo(f"figures: {Path(run) / 'figures'}/errors.png, rms.png, parameters.png")
+    click.echo(f"watch it in the Rerun viewer: .venv/bin/rerun {rrd}   (or stream live: hil campaign --rerun spawn)")
+
+
+@main.command(short_help="Put several campaign runs side by side (table and figures).")
+@click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "out_file", type=click.Path(path_type=Path), default=None,
+              help="RMS figure path [compare.png next to the first run]; FILE_errors.png and "
+                   "FILE_parameters.png are written next to it.")
+@click.option("--force", is_flag=True, help="Replace existing compare figures.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def compare(run_dirs, out_file, force, as_json) -> None:
+    """Put several runs side by side: final RMS e[k] and e(t) per axis in one table, and
+    three figures as the paper's comparisons: RMS per trial (Figs. 12/18), the errors of
+    the last completed trial (Figs. 11/17) and the parameters per trial (Figs. 13/19).
+
+    Each run gets a unique label (structure/differentiator, plus the run folder's name when
+    two runs share it). Existing figures are not replaced without --force (exit 2).
+    Trials are numbered from 0.
+    """
+    from hil.campaign.figures import compare_figures, compare_labels, compare_paths
+
+    summaries = [checks.read_run_summary(rd) for rd in run_dirs]
+    out = out_file or Path(run_dirs[0]).parent / "compare.png"
+    for p in (out, *compare_paths(out).values()):
+        check_out_file(p, "--out", force=force)
+    rows = []
+    for rd, s in zip(run_dirs, summaries):
+        sc = s["scenario"]
+        good = [t for t in s["trials"] if not t["aborted"]]
+        last = good[-1] if good else None
+        rows.append({"run_dir": str(rd), "structure": sc["structure"], "differentiator": sc["differentiator"],
+                     "quantization": sc["sensor"]["quantization"], "trials": len(s["trials"]), "status": s["status"],
+                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None})
+    labels = compare_labels(rows)
+    for r, lab in zip(rows, labels):
+        r["label"] = lab
+    figs = compare_figures(run_dirs, labels, out)
+    if as_json:
+        emit_json({"runs": rows, "figure": str(figs["rms"]), "figures": {k: str(v) for k, v in figs.items()}})
+        return
+    w = max(len(lab) for lab in labels)
+    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: {'e[k] y [m]':>10} {'e(t) y [m]':>10} "
+               f"{'e[k] rz':>10} {'e(t) rz':>10}")
+    for r in rows:
+        ek, et = r["final_rms_ek"] or {}, r["final_rms_et"] or {}
+        click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             {_fmt(ek.get('y')):>10} "
+                   f"{_fmt(et.get('y')):>10} {_fmt(ek.get('rz')):>10} {_fmt(et.get('rz')):>10}")
+    click.echo(f"{'':{w}s} {'':>6} {'':>11}             {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}")
+    for r in rows:
+        click.echo(f"{r['label']}: {r['run_dir']}")
+    click.echo("wrote " + ", ".join(str(p) for p in figs.values()), err=True)
+
+
+#: Longest ``hil serve --duration``, s (30 days).
+SERVE_MAX_DURATION = 30 * 86400.0
+
+
+@main.command()
+@click.argument("spec_file", metavar="SPEC.toml", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Worker processes of the local Dask cluster [the usable CPUs].")
+@click.option("--scheduler", default=None, help="Use the existing Dask cluster at tcp://HOST:PORT instead.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Sweep folder [runs/sweeps/<time>_<random>_<name>]; with --resume, the one to continue.")
+@click.option("--resume", is_flag=True, help="Continue the sweep in --out: run only the points not yet done.")
+@click.option("--retry-failed", is_flag=True, help="With --resume: run the failed points again too.")
+@click.option("--figure/--no-figure", default=True, show_default=True, help="Write sweep.png at the end.")
+@click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr.")
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
+def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, progress, as_json) -> None:
+    """Run one ILC campaign per point of SPEC.toml on a Dask cluster (format: README, "Sweeps").
+
+    Exit status: 0 every point done, 3 some points failed (their reasons are in
+    results.csv), 130 interrupted (continue with --resume --out SWEEP_DIR).
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C stops cleanly, even in a background job
+    from hil.sweep import SweepError, SweepSpecError, load_spec, run_sweep
+
+    if workers is not None and scheduler is not None:
+        raise click.UsageError("--workers and --scheduler are exclusive (a local cluster or an existing one)")
+    if resume and out_dir is None:
+        raise click.UsageError("--resume needs --out SWEEP_DIR (the sweep folder to continue)")
+    if retry_failed and not resume:
+        raise click.UsageError("--retry-failed needs --resume")
+    try:
+        spec = load_spec(spec_file)
+        summary = run_sweep(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume,
+                            retry_failed=retry_failed, figure=figure, progress=progress,
+                            spec_text=spec_file.read_text())
+    except SweepSpecError as exc:  # the SPEC itself: bad input
+        raise BadInput(str(exc)) from None
+    except SweepError as exc:  # the sweep folder (exists, locked, another SPEC)
+        raise RunFolderProblem(str(exc)) from None
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["by_status"].items()))
+    msg = (f"sweep {summary['status']}: {summary['rows']}/{summary['points']} points done ({counts or 'none'}); "
+           f"table {summary['table']}" + (f"; figure {summary['figure']}" if summary["figure"] else ""))
+    if summary["status"] == "interrupted":
+        msg += f"; continue with: hil sweep {spec_file} --resume --out {summary['sweep_dir']}"
+    click.echo(msg, err=True)
+    if as_json:
+        emit_json(summary)
+    if summary["status"] == "interrupted":
+        sys.exit(130)
+    if summary["failed"]:
+        sys.exit(3)
+
+
+def _check_bind(ctx, param, value):
+    from hil.net.protocol import resolve_host
+
+    try:
+        resolve_host("--bind", value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+    return value
+
+
+@main.command(short_help="Serve the emulated machine over UDP (hardware in the loop).")
+@click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
+              help="realtime: 1024 Hz ticks paced to the wall clock; lockstep: one tick per command packet "
+                   "(or one controller period per HOLD packet).")
+@click.option("--bind", default="127.0.0.1", show_default=True, callback=_check_bind,
+              help="Bind address (IPv4/IPv6 literal or host name); loopback by default. Beyond loopback a "
+                   "shared secret is required (or --insecure).")
+@click.option("--port", type=click.IntRange(0, 65535), default=5555, show_default=True,
+              help="UDP port; 0 picks a free one (printed in the ready line).")
+@click.option("--secret-file", type=click.Path(path_type=Path), default=None, envvar="HIL_SECRET_FILE",
+              help="File holding the shared secret (>= 16 bytes; a final newline is ignored): every packet "
+                   "then carries an HMAC-SHA256 tag (protocol v2). Env HIL_SECRET_FILE, or the secret "
+                   "itself in env HIL_SECRET.")
+@click.option("--insecure", is_flag=True,
+              help="Allow a non-loopback --bind without a secret (protocol v1, unauthenticated).")
+@click.option("--lease-s", type=FiniteFloat(0, 3600, min_open=True), default=2.0, show_default=True,
+              help="A session whose owner is silent this long may be taken over by another client's RESET.")
+@click.option("--watchdog-ms", type=FiniteFloat(0, 60_000, min_open=True), default=10.0, show_default=True,
+              help="Realtime: no valid command for longer than this trips the watchdog (actuators off).")
+@click.option("--command-window-ms", type=FiniteFloat(0, 1000 / 1024, min_open=True, max_open=True),
+              default=0.6, show_default=True,
+              help="Realtime: how long after each tick the server waits for that tick's command.")
+@click.option("--spin-us", type=FiniteFloat(0, 1e6 / 1024, max_open=True, why="less than one 1024 Hz tick"),
+              default=0.0, show_default=True,
+              help="Realtime: busy-wait this long before each tick (less jitter, more CPU).")
+@click.option("--duration", type=FiniteFloat(0, SERVE_MAX_DURATION, min_open=True,
+                                             why="30 days; omit --duration to serve until a signal"),
+              default=None, help="Stop after this many seconds [until SIGINT/SIGTERM].")
+@with_sensor_options
+@click.option("--stroke", type=FiniteFloat(0, 1.0, min_open=True), default=1.2e-3, show_default=True,
+              help="Stroke limit in m: beyond it at any sensor trips the amplifier.")
+@click.option("--current-limit", type=FiniteFloat(0, 1000.0, min_open=True), default=None,
+              help="Amplifier current limit in A [the beam parameters', 1.5].")
+@click.option("--max-saturated-ticks", type=click.IntRange(min=1), default=102, show_default=True,
+              help="Clipped for more than this many consecutive ticks trips OVERCURRENT.")
+@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+              help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects.")
+def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command_window_ms, spin_us, duration,
+          quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile) -> None:
+    """Serve the emulated machine over UDP for an external controller (hardware in the loop).
+
+    Prints 'hil serve: listening on udp://HOST:PORT (MODE)' on stderr when ready and, at
+    exit (SIGINT / SIGTERM / --duration), the statistics as one JSON object on stdout.
+    Every mistake in the options ends in one error line and exit code 2 before anything
+    is bound or computed. Protocol: README.md (section "Hardware in the loop").
+    """
+    import math
+    import os
+
+    from hil.net.protocol import MIN_SECRET, is_loopback, resolve_host
+
+    def bad(option: str, message: str):
+        raise click.BadParameter(message, param_hint=f"'{option}'")
+
+    for option, value in (("--watchdog-ms", watchdog_ms), ("--command-window-ms", command_window_ms),
+                          ("--spin-us", spin_us), ("--duration", duration), ("--quantization", quantization),
+                          ("--noise", noise), ("--stroke", stroke), ("--current-limit", current_limit),
+                          ("--lease-s", lease_s)):
+        if value is not None and not math.isfinite(value):
+            bad(option, f"{option} must be a finite number; got {value!r}")
+    if not lease_s > 0:
+        bad("--lease-s", f"--lease-s must be > 0; got {lease_s!r}")
+    if duration is not None and duration > 1e7:
+        bad("--duration", f"--duration must be at most 1e7 s (omit it to run until a signal); got {duration!r}")
+    secret = None
+    if secret_file is not None:
+        try:
+            secret = secret_file.read_bytes().rstrip(b"\r\n")
+        except OSError as exc:
+            bad("--secret-file", f"--secret-file must name a readable file; got {str(secret_file)!r} "
+                                 f"({exc.strerror or exc})")
+        if len(secret) < MIN_SECRET:
+            bad("--secret-file", f"--secret-file must hold a secret of at least {MIN_SECRET} bytes; got "
+                                 f"{len(secret)} bytes in {str(secret_file)!r}")
+    elif os.environ.get("HIL_SECRET"):
+        secret = os.environ["HIL_SECRET"].encode()
+        if len(secret) < MIN_SECRET:
+            raise click.UsageError(f"env HIL_SECRET must hold a secret of at least {MIN_SECRET} bytes; "
+                                   f"got {len(secret)} bytes")
+    ip, _ = resolve_host("--bind", bind)
+    if secret is None and not insecure and not is_loopback(ip):
+        bad("--bind", f"--bind {bind} ({ip}) is not a loopback address: give a shared secret "
+                      "(--secret-file PATH, or env HIL_SECRET) or allow unauthenticated packets with --insecure")
+
+    from hil.model.beam import BeamParameters
+    from hil.loop.emulator import BeamEmulator, SafetyLimits
+    from hil.plant.effects import profile_effects
+    from hil.plant.io import ActuatorModel
+    from hil.net.server import ServerConfig
+    from hil.net.server import serve as run_server
+
+    try:
+        config = ServerConfig(mode=mode, host=bind, port=port, watchdog=watchdog_ms * 1e-3,
+                              command_window=command_window_ms * 1e-3, spin=spin_us * 1e-6,
+                              duration=duration, secret=secret, insecure=insecure, lease=lease_s)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    p = BeamParameters()
+    emu = BeamEmulator(sensor=_sensor(quantization, noise, delay, seed), safety=SafetyLimits(stroke=stroke),
+                       actuator=ActuatorModel(force_constant=p.force_constant,
+                                              current_limit=p.current_limit if current_limit is None else current_limit,
+                                              max_saturated_ticks=max_saturated_ticks),
+                       effects=profile_effects(profile))
+    try:
+        run_server(config, emu)
+    except OSError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

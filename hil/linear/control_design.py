@@ -1,0 +1,89 @@
+"""Feedback for the emulated machine: diagonal PD + notch on the rigid-body model.
+
+As in the paper (section 6.2 and Fig. 9), the feedback is designed on the discrete
+*diagonal rigid-body* model G_d of the decoupled plant -- built here from the nominal
+(drawing) parameters an engineer would know -- with a 5 Hz bandwidth, a notch at the
+first flexible mode, and checked for a 6 dB modulus margin. The helper itself is sdff's
+:func:`sdff.feedback.design_pd_notch`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import control
+import numpy as np
+
+from sdff._validation import check_positive
+from sdff.feedback import FeedbackDesign, design_pd_notch
+from sdff.plants import rigid_body_model as sdff_rigid_body_model
+
+from hil.model.beam import BeamParameters
+
+__all__ = ["nominal_mass_inertia", "nominal_rigid_body_model", "first_flexible_hz", "design_feedback"]
+
+
+def nominal_mass_inertia(params: BeamParameters | None = None) -> tuple[float, float]:
+    """Moving mass and inertia about the nominal decoupling point (x = 0) that an engineer
+    would compute from the drawing: the symmetric layout with the coils' mean mass."""
+    p = BeamParameters() if params is None else params
+    sym = BeamParameters.symmetric(coil_mass=(float(np.mean(p.coil_mass)),) * 3)
+    return sym.total_mass, sym.inertia_about(0.0)
+
+
+def nominal_rigid_body_model(params: BeamParameters | None, Ts: float) -> control.StateSpace:
+    r"""Discrete (ZOH, dt = Ts) diagonal rigid-body model G_d of the decoupled beam.
+
+    .. math:: G_d = \mathrm{ZOH}\left[\mathrm{diag}\left(\frac{1}{m s^2 + c_y s + k_y},
+              \frac{1}{J s^2 + c_{rz} s + k_{rz}}\right)\right]
+
+    with the *nominal* mass and inertia about the nominal decoupling point (x = 0), i.e.
+    those of :meth:`BeamParameters.symmetric` with the same coil masses in total.
+    """
+    Ts = check_positive("Ts", Ts)
+    p = BeamParameters() if params is None else params
+    m, J = nominal_mass_inertia(p)
+    G = sdff_rigid_body_model([m, J], [p.suspension_damping_y, p.suspension_damping_rz],
+                              [p.suspension_stiffness_y, p.suspension_stiffness_rz], Ts=Ts)
+    G.input_labels, G.output_labels = ["F_y", "T_z"], ["y", "rz"]
+    return G
+
+
+def first_flexible_hz(params: BeamParameters | None = None) -> float:
+    """First flexible (bending) natural frequency from the Euler-Bernoulli model, Hz."""
+    from hil.linear.euler_bernoulli import natural_frequencies
+
+    f = np.asarray(natural_frequencies(params, n_modes=4)) / (2 * np.pi)
+    return float(f[2])  # two suspension modes first
+
+
+def design_feedback(
+    params: BeamParameters | None = None,
+    Ts: float = 1.0 / 128.0,
+    *,
+    bandwidth_hz: float = 5.0,
+    notch_hz: float | None | str = "first_flexible",
+    plant: Any = None,
+    **kwargs: Any,
+) -> FeedbackDesign:
+    """PD + notch for the emulator (5 Hz bandwidth, 6 dB modulus margin check).
+
+    Parameters
+    ----------
+    params : BeamParameters, optional
+    Ts : float
+        Controller sampling time.
+    bandwidth_hz : float
+        Requested crossover per axis.
+    notch_hz : float, None or "first_flexible"
+        Notch frequency (both axes); default the first bending mode of the linear model.
+    plant : control.LTI, optional
+        Full plant for the stability / modulus-margin check (e.g. the MuJoCo
+        linearization or the Euler-Bernoulli model, decoupled).
+    """
+    if notch_hz == "first_flexible":
+        notch_hz = first_flexible_hz(params)
+    if notch_hz is not None and notch_hz >= 0.5 / Ts:
+        notch_hz = None  # above Nyquist: a discrete notch cannot sit there
+    return design_pd_notch(nominal_rigid_body_model(params, Ts), bandwidth_hz=bandwidth_hz,
+                           notch_hz=notch_hz, plant=plant, **kwargs)

@@ -1,0 +1,324 @@
+"""Validate the emulator against a linear model (paper Fig. 9).
+
+Three views of the same 2x2 decoupled plant (F_y, T_z) -> (y, R_z):
+
+1. **FRF data**: a multisine experiment on the emulator (closed loop with the PD + notch
+   feedback, two experiments, one per input), nonparametric estimate
+   ``G(f_k) = Y(f_k) U(f_k)^{-1}`` at the excited DFT bins of the 128 Hz samples, averaged
+   over steady-state periods;
+2. **MuJoCo linearisation** (``mjd_transitionFD`` at rest), one physics step lifted to the
+   controller period: ``(A^n, sum_j A^j B)`` for the ``n`` physics steps in Ts, which is the
+   exact ZOH-at-Ts equivalent of the linearised physics;
+3. **Linear model** from Euler-Bernoulli finite elements (:mod:`hil.linear.euler_bernoulli`),
+   ZOH-discretised at Ts.
+
+All three are compared as ZOH-equivalent discrete frequency responses at Ts, so the
+comparison does not mix continuous and sampled responses.
+
+With ``profile="experiment"`` the emulator runs with the realism effects that belong in
+an FRF (:data:`FRF_EFFECTS`: delay, current amplifier, DAC, per-coil mismatch and the
+coupling masses, which the MuJoCo linearisation includes too, being of the same MJCF);
+the disturbances (sensor noise, floor vibration) and the amplitude-dependent force
+constant stay off, so the figure shows the plant the learning meets on the rig.
+
+The measured FRF is saved as ``validate_frf.npz`` (:func:`save_frf`: frequencies and the
+complex 2x2 responses, no pickles) and read back as a python-control
+``FrequencyResponseData`` by :func:`load_frf`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import control
+import numpy as np
+
+from sdff._validation import check_int, check_positive
+from sdff.trajectory import Reference, ZeroTrajectory
+
+from hil.model.beam import BeamParameters
+from hil.linear.control_design import design_feedback
+from hil.loop.emulator import BeamEmulator
+from hil.plant.io import SensorModel
+from hil.linear.euler_bernoulli import mimo_model, natural_frequencies
+from hil.linear.mujoco_model import linearize, modal_frequencies
+
+__all__ = ["multisine", "MultisineFRF", "measure_frf", "mujoco_lifted_model", "validate", "save_frf",
+           "load_frf", "FRF_FILE", "FRF_EFFECTS"]
+
+#: Effects of the ``experiment`` profile that belong in the FRF (linear dynamics and gains).
+FRF_EFFECTS: tuple[str, ...] = ("delay", "amplifier", "dac", "mismatch", "coupling")
+
+AXES_IN = ("F_y", "T_z")
+AXES_OUT = ("y", "rz")
+UNITS_IN = ("N", "N m")
+UNITS_OUT = ("m", "rad")
+#: File name of the saved FRF in ``out_dir``.
+FRF_FILE = "validate_frf.npz"
+
+
+def multisine(n_period: int, bins: np.ndarray, rms: float, *, seed: int = 0) -> np.ndarray:
+    """Random-phase multisine over one period of ``n_period`` samples with unit-amplitude
+    components at the DFT ``bins``, scaled to the requested RMS."""
+    n_period = check_int("n_period", n_period, minimum=4)
+    rms = check_positive("rms", rms)
+    rng = np.random.default_rng(seed)
+    spec = np.zeros(n_period // 2 + 1, dtype=complex)
+    spec[bins] = np.exp(2j * np.pi * rng.random(len(bins)))
+    x = np.fft.irfft(spec, n_period)
+    return x * (rms / np.sqrt(np.mean(x**2)))
+
+
+@dataclass
+class MultisineFRF:
+    """A measured 2x2 FRF at the excited frequencies."""
+
+    f_hz: np.ndarray
+    G: np.ndarray  # (n_f, 2, 2) complex
+    peak_displacement: float
+    periods: int
+
+
+def measure_frf(emulator: BeamEmulator, controller: Any, *, f_min: float = 0.5, f_max: float = 60.0,
+                n_lines: int = 120, period_s: float = 8.0, periods: int = 3,
+                rms_force: float = 0.01, rms_torque: float = 0.002, seed: int = 0,
+                progress: Callable[[str], None] | None = None) -> MultisineFRF:
+    """Closed-loop multisine FRF of the emulator's decoupled 2x2 plant.
+
+    The first period is discarded (transient); the remaining ``periods - 1`` are averaged.
+    Excitations are added to the controller output; ``u`` is the total input, so the
+    estimate ``G = Y U^{-1}`` is the plant's, not the closed loop's. ``progress(text)``,
+    when given, is called before each of the two experiments.
+    """
+    Ts = emulator.Ts
+    P = int(round(period_s / Ts))
+    periods = check_int("periods", periods, minimum=2)
+    df = 1.0 / (P * Ts)
+    bins = np.unique(np.round(np.geomspace(f_min, f_max, n_lines) / df).astype(int))
+    bins = bins[(bins > 0) & (bins < P // 2)]
+    N = P * periods
+    ref = Reference([ZeroTrajectory(), ZeroTrajectory()])
+    Y = np.zeros((len(bins), 2, 2), dtype=complex)
+    U = np.zeros((len(bins), 2, 2), dtype=complex)
+    peak = 0.0
+    for j, amp in enumerate((rms_force, rms_torque)):
+        if progress is not None:
+            progress(f"multisine experiment {j + 1}/2 on {AXES_IN[j]}: {periods} x {P * Ts:g} s simulated")
+        exc = np.zeros((N, 2))
+        exc[:, j] = np.tile(multisine(P, bins, amp, seed=seed + j), periods)
+        tr = emulator.run(ref, N, u_ff=exc, controller=controller, trial_index=j)
+        if tr.aborted:
+            raise RuntimeError(f"multisine experiment {j} aborted: {tr.abort_reason}")
+        peak = max(peak, float(np.max(np.abs(tr.sensors_true_fine))))
+        y = tr.y[P:].reshape(periods - 1, P, 2).mean(axis=0)
+        u = tr.u[P:].reshape(periods - 1, P, 2).mean(axis=0)
+        Y[:, :, j] = np.fft.rfft(y, axis=0)[bins]
+        U[:, :, j] = np.fft.rfft(u, axis=0)[bins]
+    G = Y @ np.linalg.inv(U)
+    return MultisineFRF(f_hz=bins * df, G=G, peak_displacement=peak, periods=periods)
+
+
+def mujoco_lifted_model(emulator: BeamEmulator) -> control.StateSpace:
+    """MuJoCo's one-step linearisation lifted to Ts and decoupled: (F_y, T_z) -> (y, R_z)."""
+    lin = linearize(emulator.model)
+    n = emulator.substeps * emulator.ticks_per_sample
+    A = np.asarray(lin.A)
+    Ak = np.eye(A.shape[0])
+    S = np.zeros_like(A)
+    for _ in range(n):
+        S = S + Ak
+        Ak = A @ Ak
+    iu, iy = list(emulator.mimo_actuators), list(emulator.mimo_sensors)
+    B = (S @ lin.B)[:, iu] @ emulator.T_u
+    C = emulator.T_y @ lin.C[iy, :]
+    D = emulator.T_y @ lin.D[np.ix_(iy, iu)] @ emulator.T_u
+    return control.ss(Ak, B, C, D, emulator.Ts)
+
+
+def _frd(sys: control.StateSpace, f_hz: np.ndarray) -> np.ndarray:
+    resp = sys(np.exp(2j * np.pi * f_hz * sys.dt)) if sys.dt else sys(2j * np.pi * f_hz)
+    return np.moveaxis(np.asarray(resp), -1, 0)  # (n_f, ny, nu)
+
+
+def _rel_err(Ga: np.ndarray, Gb: np.ndarray) -> np.ndarray:
+    """Per-frequency relative error ||Ga - Gb||_2 / ||Gb||_2 (matrix 2-norms)."""
+    num = np.linalg.norm(Ga - Gb, ord=2, axis=(1, 2))
+    den = np.linalg.norm(Gb, ord=2, axis=(1, 2))
+    return num / den
+
+
+def validate(params: BeamParameters | None = None, *, out_dir: str | Path | None = None,
+             n_modes: int = 6, profile: str = "ideal", progress: Callable[[str], None] | None = None,
+             **frf_kwargs: Any) -> dict:
+    """Modes and FRFs of the emulator vs MuJoCo's linearisation vs the Euler-Bernoulli model.
+
+    Returns a JSON-friendly dict with ``modes_hz`` (``mujoco``, ``linear_model``) and
+    ``frf`` (``max_rel_error_below_hz`` below 0.8 x the first bending mode,
+    ``max_rel_error_around_first_resonance`` within +-15 % of it, per pair of views), and
+    writes ``validate_bode.png`` (Fig. 9 style) and the measured FRF ``validate_frf.npz``
+    (:func:`save_frf`; keys ``figure`` and ``frf_file``) when ``out_dir`` is given.
+    ``profile`` (``"ideal"`` or ``"experiment"``) selects the plant's realism effects (module
+    docstring); the result names them under ``effects``. ``progress(text)``, when given, is
+    called at each step.
+    """
+    from hil.plant.effects import EFFECT_NAMES, profile_effects
+
+    say = progress if progress is not None else (lambda text: None)
+    say("MuJoCo linearization, modes and feedback design")
+    if profile == "ideal":
+        fx = profile_effects("ideal")
+    else:
+        fx = profile_effects(profile, {e: False for e in EFFECT_NAMES if e not in FRF_EFFECTS})
+    emu = BeamEmulator(params, sensor=SensorModel.ideal(), effects=fx)
+    on = [k for k, v in fx.enabled().items() if v]
+    G_mj = mujoco_lifted_model(emu)
+    # designed on the diagonal rigid-body model, checked on the MuJoCo plant itself
+    fb = design_feedback(params, emu.Ts, plant=G_mj)
+    om_mj, ze_mj = modal_frequencies(emu.model)
+    om_mj = om_mj[ze_mj < 0.5][:n_modes]  # drop the overdamped chain artefacts
+    om_lm = natural_frequencies(params, n_modes=n_modes)
+    f_mj, f_lm = om_mj / (2 * np.pi), om_lm / (2 * np.pi)
+    frf = measure_frf(emu, fb.K, progress=progress, **frf_kwargs)
+    say("Euler-Bernoulli model and the comparison")
+    G_lm = control.c2d(mimo_model(params, decoupled=True), emu.Ts, method="zoh")
+    H_mj = _frd(G_mj, frf.f_hz)
+    H_lm = _frd(G_lm, frf.f_hz)
+    f1 = float(f_lm[2])  # first bending mode (two suspension modes first)
+    below = frf.f_hz < 0.8 * f1
+    around = np.abs(frf.f_hz - f1) <= 0.15 * f1
+    pairs = {
+        "frf_vs_mujoco_linearization": _rel_err(frf.G, H_mj),
+        "frf_vs_linear_model": _rel_err(frf.G, H_lm),
+        "mujoco_linearization_vs_linear_model": _rel_err(H_mj, H_lm),
+    }
+    result = {
+        "modes_hz": {"mujoco": [float(x) for x in f_mj], "linear_model": [float(x) for x in f_lm]},
+        "modes_rel_diff": [float(a / b - 1) for a, b in zip(f_mj, f_lm)],
+        "frf": {
+            "first_bending_hz": f1,
+            "max_rel_error_below_hz": {"f_hz": 0.8 * f1, **{k: float(v[below].max()) for k, v in pairs.items()}},
+            "max_rel_error_around_first_resonance": {
+                "band_hz": [0.85 * f1, 1.15 * f1],
+                **{k: float(v[around].max()) if around.any() else None for k, v in pairs.items()}},
+            "n_lines": int(frf.f_hz.size),
+            "f_range_hz": [float(frf.f_hz.min()), float(frf.f_hz.max())],
+            "peak_displacement_m": frf.peak_displacement,
+        },
+        "feedback": fb.as_dict(),
+        "profile": profile,
+        "effects": on,
+    }
+    result["frf_file"] = None
+    if out_dir is not None:
+        result["figure"] = str(_plot(Path(out_dir), frf, H_mj, H_lm, f_lm, profile, on))
+        result["frf_file"] = str(save_frf(Path(out_dir) / FRF_FILE, frf, emu.Ts))
+    return result
+
+
+def save_frf(path: str | Path, frf: MultisineFRF, Ts: float) -> Path:
+    """Save a measured 2x2 FRF as an ``.npz`` (numpy arrays only: no pickle).
+
+    Keys: ``f_hz`` (n_f,), ``G`` (n_f, 2, 2) complex128 with ``G[k, i, j]`` from input j to
+    output i, ``inputs`` / ``outputs`` (names), ``input_units`` / ``output_units``, ``Ts``
+    (s; the responses are ZOH-equivalent at Ts), ``peak_displacement`` (m) and
+    ``periods``. Written atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Target file.
+    frf : MultisineFRF
+        The measurement.
+    Ts : float
+        Sampling time of the data, s.
+
+    Returns
+    -------
+    Path
+    """
+    import io
+
+    from hil.campaign.runfolder import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, f_hz=np.asarray(frf.f_hz, dtype=float), G=np.asarray(frf.G, dtype=complex),
+             inputs=np.array(AXES_IN), outputs=np.array(AXES_OUT), input_units=np.array(UNITS_IN),
+             output_units=np.array(UNITS_OUT), Ts=np.float64(Ts),
+             peak_displacement=np.float64(frf.peak_displacement), periods=np.int64(frf.periods))
+    path = Path(path)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def load_frf(path: str | Path) -> control.FrequencyResponseData:
+    """Read a FRF saved by :func:`save_frf` as a python-control ``FrequencyResponseData``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``validate_frf.npz``.
+
+    Returns
+    -------
+    control.FrequencyResponseData
+        2 outputs (``y``, ``rz``) x 2 inputs (``F_y``, ``T_z``) at ``omega = 2 pi f_hz``
+        rad/s, with ``dt = Ts``; the data are ``sys.frdata`` (2, 2, n_f) or ``sys.eval(w)``,
+        and ``control.bode_plot(sys)`` draws them. (python-control 0.10's
+        ``frequency_response`` of a discrete-time FRD raises; use ``eval``.)
+
+    Raises
+    ------
+    ValueError
+        The file lacks a key or its arrays have the wrong shape (names the file).
+    """
+    p = Path(path)
+    with np.load(p, allow_pickle=False) as z:
+        missing = [k for k in ("f_hz", "G", "inputs", "outputs", "Ts") if k not in z.files]
+        if missing:
+            raise ValueError(f"{p} must hold f_hz, G, inputs, outputs and Ts (a validate_frf.npz); it lacks "
+                             f"{', '.join(missing)}")
+        f_hz, G = np.asarray(z["f_hz"], dtype=float), np.asarray(z["G"])
+        inputs, outputs, Ts = [str(x) for x in z["inputs"]], [str(x) for x in z["outputs"]], float(z["Ts"])
+    if G.ndim != 3 or G.shape[0] != f_hz.size or G.shape[1:] != (len(outputs), len(inputs)):
+        raise ValueError(f"{p}: G must have shape (n_f, n_outputs, n_inputs) = ({f_hz.size}, {len(outputs)}, "
+                         f"{len(inputs)}); got {G.shape}")
+    return control.frd(np.moveaxis(G, 0, -1), 2 * np.pi * f_hz, dt=Ts, inputs=inputs, outputs=outputs,
+                       name="emulator FRF (multisine)")
+
+
+def _plot(out: Path, frf: MultisineFRF, H_mj: np.ndarray, H_lm: np.ndarray, f_lm: np.ndarray,
+          profile: str = "ideal", effects: list[str] | None = None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    units = {(i, j): f"{UNITS_OUT[i]}/{UNITS_IN[j]}" if " " not in UNITS_IN[j] else f"{UNITS_OUT[i]}/({UNITS_IN[j]})"
+             for i in range(2) for j in range(2)}
+    for i in range(2):
+        for j in range(2):
+            a = ax[i, j]
+            a.loglog(frf.f_hz, np.abs(frf.G[:, i, j]), "k.", ms=4,
+                     label="FRF data (emulator multisine, with the profile's effects)")
+            a.loglog(frf.f_hz, np.abs(H_mj[:, i, j]), "-", color="tab:blue",
+                     label="MuJoCo linearization" + (" (with the coupling masses)" if "coupling" in (effects or [])
+                                                     else "") + ", no delay / amplifier / mismatch")
+            a.loglog(frf.f_hz, np.abs(H_lm[:, i, j]), "--", color="tab:orange", label="Euler-Bernoulli model (nominal)")
+            a.axvline(64.0, color="k", ls=":", lw=1)
+            a.set_title(f"{AXES_IN[j]} -> {AXES_OUT[i]}  [{units[(i, j)]}]")
+            a.grid(alpha=0.3, which="both")
+    for a in ax[1]:
+        a.set_xlabel("frequency [Hz]  (ZOH-equivalent at Ts = 1/128 s; dotted: Nyquist)")
+    ax[0, 0].legend(fontsize=7)
+    fx = ", ".join(effects or []) or "none"
+    fig.suptitle(f"Emulator validation (cf. paper Fig. 9), profile {profile!r}; effects in the FRF data: {fx}",
+                 fontsize=10)
+    fig.tight_layout()
+    path = out / "validate_bode.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

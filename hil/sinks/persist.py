@@ -1,0 +1,31 @@
+"""The run-folder sink: every trial's arrays and its summary record go to the run folder.
+
+Per trial: ``trials/trial_NNN.npz`` (atomic) and one line of ``trials.jsonl`` (append,
+O(1)); ``summary.json`` is written by the campaign at its start and end only.
+"""
+
+from __future__ import annotations
+
+from hil.campaign.runfolder import RunFolder
+from hil.sinks.base import CampaignInfo, TrialRecord
+
+__all__ = ["RunFolderSink"]
+
+
+class RunFolderSink:
+    """Writes each computed trial to the run folder (replayed trials are already there)."""
+
+    def __init__(self, folder: RunFolder) -> None:
+        self.folder = folder
+
+    def start(self, info: CampaignInfo) -> None:
+        return None
+
+    def trial(self, record: TrialRecord) -> None:
+        if record.replayed:
+            return
+        self.folder.write_trial(record.index, record.arrays)
+        self.folder.append_record(record.summary)
+
+    def close(self, status: str, reason: str | None) -> str | None:
+        return None

@@ -1,0 +1,25 @@
+"""Fixtures shared by the whole suite."""
+
+from __future__ import annotations
+
+import pytest
+
+from support import ROOT
+
+
+@pytest.fixture(scope="session")
+def paper():
+    """The default set-up of the paper's section 6.2 and its nominal rigid-body feedforward."""
+    from hil.campaign.setup import TrialSetup, nominal_theta
+
+    s = TrialSetup.build()
+    return s, s.structure.feedforward(s.Psi, nominal_theta(s.structure))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_mujoco_log_in_the_checkout():
+    """No test may leave MuJoCo's log file in the repository's folder."""
+    before = (ROOT / "MUJOCO_LOG.TXT").exists()
+    yield
+    if not before:
+        assert not (ROOT / "MUJOCO_LOG.TXT").exists(), "a test left MUJOCO_LOG.TXT in the checkout"

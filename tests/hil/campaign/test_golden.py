@@ -1,0 +1,44 @@
+"""The golden pin: the default campaign's trial arrays, hashed before the plant-port refactor.
+
+The hashes were computed from the trial arrays of ``run_campaign`` on the code before the
+layout change (commit e61bfec); every refactor since must keep them bit for bit. A change of
+physics or numerics that is meant to change them must say so and update the pin.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from hil.campaign.learn import run_campaign
+from hil.campaign.runfolder import RunFolder
+from hil.campaign.scenario import resolve_scenario
+
+KEYS = ("t", "t_fine", "r", "r_fine", "y", "y_fine", "e", "e_fine", "e_fine_true", "u_ff", "u_fb", "u",
+        "currents", "sensors_fine", "theta", "theta_next")
+
+GOLDEN = {
+    "default20": ({}, 20, "3c5a320b5e985b9cc3f4903b1f11b140bd71e23313e1531b1412dda83d86bb15"),
+    "experiment3": ({"trials": 3, "profile": "experiment"}, 3,
+                    "96a7b21ca8db2aa89379d217da7714d54f7d1308eca255dcf8f9c4e5d878d663"),
+}
+
+
+def campaign_hash(run_dir, trials: int) -> str:
+    rf = RunFolder(run_dir)
+    h = hashlib.sha256()
+    for j in range(trials):
+        data = rf.read_trial(j)
+        for k in KEYS:
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(np.asarray(data[k])).tobytes())
+    return h.hexdigest()
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN))
+def test_campaign_trial_arrays_equal_the_golden_pin(tmp_path, name):
+    overrides, trials, digest = GOLDEN[name]
+    run_campaign(resolve_scenario(overrides=overrides), tmp_path / "run", figures=False)
+    assert campaign_hash(tmp_path / "run", trials) == digest
