@@ -28,7 +28,7 @@ __all__ = ["main"]
 def emit_json(obj) -> None:
     """Print exactly one JSON object on stdout (numpy scalars as floats; NaN refused).
 
-    Kept here rather than imported from sdff.cli.main so that ``hil`` (e.g. ``hil serve``)
+    Kept here rather than imported from sdff.cli.commands so that ``hil`` (e.g. ``hil serve``)
     starts without importing the control stack.
     """
     click.echo(json.dumps(obj, indent=2, allow_nan=False, default=float))

@@ -1,6 +1,6 @@
 """``python -m sdff.cli``: the ``sdff`` command."""
 
-from sdff.cli.main import main
+from sdff.cli.commands import main
 
 if __name__ == "__main__":
     main()

@@ -23,7 +23,7 @@ from support import ROOT
 from click.testing import CliRunner
 
 import hil.cli.main
-import sdff.cli.main
+import sdff.cli.commands
 from sdff.cli.usererrors import EXIT_PLANT, EXIT_RUN_FOLDER, EXIT_USAGE
 
 UNWRITABLE = Path("/sys/hil-cli-test")  # /sys refuses new entries even to root
@@ -149,7 +149,7 @@ def _release_locks():
         _HELD.pop().unlock()
 
 
-H, S = hil.cli.main.main, sdff.cli.main.main
+H, S = hil.cli.main.main, sdff.cli.commands.main
 DEEP = b"trials = " + b"[" * 50_000 + b"]" * 50_000 + b"\n"
 
 CASES = {
@@ -297,7 +297,7 @@ def test_bad_input_end_to_end_no_traceback(name, tmp_path, finished_run):
     make, expect_code, needle = CASES[name]
     cli, argv, watched = make(tmp_path, finished_run)
     before = snapshot(watched)
-    module = "hil.cli.main" if cli is H else "sdff.cli.main"
+    module = "hil.cli.main" if cli is H else "sdff.cli.commands"
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     out = subprocess.run([sys.executable, "-m", module, *argv], capture_output=True, text=True, timeout=120,
                          cwd=tmp_path, env=env)

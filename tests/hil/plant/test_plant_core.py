@@ -179,11 +179,11 @@ def test_the_registry_drives_the_command_line_choices():
     from click.testing import CliRunner
 
     import hil.cli.main
-    import sdff.cli.main
+    import sdff.cli.commands
     from hil.campaign.scenario import ScenarioError, validate_scenario
     from sdff.registry import names
 
-    for cli, cmd in ((hil.cli.main.main, ["campaign", "--help"]), (sdff.cli.main.main, ["ilc-demo", "--help"])):
+    for cli, cmd in ((hil.cli.main.main, ["campaign", "--help"]), (sdff.cli.commands.main, ["ilc-demo", "--help"])):
         out = CliRunner().invoke(cli, cmd).output
         for kind in ("structure", "differentiator"):
             for n in names(kind, campaign=True):

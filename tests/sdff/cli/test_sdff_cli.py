@@ -47,7 +47,7 @@ def test_help_and_version_do_not_import_heavy_modules():
     code = (
         "import sys, runpy\n"
         "sys.argv = ['sdff', '--help']\n"
-        "try:\n    runpy.run_module('sdff.cli.main', run_name='__main__')\nexcept SystemExit:\n    pass\n"
+        "try:\n    runpy.run_module('sdff.cli.commands', run_name='__main__')\nexcept SystemExit:\n    pass\n"
         f"print('HEAVY', sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))\n"
     )
     out = _run("-c", code)

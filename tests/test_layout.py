@@ -1,0 +1,80 @@
+"""The architecture, checked: layers, names, function sizes, where click, MuJoCo and Rerun live."""
+
+from __future__ import annotations
+
+import ast
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from support import ROOT
+
+PACKAGES = ("hil", "sdff")
+#: The only functions allowed above the size limit (the MJCF generator writes one long document).
+LONG_OK = {("hil/model/beam.py", "generate_mjcf")}
+#: Functions still above the limit, each to be split (this list only shrinks).
+LONG_TODO = {
+    ("sdff/lti.py", "lti_response"), ("sdff/ilc.py", "_setup"), ("sdff/simulate.py", "simulate_sampled_data"),
+    ("hil/campaign/learn.py", "_run_locked"), ("hil/sweep/engine.py", "run_sweep"),
+    ("hil/campaign/figures.py", "compare_figures"), ("hil/sweep/figure.py", "sweep_figure"),
+    ("sdff/paper/ilc_demo.py", "learning_targets"), ("sdff/plants.py", "beam_model"), ("sdff/ilc.py", "run_ilc"),
+    ("sdff/feedback.py", "design_pd_notch"), ("hil/sweep/engine.py", "_run"), ("sdff/flexibility.py", "task_flexibility"),
+    ("hil/campaign/task_flexibility.py", "emulator_case"),
+}
+MAX_LINES = 80
+
+
+def _modules():
+    for pkg in PACKAGES:
+        yield from sorted((ROOT / pkg).rglob("*.py"))
+
+
+def _functions():
+    for path in _modules():
+        rel = path.relative_to(ROOT).as_posix()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                yield rel, node.name, node.end_lineno - node.lineno + 1
+
+
+def _imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+def test_no_function_is_longer_than_the_limit():
+    long = {(f, n): k for f, n, k in _functions() if k > MAX_LINES}
+    new = {key: k for key, k in long.items() if key not in LONG_OK | LONG_TODO}
+    assert not new, f"functions above {MAX_LINES} lines: {new}"
+    fixed = LONG_TODO - set(long)
+    assert not fixed, f"remove these from LONG_TODO, they are short now: {sorted(fixed)}"
+
+
+def test_no_two_modules_share_a_name():
+    names = Counter(p.name for p in _modules() if p.name not in ("__init__.py", "__main__.py"))
+    assert [n for n, c in names.items() if c > 1] == []
+
+
+@pytest.mark.parametrize("lib, allowed", [
+    ("click", ("hil/cli/", "sdff/cli/")),
+    ("mujoco", ("hil/",)),
+    ("rerun", ("hil/sinks/rerun.py",)),
+])
+def test_libraries_live_in_their_layer(lib, allowed):
+    users = [p.relative_to(ROOT).as_posix() for p in _modules() if lib in _imports(p)]
+    assert [u for u in users if not u.startswith(allowed)] == []
+
+
+def test_sdff_never_imports_hil():
+    assert [p.name for p in (ROOT / "sdff").rglob("*.py") if "hil" in _imports(p)] == []
+
+
+def test_hil_has_only_packages_at_its_top_level():
+    mods = sorted(p.name for p in (ROOT / "hil").glob("*.py"))
+    assert mods == ["__init__.py"]
