@@ -73,16 +73,21 @@ def test_the_figures_show_the_last_trial_and_the_parameters_per_trial(runs, tmp_
     orig = matplotlib.axes.Axes.plot
 
     def spy(self, *args, **kw):
-        drawn.append((self.get_title(), kw.get("label"), [np.asarray(x) for x in args if not isinstance(x, str)]))
+        drawn.append((self, kw.get("label"), [np.asarray(x) for x in args if not isinstance(x, str)]))
         return orig(self, *args, **kw)
 
     monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
     compare_figures([a, b], ["A", "B"], tmp_path / "c.png")
+    drawn = [(ax.get_title(loc="left"), label, xs) for ax, label, xs in drawn]  # titles are set after plotting
     last_b = RunFolder(b).read_trial(2)
-    lines = [d for d in drawn if d[1] == "B, trial 2: e(t)"]
-    assert len(lines) == 2  # y and rz
-    np.testing.assert_array_equal(lines[0][2][1], last_b["e_fine"][:, 0])
-    np.testing.assert_array_equal(lines[1][2][1], last_b["e_fine"][:, 1])
+    # one row per run, its own scale: run B's panels hold B's last trial, measured, true and e[k]
+    for i, a_ in enumerate(("y", "rz")):
+        panel = {d[1].split(" (")[0]: d[2] for d in drawn if d[0] == f"B, trial 2: {a_} [{('m', 'rad')[i]}]"}
+        assert set(panel) == {"e(t) measured", "e(t) true", "e[k]"}, panel.keys()
+        np.testing.assert_array_equal(panel["e(t) measured"][1], last_b["e_fine"][:, i])
+        np.testing.assert_array_equal(panel["e(t) true"][1], last_b["e_fine_true"][:, i])
+        np.testing.assert_array_equal(panel["e[k]"][0], last_b["t"])
+        np.testing.assert_array_equal(panel["e[k]"][1], last_b["e"][:, i])
     theta_b = [t["theta"]["a21"] for t in RunFolder(b).read_summary()["trials"]]
     (a21,) = [d for d in drawn if d[1] == "B" and len(d[2]) == 1 and np.array_equal(d[2][0], theta_b)]
     assert len(a21[2][0]) == 3
