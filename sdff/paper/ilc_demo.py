@@ -51,6 +51,7 @@ from sdff.differentiators import (
 from sdff.feedback import FeedbackDesign, design_beam_feedback
 from sdff.ilc import ILCResult, NormOptimalILC, process_sensitivity, run_ilc
 from sdff.plants import BeamModel, beam_model
+from sdff.paper import figstyle
 from sdff.sampling import zoh_discretize, zoh_integrator
 from sdff.runner import LinearPlantRunner
 from sdff.structure import FeedforwardStructure
@@ -488,90 +489,117 @@ def _plt():
     return plt
 
 
-_UNITS_ERR = {"y": ("e_y", 1e6, "um"), "rz": ("e_Rz", 1e6, "urad")}
+#: Axis labels and SI units (the same as ``hil``'s figures: m and rad).
+_UNITS_ERR = {"y": ("e_y", "m"), "rz": ("e_Rz", "rad")}
 
 
 def _plot_errors(path: Path, runs: list, setup: DemoSetup) -> Path:
-    """e(t) (lines) and e[k] (dots) of the last trial of each run, per axis (Fig. 11/17)."""
+    """e(t) (line) and e[k] (open markers) of the last trial of each run, per axis (cf. Figs. 11, 14, 17, 20).
+
+    In the linear simulation e(t) is the exact error on the fine grid (no sensor), drawn as
+    :mod:`sdff.paper.figstyle`'s true e(t); with one run the quantities keep their own
+    colours, with several each run has a colour and the quantity its marker.
+    """
     plt = _plt()
-    fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, axs = plt.subplots(2, 1, figsize=(8, 6.2), sharex=True)
     for idx, (label, res) in enumerate(runs):
         tr = res.trials[-1]
         j = res.kept_indices[-1]
-        color = f"C{idx}"
+        st_t = figstyle.QUANTITY_STYLE[figstyle.E_TRUE] if len(runs) == 1 else figstyle.run_style(idx, figstyle.E_TRUE)
+        st_k = figstyle.QUANTITY_STYLE[figstyle.E_K] if len(runs) == 1 else figstyle.run_style(idx, figstyle.E_K)
         for i, ax_name in enumerate(_AXES):
-            nm, sc, un = _UNITS_ERR[ax_name]
+            nm, un = _UNITS_ERR[ax_name]
             ax = axs[i]
             if tr.e_fine is not None and tr.t_fine is not None:
-                ax.plot(tr.t_fine, sc * tr.e_fine[:, i], lw=1.0, color=color, label=f"{label}: e(t), trial {j + 1}")
+                ax.plot(tr.t_fine, tr.e_fine[:, i], label=f"{label}: e(t), trial {j}", **st_t)
             t = tr.t if tr.t is not None else np.arange(tr.n_samples) * setup.Ts
-            ax.plot(t, sc * tr.e[:, i], ".", ms=3, color=color, label=f"{label}: e[k]")
+            ax.plot(t, tr.e[:, i], label=f"{label}: e[k], trial {j}", **st_k)
             ax.set_ylabel(f"{nm} [{un}]")
+            ax.set_xlabel("time in trial [s]")
             ax.grid(True, alpha=0.3)
-    axs[0].legend(fontsize=7, loc="upper right")
-    axs[-1].set_xlabel("time [s]")
-    fig.suptitle("Tracking error after learning (e(t) on 1/1024 s grid, e[k] at Ts)")
-    fig.tight_layout()
+    handles, labels = axs[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
+    fig.suptitle(f"Tracking error of the last trial: e(t) on Ts/8, e[k] at Ts ({figstyle.paper_ref('errors')})",
+                 fontsize=10, x=0.01, ha="left")
+    rows = -(-len(labels) // 2)
+    fig.subplots_adjust(left=0.12, right=0.97, top=0.92, bottom=0.1 + 0.035 * rows, hspace=0.3)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
 def _plot_rms(path: Path, runs: list) -> Path:
-    """RMS of e[k] and e(t) per trial and axis (Fig. 12/18)."""
+    """RMS of e[k] and e(t) per trial (numbered from 0) and axis (cf. Figs. 12, 15, 18, 21)."""
     plt = _plt()
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4.4))
     for idx, (label, res) in enumerate(runs):
-        n = np.arange(1, res.n_trials + 1)
+        n = np.arange(res.n_trials)
         for i, ax_name in enumerate(_AXES):
-            nm, sc, un = _UNITS_ERR[ax_name]
-            axs[i].semilogy(n, sc * res.rms_ek[:, i], "o-", ms=4, color=f"C{idx}", label=f"{label}: e[k]")
-            axs[i].semilogy(n, sc * res.rms_et[:, i], "x--", ms=5, color=f"C{idx}", label=f"{label}: e(t)")
-            axs[i].set_title(f"RMS {nm}")
+            nm, un = _UNITS_ERR[ax_name]
+            for q, v in ((figstyle.E_TRUE, res.rms_et[:, i]), (figstyle.E_K, res.rms_ek[:, i])):
+                st = figstyle.RMS_STYLE[q] if len(runs) == 1 else figstyle.run_style(idx, q, rms=True)
+                axs[i].semilogy(n, v, label=f"{label}: RMS {'e[k]' if q == figstyle.E_K else 'e(t)'}", **st)
+            axs[i].set_title(f"RMS {nm}", fontsize=9, loc="left")
             axs[i].set_xlabel("trial")
-            axs[i].set_ylabel(f"[{un}]")
+            axs[i].set_ylabel(f"RMS {nm} [{un}]")
             axs[i].grid(True, which="both", alpha=0.3)
-    axs[0].legend(fontsize=7)
-    fig.tight_layout()
+            from matplotlib.ticker import MaxNLocator
+
+            axs[i].xaxis.set_major_locator(MaxNLocator(integer=True))
+    handles, labels = axs[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
+    fig.suptitle(f"RMS of the tracking error per trial ({figstyle.paper_ref('rms')})", fontsize=10, x=0.01,
+                 ha="left")
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.88, bottom=0.16 + 0.04 * -(-len(labels) // 2), wspace=0.3)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
-def _plot_parameters(path: Path, runs: list) -> Path:
-    """Learned parameters per trial, one panel per (order, output j -> input i) (Fig. 13/19)."""
-    plt = _plt()
+def _shown_parameters(runs: list) -> list[str]:
+    """Parameter names that moved in some run (all of them if none moved)."""
     names: list[str] = []
     for _, _, st in runs:
-        for p in st.parameters:
-            if p.name not in names:
-                names.append(p.name)
-    # show only parameters that moved in some run
-    shown = []
-    for nm in names:
-        for _, res, st in runs:
-            if nm in st.names and np.any(res.thetas[:, st.index(nm)] != 0):
-                shown.append(nm)
-                break
-    shown = shown or names
+        names += [p.name for p in st.parameters if p.name not in names]
+    shown = [nm for nm in names
+             if any(nm in st.names and np.any(res.thetas[:, st.index(nm)] != 0) for _, res, st in runs)]
+    return shown or names
+
+
+def _plot_parameters(path: Path, runs: list) -> Path:
+    """Parameters used in each trial (numbered from 0), one panel per parameter (cf. Figs. 13, 16, 19, 22)."""
+    from matplotlib.ticker import MaxNLocator
+
+    plt = _plt()
+    shown = _shown_parameters(runs)
     ncol = 4
     nrow = -(-len(shown) // ncol)
-    fig, axs = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.4 * nrow), squeeze=False)
+    fig, axs = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.5 * nrow + 0.9), squeeze=False)
     for k, nm in enumerate(shown):
         ax = axs[k // ncol][k % ncol]
+        unit = ""
         for idx, (label, res, st) in enumerate(runs):
             if nm in st.names:
-                n = np.arange(1, res.n_trials + 1)
-                ax.plot(n, res.thetas[:, st.index(nm)], "o-", ms=3, color=f"C{idx}", label=label)
+                style = dict(figstyle.THETA_STYLE)
+                if len(runs) > 1:
+                    style["color"] = figstyle.run_colour(idx)
+                ax.plot(np.arange(res.n_trials), res.thetas[:, st.index(nm)], label=label, **style)
                 unit = st.parameter(nm).unit
-        ax.set_title(f"theta_{nm} [{unit}]", fontsize=9)
+        ax.set_title(f"theta_{nm} [{unit}]", fontsize=8, loc="left", pad=10)
+        ax.set_xlabel("trial", fontsize=7)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelsize=7)
+        ax.yaxis.get_offset_text().set_fontsize(6)
+        ax.yaxis.get_offset_text().set_x(-0.12)
     for k in range(len(shown), nrow * ncol):
         axs[k // ncol][k % ncol].axis("off")
-    axs[0][0].legend(fontsize=7)
-    fig.suptitle("Parameters used in each trial (theta_12 = theta_22 = 0 are frozen: r_Rz = 0)", fontsize=10)
-    fig.tight_layout()
+    handles, labels = axs[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)
+    fig.suptitle("Parameters used in each trial (theta_12 = theta_22 = 0 are frozen: r_Rz = 0; "
+                 f"{figstyle.paper_ref('parameters')})", fontsize=10, x=0.01, ha="left")
+    h = 2.5 * nrow + 0.9
+    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.6 / h, bottom=0.75 / h, wspace=0.4, hspace=0.75)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
