@@ -45,7 +45,7 @@ from hil.plant.io import SensorModel
 from hil.linear.euler_bernoulli import mimo_model, natural_frequencies
 from hil.linear.mujoco_model import linearize, modal_frequencies
 
-__all__ = ["multisine", "MultisineFRF", "measure_frf", "mujoco_lifted_model", "validate", "save_frf",
+__all__ = ["multisine", "MultisineFRF", "measure_frf", "mujoco_lifted_model", "period_coherence", "validate", "save_frf",
            "load_frf", "FRF_FILE", "FRF_EFFECTS"]
 
 #: Effects of the ``experiment`` profile that belong in the FRF (linear dynamics and gains).
@@ -79,6 +79,31 @@ class MultisineFRF:
     G: np.ndarray  # (n_f, 2, 2) complex
     peak_displacement: float
     periods: int
+    #: Magnitude-squared coherence between input j and output i over the steady-state periods,
+    #: (n_f, 2, 2) in [0, 1]; None when not measured (identically 1 with a single steady-state period).
+    coherence: np.ndarray | None = None
+
+
+def period_coherence(y: np.ndarray, u: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """Magnitude-squared coherence of ``u`` and ``y`` at ``bins``, averaged over whole periods.
+
+    With ``Y_p``, ``U_p`` the DFTs of period ``p`` (rectangular window, exact for a periodic
+    excitation), ``gamma^2 = |sum_p Y_p conj(U_p)|^2 / (sum_p |Y_p|^2 sum_p |U_p|^2)``
+    (Cauchy-Schwarz: in [0, 1]; 1 when every period is the same up to a common gain, lower
+    when noise or nonlinearity changes the periods).
+
+    Parameters
+    ----------
+    y, u : ndarray, shape (n_periods, P)
+        One row per steady-state period.
+    bins : ndarray of int
+        DFT bins (excited lines).
+    """
+    Y = np.fft.rfft(np.asarray(y, dtype=float), axis=1)[:, bins]
+    U = np.fft.rfft(np.asarray(u, dtype=float), axis=1)[:, bins]
+    num = np.abs((Y * np.conj(U)).sum(axis=0)) ** 2
+    den = (np.abs(Y) ** 2).sum(axis=0) * (np.abs(U) ** 2).sum(axis=0)
+    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0).clip(0.0, 1.0)
 
 
 def measure_frf(emulator: BeamEmulator, controller: Any, *, f_min: float = 0.5, f_max: float = 60.0,
@@ -103,6 +128,7 @@ def measure_frf(emulator: BeamEmulator, controller: Any, *, f_min: float = 0.5, 
     Y = np.zeros((len(bins), 2, 2), dtype=complex)
     U = np.zeros((len(bins), 2, 2), dtype=complex)
     peak = 0.0
+    coh = np.zeros((len(bins), 2, 2))
     for j, amp in enumerate((rms_force, rms_torque)):
         if progress is not None:
             progress(f"multisine experiment {j + 1}/2 on {AXES_IN[j]}: {periods} x {P * Ts:g} s simulated")
@@ -112,12 +138,14 @@ def measure_frf(emulator: BeamEmulator, controller: Any, *, f_min: float = 0.5, 
         if tr.aborted:
             raise RuntimeError(f"multisine experiment {j} aborted: {tr.abort_reason}")
         peak = max(peak, float(np.max(np.abs(tr.sensors_true_fine))))
-        y = tr.y[P:].reshape(periods - 1, P, 2).mean(axis=0)
-        u = tr.u[P:].reshape(periods - 1, P, 2).mean(axis=0)
+        yp, up = tr.y[P:].reshape(periods - 1, P, 2), tr.u[P:].reshape(periods - 1, P, 2)
+        for i in range(2):
+            coh[:, i, j] = period_coherence(yp[:, :, i], up[:, :, j], bins)
+        y, u = yp.mean(axis=0), up.mean(axis=0)
         Y[:, :, j] = np.fft.rfft(y, axis=0)[bins]
         U[:, :, j] = np.fft.rfft(u, axis=0)[bins]
     G = Y @ np.linalg.inv(U)
-    return MultisineFRF(f_hz=bins * df, G=G, peak_displacement=peak, periods=periods)
+    return MultisineFRF(f_hz=bins * df, G=G, peak_displacement=peak, periods=periods, coherence=coh)
 
 
 def mujoco_lifted_model(emulator: BeamEmulator) -> control.StateSpace:
@@ -290,34 +318,58 @@ def load_frf(path: str | Path) -> control.FrequencyResponseData:
 
 def _plot(out: Path, frf: MultisineFRF, H_mj: np.ndarray, H_lm: np.ndarray, f_lm: np.ndarray,
           profile: str = "ideal", effects: list[str] | None = None) -> Path:
+    """Bode plot of the 2x2 decoupled plant: magnitude and phase per output, one column per input,
+    and the measured FRF's coherence (cf. the paper's Fig. 9)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    fig, ax = plt.subplots(5, 2, figsize=(11, 12.5), sharex=True,
+                           gridspec_kw={"height_ratios": [3, 1.6, 3, 1.6, 1.4]})
     units = {(i, j): f"{UNITS_OUT[i]}/{UNITS_IN[j]}" if " " not in UNITS_IN[j] else f"{UNITS_OUT[i]}/({UNITS_IN[j]})"
              for i in range(2) for j in range(2)}
+    views = ((frf.G, {"ls": "none", "marker": ".", "ms": 4, "color": "k"},
+              "FRF data (emulator multisine, with the profile's effects)"),
+             (H_mj, {"ls": "-", "color": "tab:blue"}, "MuJoCo linearization" + (
+                 " (with the coupling masses)" if "coupling" in (effects or []) else "")
+              + ", no delay / amplifier / mismatch"),
+             (H_lm, {"ls": "--", "color": "tab:orange"}, "Euler-Bernoulli model (nominal)"))
     for i in range(2):
         for j in range(2):
-            a = ax[i, j]
-            a.loglog(frf.f_hz, np.abs(frf.G[:, i, j]), "k.", ms=4,
-                     label="FRF data (emulator multisine, with the profile's effects)")
-            a.loglog(frf.f_hz, np.abs(H_mj[:, i, j]), "-", color="tab:blue",
-                     label="MuJoCo linearization" + (" (with the coupling masses)" if "coupling" in (effects or [])
-                                                     else "") + ", no delay / amplifier / mismatch")
-            a.loglog(frf.f_hz, np.abs(H_lm[:, i, j]), "--", color="tab:orange", label="Euler-Bernoulli model (nominal)")
-            a.axvline(64.0, color="k", ls=":", lw=1)
-            a.set_title(f"{AXES_IN[j]} -> {AXES_OUT[i]}  [{units[(i, j)]}]")
-            a.grid(alpha=0.3, which="both")
-    for a in ax[1]:
-        a.set_xlabel("frequency [Hz]  (ZOH-equivalent at Ts = 1/128 s; dotted: Nyquist)")
-    ax[0, 0].legend(fontsize=7)
+            mag, ph = ax[2 * i, j], ax[2 * i + 1, j]
+            for H, style, label in views:
+                mag.loglog(frf.f_hz, np.abs(H[:, i, j]), label=label, **style)
+                ph.semilogx(frf.f_hz, np.degrees(np.unwrap(np.angle(H[:, i, j]))), **style)
+            mag.set_title(f"{AXES_IN[j]} -> {AXES_OUT[i]}", fontsize=9, loc="left")
+            mag.set_ylabel(f"|G| [{units[(i, j)]}]", fontsize=8)
+            ph.set_ylabel("phase [deg]", fontsize=8)
+            for a in (mag, ph):
+                a.axvline(64.0, color="k", ls=":", lw=1)
+                a.grid(alpha=0.3, which="both")
+                a.tick_params(labelsize=7)
+    for j in range(2):
+        c = ax[4, j]
+        if frf.coherence is not None:
+            for i, mk in ((0, "o"), (1, "s")):
+                c.semilogx(frf.f_hz, frf.coherence[:, i, j], ls="none", marker=mk, ms=3, mfc="none",
+                           label=f"{AXES_IN[j]} -> {AXES_OUT[i]}")
+            c.legend(fontsize=7, loc="lower left")
+        else:
+            c.text(0.5, 0.5, "coherence not measured", ha="center", va="center", transform=c.transAxes)
+        c.set_ylim(-0.05, 1.05)
+        c.set_ylabel(f"coherence ({max(frf.periods - 1, 1)} periods)", fontsize=8)
+        c.set_xlabel("frequency [Hz]  (ZOH-equivalent at Ts = 1/128 s; dotted: Nyquist)", fontsize=8)
+        c.axvline(64.0, color="k", ls=":", lw=1)
+        c.grid(alpha=0.3, which="both")
+        c.tick_params(labelsize=7)
+    handles, labels = ax[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper right", fontsize=7, ncol=1, frameon=False)
     fx = ", ".join(effects or []) or "none"
-    fig.suptitle(f"Emulator validation (cf. paper Fig. 9), profile {profile!r}; effects in the FRF data: {fx}",
-                 fontsize=10)
-    fig.tight_layout()
+    fig.suptitle(f"Emulator validation (cf. paper Fig. 9), profile {profile!r}\neffects in the FRF data: {fx}",
+                 fontsize=10, x=0.01, ha="left")
+    fig.subplots_adjust(left=0.1, right=0.98, top=0.93, bottom=0.05, hspace=0.35, wspace=0.25)
     path = out / "validate_bode.png"
     fig.savefig(path, dpi=120)
     plt.close(fig)

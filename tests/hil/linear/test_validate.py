@@ -87,3 +87,18 @@ def test_save_and_load_frf_round_trip(tmp_path):
     np.savez(tmp_path / "bad.npz", f_hz=frf.f_hz)
     with pytest.raises(ValueError, match="lacks G"):
         load_frf(tmp_path / "bad.npz")
+
+
+def test_period_coherence_is_one_for_identical_periods_and_drops_with_noise():
+    from hil.linear.validate import period_coherence
+
+    rng = np.random.default_rng(0)
+    bins = np.array([3, 7, 20])
+    u = np.tile(multisine(256, bins, 1.0, seed=2), (4, 1))
+    y = 2.5 * np.roll(u, 5, axis=1)  # a gain and a delay: every period the same
+    np.testing.assert_allclose(period_coherence(y, u, bins), 1.0, atol=1e-12)
+    noisy = y + rng.normal(0, 3.0, y.shape)
+    c = period_coherence(noisy, u, bins)
+    assert np.all((c >= 0) & (c < 0.999))
+    # closed form for one period: always 1 (Cauchy-Schwarz with equality)
+    np.testing.assert_allclose(period_coherence(noisy[:1], u[:1], bins), 1.0, atol=1e-12)
