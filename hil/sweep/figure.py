@@ -6,13 +6,17 @@ e(t) when the true one is missing) of the points that ran (not ``failed``):
 * top: its distribution per variant (grid combination) and axis, box plot plus points, log scale;
 * bottom left: |Spearman rank correlation| between each varied numeric key (or element
   of a list-valued key) and the final RMS divided by the median of its variant (so the
-  grid's own effect does not count), per axis -- which parameter matters most;
+  grid's own effect does not count), per axis -- which parameter matters most. Identifiers
+  (``seed``: a noise realisation's number, not a quantity) are left out; correlations that
+  are not significant (p >= 0.05) are drawn light, and with fewer than
+  :data:`MIN_RANK_POINTS` points the panel says that the ranking means nothing yet;
 * bottom right: the final RMS against the most influential parameter (largest |rho|,
-  on the axis where it is largest), one colour per variant.
+  on the axis where it is largest), one colour per variant, its unit on the axis.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -22,10 +26,63 @@ from hil.campaign.runfolder import atomic_write_bytes
 from hil.sweep.spec import SweepSpec
 from hil.sweep.table import METRIC_COLUMNS, ResultsTable
 
-__all__ = ["sweep_figure", "influence"]
+__all__ = ["sweep_figure", "influence", "is_identifier", "key_unit", "MIN_RANK_POINTS"]
 
 _AXES = ("y", "rz")
 _UNITS = {"y": "m", "rz": "rad"}
+#: Fewest points for which a rank correlation is worth ranking parameters by.
+MIN_RANK_POINTS = 10
+#: Units of the scenario keys a sweep varies (``plant.*``: from :class:`hil.model.beam.BeamParameters`).
+KEY_UNITS = {"reference.distance": "m", "reference.duration": "s", "reference.t_start": "s",
+             "reference.v_max": "m/s", "reference.a_max": "m/s^2", "reference.j_max": "m/s^3",
+             "reference.s_max": "m/s^4", "reference.rz_distance": "rad", "sensor.noise": "m",
+             "sensor.quantization": "m", "sensor.delay_ticks": "ticks of 1/1024 s", "trials": "trials"}
+
+
+def is_identifier(column: str) -> bool:
+    """True for columns that number things rather than measure them (``seed``, ``*.seed``)."""
+    return column.split("[")[0].split(".")[-1] in ("seed", "point", "variant", "sample")
+
+
+@functools.lru_cache(maxsize=1)
+def _plant_units() -> dict[str, str]:
+    """``name -> unit`` from :class:`BeamParameters`' numpydoc (the text after the last comma of
+    each parameter's first sentence, parentheses dropped)."""
+    import re
+
+    from hil.model.beam import BeamParameters
+
+    si = {"m", "s", "kg", "N", "Pa", "A", "rad", "Hz", "V"}
+
+    def is_unit(text: str) -> bool:
+        parts = [p for p in re.split(r"[ /*]", text) if p]
+        return bool(parts) and all(re.sub(r"\^-?\d+$", "", p) in si for p in parts)
+
+    out = {}
+    doc = BeamParameters.__doc__ or ""
+    for m in re.finditer(r"^    (\w+) : [^\n]*\n((?:        [^\n]*\n)+)", doc, flags=re.M):
+        first = " ".join(m.group(2).split()).split(". ")[0]
+        for chunk in first.split(",")[1:]:
+            unit = re.sub(r"\(.*?\)", "", chunk.split(":")[0]).strip().lstrip("+-").rstrip(".")
+            if is_unit(unit):
+                out[m.group(1)] = unit
+                break
+    return out
+
+
+def key_unit(column: str) -> str:
+    """The unit of a sweep column (``plant.coil_mass[1]`` -> ``kg``), or ``""`` if unknown."""
+    key = column.split("[")[0]
+    if key in KEY_UNITS:
+        return KEY_UNITS[key]
+    if key.startswith("plant."):
+        return _plant_units().get(key[len("plant."):], "")
+    return ""
+
+
+def _with_unit(column: str) -> str:
+    u = key_unit(column)
+    return f"{column} [{u}]" if u else column
 
 
 def _float(s: str) -> float:
@@ -43,19 +100,26 @@ def _metric(rows: list[dict[str, str]], axis: str) -> tuple[str, np.ndarray]:
     return "rms_et", np.full(len(rows), math.nan)
 
 
-def influence(rows: list[dict[str, str]], param_columns: list[str], metric: np.ndarray) -> dict[str, float]:
-    """|Spearman rho| of each numeric, non-constant parameter column with ``metric`` (NaNs skipped)."""
+def influence(rows: list[dict[str, str]], param_columns: list[str], metric: np.ndarray, *,
+              with_p: bool = False) -> dict[str, float] | dict[str, tuple[float, float]]:
+    """|Spearman rho| of each numeric, non-constant parameter column with ``metric`` (NaNs skipped).
+
+    Identifier columns (:func:`is_identifier`) are skipped. With ``with_p``, each value is
+    ``(|rho|, p)``, ``p`` the two-sided p-value of the rank correlation.
+    """
     from scipy.stats import spearmanr
 
-    out = {}
+    out: dict = {}
     for c in param_columns:
+        if is_identifier(c):
+            continue
         x = np.array([_float(r.get(c, "")) for r in rows])
         ok = np.isfinite(x) & np.isfinite(metric)
         if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(metric[ok]) == 0:
             continue
-        rho = spearmanr(x[ok], metric[ok]).statistic
-        if np.isfinite(rho):
-            out[c] = abs(float(rho))
+        res = spearmanr(x[ok], metric[ok])
+        if np.isfinite(res.statistic):
+            out[c] = (abs(float(res.statistic)), float(res.pvalue)) if with_p else abs(float(res.statistic))
     return out
 
 
@@ -70,6 +134,79 @@ def _within_variant(vals: np.ndarray, variant: np.ndarray) -> np.ndarray:
 
 
 _LABELS = {"rms_et_true": "RMS e(t) true", "rms_et": "RMS e(t)"}
+
+
+def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a: str, colours) -> None:
+    data = [vals[[int(r["variant"]) == v for r in rows]] for v in variants]
+    data = [d[np.isfinite(d) & (d > 0)] for d in data]
+    pos = np.arange(1, len(variants) + 1)
+    keep = [i for i, d in enumerate(data) if d.size]
+    if keep:
+        ax.boxplot([data[i] for i in keep], positions=pos[keep], widths=0.5, showfliers=False)
+    rng = np.random.default_rng(0)
+    for i, d in enumerate(data):
+        ax.scatter(pos[i] + rng.uniform(-0.12, 0.12, d.size), d, s=12, color=colours[i % len(colours)],
+                   alpha=0.7, zorder=3)
+    import textwrap
+
+    ax.set_yscale("log")
+    ax.set_xticks(pos)
+    ax.set_xticklabels([textwrap.fill(spec.variant_label(v), 28) for v in variants], fontsize=7)
+    ax.set_xlabel("variant (grid combination)", fontsize=8)
+    ax.set_ylabel(f"final {_LABELS[name]}, {a} [{_UNITS[a]}]")
+    ax.set_title(f"{a}: distribution per variant", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def _influence_panel(ax, rho: dict, n_points: int) -> list[str]:
+    """Bars of |rho| per parameter and axis (light: p >= 0.05); returns the names, most influential first."""
+    names = sorted(set(rho["y"]) | set(rho["rz"]),
+                   key=lambda c: -max(rho["y"].get(c, (0, 1))[0], rho["rz"].get(c, (0, 1))[0]))
+    if names:
+        y = np.arange(len(names))
+        for k, a in enumerate(_AXES):
+            vals = [rho[a].get(c, (0.0, 1.0)) for c in names]
+            bars = ax.barh(y + (k - 0.5) * 0.38, [v[0] for v in vals], height=0.38, label=a, color=f"C{k}")
+            for b, (_, p) in zip(bars, vals):
+                b.set_alpha(1.0 if p < 0.05 else 0.3)
+        ax.set_yticks(y)
+        ax.set_yticklabels([_with_unit(c) for c in names], fontsize=7)
+        ax.invert_yaxis()
+        ax.set_xlim(0, 1)
+        ax.legend(fontsize=8, title="light: p >= 0.05", title_fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no numeric parameter varied\n(identifiers such as seed are not ranked)", ha="center",
+                va="center", transform=ax.transAxes)
+    if n_points < MIN_RANK_POINTS:
+        ax.text(0.5, 0.02, f"{n_points} points: too few for a meaningful ranking (needs >= {MIN_RANK_POINTS})",
+                ha="center", va="bottom", transform=ax.transAxes, fontsize=8, color="darkred",
+                bbox={"fc": "white", "ec": "darkred", "alpha": 0.9})
+    ax.set_xlabel("|Spearman rank correlation| with the final RMS (within variant)")
+    ax.set_title(f"influence of the varied parameters ({n_points} points)", fontsize=10)
+    return names
+
+
+def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, colours) -> None:
+    if not names:
+        ax.axis("off")
+        return
+    from matplotlib.ticker import MaxNLocator
+
+    top = names[0]
+    axis = max(_AXES, key=lambda a: rho[a].get(top, (0.0, 1.0))[0])
+    x = np.array([_float(r.get(top, "")) for r in rows])
+    _, vals = metrics[axis]
+    for i, v in enumerate(variants):
+        sel = np.array([int(r["variant"]) == v for r in rows]) & np.isfinite(x) & np.isfinite(vals)
+        ax.scatter(x[sel], vals[sel], s=14, color=colours[i % len(colours)], label=spec.variant_label(v))
+    ax.set_yscale("log")
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
+    ax.set_xlabel(_with_unit(top))
+    ax.set_ylabel(f"final {_LABELS[metrics[axis][0]]}, {axis} [{_UNITS[axis]}]")
+    ax.set_title(f"{axis} against the most influential parameter", fontsize=10)
+    if len(variants) > 1:
+        ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
 
 
 def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
@@ -105,64 +242,17 @@ def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
     variants = sorted({int(r["variant"]) for r in rows})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     fig = plt.figure(figsize=(11, 8.5), dpi=100)
-    fig.subplots_adjust(left=0.16, right=0.98, top=0.91, bottom=0.08, hspace=0.45, wspace=0.3)
+    fig.subplots_adjust(left=0.2, right=0.98, top=0.91, bottom=0.08, hspace=0.5, wspace=0.3)
     failed = len(all_rows) - len(rows)
     fig.suptitle(f"sweep {spec.name}: {len(all_rows)} points, {failed} failed; final-trial RMS of e(t)")
     metrics = {a: _metric(rows, a) for a in _AXES}
     for k, a in enumerate(_AXES):
-        ax = fig.add_subplot(2, 2, k + 1)
-        name, vals = metrics[a]
-        data = [vals[[int(r["variant"]) == v for r in rows]] for v in variants]
-        data = [d[np.isfinite(d) & (d > 0)] for d in data]
-        pos = np.arange(1, len(variants) + 1)
-        keep = [i for i, d in enumerate(data) if d.size]
-        if keep:
-            ax.boxplot([data[i] for i in keep], positions=pos[keep], widths=0.5, showfliers=False)
-        rng = np.random.default_rng(0)
-        for i, d in enumerate(data):
-            ax.scatter(pos[i] + rng.uniform(-0.12, 0.12, d.size), d, s=12, color=colours[i % len(colours)],
-                       alpha=0.7, zorder=3)
-        ax.set_yscale("log")
-        ax.set_xticks(pos)
-        ax.set_xticklabels([spec.variant_label(v) for v in variants], rotation=12, fontsize=7, ha="right")
-        ax.set_ylabel(f"final {_LABELS[name]}, {a} [{_UNITS[a]}]")
-        ax.set_title(f"{a}: distribution per variant", fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
+        _distribution_panel(fig.add_subplot(2, 2, k + 1), rows, variants, metrics[a][1], spec, metrics[a][0], a,
+                            colours)
     vidx = np.array([int(r["variant"]) for r in rows])
-    rho = {a: influence(rows, params, _within_variant(metrics[a][1], vidx)) for a in _AXES}
-    ax = fig.add_subplot(2, 2, 3)
-    names = sorted(set(rho["y"]) | set(rho["rz"]), key=lambda c: -max(rho["y"].get(c, 0), rho["rz"].get(c, 0)))
-    if names:
-        y = np.arange(len(names))
-        for k, a in enumerate(_AXES):
-            ax.barh(y + (k - 0.5) * 0.38, [rho[a].get(c, 0.0) for c in names], height=0.38, label=a)
-        ax.set_yticks(y)
-        ax.set_yticklabels(names, fontsize=7)
-        ax.invert_yaxis()
-        ax.set_xlim(0, 1)
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no numeric parameter varied", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel("|Spearman rank correlation| with the final RMS (within variant)")
-    ax.set_title("influence of the varied parameters", fontsize=10)
-    ax = fig.add_subplot(2, 2, 4)
-    if names:
-        top = names[0]
-        axis = max(_AXES, key=lambda a: rho[a].get(top, 0.0))
-        x = np.array([_float(r.get(top, "")) for r in rows])
-        _, vals = metrics[axis]
-        for i, v in enumerate(variants):
-            sel = np.array([int(r["variant"]) == v for r in rows]) & np.isfinite(x) & np.isfinite(vals)
-            ax.scatter(x[sel], vals[sel], s=14, color=colours[i % len(colours)], label=spec.variant_label(v))
-        ax.set_yscale("log")
-        ax.set_xlabel(top)
-        ax.set_ylabel(f"final {_LABELS[metrics[axis][0]]}, {axis} [{_UNITS[axis]}]")
-        ax.set_title(f"{axis} against the most influential parameter", fontsize=10)
-        if len(variants) > 1:
-            ax.legend(fontsize=7)
-        ax.grid(True, which="both", alpha=0.3)
-    else:
-        ax.axis("off")
+    rho = {a: influence(rows, params, _within_variant(metrics[a][1], vidx), with_p=True) for a in _AXES}
+    names = _influence_panel(fig.add_subplot(2, 2, 3), rho, len(rows))
+    _scatter_panel(fig.add_subplot(2, 2, 4), rows, variants, metrics, rho, names, spec, colours)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)
