@@ -1,0 +1,34 @@
+"""Generate the API reference at build time (mkdocs-gen-files): one page per package of hil and sdff.
+
+Every module found on disk gets a ``::: module`` block, so a module added or moved by anyone
+appears in the reference without an edit here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mkdocs_gen_files
+
+ROOT = Path(__file__).resolve().parents[1]
+
+for top in ("sdff", "hil"):
+    packages: dict[str, list[str]] = {}
+    for path in sorted((ROOT / top).rglob("*.py")):
+        rel = path.relative_to(ROOT).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__main__" or any(p.startswith("_") and p != "__init__" for p in parts):
+            continue
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+            pkg = ".".join(parts)
+        else:
+            pkg = ".".join(parts[:-1])
+        if "cli" in parts:  # the commands are documented in the CLI reference
+            continue
+        packages.setdefault(pkg, []).append(".".join(parts))
+    for pkg, modules in sorted(packages.items()):
+        with mkdocs_gen_files.open(f"reference/api/{pkg}.md", "w") as f:
+            f.write(f"# `{pkg}`\n\n")
+            for m in modules:
+                f.write(f"::: {m}\n\n")
