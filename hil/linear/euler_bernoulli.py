@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import control
 import numpy as np
@@ -392,3 +393,12 @@ def free_free_frequencies(params: BeamParameters | None = None, n_modes: int = 3
     p = _check_params(params)
     bl = free_free_beta_l(n_modes)
     return bl**2 * math.sqrt(p.bending_stiffness / (p.mass_per_length * p.length**4))
+
+
+def machine_linear_model(machine: Any) -> control.StateSpace:
+    """The machine hook of the beam's ``machine.toml``: the decoupled 2x2 model (F_y, T_z) -> (y, R_z).
+
+    :func:`mimo_model` with ``decoupled=True`` on the machine's parameters (its builder's
+    :class:`~hil.model.beam.BeamParameters`).
+    """
+    return mimo_model(getattr(machine, "params", None), decoupled=True)

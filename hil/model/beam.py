@@ -36,7 +36,7 @@ import dataclasses
 import math
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -507,6 +507,33 @@ def decoupling_matrices(
     T_u = np.linalg.inv(np.array([[1.0, 1.0], [a[0], a[1]]]))
     T_y = np.linalg.inv(np.array([[1.0, s[0]], [1.0, s[1]]]))
     return T_u, T_y
+
+
+def machine_from_parameters(base: Any, params: BeamParameters | None = None) -> Any:
+    """The beam's machine description for a build (the builder named in its ``machine.toml``).
+
+    Starts from the description read from ``models/flexible_beam/machine.toml`` (channel
+    names, rates, feedback and reference data) and derives from ``params`` what depends on
+    the build: the MJCF (the committed ``beam.xml`` for ``None``, else
+    :func:`generate_mjcf`), the decoupling of :func:`decoupling_matrices`, the MIMO
+    channels, the force constant and the current limit.
+
+    Parameters
+    ----------
+    base : hil.model.machine.Machine
+    params : BeamParameters, optional
+        ``None`` for the nominal build.
+    """
+    p = BeamParameters() if params is None else params
+    if not isinstance(p, BeamParameters):
+        raise TypeError(f"params must be a BeamParameters or None; got params={params!r}")
+    T_u, T_y = decoupling_matrices(p)
+    acts = tuple(replace(a, force_constant=p.force_constant) for a in base.actuators)
+    return base.with_changes(
+        T_u=tuple(map(tuple, T_u.tolist())), T_y=tuple(map(tuple, T_y.tolist())),
+        mimo_actuators=tuple(int(i) for i in p.mimo_actuators), mimo_sensors=tuple(int(i) for i in p.mimo_sensors),
+        actuators=acts, current_limit=p.current_limit, params=p,
+        mjcf_text=None if params is None else generate_mjcf(p))
 
 
 def suspension_frequencies(params: BeamParameters) -> np.ndarray:

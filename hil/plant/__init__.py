@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from hil.plant.core import BEAM_POINT_GROUPS, N_SENSORS, Block, PlantCore
+from hil.plant.core import POINT_GROUPS, Block, PlantCore
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.plant.safety import DEFAULT_STROKE, FAULT_KINDS, Fault, SafetyLimits
 
-__all__ = ["PlantCore", "Block", "N_SENSORS", "BEAM_POINT_GROUPS", "ActuatorModel", "SensorModel",
+__all__ = ["PlantCore", "Block", "POINT_GROUPS", "ActuatorModel", "SensorModel",
            "SafetyLimits", "Fault", "FAULT_KINDS", "DEFAULT_STROKE"]

@@ -47,24 +47,20 @@ import numpy as np
 
 from sdff._validation import check_int, check_integer_ratio, check_positive
 
-from hil.model.beam import IO_TICK, BeamParameters, default_model_path, generate_mjcf, load_model, sensor_y_indices
+from hil.model.beam import BeamParameters
+from hil.model.machine import Machine, load_machine
 from hil.plant.effects import EFFECT_IDS, Effects, FloorStream, NoiseStream, model_with_masses
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.plant.safety import (Fault, SafetyLimits, non_finite_reason, overcurrent_reason,
                      stroke_reason)
 
-__all__ = ["PlantCore", "Block", "N_SENSORS", "BEAM_POINT_GROUPS"]
-
-#: Number of displacement sensors of the machine (s1..s5).
-N_SENSORS: int = 5
+__all__ = ["PlantCore", "Block", "POINT_GROUPS"]
 
 #: Names of the point groups of :meth:`PlantCore.beam_points`.
-BEAM_POINT_GROUPS: tuple[str, ...] = ("beam", "sensors", "actuators")
+POINT_GROUPS: tuple[str, ...] = ("beam", "sensors", "actuators")
 
 _SNAP_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)  # everything a step depends on
-_max, _min = np.maximum.reduce, np.minimum.reduce
 _divide, _rint, _multiply = np.divide, np.rint, np.multiply
-_CTRL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL)
 _ROLL_ROWS = 4096  # open-ended trials: tape rows before the tape is rolled over (kept small:
 # the served plant allocates it at every RESET, inside its real-time loop)
 
@@ -80,9 +76,9 @@ class Block(NamedTuple):
     first : int
         Tick of the first reading (``i + 1`` for a hold that started at tick ``i``; 0 for
         :meth:`PlantCore.start`).
-    raw : ndarray, shape (n, 5)
-        True displacements of s1..s5 at ticks ``first .. first + n - 1``, m.
-    measured : ndarray, shape (n, 5)
+    raw : ndarray, shape (n, n_sensors)
+        True displacements of the machine's sensors at ticks ``first .. first + n - 1``, m.
+    measured : ndarray, shape (n, n_sensors)
         The same after the sensor model (delay, noise, quantisation), m.
     applied : ndarray, shape (n, n_actuators)
         Currents the amplifier drove on ticks ``first - 1 .. first + n - 2`` (the ticks
@@ -105,10 +101,10 @@ class Block(NamedTuple):
 class _Tape:
     """Per-trial record of the readings; row r holds tick ``base + r``."""
 
-    raw: np.ndarray       # (rows, 5) true displacements
-    meas: np.ndarray      # (rows, 5) measured
-    summed: np.ndarray | None  # (rows, 5) raw + noise (before quantisation), with a delay
-    noise: np.ndarray | None   # (rows, 5)
+    raw: np.ndarray       # (rows, n_sensors) true displacements
+    meas: np.ndarray      # (rows, n_sensors) measured
+    summed: np.ndarray | None  # (rows, n_sensors) raw + noise (before quantisation), with a delay
+    noise: np.ndarray | None   # (rows, n_sensors)
     applied: np.ndarray   # (rows, n_act) currents driven on the tick of the row
     floor: np.ndarray | None = None  # (rows,) floor acceleration of the tick of the row (effects)
     base: int = 0
@@ -150,59 +146,30 @@ class PlantCore:
         The latched fault of the trial (the first one), if any.
     """
 
-    def __init__(self, params: BeamParameters | None = None, *, tick: float = IO_TICK,
-                 sensor: SensorModel | None = None, actuator: ActuatorModel | None = None,
+    def __init__(self, params: BeamParameters | None = None, *, machine: Machine | str | None = None,
+                 tick: float | None = None, sensor: SensorModel | None = None, actuator: ActuatorModel | None = None,
                  safety: SafetyLimits | None = None, effects: Effects | None = None) -> None:
         #: The constructor's arguments: ``PlantCore(**core.spec)`` builds the same machine
         #: (e.g. in another process, for the batched runner).
-        self.spec: dict[str, Any] = {"params": params, "tick": tick, "sensor": sensor, "actuator": actuator,
-                                     "safety": safety, "effects": effects}
-        self.params = BeamParameters() if params is None else params
-        if not isinstance(self.params, BeamParameters):
+        self.spec: dict[str, Any] = {"params": params, "machine": machine, "tick": tick, "sensor": sensor,
+                                     "actuator": actuator, "safety": safety, "effects": effects}
+        if params is not None and not isinstance(params, BeamParameters):
             raise TypeError(f"params must be a BeamParameters or None; got params={params!r}")
-        self.sensor = SensorModel() if sensor is None else sensor
-        if not isinstance(self.sensor, SensorModel):
-            raise TypeError(f"sensor must be a SensorModel or None; got sensor={sensor!r}")
-        self.actuator = actuator or ActuatorModel(force_constant=self.params.force_constant,
-                                                  current_limit=self.params.current_limit)
-        if not isinstance(self.actuator, ActuatorModel):
-            raise TypeError(f"actuator must be an ActuatorModel or None; got actuator={actuator!r}")
-        self.safety = SafetyLimits() if safety is None else safety
-        if not isinstance(self.safety, SafetyLimits):
-            raise TypeError(f"safety must be a SafetyLimits or None; got safety={safety!r}")
-        fx = Effects() if effects is None else effects
-        if not isinstance(fx, Effects):
-            raise TypeError(f"effects must be an Effects or None; got effects={effects!r}")
-        self.effects = fx
-        if fx.dac_resolution and not self.actuator.current_resolution:
-            self.actuator = replace(self.actuator, current_resolution=fx.dac_resolution)
-        if fx.added_masses:  # a change of the physical model: into the MJCF
-            xml = ((default_model_path().parent / "beam.xml").read_text() if params is None
-                   else generate_mjcf(self.params))
-            self.model = model_with_masses(xml, fx.added_masses)
-        else:
-            self.model = load_model(None if params is None else self.params, scene=False)
-        # MuJoCo would silently reset the state on a numerical blow-up; with auto-reset off
-        # the blow-up shows as a non-finite reading, which trips the machine
-        self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        self.machine = mach = load_machine(machine, params)
+        self.params = mach.params  # the builder's parameters (the beam's), None for other machines
+        self.sensor, self.actuator, self.safety, self.effects = self._io_models(sensor, actuator, safety, effects)
+        fx = self.effects
+        self.model = self._compile(mach, fx)
         self.data = mujoco.MjData(self.model)
-        self.tick_s = check_positive("tick", tick)
+        self.tick_s = check_positive("tick", mach.tick if tick is None else tick)
         self.substeps = check_integer_ratio("tick", self.tick_s, "model timestep", self.model.opt.timestep)
         self.n_actuators = int(self.model.nu)
-        self.sensor_index = sensor_y_indices(self.model)
-        si = [int(x) for x in self.sensor_index]
-        step = si[1] - si[0] if len(si) > 1 else 1
-        # a strided slice when the indices allow it (basic indexing: no copy, no fancy index)
-        self._sidx = (slice(si[0], si[-1] + 1, step) if step > 0 and si == list(range(si[0], si[-1] + 1, step))
-                      else np.array(si))
-        m = self.model
-        self._snap = np.empty(mujoco.mj_stateSize(m, _SNAP_SPEC))
-        if not isinstance(self._sidx, slice):
-            raise ValueError(f"the model's sensors s1..s5 must lie at evenly spaced sensordata indices; "
-                             f"got {si}")
-        self._sd_y = self.data.sensordata[self._sidx]  # the five y readings (a view into MjData)
+        self.n_sensors = mach.n_sensors
+        self.sensor_index = np.array(mach.sensor_indices(self.model), dtype=int)
+        self._sd_y = self.data.sensordata[self._sensor_slice(self.sensor_index)]  # the readings (a view into MjData)
+        self._snap = np.empty(mujoco.mj_stateSize(self.model, _SNAP_SPEC))
         self._zeros = [0.0] * self.n_actuators
-        self._point_index: tuple[np.ndarray, np.ndarray, list[str], dict[str, list[int]]] | None = None
+        self._point_index: tuple | None = None
         self._tape: _Tape | None = None
         self._raw_flat = np.empty(0)
         self.tick_index = 0
@@ -212,8 +179,7 @@ class PlantCore:
         self._rng: np.random.Generator | None = None
         self.trial_index = 0
         self._delay = self.sensor.delay_ticks + fx.measurement_delay_ticks
-        kf = self.actuator.force_constant
-        self._kfg = None if fx.kf_gain == (1.0, 1.0, 1.0) else [kf * g for g in fx.kf_gain]
+        self._kfg = self._force_constants(mach, fx)
         self._fx = fx if fx.steps_in_python else None
         self._noise_fx: NoiseStream | None = None
         self._floor: FloorStream | None = None
@@ -222,8 +188,64 @@ class PlantCore:
             w = 2.0 * np.pi * fx.amplifier_bandwidth_hz
             self._amp_a = float(np.exp(-w * dt))              # current after a step, from its start
             self._amp_g = float((1.0 - self._amp_a) / (w * dt)) if w else 0.0  # mean over the step
+            kf = self.actuator.force_constant
             self._kf_vec = np.array(self._kfg if self._kfg is not None else [kf] * self.n_actuators)
             self._body_mass = np.array(self.model.body_mass)
+
+    def _io_models(self, sensor: Any, actuator: Any, safety: Any, effects: Any) -> tuple:
+        """The sensor, amplifier, safety and effects models (checked; defaults from the machine)."""
+        mach = self.machine
+        sensor = SensorModel() if sensor is None else sensor
+        if not isinstance(sensor, SensorModel):
+            raise TypeError(f"sensor must be a SensorModel or None; got sensor={sensor!r}")
+        actuator = actuator or ActuatorModel(force_constant=mach.force_constants[0], current_limit=mach.current_limit)
+        if not isinstance(actuator, ActuatorModel):
+            raise TypeError(f"actuator must be an ActuatorModel or None; got actuator={actuator!r}")
+        safety = SafetyLimits(stroke=mach.stroke) if safety is None else safety
+        if not isinstance(safety, SafetyLimits):
+            raise TypeError(f"safety must be a SafetyLimits or None; got safety={safety!r}")
+        fx = Effects() if effects is None else effects
+        if not isinstance(fx, Effects):
+            raise TypeError(f"effects must be an Effects or None; got effects={effects!r}")
+        if fx.dac_resolution and not actuator.current_resolution:
+            actuator = replace(actuator, current_resolution=fx.dac_resolution)
+        return sensor, actuator, safety, fx
+
+    @staticmethod
+    def _compile(mach: Machine, fx: Effects) -> Any:
+        """The machine's MuJoCo model (with the effects' point masses in its MJCF), auto-reset off."""
+        model = model_with_masses(mach.xml(), fx.added_masses) if fx.added_masses else mach.load_mujoco()
+        mach.check_model(model)
+        # MuJoCo would silently reset the state on a numerical blow-up; with auto-reset off
+        # the blow-up shows as a non-finite reading, which trips the machine
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        return model
+
+    def _sensor_slice(self, idx: np.ndarray) -> slice:
+        """The readings' ``sensordata`` indices as a strided slice (basic indexing: a view, no copy)."""
+        si = [int(x) for x in idx]
+        step = si[1] - si[0] if len(si) > 1 else 1
+        if step <= 0 or si != list(range(si[0], si[-1] + 1, step)):
+            raise ValueError(f"machine {self.machine.name!r}: the sensors must lie at evenly spaced sensordata "
+                             f"indices (order the MJCF's sensors like machine.toml's, of equal dimension); "
+                             f"got indices {si}")
+        return slice(si[0], si[-1] + 1, step)
+
+    def _force_constants(self, mach: Machine, fx: Effects) -> list[float] | None:
+        """Per-actuator force constants x the effects' mismatch; None when all equal the amplifier's."""
+        kf = self.actuator.force_constant
+        gains = tuple(fx.kf_gain)
+        if len(gains) != self.n_actuators:
+            if any(g != 1.0 for g in gains):
+                raise ValueError(f"effects.kf_gain must hold one factor per actuator ({self.n_actuators}); "
+                                 f"got {gains}")
+            gains = (1.0,) * self.n_actuators
+        own = mach.force_constants
+        if self.spec["actuator"] is not None or all(k == own[0] for k in own):
+            own = (kf,) * self.n_actuators  # an explicit amplifier model sets the constant of every coil
+        if all(g == 1.0 for g in gains) and all(k == kf for k in own):
+            return None
+        return [k * g for k, g in zip(own, gains)]
 
     # ------------------------------------------------------------------ trial
     def start(self, trial_index: int = 0, *, capacity: int | None = None) -> Block:
@@ -256,7 +278,7 @@ class PlantCore:
         self._rng = s.noise_generator(self.trial_index)
         fx, seed = self.effects, 0 if s.seed is None else s.seed
         self._noise_fx = (NoiseStream(fx, np.random.default_rng([seed, self.trial_index, EFFECT_IDS["sensor_noise"]]),
-                                      1.0 / self.tick_s, N_SENSORS) if fx.noisy else None)
+                                      1.0 / self.tick_s, self.n_sensors) if fx.noisy else None)
         noise = self._draw_noise(rows)
         delayed = self._delay > 0
         floor = None
@@ -267,8 +289,9 @@ class PlantCore:
             self._pipe = [[0.0] * self.n_actuators for _ in range(fx.actuation_delay_ticks)]
             self._i_amp = np.zeros(self.n_actuators)
             d.xfrc_applied[:] = 0.0
-        tape = self._tape = _Tape(raw=np.full((rows, N_SENSORS), np.nan), meas=np.full((rows, N_SENSORS), np.nan),
-                                  summed=np.full((rows, N_SENSORS), np.nan) if delayed else None, noise=noise,
+        ns = self.n_sensors
+        tape = self._tape = _Tape(raw=np.full((rows, ns), np.nan), meas=np.full((rows, ns), np.nan),
+                                  summed=np.full((rows, ns), np.nan) if delayed else None, noise=noise,
                                   applied=np.full((rows, self.n_actuators), np.nan), floor=floor, base=0,
                                   bounded=capacity is not None)
         self._raw_flat = tape.raw.reshape(-1)  # a view: the stroke scan reads it as a flat list
@@ -573,7 +596,8 @@ class PlantCore:
     def _scan(self, lo: int, hi: int) -> Fault | None:
         """Stroke / non-finite check of tape rows [lo, hi): the first offending tick, or None."""
         stroke = self.safety.stroke
-        vals = self._raw_flat[lo * N_SENSORS:hi * N_SENSORS].tolist()  # a few dozen floats: lists
+        ns = self.n_sensors
+        vals = self._raw_flat[lo * ns:hi * ns].tolist()  # a few dozen floats: lists
         if max(vals) <= stroke and min(vals) >= -stroke:              # beat numpy's reductions
             s = sum(vals)  # max / min may step over a NaN; the sum does not (nor over an inf)
             if s - s == 0.0:
@@ -670,7 +694,7 @@ class PlantCore:
 
     def _draw_noise(self, n: int) -> np.ndarray | None:
         """The next ``n`` rows of sensor noise (the sensor model's white noise plus the effects')."""
-        noise = None if self._rng is None else self._rng.normal(0.0, self.sensor.noise_std, size=(n, N_SENSORS))
+        noise = None if self._rng is None else self._rng.normal(0.0, self.sensor.noise_std, size=(n, self.n_sensors))
         if self._noise_fx is not None:
             extra = self._noise_fx.draw(n)
             noise = extra if noise is None else noise + extra
@@ -698,40 +722,60 @@ class PlantCore:
                 "applied": tape.applied[sl].copy()}
 
     def beam_points(self) -> np.ndarray:
-        """World coordinates of the beam's points for the current state, shape (P, 3), m.
+        """World coordinates of the machine's points for the current state, shape (P, 3), m.
 
-        The points are the segment bodies' frames, the five sensor sites and the actuator
-        sites; the group ``"beam"`` lists the bodies and sensors in order along x (a line
-        strip of the centre line); their
-        names and groups are :meth:`beam_point_groups`. The positions are those of the
-        last reading (the kinematics of the current state).
+        The points are the bodies' frames, the sensors' sites (or their bodies, for sensors
+        not on a site) and the actuators' sites (or bodies); the group ``"beam"`` lists the
+        bodies and sensors in order along x (a line strip of the structure, e.g. the beam's
+        centre line); their names and groups are :meth:`beam_point_groups`. The positions are
+        those of the last reading (the kinematics of the current state).
         """
-        bodies, sites, _, _ = self._points()
+        body_rows, bodies, site_rows, sites, _, _ = self._points()
         d = self.data
-        return np.concatenate([d.xpos[bodies], d.site_xpos[sites]])
+        out = np.empty((len(body_rows) + len(site_rows), 3))
+        out[body_rows] = d.xpos[bodies]
+        out[site_rows] = d.site_xpos[sites]
+        return out
 
     def beam_point_groups(self) -> tuple[list[str], dict[str, list[int]]]:
-        """Names of the points of :meth:`beam_points` and their groups (``BEAM_POINT_GROUPS``)."""
-        _, _, names, groups = self._points()
+        """Names of the points of :meth:`beam_points` and their groups (``POINT_GROUPS``)."""
+        *_, names, groups = self._points()
         return list(names), {k: list(v) for k, v in groups.items()}
 
-    def _points(self) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, list[int]]]:
+    def _object_point(self, objtype: int, objid: int) -> tuple[bool, int]:
+        """(is a site, index) of the point that shows a sensor's or actuator's object."""
+        m, O = self.model, mujoco.mjtObj
+        if objtype == O.mjOBJ_SITE:
+            return True, int(objid)
+        if objtype == O.mjOBJ_JOINT:
+            return False, int(m.jnt_bodyid[objid])
+        if objtype == O.mjOBJ_BODY or objtype == O.mjOBJ_XBODY:
+            return False, int(objid)
+        return False, 0
+
+    def _points(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str], dict[str, list[int]]]:
         if self._point_index is None:
-            m = self.model
+            m, mach = self.model, self.machine
             d = mujoco.MjData(m)
             mujoco.mj_forward(m, d)
-            bodies = [b for b in range(1, m.nbody)]
-            bodies.sort(key=lambda b: d.xpos[b, 0])
-            sens = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"s{i + 1}") for i in range(N_SENSORS)]
-            acts = [int(m.actuator_trnid[a, 0]) for a in range(m.nu)]
+            bodies = sorted(range(1, m.nbody), key=lambda b: d.xpos[b, 0])
+            sens = [self._object_point(int(m.sensor_objtype[sid]), int(m.sensor_objid[sid]))
+                    for sid in (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, s.mjcf) for s in mach.sensors)]
+            trn = {int(mujoco.mjtTrn.mjTRN_SITE): int(mujoco.mjtObj.mjOBJ_SITE),
+                   int(mujoco.mjtTrn.mjTRN_JOINT): int(mujoco.mjtObj.mjOBJ_JOINT)}
+            acts = [self._object_point(trn.get(int(m.actuator_trntype[a]), -1), int(m.actuator_trnid[a, 0]))
+                    for a in range(m.nu)]
             names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}" for b in bodies]
-            names += [f"s{i + 1}" for i in range(N_SENSORS)] + [f"u{a + 1}" for a in range(m.nu)]
-            nb = len(bodies)
-            xs = [d.xpos[b, 0] for b in bodies] + [d.site_xpos[s, 0] for s in sens]
-            line = sorted(range(nb + N_SENSORS), key=lambda k: xs[k])  # the centre line along x
-            groups = {"beam": line, "sensors": list(range(nb, nb + N_SENSORS)),
-                      "actuators": list(range(nb + N_SENSORS, nb + N_SENSORS + m.nu))}
-            self._point_index = (np.array(bodies), np.array(sens + acts), names, groups)
+            names += list(mach.sensor_names) + list(mach.actuator_names)
+            refs = [(False, b) for b in bodies] + sens + acts
+            nb, ns = len(bodies), len(sens)
+            xs = [(d.site_xpos if site else d.xpos)[i, 0] for site, i in refs[:nb + ns]]
+            line = sorted(range(nb + ns), key=lambda k: xs[k])  # the structure's line along x
+            groups = {"beam": line, "sensors": list(range(nb, nb + ns)), "actuators": list(range(nb + ns, len(refs)))}
+            body_rows = np.array([k for k, (site, _) in enumerate(refs) if not site], dtype=int)
+            site_rows = np.array([k for k, (site, _) in enumerate(refs) if site], dtype=int)
+            self._point_index = (body_rows, np.array([i for site, i in refs if not site], dtype=int), site_rows,
+                                 np.array([i for site, i in refs if site], dtype=int), names, groups)
         return self._point_index
 
     def describe(self) -> dict[str, Any]:
@@ -739,6 +783,6 @@ class PlantCore:
         from dataclasses import asdict
 
         return {"tick_s": self.tick_s, "substeps": self.substeps, "timestep_s": float(self.model.opt.timestep),
-                "n_actuators": self.n_actuators, "n_sensors": N_SENSORS, "sensor": asdict(self.sensor),
+                "n_actuators": self.n_actuators, "n_sensors": self.n_sensors, "machine": self.machine.name, "sensor": asdict(self.sensor),
                 "actuator": asdict(self.actuator), "stroke_m": self.safety.stroke,
                 "effects": self.effects.describe()}

@@ -1,0 +1,416 @@
+"""Machines as data: the description of an emulated motion system, read from its machine folder.
+
+A machine folder (``models/<name>/``, as in mujoco_menagerie) holds the MJCF, a
+``machine.toml`` naming the actuators, the sensors, the controller's static decoupling
+``T_u`` / ``T_y``, the limits, the feedback design data and the linear model, and a README
+deriving every parameter. :func:`load_machine` reads it into a :class:`Machine`; the plant
+core, the controller block, the ports and the sinks take their channel counts and names
+from it and nowhere else.
+
+The decoupled plant is ``G = T_y G_{u -> y} T_u`` (the paper's Fig. 8(c)): the controller's
+decoupled inputs (the beam's ``(F_y, T_z)``) are mapped by ``T_u`` to the forces of the MIMO
+actuators, and the MIMO sensors' readings by ``T_y`` to the decoupled axes (``(y, R_z)``).
+
+A machine whose MJCF is generated from parameters (the flexible beam) names a ``builder``
+in its ``machine.toml``: a function ``builder(base, params) -> Machine`` that derives the MJCF
+and the decoupling from the parameters (so a perturbed build stays consistent), starting from
+the description ``base`` read from the file.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+__all__ = ["Channel", "Actuator", "Sensor", "Machine", "MachineError", "load_machine", "machine_folder",
+           "MODELS_DIR", "DEFAULT_MACHINE"]
+
+#: The folder of the machine library (``models/`` at the top of the repository links here).
+MODELS_DIR: Path = Path(__file__).resolve().parents[1] / "models"
+#: The machine emulated by default: the paper's flexible beam.
+DEFAULT_MACHINE: str = "flexible_beam"
+
+
+class MachineError(ValueError):
+    """A machine folder or ``machine.toml`` that cannot be used (names the file and the key)."""
+
+
+@dataclass(frozen=True)
+class Channel:
+    """A named signal of the machine: a decoupled input or an axis."""
+
+    name: str
+    unit: str
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """A current-driven actuator: ``force = force_constant * current`` on the MJCF actuator ``mjcf``."""
+
+    name: str
+    mjcf: str
+    force_constant: float
+    unit: str = "A"
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A displacement sensor: component ``component`` of the MJCF sensor ``mjcf``."""
+
+    name: str
+    mjcf: str
+    component: int = 0
+    unit: str = "m"
+    description: str = ""
+
+
+def _matrix(value: Any) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(x) for x in row) for row in np.atleast_2d(np.asarray(value, dtype=float)))
+
+
+@dataclass(frozen=True)
+class Machine:
+    """The description of an emulated machine (module docstring).
+
+    Attributes
+    ----------
+    name, description : str
+    folder : Path or None
+        The machine folder (``None`` for a machine built in code).
+    mjcf : str
+        The MJCF file of the machine, relative to ``folder`` (or the MJCF text itself when
+        ``mjcf_text`` is set by a builder).
+    tick : float
+        I/O tick, s: the sensors are read and the amplifier's command is held per tick.
+    control_ts : float
+        The controller's sampling time, s (an integer number of ticks).
+    stroke : float
+        Safety limit on every true sensor reading, m.
+    current_limit : float
+        The amplifier's clip of every actuator current, A.
+    actuators, sensors : tuple
+        :class:`Actuator` and :class:`Sensor` in the order of the MJCF's actuators and of the
+        plant's readings.
+    inputs, axes : tuple of Channel
+        The decoupled inputs and outputs of the controller.
+    mimo_actuators, mimo_sensors : tuple of int
+        Indices of the actuators driven by the controller (rows of ``T_u``) and of the sensors
+        it reads (columns of ``T_y``).
+    T_u, T_y : tuple of tuples
+        The static decoupling (as nested tuples, so that the description is hashable; the
+        properties ``Tu`` and ``Ty`` give arrays).
+    feedback, feedforward, reference : Mapping
+        Design data of the feedback (bandwidth, the rigid-body model), the fixed structure
+        (derivative orders) and the machine's default trial.
+    linear_model : str or None
+        ``"file.py:function"`` in the folder returning the continuous linear model
+        (``control.StateSpace`` from the decoupled inputs to the axes).
+    params : object or None
+        The builder's parameters (the beam's :class:`hil.model.beam.BeamParameters`).
+    """
+
+    name: str
+    tick: float
+    control_ts: float
+    actuators: tuple[Actuator, ...]
+    sensors: tuple[Sensor, ...]
+    inputs: tuple[Channel, ...]
+    axes: tuple[Channel, ...]
+    mimo_actuators: tuple[int, ...]
+    mimo_sensors: tuple[int, ...]
+    T_u: tuple[tuple[float, ...], ...]
+    T_y: tuple[tuple[float, ...], ...]
+    stroke: float
+    current_limit: float
+    mjcf: str = ""
+    mjcf_text: str | None = field(default=None, repr=False, compare=False)
+    folder: Path | None = None
+    description: str = ""
+    feedback: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    feedforward: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    reference: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    linear_model: str | None = None
+    params: Any = None
+
+    def __post_init__(self) -> None:
+        _check_machine(self)
+
+    # ------------------------------------------------------------------ counts and names
+    @property
+    def n_actuators(self) -> int:
+        """Number of actuators (all of them, driven or not)."""
+        return len(self.actuators)
+
+    @property
+    def n_sensors(self) -> int:
+        """Number of sensors (all of them, read or not)."""
+        return len(self.sensors)
+
+    @property
+    def n_axes(self) -> int:
+        """Number of decoupled axes (= decoupled inputs)."""
+        return len(self.axes)
+
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.axes)
+
+    @property
+    def axis_units(self) -> tuple[str, ...]:
+        return tuple(c.unit for c in self.axes)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.inputs)
+
+    @property
+    def input_units(self) -> tuple[str, ...]:
+        return tuple(c.unit for c in self.inputs)
+
+    @property
+    def actuator_names(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.actuators)
+
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.sensors)
+
+    @property
+    def Tu(self) -> np.ndarray:
+        """``T_u`` as an array (n_mimo_actuators, n_axes)."""
+        return np.array(self.T_u, dtype=float)
+
+    @property
+    def Ty(self) -> np.ndarray:
+        """``T_y`` as an array (n_axes, n_mimo_sensors)."""
+        return np.array(self.T_y, dtype=float)
+
+    @property
+    def force_constants(self) -> tuple[float, ...]:
+        return tuple(a.force_constant for a in self.actuators)
+
+    @property
+    def ticks_per_sample(self) -> int:
+        """Ticks per controller sample (``control_ts / tick``, an integer)."""
+        return int(round(self.control_ts / self.tick))
+
+    # ------------------------------------------------------------------ physics
+    def xml(self) -> str:
+        """The machine's MJCF text (the builder's, or the folder's file)."""
+        if self.mjcf_text is not None:
+            return self.mjcf_text
+        return self.mjcf_path().read_text()
+
+    def mjcf_path(self) -> Path:
+        """The MJCF file in the machine folder."""
+        if self.folder is None:
+            raise MachineError(f"machine {self.name!r} has no folder; its MJCF is built in code")
+        return self.folder / self.mjcf
+
+    def load_mujoco(self) -> Any:
+        """Compile the machine's MJCF (``mujoco.MjModel``), with its folder for relative includes."""
+        import mujoco
+
+        if self.mjcf_text is None and self.folder is not None:
+            return mujoco.MjModel.from_xml_path(str(self.mjcf_path()))
+        return mujoco.MjModel.from_xml_string(self.xml())
+
+    def sensor_indices(self, model: Any) -> list[int]:
+        """Indices into ``data.sensordata`` of the machine's sensors, in order."""
+        import mujoco
+
+        out = []
+        for s in self.sensors:
+            sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, s.mjcf)
+            if sid < 0:
+                raise MachineError(f"machine {self.name!r}: sensors.{s.name}.mjcf must name a sensor of the MJCF; "
+                                   f"got {s.mjcf!r}, which it does not have")
+            if not 0 <= s.component < int(model.sensor_dim[sid]):
+                raise MachineError(f"machine {self.name!r}: sensors.{s.name}.component must be below the sensor's "
+                                   f"dimension {int(model.sensor_dim[sid])}; got {s.component}")
+            out.append(int(model.sensor_adr[sid]) + s.component)
+        return out
+
+    def check_model(self, model: Any) -> None:
+        """Check the compiled MJCF against the description (actuator names and order, tick)."""
+        import mujoco
+
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(model.nu)]
+        want = [a.mjcf for a in self.actuators]
+        if names != want:
+            raise MachineError(f"machine {self.name!r}: actuators must list the MJCF's actuators in order; "
+                               f"got {want}, the MJCF has {names}")
+
+    def linear(self) -> Any:
+        """The machine's continuous linear model (``control.StateSpace``), from ``linear_model``."""
+        if not self.linear_model:
+            raise MachineError(f"machine {self.name!r} names no linear_model in its machine.toml")
+        return _load_callable(self, self.linear_model)(self)
+
+    def with_changes(self, **changes: Any) -> "Machine":
+        """A copy with some fields replaced (checked again)."""
+        return replace(self, **changes)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-friendly summary: name, channels, decoupling, rates and limits."""
+        return {
+            "name": self.name, "folder": None if self.folder is None else str(self.folder),
+            "tick_s": self.tick, "control_ts": self.control_ts,
+            "actuators": [a.name for a in self.actuators], "sensors": [s.name for s in self.sensors],
+            "inputs": [[c.name, c.unit] for c in self.inputs], "axes": [[c.name, c.unit] for c in self.axes],
+            "mimo_actuators": list(self.mimo_actuators), "mimo_sensors": list(self.mimo_sensors),
+            "T_u": [list(r) for r in self.T_u], "T_y": [list(r) for r in self.T_y],
+            "stroke_m": self.stroke, "current_limit_a": self.current_limit,
+        }
+
+
+def _check_machine(m: Machine) -> None:
+    """Shapes, indices and positive rates of a description (errors name the field)."""
+    where = f"machine {m.name!r}"
+    if not m.actuators or not m.sensors or not m.axes:
+        raise MachineError(f"{where}: actuators, sensors and decoupling.axes must not be empty")
+    for key, val in (("tick", m.tick), ("control_ts", m.control_ts), ("stroke", m.stroke),
+                     ("current_limit", m.current_limit)):
+        if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+            raise MachineError(f"{where}: {key} must be a positive number; got {val!r}")
+    ratio = m.control_ts / m.tick
+    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise MachineError(f"{where}: control period must be a whole number of ticks; got "
+                           f"control_ts={m.control_ts!r}, tick={m.tick!r}")
+    if len(m.inputs) != len(m.axes):
+        raise MachineError(f"{where}: decoupling.inputs and decoupling.axes must have the same length; got "
+                           f"{len(m.inputs)} and {len(m.axes)}")
+    for key, idx, n in (("actuators", m.mimo_actuators, m.n_actuators), ("sensors", m.mimo_sensors, m.n_sensors)):
+        if not idx or len(set(idx)) != len(idx) or not all(0 <= i < n for i in idx):
+            raise MachineError(f"{where}: decoupling.{key} must name distinct {key} of the machine; got {idx}")
+    Tu, Ty = np.array(m.T_u), np.array(m.T_y)
+    if Tu.shape != (len(m.mimo_actuators), m.n_axes) or Ty.shape != (m.n_axes, len(m.mimo_sensors)):
+        raise MachineError(f"{where}: T_u must be ({len(m.mimo_actuators)}, {m.n_axes}) and T_y "
+                           f"({m.n_axes}, {len(m.mimo_sensors)}); got {Tu.shape} and {Ty.shape}")
+    if not (np.isfinite(Tu).all() and np.isfinite(Ty).all()):
+        raise MachineError(f"{where}: T_u and T_y must be finite")
+    for a in m.actuators:
+        if not (math.isfinite(a.force_constant) and a.force_constant > 0):
+            raise MachineError(f"{where}: actuators.{a.name}.force_constant must be positive; got {a.force_constant!r}")
+    names = [c.name for c in (*m.actuators, *m.sensors)]
+    if len(set(names)) != len(names):
+        raise MachineError(f"{where}: actuator and sensor names must be unique; got {names}")
+
+
+# ---------------------------------------------------------------------- loading
+def machine_folder(name_or_path: str | Path) -> Path:
+    """The folder of a machine: a name of the library (``models/<name>``) or a path to a folder
+    (or to its ``machine.toml``)."""
+    p = Path(name_or_path)
+    if p.name == "machine.toml":
+        p = p.parent
+    if isinstance(name_or_path, str) and "/" not in name_or_path and not p.exists():
+        p = MODELS_DIR / name_or_path
+    if not (p / "machine.toml").is_file():
+        known = sorted(d.name for d in MODELS_DIR.iterdir() if (d / "machine.toml").is_file())
+        raise MachineError(f"machine must be a machine folder with a machine.toml or one of {known}; "
+                           f"got {str(name_or_path)!r}")
+    return p.resolve()
+
+
+def _load_callable(m: Machine | None, spec: str, folder: Path | None = None) -> Callable[..., Any]:
+    """``"module:attr"`` (importable) or ``"file.py:attr"`` (in the machine folder)."""
+    mod_name, _, attr = spec.partition(":")
+    if not attr:
+        raise MachineError(f"a hook must be 'module:function' or 'file.py:function'; got {spec!r}")
+    folder = folder if folder is not None else (m.folder if m is not None else None)
+    if mod_name.endswith(".py"):
+        if folder is None:
+            raise MachineError(f"hook {spec!r} names a file, but the machine has no folder")
+        path = folder / mod_name
+        sp = importlib.util.spec_from_file_location(f"_machine_{folder.name}_{path.stem}", path)
+        if sp is None or sp.loader is None or not path.is_file():
+            raise MachineError(f"hook {spec!r}: no file {path}")
+        mod = importlib.util.module_from_spec(sp)
+        sp.loader.exec_module(mod)
+    else:
+        mod = importlib.import_module(mod_name)
+    try:
+        return getattr(mod, attr)
+    except AttributeError:
+        raise MachineError(f"hook {spec!r}: {mod_name} has no {attr!r}") from None
+
+
+def _channels(doc: Mapping[str, Any], key: str, where: str) -> tuple[Channel, ...]:
+    items = doc.get(key, [])
+    if not isinstance(items, list) or not all(isinstance(c, dict) and "name" in c for c in items):
+        raise MachineError(f"{where}: decoupling.{key} must be a list of {{name, unit}} tables; got {items!r}")
+    return tuple(Channel(str(c["name"]), str(c.get("unit", "")), str(c.get("description", ""))) for c in items)
+
+
+def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
+    where = str(folder / "machine.toml")
+    try:
+        acts = tuple(Actuator(str(a["name"]), str(a.get("mjcf", a["name"])), float(a.get("force_constant", 1.0)),
+                              description=str(a.get("description", ""))) for a in doc["actuators"])
+        sens = tuple(Sensor(str(s["name"]), str(s.get("mjcf", s["name"])), int(s.get("component", 0)),
+                            unit=str(s.get("unit", "m")), description=str(s.get("description", "")))
+                     for s in doc["sensors"])
+        dec = doc["decoupling"]
+        an, sn = [a.name for a in acts], [s.name for s in sens]
+        mimo_a = tuple(an.index(n) for n in dec.get("actuators", an))
+        mimo_s = tuple(sn.index(n) for n in dec.get("sensors", sn))
+        return Machine(
+            name=str(doc.get("name", folder.name)), description=str(doc.get("description", "")), folder=folder,
+            mjcf=str(doc["mjcf"]), tick=1.0 / float(doc["tick_hz"]), control_ts=1.0 / float(doc["control_hz"]),
+            stroke=float(doc["stroke"]), current_limit=float(doc["current_limit"]), actuators=acts, sensors=sens,
+            inputs=_channels(dec, "inputs", where), axes=_channels(dec, "axes", where),
+            mimo_actuators=mimo_a, mimo_sensors=mimo_s, T_u=_matrix(dec["T_u"]), T_y=_matrix(dec["T_y"]),
+            feedback=dict(doc.get("feedback", {})), feedforward=dict(doc.get("feedforward", {})),
+            reference=dict(doc.get("reference", {})), linear_model=doc.get("linear_model"))
+    except KeyError as exc:
+        raise MachineError(f"{where}: a required key is missing: {exc.args[0]!r}") from None
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, MachineError):
+            raise
+        raise MachineError(f"{where}: {exc}") from None
+
+
+_CACHE: dict[Path, Machine] = {}
+
+
+def load_machine(name_or_path: str | Path | Machine | None = None, params: Any = None) -> Machine:
+    """The :class:`Machine` of a machine folder (a library name or a path); default the beam.
+
+    Parameters
+    ----------
+    name_or_path : str, Path or Machine, optional
+        ``"flexible_beam"``, ``"two_mass"``, a folder, or its ``machine.toml``; a Machine is
+        returned as it is (with ``params`` applied through its builder).
+    params : object, optional
+        Parameters for the machine's builder (the beam's ``BeamParameters``); a machine
+        without a builder refuses them.
+    """
+    if isinstance(name_or_path, Machine):
+        if params is None:
+            return name_or_path
+        name_or_path = name_or_path.folder or name_or_path.name
+    folder = machine_folder(DEFAULT_MACHINE if name_or_path is None else name_or_path)
+    doc_path = folder / "machine.toml"
+    try:
+        doc = tomllib.loads(doc_path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise MachineError(f"{doc_path}: not valid TOML: {exc}") from None
+    if folder not in _CACHE:
+        _CACHE[folder] = _from_toml(doc, folder)
+    base = _CACHE[folder]
+    builder = doc.get("builder")
+    if builder:
+        return _load_callable(None, str(builder), folder)(base, params)
+    if params is not None:
+        raise MachineError(f"machine {base.name!r} has no builder; it takes no params (got params={params!r})")
+    return base
