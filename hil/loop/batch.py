@@ -53,7 +53,7 @@ class EmulatorRunner:
     Ts : float, optional
         Controller sampling time (default: the plant's, or 1/128 s).
     first_trial_index : int
-        Index of the next trial (seeds its sensor noise); a resumed campaign continues
+        Index of the next trial (selects its sensor noise stream); a resumed campaign continues
         from where it stopped.
     record_points : bool
         Record the beam's points at the samples (``info["beam_points"]``), e.g. for the
@@ -65,8 +65,7 @@ class EmulatorRunner:
         self.core = as_core(plant)
         Ts = getattr(plant, "Ts", None) if Ts is None else Ts
         kw = {} if Ts is None else {"Ts": Ts}
-        self.controller_block = ControllerBlock(controller, self.core.params, tick=self.core.tick_s,
-                                                n_actuators=self.core.n_actuators, **kw)
+        self.controller_block = ControllerBlock(controller, self.core.machine, tick=self.core.tick_s, **kw)
         self.Ts = self.controller_block.Ts
         self.fine = self.controller_block.ticks_per_sample
         self.n_samples = check_int("n_samples", n_samples, minimum=1)
@@ -79,7 +78,7 @@ class EmulatorRunner:
 
     def run_emulator_trial(self, u_ff: np.ndarray) -> EmulatorTrial:
         """Run one trial with ``u_ff`` (n_samples, 2) in (F_y, T_z); the full record."""
-        u = check_u_ff(u_ff, self.n_samples, 2)
+        u = check_u_ff(u_ff, self.n_samples, self.controller_block.n_axes)
         tr = run_trial(self.core, self.controller_block, self._r, self._r_fine, u,
                        trial_index=self.trial_index, record_points=self.record_points)
         self.trial_index += 1
@@ -126,8 +125,8 @@ def _run_in_worker(spec: dict[str, Any], ctrl: tuple, r: np.ndarray, r_fine: np.
     core = _WORKER_CORES.get(key)
     if core is None:
         core = _WORKER_CORES[key] = PlantCore(**spec)
-    mats, params, Ts, tick, n_act = ctrl
-    cb = ControllerBlock(mats, params, Ts=Ts, tick=tick, n_actuators=n_act)
+    mats, machine, Ts, tick = ctrl
+    cb = ControllerBlock(mats, machine, Ts=Ts, tick=tick)
     return run_trial(core, cb, r, r_fine, u_ff, trial_index=trial_index, record_points=record_points)
 
 
@@ -145,8 +144,8 @@ class BatchedRunner:
         parallel.
     ``"thread"``
         A pool of threads on the jobs' own :class:`PlantCore` objects. MuJoCo releases the
-        GIL while it integrates, but the per-sample Python of the loop holds it: about 1.3x
-        on 2 cores.
+        GIL while it integrates, but the per-sample Python of the loop holds it, so the
+        threads overlap only the physics.
 
     Parameters
     ----------
@@ -175,13 +174,15 @@ class BatchedRunner:
                              f"got {len(cores) - len(set(cores))} shared")
         if self.backend == "process":
             futures = [self._pool.submit(_run_in_worker, j.core.spec,
-                                         (j.controller.mats, j.controller.params, j.controller.Ts,
-                                          j.controller.tick, j.controller.n_actuators),
-                                         j.r, j.r_fine, check_u_ff(j.u_ff, j.r.shape[0], 2), j.trial_index,
+                                         (j.controller.mats, j.controller.machine, j.controller.Ts,
+                                          j.controller.tick),
+                                         j.r, j.r_fine, check_u_ff(j.u_ff, j.r.shape[0], j.controller.n_axes),
+                                         j.trial_index,
                                          j.record_points) for j in jobs]
         else:
             futures = [self._pool.submit(run_trial, j.core, j.controller, j.r, j.r_fine,
-                                         check_u_ff(j.u_ff, j.r.shape[0], 2), trial_index=j.trial_index,
+                                         check_u_ff(j.u_ff, j.r.shape[0], j.controller.n_axes),
+                                         trial_index=j.trial_index,
                                          record_points=j.record_points) for j in jobs]
         return [f.result() for f in futures]
 
@@ -193,7 +194,7 @@ class BatchedRunner:
                              f"{len(cores)}, {len(u_ffs)}, {len(trial_indices)}")
         jobs = []
         for core, u, ti in zip(cores, u_ffs, trial_indices):
-            cb = ControllerBlock(controller, core.params, tick=core.tick_s, n_actuators=core.n_actuators)
+            cb = ControllerBlock(controller, core.machine, tick=core.tick_s)
             r, rf = cb.reference_samples(reference, n_samples)
             jobs.append(TrialJob(core, cb, r, rf, u, int(ti)))
         return self.run(jobs)

@@ -25,14 +25,14 @@ import numpy as np
 from sdff._validation import check_finite_array, check_int, check_integer_ratio, check_positive
 from sdff.trajectory import as_reference
 
-from hil.model.beam import IO_TICK, BeamParameters, decoupling_matrices
-from hil.model.conditions import CONTROL_TS
+from hil.model.beam import BeamParameters
+from hil.model.machine import Machine, load_machine
 
 __all__ = ["ControllerBlock", "controller_matrices", "SampleLog"]
 
 
-def controller_matrices(controller: Any, Ts: float) -> tuple[np.ndarray, ...] | None:
-    """``(A, B, C, D)`` of a discrete 2x2 feedback ``(e_y, e_rz) -> (F_y, T_z)`` with dt = Ts.
+def controller_matrices(controller: Any, Ts: float, n_axes: int = 2) -> tuple[np.ndarray, ...] | None:
+    """``(A, B, C, D)`` of a discrete ``n_axes`` x ``n_axes`` feedback (errors -> decoupled inputs), dt = Ts.
 
     ``None`` passes through (no feedback); a tuple ``(A, B, C, D)`` of arrays is taken as
     the realisation of a system with dt = Ts; anything else is checked and converted with
@@ -40,12 +40,13 @@ def controller_matrices(controller: Any, Ts: float) -> tuple[np.ndarray, ...] | 
     """
     if controller is None:
         return None
+    p = n_axes
     if isinstance(controller, tuple) and len(controller) == 4:
         mats = tuple(check_finite_array(f"controller[{i}]", M) for i, M in enumerate(controller))
         A, B, C, D = (np.atleast_2d(M) for M in mats)
         n = A.shape[0]
-        if A.shape != (n, n) or B.shape != (n, 2) or C.shape != (2, n) or D.shape != (2, 2):
-            raise ValueError(f"controller (A, B, C, D) must have shapes (n, n), (n, 2), (2, n), (2, 2); got "
+        if A.shape != (n, n) or B.shape != (n, p) or C.shape != (p, n) or D.shape != (p, p):
+            raise ValueError(f"controller (A, B, C, D) must have shapes (n, n), (n, {p}), ({p}, n), ({p}, {p}); got "
                              f"{A.shape}, {B.shape}, {C.shape}, {D.shape}")
         return A, B, C, D
     import control
@@ -57,16 +58,17 @@ def controller_matrices(controller: Any, Ts: float) -> tuple[np.ndarray, ...] | 
                         f"got {type(controller).__name__}: {exc}") from None
     if not control.isdtime(K, strict=True) or not np.isclose(float(K.dt), Ts, rtol=1e-12):
         raise ValueError(f"controller must be discrete with dt=Ts={Ts!r}; got dt={K.dt!r}")
-    if K.ninputs != 2 or K.noutputs != 2:
-        raise ValueError(f"controller must be 2x2 (e_y, e_rz) -> (F_y, T_z); got {K.noutputs}x{K.ninputs}")
+    if K.ninputs != p or K.noutputs != p:
+        raise ValueError(f"controller must be {p}x{p} (the machine's axes -> its decoupled inputs); "
+                         f"got {K.noutputs}x{K.ninputs}")
     return tuple(np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
 
 
 class SampleLog:
     """What the controller saw and did at each sample of a trial (arrays of N rows)."""
 
-    def __init__(self, N: int, nk: int) -> None:
-        self.Z = np.zeros((N, nk + 7))  # [x_K, r (2), i_ff (3), y_1, y_2] per sample
+    def __init__(self, N: int, width: int) -> None:
+        self.Z = np.zeros((N, width))  # [x_K, r (n_axes), i_ff (n_act), y_mimo (n_mimo)] per sample
         self.n = 0                       # samples taken
 
 
@@ -76,81 +78,91 @@ class ControllerBlock:
     Parameters
     ----------
     controller : control.StateSpace or None
-        Discrete feedback with dt = Ts from ``(e_y, e_rz)`` to ``(F_y, T_z)``; None for
-        feedforward only.
-    params : BeamParameters, optional
-        Nominal geometry (for ``T_u``, ``T_y``), the MIMO channels and the force
-        constant the controller assumes.
-    Ts : float
-        Controller sampling time; an integer multiple of ``tick``.
-    tick : float
-        I/O tick of the plant.
-    n_actuators, n_sensors : int
-        Channel counts of the machine (3 and 5).
+        Discrete feedback with dt = Ts from the axes' errors to the decoupled inputs (the
+        beam's ``(e_y, e_rz) -> (F_y, T_z)``); None for feedforward only.
+    machine : Machine, BeamParameters or None
+        The machine description (:mod:`hil.model.machine`): the decoupling ``T_u`` /
+        ``T_y``, the MIMO channels, the force constants the controller assumes, the
+        channel counts. A :class:`~hil.model.beam.BeamParameters` is the beam built from
+        it; None the nominal beam.
+    Ts : float, optional
+        Controller sampling time (default the machine's); an integer multiple of ``tick``.
+    tick : float, optional
+        I/O tick of the plant (default the machine's).
+    n_actuators, n_sensors : int, optional
+        Channel counts of the plant, when given checked against the machine's.
     """
 
-    def __init__(self, controller: Any = None, params: BeamParameters | None = None, *,
-                 Ts: float = CONTROL_TS, tick: float = IO_TICK, n_actuators: int = 3,
-                 n_sensors: int = 5) -> None:
-        self.params = BeamParameters() if params is None else params
-        if not isinstance(self.params, BeamParameters):
-            raise TypeError(f"params must be a BeamParameters or None; got params={params!r}")
-        self.Ts = check_positive("Ts", Ts)
-        self.tick = check_positive("tick", tick)
+    def __init__(self, controller: Any = None, machine: Machine | BeamParameters | None = None, *,
+                 Ts: float | None = None, tick: float | None = None, n_actuators: int | None = None,
+                 n_sensors: int | None = None) -> None:
+        mach = machine if isinstance(machine, Machine) else load_machine(None, machine)
+        self.machine = mach
+        self.params = mach.params
+        self.Ts = check_positive("Ts", mach.control_ts if Ts is None else Ts)
+        self.tick = check_positive("tick", mach.tick if tick is None else tick)
         self.ticks_per_sample = check_integer_ratio("Ts", self.Ts, "tick", self.tick)
+        for name, got, want in (("n_actuators", n_actuators, mach.n_actuators), ("n_sensors", n_sensors,
+                                                                                 mach.n_sensors)):
+            if got is not None and got != want:
+                raise ValueError(f"{name} must be the machine's {want} ({mach.name}); got {name}={got}")
+        self.n_axes = p = mach.n_axes
         self.controller = controller
-        self.mats = controller_matrices(controller, self.Ts)
-        self.T_u, self.T_y = decoupling_matrices(self.params)
-        self.mimo_actuators = np.array(self.params.mimo_actuators)
-        self.mimo_sensors = tuple(int(s) for s in self.params.mimo_sensors)
-        if max(self.mimo_sensors) >= n_sensors or max(self.params.mimo_actuators) >= n_actuators:
-            raise ValueError(f"params' MIMO channels must exist on the machine ({n_actuators} actuators, "
-                             f"{n_sensors} sensors); got actuators {self.params.mimo_actuators}, "
-                             f"sensors {self.params.mimo_sensors}")
-        self.n_actuators = n_actuators
-        kf = self.params.force_constant
-        # decoupled command (F_y, T_z) -> currents of all actuators (n_act,)
-        c2i = np.zeros((n_actuators, 2))
-        c2i[self.mimo_actuators, :] = self.T_u / kf
+        self.mats = controller_matrices(controller, self.Ts, p)
+        self.T_u, self.T_y = mach.Tu, mach.Ty
+        self.mimo_actuators = np.array(mach.mimo_actuators)
+        self.mimo_sensors = tuple(int(s) for s in mach.mimo_sensors)
+        self.n_actuators = n_act = mach.n_actuators
+        kf = np.array([mach.force_constants[i] for i in mach.mimo_actuators])
+        # decoupled command (n_axes,) -> currents of all actuators (n_act,)
+        c2i = np.zeros((n_act, p))
+        c2i[self.mimo_actuators, :] = self.T_u / (kf[0] if np.all(kf == kf[0]) else kf[:, None])
         self.command_to_currents = c2i
-        if self.mats is None:
-            Ak, Bk, Ck, Dk = np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), np.zeros((2, 2))
-        else:
-            Ak, Bk, Ck, Dk = self.mats
-        self.nk = nk = Ak.shape[0]
-        T_y = self.T_y
-        # one fused matrix per sample: z = [x_K, r(2), i_ff(3), y_1, y_2] -> [currents (n_act), x_K next]
-        self._M = np.block([
-            [c2i @ Ck, c2i @ Dk, np.eye(n_actuators), -c2i @ Dk @ T_y],
-            [Ak, Bk, np.zeros((nk, n_actuators)), -Bk @ T_y],
-        ])
-        self._Ck, self._Dk = Ck, Dk
+        self._M, self._Ck, self._Dk, self.nk = self._fused(self.mats, c2i, self.T_y)
         self._N = 0
         self.log: SampleLog | None = None
+
+    @staticmethod
+    def _fused(mats: Any, c2i: np.ndarray, T_y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """One matrix per sample: ``z = [x_K, r, i_ff, y_mimo] -> [currents, x_K next]``."""
+        n_act, p = c2i.shape
+        if mats is None:
+            Ak, Bk, Ck, Dk = np.zeros((0, 0)), np.zeros((0, p)), np.zeros((p, 0)), np.zeros((p, p))
+        else:
+            Ak, Bk, Ck, Dk = mats
+        nk = Ak.shape[0]
+        M = np.block([
+            [c2i @ Ck, c2i @ Dk, np.eye(n_act), -c2i @ Dk @ T_y],
+            [Ak, Bk, np.zeros((nk, n_act)), -Bk @ T_y],
+        ])
+        return M, Ck, Dk, nk
 
     # ------------------------------------------------------------------ a trial
     def start(self, r: np.ndarray, u_ff: np.ndarray) -> None:
         """Start a trial from rest: reference samples ``r`` (N, 2) and feedforward ``u_ff`` (N, 2)."""
         N = r.shape[0]
-        log = SampleLog(N, self.nk)
-        nk = self.nk
-        log.Z[:, nk:nk + 2] = r
-        log.Z[:, nk + 2:nk + 2 + self.n_actuators] = u_ff @ self.command_to_currents.T
+        nk, p = self.nk, self.n_axes
+        log = SampleLog(N, nk + p + self.n_actuators + len(self.mimo_sensors))
+        log.Z[:, nk:nk + p] = r
+        log.Z[:, nk + p:nk + p + self.n_actuators] = u_ff @ self.command_to_currents.T
         self.log = log
         self._N = N
 
     def sample(self, k: int, measured: Any) -> np.ndarray:
-        """Sample k: the measured sensors (5,) of tick k F in, the currents (n_act,) to hold out.
+        """Sample k: the measured sensors (n_sensors,) of tick k F in, the currents (n_act,) to hold out.
 
         The row k of the sample log is the controller's input vector
-        ``[x_K, r(k Ts), T_u u_ff[k] / k_f, y_1, y_2]``; one matrix product gives the
+        ``[x_K, r(k Ts), T_u u_ff[k] / k_f, y_mimo]``; one matrix product gives the
         currents and the next controller state.
         """
         log = self.log
         zk = log.Z[k]
-        m0, m1 = self.mimo_sensors
-        zk[-2] = measured[m0]
-        zk[-1] = measured[m1]
+        ms = self.mimo_sensors
+        if len(ms) == 2:
+            zk[-2] = measured[ms[0]]
+            zk[-1] = measured[ms[1]]
+        else:
+            zk[-len(ms):] = [measured[i] for i in ms]
         out = self._M @ zk
         nk = self.nk
         if nk and k + 1 < self._N:
@@ -171,12 +183,12 @@ class ControllerBlock:
         log = self.log
         N = log.Z.shape[0]
         n = log.n if n_done is None else n_done
-        nk = self.nk
-        out = {k: np.full((N, 2), np.nan) for k in ("e", "u_fb", "u")}
+        nk, p, q = self.nk, self.n_axes, len(self.mimo_sensors)
+        out = {k: np.full((N, p), np.nan) for k in ("e", "u_fb", "u")}
         out["i_cmd"] = np.full((N, self.n_actuators), np.nan)
         if n:
             Z = log.Z[:n]
-            e = Z[:, nk:nk + 2] - Z[:, -2:] @ self.T_y.T
+            e = Z[:, nk:nk + p] - Z[:, -q:] @ self.T_y.T
             u_fb = Z[:, :nk] @ self._Ck.T + e @ self._Dk.T
             out["e"][:n] = e
             out["u_fb"][:n] = u_fb
@@ -184,21 +196,22 @@ class ControllerBlock:
         return out
 
     def reference_samples(self, reference: Any, N: int) -> tuple[np.ndarray, np.ndarray]:
-        """The reference at the samples (N, 2) and on the tick grid (N F, 2)."""
+        """The reference at the samples (N, n_axes) and on the tick grid (N F, n_axes)."""
         N = check_int("n_samples", N, minimum=1)
-        ref = as_reference(reference, 2)
+        p = self.n_axes
+        ref = as_reference(reference, p)
         if ref is None:
-            raise ValueError("reference must be a two-axis Reference (y, R_z); got None")
+            raise ValueError(f"reference must be a {p}-axis Reference {self.machine.axis_names}; got None")
         t = np.arange(N) * self.Ts
         t_fine = np.arange(N * self.ticks_per_sample) * self.tick
         return ref.derivative(t, 0), ref.derivative(t_fine, 0)
 
-    @staticmethod
-    def check_u_ff(u_ff: Any, N: int) -> np.ndarray:
-        """``u_ff`` as a finite (N, 2) array (zeros for None)."""
+    def check_u_ff(self, u_ff: Any, N: int) -> np.ndarray:
+        """``u_ff`` as a finite (N, n_axes) array (zeros for None)."""
+        p = self.n_axes
         if u_ff is None:
-            return np.zeros((N, 2))
+            return np.zeros((N, p))
         u = check_finite_array("u_ff", u_ff)
-        if u.shape != (N, 2):
-            raise ValueError(f"u_ff must have shape (n_samples, 2)=({N}, 2); got shape {u.shape}")
+        if u.shape != (N, p):
+            raise ValueError(f"u_ff must have shape (n_samples, {p})=({N}, {p}); got shape {u.shape}")
         return u

@@ -15,7 +15,7 @@ import numpy as np
 
 from sdff._validation import check_int, check_integer_ratio, check_positive
 
-from hil.model.beam import IO_TICK, BeamParameters
+from hil.model.beam import BeamParameters
 from hil.model.conditions import CONTROL_TS
 from hil.loop.controller import ControllerBlock
 from hil.loop.trial import EmulatorTrial, run_trial
@@ -32,11 +32,13 @@ class BeamEmulator:
     Parameters
     ----------
     params : BeamParameters, optional
-        Physical parameters; ``None`` uses the committed model in ``models/flexible_beam``.
-    Ts : float
-        Controller sampling time; an integer multiple of the I/O tick.
-    tick : float
-        I/O tick (1/1024 s); an integer multiple of the physics timestep.
+        Physical parameters of the beam; ``None`` uses the committed model in ``models/flexible_beam``.
+    machine : Machine or str, optional
+        The machine description (:func:`hil.model.machine.load_machine`); default the beam.
+    Ts : float, optional
+        Controller sampling time (default the machine's); an integer multiple of the I/O tick.
+    tick : float, optional
+        I/O tick (default the machine's); an integer multiple of the physics timestep.
     sensor : SensorModel, optional
         Default: 1 um quantisation, no noise, no delay.
     actuator : ActuatorModel, optional
@@ -51,12 +53,15 @@ class BeamEmulator:
         The machine; ``model`` and ``data`` are its MuJoCo objects.
     """
 
-    def __init__(self, params: BeamParameters | None = None, *, Ts: float = CONTROL_TS,
-                 tick: float = IO_TICK, sensor: SensorModel | None = None,
+    def __init__(self, params: BeamParameters | None = None, *, machine: Any = None, Ts: float | None = None,
+                 tick: float | None = None, sensor: SensorModel | None = None,
                  actuator: ActuatorModel | None = None, safety: SafetyLimits | None = None,
                  effects: Any = None) -> None:
-        self.core = PlantCore(params, tick=tick, sensor=sensor, actuator=actuator, safety=safety, effects=effects)
+        self.core = PlantCore(params, machine=machine, tick=tick, sensor=sensor, actuator=actuator, safety=safety,
+                              effects=effects)
+        self.machine = self.core.machine
         self.params = self.core.params
+        Ts = self.machine.control_ts if Ts is None else Ts
         self.model, self.data = self.core.model, self.core.data
         self.tick = self.core.tick_s
         self.Ts = check_positive("Ts", Ts)
@@ -65,14 +70,13 @@ class BeamEmulator:
         self.sensor, self.actuator, self.safety = self.core.sensor, self.core.actuator, self.core.safety
         self.sensor_index = self.core.sensor_index
         self.n_actuators = self.core.n_actuators
-        self.axis_names = ("y", "rz")
+        self.axis_names = self.machine.axis_names
         self._blocks: dict[int, tuple[Any, ControllerBlock]] = {}
         self._refs: dict[int, tuple[Any, int, np.ndarray, np.ndarray]] = {}
-        self._base = ControllerBlock(None, self.params, Ts=self.Ts, tick=self.tick,
-                                     n_actuators=self.n_actuators)
+        self._base = ControllerBlock(None, self.machine, Ts=self.Ts, tick=self.tick)
         self.T_u, self.T_y = self._base.T_u, self._base.T_y
-        self.mimo_actuators = list(self.params.mimo_actuators)
-        self.mimo_sensors = list(self.params.mimo_sensors)
+        self.mimo_actuators = list(self.machine.mimo_actuators)
+        self.mimo_sensors = list(self.machine.mimo_sensors)
 
     def reset(self) -> None:
         """Put the machine at rest in its equilibrium, actuators off (tick 0 of a new trial)."""
@@ -82,8 +86,7 @@ class BeamEmulator:
         """The controller block for ``controller`` (cached on its identity: systems are immutable)."""
         hit = self._blocks.get(id(controller))
         if hit is None or hit[0] is not controller:
-            hit = (controller, ControllerBlock(controller, self.params, Ts=self.Ts, tick=self.tick,
-                                               n_actuators=self.n_actuators))
+            hit = (controller, ControllerBlock(controller, self.machine, Ts=self.Ts, tick=self.tick))
             self._blocks = {id(controller): hit}
         return hit[1]
 

@@ -43,18 +43,20 @@ __all__ = ["PlantPort", "PortRecord", "CorePort", "TRANSPORTS", "register_transp
 
 @dataclass
 class PortRecord:
-    """What a port recorded of the current trial, ticks ``0 .. n_ticks``.
+    """What a port recorded of the current trial: one row per tick ``0 .. capacity``.
+
+    Rows of ticks the trial has not reached (after a fault) are NaN.
 
     Attributes
     ----------
-    measured : ndarray, shape (n_ticks + 1, n_sensors)
+    measured : ndarray, shape (capacity + 1, n_sensors)
         The measured readings (what the sensors reported), in the machine's units.
-    raw : ndarray or None, shape (n_ticks + 1, n_sensors)
+    raw : ndarray or None, shape (capacity + 1, n_sensors)
         The true readings (no noise, quantisation or delay); ``None`` when the port cannot
         observe them (a served plant: only what crosses the wire is known).
-    applied : ndarray, shape (n_ticks + 1, n_actuators)
-        The currents the amplifier drove on each tick, A (the last row, whose command is not
-        applied yet, is NaN).
+    applied : ndarray, shape (capacity + 1, n_actuators)
+        The currents the amplifier drove on each tick, A (NaN where no command was applied
+        yet, e.g. the current tick).
     """
 
     measured: np.ndarray
@@ -125,8 +127,7 @@ class CorePort:
         tape = self.core.tape
         if tape is None:
             raise RuntimeError("record needs a trial; call start() first")
-        n = self.core.tick_index - tape.base + 1
-        return PortRecord(tape.meas[:n], tape.raw[:n], tape.applied[:n])
+        return PortRecord(tape.meas, tape.raw, tape.applied)
 
     def points(self) -> np.ndarray:
         """World coordinates of the machine's points for the current state (the 3D view)."""

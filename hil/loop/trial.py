@@ -21,11 +21,12 @@ import numpy as np
 
 from sdff.runner import TrialResult
 
+from hil.loop.ports import CorePort, PlantPort
 from hil.plant.core import PlantCore
 from hil.plant.safety import Fault
 from hil.loop.controller import ControllerBlock
 
-__all__ = ["EmulatorTrial", "run_trial", "assemble_trial", "to_trial_result", "abort_sample"]
+__all__ = ["EmulatorTrial", "run_trial", "as_port", "assemble_trial", "to_trial_result", "abort_sample"]
 
 
 @dataclass
@@ -142,50 +143,68 @@ def assemble_trial(ctrl: ControllerBlock, r: np.ndarray, r_fine: np.ndarray, u_f
     )
 
 
-def run_trial(core: PlantCore, ctrl: ControllerBlock, r: np.ndarray, r_fine: np.ndarray,
-              u_ff: np.ndarray, *, trial_index: int = 0, record_points: bool = False) -> EmulatorTrial:
-    """Run one trial from rest in process (see the module docstring).
+def as_port(plant: Any) -> PlantPort:
+    """The port of ``plant``: a :class:`PlantPort` as it is, a PlantCore (or an object with
+    ``.core``, e.g. :class:`hil.loop.emulator.BeamEmulator`) as its :class:`CorePort`."""
+    if isinstance(plant, PlantCore):
+        return CorePort(plant)
+    core = getattr(plant, "core", None)
+    if isinstance(core, PlantCore) and not hasattr(plant, "hold"):
+        return CorePort(core)
+    if isinstance(plant, PlantPort):
+        return plant
+    raise TypeError(f"plant must be a PlantPort, a PlantCore or a BeamEmulator; got {type(plant).__name__}")
+
+
+def run_trial(port: Any, ctrl: ControllerBlock, r: np.ndarray, r_fine: np.ndarray, u_ff: np.ndarray, *,
+              trial_index: int = 0, record_points: bool = False) -> EmulatorTrial:
+    """Run one trial from rest through a plant port: the one trial loop of every transport.
+
+    Per controller sample k: the controller block reads the measured sensors of tick ``k F``
+    and computes the currents, the port holds them for the ``F`` ticks of the period and
+    returns the reading of tick ``(k + 1) F``. The trial ends at its last sample or at the
+    first fault; its record is assembled from the port's :meth:`PlantPort.record`.
 
     Parameters
     ----------
-    core : PlantCore
+    port : PlantPort or PlantCore
+        The plant (:mod:`hil.loop.ports`); a PlantCore runs in process (:class:`CorePort`).
     ctrl : ControllerBlock
-        With the same tick as ``core``.
+        With the same tick as the port's machine.
     r, r_fine : ndarray
-        Reference at the samples (N, 2) and ticks (N F, 2) (:meth:`ControllerBlock.reference_samples`).
-    u_ff : ndarray (N, 2)
-        Feedforward in (F_y [N], T_z [N m]), finite.
+        Reference at the samples (N, n_axes) and ticks (N F, n_axes)
+        (:meth:`ControllerBlock.reference_samples`).
+    u_ff : ndarray (N, n_axes)
+        Feedforward in the decoupled inputs (the beam's F_y [N], T_z [N m]), finite.
     trial_index : int
-        Seeds the trial's sensor noise.
+        Selects the trial's sensor noise stream.
     record_points : bool
-        Record the beam's points at every sample (``EmulatorTrial.beam_points``).
+        Record the machine's points at every sample (``EmulatorTrial.beam_points``); the port
+        must offer ``points()`` (the in-process one does).
     """
+    port = as_port(port)
     N, F = r.shape[0], ctrl.ticks_per_sample
-    blk = core.start(trial_index, capacity=N * F)
+    meas, fault = port.start(trial_index, capacity=N * F)
     ctrl.start(r, u_ff)
-    P = None
-    if record_points:
-        P = np.full((N,) + core.beam_points().shape, np.nan)
-    fault = blk.fault
-    advance, sample, now = core.advance, ctrl.sample, core.measured_now
+    P = np.full((N,) + port.points().shape, np.nan) if record_points else None
+    hold, sample = port.hold, ctrl.sample
     if fault is None:
-        meas = now()
         for k in range(N):
             if P is not None:
-                P[k] = core.beam_points()
-            fault = advance(sample(k, meas), F)
+                P[k] = port.points()
+            meas, fault = hold(sample(k, meas), F)
             if fault is not None:
                 break
-            meas = now()
-    rec = core.tape
+    rec = port.record()
     n_ticks = N * F
-    tr = assemble_trial(ctrl, r, r_fine, u_ff, rec.meas[:n_ticks], rec.raw[:n_ticks], rec.applied[:n_ticks],
-                        fault)
+    raw = None if rec.raw is None else rec.raw[:n_ticks]
+    tr = assemble_trial(ctrl, r, r_fine, u_ff, rec.measured[:n_ticks], raw, rec.applied[:n_ticks], fault)
     if P is not None and tr.abort_tick is not None:
         P[abort_sample(tr.abort_tick, F, N):] = np.nan
     tr.beam_points = P
-    tr.info = {"substeps": core.substeps, "ticks_per_sample": F, "trial_index": trial_index,
-               **{k: v for k, v in core.describe().items() if k in ("sensor", "actuator")}}
+    desc = port.describe() if hasattr(port, "describe") else {}
+    tr.info = {"substeps": desc.get("substeps"), "ticks_per_sample": F, "trial_index": trial_index,
+               **{k: v for k, v in desc.items() if k in ("sensor", "actuator")}}
     return tr
 
 
