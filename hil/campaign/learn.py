@@ -35,8 +35,8 @@ from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
 from hil.model.beam import BeamParameters
-from hil.linear.control_design import nominal_rigid_body_model
-from hil.model.conditions import AXES, AXIS_UNITS, INPUT_UNITS, INPUTS
+from hil.linear.control_design import machine_design_model
+from hil.model.conditions import AXES
 from hil.plant.io import SensorModel
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
 from hil.campaign.scenario import resolve_scenario, validate_scenario
@@ -80,11 +80,11 @@ def build_campaign(scenario: dict[str, Any]) -> tuple[TrialSetup, Any, np.ndarra
     setup = TrialSetup.build(structure=scenario["structure"], differentiator=scenario["differentiator"],
                              sensor=sensor, params=params, bounds=ref, duration=duration, t_start=t_start, order=order,
                              rz_distance=rz_distance, profile=scenario.get("profile", "ideal"),
-                             effects=scenario.get("effects"))
+                             effects=scenario.get("effects"), machine=scenario.get("machine"))
     w = scenario["weights"]
-    G_d = nominal_rigid_body_model(setup.emulator.params, setup.emulator.Ts)
+    G_d = machine_design_model(setup.emulator.machine, setup.emulator.Ts)
     if scenario["initial"] == "model":
-        theta0 = nominal_theta(setup.structure, setup.emulator.params)
+        theta0 = nominal_theta(setup.structure, setup.emulator.machine)
     else:
         theta0 = np.zeros(setup.structure.n_theta)
     if scenario.get("learner", "basis") == "lifted":
@@ -115,20 +115,21 @@ def trial_arrays(j: int, res: TrialResult, theta: np.ndarray, theta_next: np.nda
     return arrays
 
 
-def _rms(x: np.ndarray | None) -> dict[str, float | None]:
+def _rms(x: np.ndarray | None, axes: Sequence[str]) -> dict[str, float | None]:
     if x is None:
-        return {a: None for a in AXES}
+        return {a: None for a in axes}
     ok = ~np.isnan(x).any(axis=1)
-    return rms_per_axis(x[ok], AXES) if ok.any() else {a: None for a in AXES}
+    return rms_per_axis(x[ok], tuple(axes)) if ok.any() else {a: None for a in axes}
 
 
-def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
-    """JSON-friendly summary of one trial (a line of ``trials.jsonl``)."""
+def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str],
+                         axes: Sequence[str] = AXES) -> dict[str, Any]:
+    """JSON-friendly summary of one trial (a line of ``trials.jsonl``); ``axes``: the machine's."""
     return {
         "trial": j,
-        "rms_ek": _rms(data["e"]),
-        "rms_et": _rms(data["e_fine"]),
-        "rms_et_true": _rms(data.get("e_fine_true")),
+        "rms_ek": _rms(data["e"], axes),
+        "rms_et": _rms(data["e_fine"], axes),
+        "rms_et_true": _rms(data.get("e_fine_true"), axes),
         "theta": {n: float(v) for n, v in zip(names, data["theta"])} if names else {},
         "aborted": bool(data["aborted"]),
         "abort_reason": str(data["abort_reason"]) or None,
@@ -138,8 +139,8 @@ def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str]) -> 
 class _SinkObserver:
     """The learning loop's observer: trial -> arrays + summary -> every sink."""
 
-    def __init__(self, sinks: list[CampaignSink], names: Sequence[str]) -> None:
-        self.sinks, self.names = sinks, tuple(names)
+    def __init__(self, sinks: list[CampaignSink], names: Sequence[str], axes: Sequence[str] = AXES) -> None:
+        self.sinks, self.names, self.axes = sinks, tuple(names), tuple(axes)
         self.trials: list[dict] = []
         self.physics_s = 0.0
         self.sink_s = 0.0
@@ -147,7 +148,7 @@ class _SinkObserver:
 
     def emit(self, j: int, arrays: dict[str, Any], replayed: bool) -> None:
         t0 = time.perf_counter()
-        summary = trial_summary_record(j, arrays, self.names)
+        summary = trial_summary_record(j, arrays, self.names, self.axes)
         self.trials.append(summary)
         rec = TrialRecord(index=j, arrays=arrays, summary=summary, replayed=replayed)
         for s in self.sinks:
@@ -264,14 +265,16 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
         sinks.append(ProgressSink(progress))
     sinks.extend(extra_sinks)
     core = setup.emulator.core
+    mach = core.machine
     point_names, groups = core.beam_point_groups()
     info = CampaignInfo(
-        run_dir=str(rf.path), scenario=scenario, trials=scenario["trials"], axes=AXES, axis_units=AXIS_UNITS,
-        inputs=INPUTS, input_units=INPUT_UNITS, parameter_names=tuple(names),
+        run_dir=str(rf.path), scenario=scenario, trials=scenario["trials"], axes=mach.axis_names,
+        axis_units=mach.axis_units, inputs=mach.input_names, input_units=mach.input_units,
+        parameter_names=tuple(names),
         parameter_units=tuple(p.unit for p in setup.structure.parameters) if names else (),
         frozen=tuple(getattr(ilc.report, "inactive", ()) or ()), Ts=setup.emulator.Ts, tick=setup.emulator.tick,
         beam_groups=groups, beam_point_names=tuple(point_names), first_trial=len(done))
-    obs = _SinkObserver(sinks, names)
+    obs = _SinkObserver(sinks, names, mach.axis_names)
     history = []
     # SIGINT / SIGTERM: a clean, resumable stop, whatever the process inherited
     # (only the main thread may set handlers: a campaign in a worker thread, e.g. of a sweep, leaves them alone)
@@ -304,7 +307,8 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
             runner = _make_runner(setup, plant, start, want_points)
             try:
                 out = learn(_Timed(runner, obs), ilc, theta, scenario["trials"], first_trial=start,
-                            stop=RmsGrowth(10.0, axis_names=AXES), observers=[obs], history=history)
+                            stop=RmsGrowth(10.0, axis_names=setup.emulator.machine.axis_names), observers=[obs],
+                            history=history)
             finally:
                 close = getattr(runner, "close", None)
                 if close is not None:
@@ -313,7 +317,7 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
             stop_reason = out.stop_reason
     except KeyboardInterrupt:  # the trial in progress is lost; the completed ones are on disk
         for j in rf.completed_trials()[len(obs.trials):]:  # written just before the interrupt
-            obs.trials.append(trial_summary_record(j, rf.read_trial(j), names))
+            obs.trials.append(trial_summary_record(j, rf.read_trial(j), names, mach.axis_names))
             rf.append_record(obs.trials[-1])
         status = "interrupted"
         stop_reason = (f"interrupted after {len(obs.trials)} completed trials; continue with "
@@ -351,7 +355,7 @@ def _make_runner(setup: TrialSetup, plant: str | None, start: int, points: bool)
     from hil.net.client import UdpPlantRunner
 
     return UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,
-                          params=setup.emulator.params, first_trial_index=start, sensor=setup.emulator.sensor)
+                          params=setup.emulator.machine, first_trial_index=start, sensor=setup.emulator.sensor)
 
 
 def _summary(rf: RunFolder, scenario: dict, setup: TrialSetup, ilc: NormOptimalILC, trials: list[dict],

@@ -123,6 +123,7 @@ DEFAULT_SCENARIO: dict[str, Any] = {
     "profile": "ideal",
     "effects": {},
     "plant": {},
+    "machine": "flexible_beam",
 }
 
 #: The ``[plant]`` keys (fields of :class:`hil.model.beam.BeamParameters`): (low, high, length),
@@ -268,8 +269,25 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
     sen["noise"] = _num("sensor.noise", sen["noise"], lo=0.0, hi=1e-4)
     sen["delay_ticks"] = _int("sensor.delay_ticks", sen["delay_ticks"], lo=0, hi=1024)
     out["plant"] = _plant(out["plant"])
+    out["machine"] = _machine(out["machine"], out["plant"])
     _check_motion_fits(ref)
     return out
+
+
+def _machine(value: Any, plant: dict[str, Any]) -> str:
+    """The ``machine`` key: a machine of the library or a machine folder (:func:`hil.model.machine.load_machine`)."""
+    from hil.model.machine import MachineError, load_machine
+
+    if not isinstance(value, str) or not value:
+        raise ScenarioError(f"machine must be a machine name or folder (a string); got machine={_r(value)}", "machine")
+    try:
+        mach = load_machine(value)
+    except MachineError as exc:
+        raise ScenarioError(str(exc), "machine") from None
+    if plant and mach.params is None:
+        raise ScenarioError(f"[plant] overrides are parameters of the flexible beam; machine {mach.name!r} takes "
+                            f"none (got plant keys {sorted(plant)})", "plant")
+    return value
 
 
 def _plant(plant: dict[str, Any]) -> dict[str, Any]:

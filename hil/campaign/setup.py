@@ -22,7 +22,8 @@ from sdff.structure import FeedforwardStructure
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
 
 from hil.model.beam import BeamParameters
-from hil.linear.control_design import design_feedback, nominal_mass_inertia
+from hil.linear.control_design import machine_feedback, nominal_mass_inertia, rigid_body_data
+from hil.model.machine import Machine, load_machine
 from hil.model.conditions import AXES, MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION
 from hil.loop.emulator import BeamEmulator
 from hil.loop.trial import EmulatorTrial
@@ -37,7 +38,7 @@ _BOUND_ORDER = {"v_max": 1, "a_max": 2, "j_max": 3, "s_max": 4}
 
 
 def default_reference(bounds: dict | None = None, *, t_start: float = MOTION_START, order: int = 4,
-                      rz_distance: float = 0.0) -> Reference:
+                      rz_distance: float = 0.0, axes: tuple[str, ...] = AXES) -> Reference:
     """The paper-like reference: an ``order``-th order point-to-point profile on y (4th by
     default), and R_z = 0 or an R_z move of ``rz_distance`` rad with the same timing.
 
@@ -51,8 +52,11 @@ def default_reference(bounds: dict | None = None, *, t_start: float = MOTION_STA
     order : int
         Order of the profile, 1..4.
     rz_distance : float
-        R_z move, rad; its bounds are y's scaled by ``rz_distance / distance``, so that
-        both moves have the same timing.
+        Move of the second axis (the beam's R_z, rad); its bounds are the first axis's scaled
+        by ``rz_distance / distance``, so that both moves have the same timing.
+    axes : tuple of str
+        The machine's axes: the first follows the profile, the second ``rz_distance``, any
+        others stay at zero.
     """
     b = dict(REFERENCE_BOUNDS if bounds is None else bounds)
     b.pop("order", None)
@@ -68,17 +72,41 @@ def default_reference(bounds: dict | None = None, *, t_start: float = MOTION_STA
         rz = plan_point_to_point(rz_distance, order, t_start=t_start, **{k: v * s for k, v in use.items()})
     else:
         rz = ZeroTrajectory()
-    return Reference([ry, rz], names=AXES)
+    if len(axes) == 1:
+        if rz_distance:
+            raise ValueError(f"rz_distance needs a second axis; the machine has only {axes}")
+        return Reference([ry], names=tuple(axes))
+    return Reference([ry, rz] + [ZeroTrajectory() for _ in axes[2:]], names=tuple(axes))
 
 
-def make_structure(kind: str = "full") -> FeedforwardStructure:
-    """Fixed structure (57) or (58) with orders (0, 1, 2, 4) on (F_y, T_z) -> (y, R_z)."""
-    return FeedforwardStructure(kind, (0, 1, 2, 4), input_names=("F_y", "T_z"), output_names=AXES,
-                                input_units=("N", "N m"), output_units=("m", "rad"))
+def make_structure(kind: str = "full", machine: Any = None) -> FeedforwardStructure:
+    """Fixed structure (57) or (58) on the machine's decoupled inputs and axes.
+
+    The beam's (default): orders (0, 1, 2, 4) on (F_y, T_z) -> (y, R_z); any machine: the
+    orders of its ``[feedforward]`` table (default the same).
+    """
+    if machine is None:
+        return FeedforwardStructure(kind, (0, 1, 2, 4), input_names=("F_y", "T_z"), output_names=AXES,
+                                    input_units=("N", "N m"), output_units=("m", "rad"))
+    orders = tuple(int(m) for m in machine.feedforward.get("orders", (0, 1, 2, 4)))
+    return FeedforwardStructure(kind, orders, n_axes=machine.n_axes, input_names=machine.input_names,
+                                output_names=machine.axis_names, input_units=machine.input_units,
+                                output_units=machine.axis_units)
 
 
-def nominal_theta(structure: FeedforwardStructure, params: BeamParameters | None = None) -> np.ndarray:
-    """Rigid-body feedforward parameters of the nominal model (diagonal entries only)."""
+def nominal_theta(structure: FeedforwardStructure, params: Any = None) -> np.ndarray:
+    """Rigid-body feedforward parameters of the nominal model (diagonal entries only).
+
+    ``params``: the beam's :class:`BeamParameters` (default the nominal beam) or a machine
+    description, whose rigid-body design data (:func:`hil.linear.control_design.rigid_body_data`)
+    give the stiffness, damping and mass terms.
+    """
+    if isinstance(params, Machine):
+        if params.params is None:
+            mass, damping, stiffness = rigid_body_data(params)
+            mats = {0: np.diag(stiffness), 1: np.diag(damping), 2: np.diag(mass)}
+            return structure.theta(matrices={k: v for k, v in mats.items() if k in structure.orders})
+        params = params.params
     p = BeamParameters() if params is None else params
     m, J = nominal_mass_inertia(p)
     return structure.theta(matrices={
@@ -105,23 +133,30 @@ class TrialSetup:
               sensor: SensorModel | None = None, params: BeamParameters | None = None,
               bounds: dict | None = None, duration: float = TRIAL_DURATION,
               t_start: float = MOTION_START, order: int = 4, rz_distance: float = 0.0,
-              profile: str = "ideal", effects: dict[str, bool] | None = None) -> "TrialSetup":
+              profile: str = "ideal", effects: dict[str, bool] | None = None,
+              machine: Any = None) -> "TrialSetup":
         """Assemble the default set-up (see module docstring).
 
         ``profile`` (``"ideal"`` or ``"experiment"``) and ``effects`` (switches of single
         effects, e.g. ``{"floor": False}``) select the plant's realism effects
-        (:func:`hil.plant.effects.profile_effects`).
+        (:func:`hil.plant.effects.profile_effects`). ``machine`` (a name, a folder or a
+        :class:`~hil.model.machine.Machine`; default the beam) is the emulated machine; its
+        ``[reference]`` table gives the default bounds.
         """
         from hil.plant.effects import profile_effects
 
         duration = check_positive("duration", duration)
-        emu = BeamEmulator(params, sensor=sensor, effects=profile_effects(profile, effects))
-        ref = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance)
+        mach = load_machine(machine, params)
+        emu = BeamEmulator(machine=mach, sensor=sensor, effects=profile_effects(profile, effects))
+        if bounds is None and mach.params is None:
+            bounds = {k: v for k, v in mach.reference.items() if k in REFERENCE_BOUNDS}
+        ref = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance,
+                                axes=mach.axis_names)
         N = int(round(duration / emu.Ts))
         if ref.t_end > N * emu.Ts:
             raise ValueError(f"duration must cover the motion (ends at {ref.t_end:.3f} s); got duration={duration}")
-        fb = design_feedback(params, emu.Ts)
-        st = make_structure(structure)
+        fb = machine_feedback(mach, emu.Ts)
+        st = make_structure(structure, None if mach.params is not None else mach)
         diff = make_differentiator(differentiator, emu.Ts)
         return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
                    differentiator=diff, Psi=st.basis(ref, diff, N))

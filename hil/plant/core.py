@@ -612,7 +612,7 @@ class PlantCore:
         row = tape.raw[r]
         if not np.all(np.isfinite(row)):
             return Fault("non_finite", tick, non_finite_reason(tick, self.tick_s))
-        return Fault("stroke", tick, stroke_reason(row, stroke, tick, self.tick_s))
+        return Fault("stroke", tick, stroke_reason(row, stroke, tick, self.tick_s, self.machine.sensor_names))
 
     def _trip(self, f: Fault) -> Fault:
         self.faults.append(f)

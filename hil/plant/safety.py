@@ -79,11 +79,13 @@ def _at(tick: int, tick_s: float) -> str:
     return f"at t={tick * tick_s:.6f} s (tick {tick})"
 
 
-def stroke_reason(row: Sequence[float], stroke: float, tick: int, tick_s: float) -> str:
-    """Reason text of a stroke trip; ``row`` holds the five true displacements, m."""
+def stroke_reason(row: Sequence[float], stroke: float, tick: int, tick_s: float,
+                  names: Sequence[str] | None = None) -> str:
+    """Reason text of a stroke trip; ``row`` holds the true displacements of the sensors ``names``, m."""
     r = np.asarray(row, dtype=float)
     s = int(np.argmax(np.abs(r)))
-    return (f"stroke exceeded: sensor s{s + 1} at {r[s] * 1e3:+.4f} mm, limit "
+    name = f"s{s + 1}" if names is None else names[s]
+    return (f"stroke exceeded: sensor {name} at {r[s] * 1e3:+.4f} mm, limit "
             f"+-{stroke * 1e3:.3f} mm, {_at(tick, tick_s)}")
 
 
