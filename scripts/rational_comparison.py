@@ -49,7 +49,8 @@ def _case(args: argparse.Namespace) -> dict[str, Any]:
 
         return emulator_case(profile=args.profile, rational=True, rational_den_order=args.den_order,
                              rational_tau0=args.tau0)
-    from sdff.flexibility import LearnerFactory, linear_beam_case
+    from sdff.flexibility import LearnerFactory
+    from sdff.paper.beam_flexibility import linear_beam_case
     from sdff.rational import RationalBasisILC
 
     case = linear_beam_case(rational_tau0=args.tau0)

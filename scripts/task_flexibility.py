@@ -25,7 +25,8 @@ import time
 
 
 def main(argv=None) -> int:
-    from sdff.flexibility import linear_beam_case, task_flexibility
+    from sdff.flexibility import task_flexibility
+    from sdff.paper.beam_flexibility import linear_beam_case
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--trials", type=int, default=10)

@@ -424,17 +424,10 @@ def design_pd_notch(
     Gf = _frd(G, f)
     blocks, kps, bw_ach, smax = [], [], [], []
     for i in range(n):
-        K1 = pd_notch_siso(1.0, bws[i], Ts, notch_hz=notches[i], lead_ratio=lead_ratio,
-                           notch_depth=notch_depth, notch_width=notch_width)
-        Lc = _frd(K1, np.array([bws[i]]))[0, 0, 0] * _G_at(G, i, bws[i])
-        if not np.isfinite(Lc) or abs(Lc) == 0:
-            raise ValueError(f"model diagonal G[{i},{i}] has no usable gain at {bws[i]} Hz; got {Lc!r}")
-        kp = 1.0 / abs(Lc)
-        Ki = pd_notch_siso(kp, bws[i], Ts, notch_hz=notches[i], lead_ratio=lead_ratio,
-                           notch_depth=notch_depth, notch_width=notch_width)
-        L = _frd(Ki, f)[:, 0, 0] * Gf[:, i, i]
-        bw_ach.append(_crossover_hz(L, f))
-        smax.append(float(20 * np.log10(np.max(np.abs(1.0 / (1.0 + L))))))
+        Ki, kp, bw_i, s_i = _design_axis(G, i, bws[i], notches[i], Ts, f, Gf[:, i, i], lead_ratio=lead_ratio,
+                                         notch_depth=notch_depth, notch_width=notch_width)
+        bw_ach.append(bw_i)
+        smax.append(s_i)
         kps.append(kp)
         blocks.append(Ki)
     K = control.append(*blocks) if n > 1 else blocks[0]
@@ -445,8 +438,36 @@ def design_pd_notch(
         notch_hz=tuple(notches), bandwidth_hz=np.array(bw_ach),
         max_sensitivity_db=np.array(smax), max_sensitivity_limit_db=limit, full_plant=check,
     )
+    msgs = _requirement_messages(smax, check, limit)
+    if msgs:
+        text = "; ".join(msgs)
+        if strict:
+            raise ValueError(f"feedback design misses its requirements: {text}")
+        warnings.warn(f"feedback design misses its requirements: {text}", FeedbackWarning, stacklevel=2)
+    return FeedbackDesign(**{**design.__dict__, "messages": tuple(msgs)})
+
+
+def _design_axis(G: control.StateSpace, i: int, bw: float, notch: float | None, Ts: float, f: np.ndarray,
+                 G_ii: np.ndarray, **shape: float) -> tuple[control.StateSpace, float, float, float]:
+    """One axis of :func:`design_pd_notch`: (K_i, kp, achieved crossover [Hz], max|S_ii| [dB]).
+
+    kp makes ``|K_i G_ii| = 1`` at the requested bandwidth ``bw``; ``G_ii`` is the diagonal
+    element on the grid ``f`` and ``shape`` the lead and notch options of :func:`pd_notch_siso`.
+    """
+    K1 = pd_notch_siso(1.0, bw, Ts, notch_hz=notch, **shape)
+    Lc = _frd(K1, np.array([bw]))[0, 0, 0] * _G_at(G, i, bw)
+    if not np.isfinite(Lc) or abs(Lc) == 0:
+        raise ValueError(f"model diagonal G[{i},{i}] has no usable gain at {bw} Hz; got {Lc!r}")
+    kp = 1.0 / abs(Lc)
+    Ki = pd_notch_siso(kp, bw, Ts, notch_hz=notch, **shape)
+    L = _frd(Ki, f)[:, 0, 0] * G_ii
+    return Ki, kp, _crossover_hz(L, f), float(20 * np.log10(np.max(np.abs(1.0 / (1.0 + L)))))
+
+
+def _requirement_messages(smax: list[float], check: "FeedbackCheck | None", limit: float) -> list[str]:
+    """The modulus-margin (and, with the full plant, stability) requirements that are missed."""
     msgs = []
-    for i in range(n):
+    for i in range(len(smax)):
         if smax[i] > limit + 1e-9:
             msgs.append(f"axis {i}: max|S| = {smax[i]:.2f} dB exceeds {limit:g} dB on the design model")
     if check is not None:
@@ -455,12 +476,7 @@ def design_pd_notch(
         for i, v in enumerate(check.max_sensitivity_db):
             if v > limit + 1e-9:
                 msgs.append(f"full plant axis {i}: max|S_ii| = {v:.2f} dB exceeds {limit:g} dB")
-    if msgs:
-        text = "; ".join(msgs)
-        if strict:
-            raise ValueError(f"feedback design misses its requirements: {text}")
-        warnings.warn(f"feedback design misses its requirements: {text}", FeedbackWarning, stacklevel=2)
-    return FeedbackDesign(**{**design.__dict__, "messages": tuple(msgs)})
+    return msgs
 
 
 def _G_at(G: control.StateSpace, i: int, f_hz: float) -> complex:

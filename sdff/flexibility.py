@@ -32,7 +32,7 @@ from sdff._validation import check_int
 from sdff.ilc import run_ilc
 from sdff.runner import PlantRunner, TrialResult
 
-__all__ = ["LearnerFactory", "FlexibilityRow", "FlexibilityTable", "task_flexibility", "linear_beam_case"]
+__all__ = ["LearnerFactory", "FlexibilityRow", "FlexibilityTable", "task_flexibility", "basis_and_lifted_learners"]
 
 
 @dataclass
@@ -50,6 +50,31 @@ class LearnerFactory:
 
     make: Callable[[Any, int], Any]
     initial: Callable[[Any], np.ndarray]
+
+
+def basis_and_lifted_learners(structure: Any, differentiator: Any, model: Any, *,
+                              lifted_W_dff: float) -> dict[str, LearnerFactory]:
+    """The two learners the task-flexibility comparison always holds, both from zero.
+
+    ``"basis"``: :class:`~sdff.ilc.NormOptimalILC` on ``structure.basis(reference,
+    differentiator, N)`` (eq. 44, conditions reported, not enforced); ``"lifted"``:
+    :class:`~sdff.lifted_ilc.LiftedILC` on the free signal f with ``W_dff = lifted_W_dff``.
+    ``model`` is the learning model S G_d of both.
+    """
+    from sdff.ilc import NormOptimalILC
+    from sdff.lifted_ilc import LiftedILC
+
+    def basis(ref: Any, N: int) -> NormOptimalILC:
+        return NormOptimalILC(structure.basis(ref, differentiator, N), model, names=structure.names,
+                              on_violation="ignore")
+
+    def lifted(ref: Any, N: int) -> LiftedILC:
+        return LiftedILC(model, N, W_dff=lifted_W_dff)
+
+    return {
+        "basis": LearnerFactory(basis, lambda lr: np.zeros(lr.n_theta)),
+        "lifted": LearnerFactory(lifted, lambda lr: np.zeros((lr.N, lr.n_u))),
+    }
 
 
 @dataclass(frozen=True)
@@ -179,46 +204,58 @@ def task_flexibility(
             raise TypeError(f"make_runner must return a PlantRunner; got {type(rn).__name__} for {name!r}")
     rows: list[FlexibilityRow] = []
     learned: dict[str, Any] = {}
-    n_y = None
-
-    def record(ln: str, rf: str, trial: TrialResult, transfer: str, spec: bool) -> None:
-        nonlocal n_y
-        n_y = trial.e.shape[1]
-        et = _rms(trial.e_fine, n_y) if trial.e_fine is not None else _rms(trial.e, n_y)
-        rows.append(FlexibilityRow(learner=ln, reference=rf, learned_on=(rf == learn_on and ln != "none"),
-                                   transfer=transfer, rms_et=et, rms_ek=_rms(trial.e, n_y),
-                                   reference_specific=spec))
-
     if include_no_feedforward:
         for rf, rn in runners.items():
             n_u = _n_u(rn)
-            record("none", rf, rn.run_trial(np.zeros((rn.n_samples, n_u))), "no feedforward", False)
+            rows.append(_row("none", rf, learn_on, rn.run_trial(np.zeros((rn.n_samples, n_u))),
+                             "no feedforward", False))
     ref_A = references[learn_on]
     run_A = runners[learn_on]
     for ln, fac in learners.items():
         lrn_A = fac.make(ref_A, int(run_A.n_samples))
         res = run_ilc(run_A, lrn_A, fac.initial(lrn_A), trials, axis_names=axis_names)
-        if res.stopped_early:  # diverged / aborted: keep the best parameters actually tried
-            norms = np.where(np.isfinite(res.rms_ek).all(axis=1), np.linalg.norm(res.rms_ek, axis=1), np.inf)
-            x = res.thetas[int(np.argmin(norms))]
-        else:
-            x = res.theta_next
+        x = _learned_parameters(res)
         spec = bool(getattr(lrn_A, "reference_specific", False))
         learned[ln] = {"parameters": x, "result": res}
         for rf, rn in runners.items():
-            N = int(rn.n_samples)
-            if rf == learn_on:
-                u = lrn_A.feedforward(x)
-                transfer = "learned here"
-            elif spec:
-                u = _fit_length(np.asarray(lrn_A.feedforward(x)), N)
-                transfer = "f reused as is (learned for the learning reference only)"
-            else:
-                u = fac.make(references[rf], N).feedforward(x)
-                transfer = "theta reused, basis recomputed for this reference"
-            record(ln, rf, rn.run_trial(u), transfer, spec)
-    axes = tuple(axis_names) if axis_names is not None else tuple(f"e{i}" for i in range(n_y or 0))
+            u, transfer = _transferred_feedforward(fac, lrn_A, x, references[rf], int(rn.n_samples),
+                                                   here=rf == learn_on, spec=spec)
+            rows.append(_row(ln, rf, learn_on, rn.run_trial(u), transfer, spec))
+    n_y = len(rows[-1].rms_ek) if rows else 0
+    axes = tuple(axis_names) if axis_names is not None else tuple(f"e{i}" for i in range(n_y))
     return FlexibilityTable(rows=rows, axis_names=axes, learn_reference=learn_on, learned=learned)
+
+
+def _row(ln: str, rf: str, learn_on: str, trial: TrialResult, transfer: str, spec: bool) -> FlexibilityRow:
+    """The table row of one trial: RMS e(t) (RMS e[k] without a fine grid) and RMS e[k] per axis."""
+    n_y = trial.e.shape[1]
+    et = _rms(trial.e_fine, n_y) if trial.e_fine is not None else _rms(trial.e, n_y)
+    return FlexibilityRow(learner=ln, reference=rf, learned_on=(rf == learn_on and ln != "none"),
+                          transfer=transfer, rms_et=et, rms_ek=_rms(trial.e, n_y), reference_specific=spec)
+
+
+def _learned_parameters(res: Any) -> np.ndarray:
+    """The parameters learned in ``res``: the next ones, or, when learning stopped early
+    (diverged, aborted), the best ones actually tried (smallest norm of RMS e[k])."""
+    if not res.stopped_early:
+        return res.theta_next
+    norms = np.where(np.isfinite(res.rms_ek).all(axis=1), np.linalg.norm(res.rms_ek, axis=1), np.inf)
+    return res.thetas[int(np.argmin(norms))]
+
+
+def _transferred_feedforward(fac: LearnerFactory, lrn_A: Any, x: np.ndarray, reference: Any, N: int, *,
+                             here: bool, spec: bool) -> tuple[np.ndarray, str]:
+    """u_ff of the parameters x (learned with ``lrn_A``) on another reference, and how it was made.
+
+    On the learning reference itself, the learner's own feedforward; a reference-specific
+    (lifted) learner's f truncated or zero-padded to N samples; a basis learner rebuilt on
+    the reference (Psi recomputed) with theta reused, u_ff = Psi(r) theta (43).
+    """
+    if here:
+        return lrn_A.feedforward(x), "learned here"
+    if spec:
+        return _fit_length(np.asarray(lrn_A.feedforward(x)), N), "f reused as is (learned for the learning reference only)"
+    return fac.make(reference, N).feedforward(x), "theta reused, basis recomputed for this reference"
 
 
 def _n_u(runner: PlantRunner) -> int:
@@ -227,90 +264,3 @@ def _n_u(runner: PlantRunner) -> int:
         raise ValueError(f"runner must expose n_u (number of inputs) for the no-feedforward row; "
                          f"got a {type(runner).__name__} without it")
     return int(n_u)
-
-
-# ---------------------------------------------------------------------------
-# The linear-model case (section-6 beam, exact sampled-data simulation)
-# ---------------------------------------------------------------------------
-
-
-def linear_beam_case(*, Ts: float = 1.0 / 128.0, fine: int = 8, settle: float = 0.75,
-                     lifted_W_dff: float = 1e-6, rational_tau0: float = 1e-3) -> dict[str, Any]:
-    """References, runner factory and learner factories for the section-6 linear model.
-
-    Plant, feedback, learning model and basis as :func:`sdff.paper.ilc_demo.demo_setup` (2x2
-    beam, PD + notch, ``S G_d`` with the diagonal rigid-body ``G_d``, full structure (58)
-    with the multirate ZOH differentiator). Trials last ``max(2 s, t_end + settle)``.
-
-    Returns
-    -------
-    dict
-        ``{"references", "make_runner", "learners", "learn_on", "axis_names", "beam",
-        "feedback", "model", "structure", "differentiator"}``; ``learners`` holds
-        ``"basis"`` (:class:`~sdff.ilc.NormOptimalILC`), ``"lifted"``
-        (:class:`~sdff.lifted_ilc.LiftedILC`, ``W_dff = lifted_W_dff``: with 1e-8 it
-        diverges after 5 trials on this plant, the inverse of the model's ZOH zero at
-        z = -1 being ill-posed) and ``"rational"``
-        (:class:`~sdff.rational.RationalBasisILC`, first-order denominators starting at
-        the time constant ``rational_tau0``).
-    """
-    import warnings
-
-    from sdff.differentiators import make_differentiator
-    from sdff.feedback import design_beam_feedback
-    from sdff.ilc import NormOptimalILC, process_sensitivity
-    from sdff.paper.ilc_demo import REFERENCE_BOUNDS
-    from sdff.lifted_ilc import LiftedILC
-    from sdff.plants import beam_model
-    from sdff.rational import RationalBasisILC
-    from sdff.runner import LinearPlantRunner
-    from sdff.structure import FeedforwardStructure
-    from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
-
-    bm = beam_model(Ts)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        fb = design_beam_feedback(bm)
-    model = process_sensitivity(bm.G_d, fb.K)
-    st = FeedforwardStructure.full()
-    diff = make_differentiator("multirate", Ts)
-    b = REFERENCE_BOUNDS
-    y4 = dict(v_max=b["v_max"], a_max=b["a_max"], j_max=b["j_max"], s_max=b["s_max"], t_start=0.25)
-    rz4 = dict(v_max=5e-3, a_max=4e-2, j_max=0.8, s_max=20.0, t_start=0.25)
-    Z = ZeroTrajectory()
-    references = {
-        "A: y 1 mm": Reference([plan_point_to_point(b["distance"], 4, **y4), Z]),
-        "y 2 mm": Reference([plan_point_to_point(2 * b["distance"], 4, **y4), Z]),
-        "y 1 mm slow": Reference([plan_point_to_point(b["distance"], 4, **{**y4, "v_max": b["v_max"] / 2,
-                                                                          "a_max": b["a_max"] / 4}), Z]),
-        "y -1 mm": Reference([plan_point_to_point(-b["distance"], 4, **y4), Z]),
-        "y 1 mm 3rd order": Reference([plan_point_to_point(b["distance"], 3, v_max=b["v_max"], a_max=b["a_max"],
-                                                           j_max=b["j_max"], t_start=0.25), Z]),
-        "y 1 mm + Rz 2 mrad": Reference([plan_point_to_point(b["distance"], 4, **y4),
-                                         plan_point_to_point(2e-3, 4, **rz4)]),
-    }
-
-    def n_samples(ref: Any) -> int:
-        return int(np.ceil(max(2.0, ref.t_end + settle) / Ts))
-
-    def make_runner(ref: Any) -> LinearPlantRunner:
-        return LinearPlantRunner(bm.G_c, Ts, n_samples(ref), reference=ref, controller=fb.K, fine=fine)
-
-    def basis(ref: Any, N: int) -> NormOptimalILC:
-        return NormOptimalILC(st.basis(ref, diff, N), model, names=st.names, on_violation="ignore")
-
-    def lifted(ref: Any, N: int) -> LiftedILC:
-        return LiftedILC(model, N, W_dff=lifted_W_dff)
-
-    def rational(ref: Any, N: int) -> RationalBasisILC:
-        return RationalBasisILC(st.basis(ref, diff, N), model, den_order=1, names=st.names)
-
-    learners = {
-        "basis": LearnerFactory(basis, lambda lr: np.zeros(lr.n_theta)),
-        "lifted": LearnerFactory(lifted, lambda lr: np.zeros((lr.N, lr.n_u))),
-        "rational": LearnerFactory(rational, lambda lr: np.concatenate([np.zeros(lr.n_b),
-                                                                        np.full(lr.n_u, rational_tau0)])),
-    }
-    return {"references": references, "make_runner": make_runner, "learners": learners,
-            "learn_on": "A: y 1 mm", "axis_names": ("y", "rz"), "beam": bm, "feedback": fb, "model": model,
-            "structure": st, "differentiator": diff, "n_samples": n_samples}

@@ -330,6 +330,93 @@ def _sym_min_eig(W: np.ndarray) -> float:
 # ---------------------------------------------------------------------------
 
 
+def _weight_messages(W_e: np.ndarray, W_ff: np.ndarray, W_dff: np.ndarray) -> tuple[bool, list[str]]:
+    """Whether the weights meet criterion (39) (W_e > 0, W_ff, W_dff >= 0), and why not."""
+    weights_ok = True
+    msgs: list[str] = []
+    for nm, W, strict in (("W_e", W_e, True), ("W_ff", W_ff, False), ("W_dff", W_dff, False)):
+        lm = _sym_min_eig(W)
+        if (strict and lm <= 0) or (not strict and lm < -1e-14 * max(1.0, float(np.max(np.abs(W))))):
+            weights_ok = False
+            msgs.append(f"{nm} must be {'positive definite' if strict else 'positive semi-definite'} "
+                        f"(criterion 39); got smallest eigenvalue {lm:.3e}")
+    return weights_ok, msgs
+
+
+def _normalised_min_eig(R: np.ndarray) -> float:
+    """Smallest eigenvalue of R scaled to a unit diagonal ((52) on all parameters); 0 if a
+    diagonal entry is not positive."""
+    d = np.diag(R)
+    if not np.all(d > 0):
+        return 0.0
+    s = np.sqrt(d)
+    return _sym_min_eig(R / np.outer(s, s))
+
+
+class _RegressorInverse:
+    """R^{-1} of (46) with condition (52), computed in unit-free (unit diagonal) coordinates.
+
+    Attributes: ``scale`` (the diagonal's square roots, 1 where not positive), ``Rn`` (R
+    scaled to a unit diagonal), ``rank``, ``min_eig`` (normalised smallest eigenvalue,
+    <= 0 when rank deficient), ``cond``, ``pd`` (R positive definite), ``R_inv`` (the
+    inverse, the pseudo-inverse when singular: least-norm update), ``Rhi`` (Rn^{-1/2},
+    only when ``pd``) and ``messages`` (the (52) violation, if any).
+    """
+
+    def __init__(self, R: np.ndarray):
+        n_a = R.shape[0]
+        d = np.diag(R).copy()
+        pos = d > 0
+        scale = np.where(pos, np.sqrt(np.where(pos, d, 1.0)), 1.0)
+        Rn = R / np.outer(scale, scale)
+        ev = np.linalg.eigvalsh(Rn) if n_a else np.zeros(0)
+        ev_max = max(1.0, float(np.max(np.abs(ev))) if ev.size else 1.0)
+        tol = n_a * np.finfo(float).eps * ev_max * 10
+        rank = int(np.sum(ev > tol))
+        min_eig = float(np.min(ev)) if ev.size else 0.0
+        self.cond = float(np.max(ev) / min_eig) if ev.size and min_eig > 0 else float("inf")
+        self.messages: list[str] = []
+        if rank < n_a or min_eig <= 0:
+            min_eig = min(min_eig, 0.0) if rank < n_a else min_eig
+            self.messages.append(
+                f"(52) Psi^T((SG)^T W_e SG + W_ff + W_dff) Psi is not positive definite on the active "
+                f"parameters (normalised smallest eigenvalue {min_eig:.3e}, rank {rank}/{n_a}); the "
+                "least-norm (pseudo-inverse) update is used"
+            )
+        if rank == n_a and min_eig > 0:
+            Rn_inv = np.linalg.inv(Rn)
+        else:
+            Rn_inv = np.linalg.pinv(Rn, rcond=tol / ev_max, hermitian=True)
+        self.n_a, self.scale, self.Rn, self.rank, self.min_eig = n_a, scale, Rn, rank, min_eig
+        self.R_inv = Rn_inv / np.outer(scale, scale)
+        self.pd = bool(n_a and rank == n_a and min_eig > 0)
+        self.Rh: np.ndarray | None = None
+        self.Rhi: np.ndarray | None = None
+        if self.pd:
+            lam_r, U_r = np.linalg.eigh(Rn)
+            self.Rh = (U_r * np.sqrt(lam_r)) @ U_r.T
+            self.Rhi = (U_r / np.sqrt(lam_r)) @ U_r.T
+
+
+def _sigma_48(M48: np.ndarray, inv: _RegressorInverse) -> tuple[float, float, float]:
+    """(48) for M = Q - L SG Psi (= R^{-1} Psi^T W_dff Psi): (sigma_max(M), spectral radius,
+    sigma_max in the R-norm ||theta||_R = sqrt(theta^T R theta)).
+
+    The R-norm is coordinate (unit) free, and the norm in which R > 0 with admissible
+    weights implies (48); it is computed in normalised coordinates (Euclidean there when R
+    is singular).
+    """
+    n_a = inv.n_a
+    sigma_48_theta = float(np.linalg.norm(M48, 2)) if n_a else 0.0
+    rho_48 = float(np.max(np.abs(np.linalg.eigvals(M48)))) if n_a else 0.0
+    M48n = M48 * np.outer(inv.scale, 1.0 / inv.scale)
+    if inv.pd:
+        sigma_48 = float(np.linalg.norm(inv.Rh @ M48n @ inv.Rhi, 2))
+    else:
+        sigma_48 = float(np.linalg.norm(M48n, 2)) if n_a else 0.0
+    return sigma_48_theta, rho_48, sigma_48
+
+
 class NormOptimalILC:
     """Norm-optimal ILC with basis functions, eqs. (44)-(52), O(N) implementation.
 
@@ -432,6 +519,7 @@ class NormOptimalILC:
         return A.reshape(N * n, p).T @ WB.reshape(N * n, -1)
 
     def _setup(self) -> None:
+        """Q (45), R^{-1} of (46) on the active parameters, and the checks (48), (51), (52)."""
         P, J = self.Psi, self.response
         col = np.sqrt(np.einsum("kuq,kuq->q", P, P))
         active = col > self.zero_tol * max(float(np.max(col)), np.finfo(float).tiny)
@@ -446,25 +534,8 @@ class NormOptimalILC:
         R_all = 0.5 * (R_all + R_all.T)
         JWJ, PWdP = JWJ_all[ix], PWdP_all[ix]
         R = R_all[ix]
-        num = JWJ + PWdP
-        msgs: list[str] = []
-
-        # weights (criterion 39)
-        weights_ok = True
-        for nm, W, strict in (("W_e", self.W_e, True), ("W_ff", self.W_ff, False), ("W_dff", self.W_dff, False)):
-            lm = _sym_min_eig(W)
-            if (strict and lm <= 0) or (not strict and lm < -1e-14 * max(1.0, float(np.max(np.abs(W))))):
-                weights_ok = False
-                msgs.append(f"{nm} must be {'positive definite' if strict else 'positive semi-definite'} "
-                            f"(criterion 39); got smallest eigenvalue {lm:.3e}")
-
-        # (52) on all parameters
-        d_all = np.diag(R_all)
-        if np.all(d_all > 0):
-            s = np.sqrt(d_all)
-            min_all = _sym_min_eig(R_all / np.outer(s, s))
-        else:
-            min_all = 0.0
+        weights_ok, msgs = _weight_messages(self.W_e, self.W_ff, self.W_dff)
+        min_all = _normalised_min_eig(R_all)
         inactive = tuple(self.names[i] for i in np.nonzero(~active)[0])
         if inactive:
             msgs.append(
@@ -472,66 +543,15 @@ class NormOptimalILC:
                 "(52) fails on the full parameter vector; these parameters have no effect on u_ff, "
                 "are frozen at their current value and the conditions are evaluated on the others"
             )
-
-        # (52) on the active parameters, with unit-free normalisation
         n_a = A_idx.size
         if n_a == 0:
             msgs.append("every basis column is zero (zero reference?): there is nothing to learn")
-        d = np.diag(R).copy()
-        pos = d > 0
-        scale = np.where(pos, np.sqrt(np.where(pos, d, 1.0)), 1.0)
-        Rn = R / np.outer(scale, scale)
-        ev = np.linalg.eigvalsh(Rn) if n_a else np.zeros(0)
-        tol = n_a * np.finfo(float).eps * max(1.0, float(np.max(np.abs(ev))) if ev.size else 1.0) * 10
-        rank = int(np.sum(ev > tol))
-        min_eig = float(np.min(ev)) if ev.size else 0.0
-        cond = float(np.max(ev) / min_eig) if ev.size and min_eig > 0 else float("inf")
-        if rank < n_a or min_eig <= 0:
-            min_eig = min(min_eig, 0.0) if rank < n_a else min_eig
-            msgs.append(
-                f"(52) Psi^T((SG)^T W_e SG + W_ff + W_dff) Psi is not positive definite on the active "
-                f"parameters (normalised smallest eigenvalue {min_eig:.3e}, rank {rank}/{n_a}); the "
-                "least-norm (pseudo-inverse) update is used"
-            )
-        # R^{-1} in the normalised coordinates (pseudo-inverse if singular)
-        if rank == n_a and min_eig > 0:
-            Rn_inv = np.linalg.inv(Rn)
-        else:
-            Rn_inv = np.linalg.pinv(Rn, rcond=tol / max(1.0, float(np.max(np.abs(ev))) if ev.size else 1.0), hermitian=True)
-        R_inv = Rn_inv / np.outer(scale, scale)
-        self._R_inv = R_inv
-        Qa = R_inv @ num
-        # (48): Q - L SG Psi (= R^{-1} Psi^T W_dff Psi), measured in the R-norm
-        # ||theta||_R = sqrt(theta^T R theta): coordinate (unit) free, and the norm in which
-        # R > 0 with admissible weights implies (48). Computed in normalised coordinates.
-        M48 = Qa - R_inv @ JWJ
-        sigma_48_theta = float(np.linalg.norm(M48, 2)) if n_a else 0.0
-        rho_48 = float(np.max(np.abs(np.linalg.eigvals(M48)))) if n_a else 0.0
-        M48n = M48 * np.outer(scale, 1.0 / scale)
-        pd = bool(n_a and rank == n_a and min_eig > 0)
-        if pd:
-            lam_r, U_r = np.linalg.eigh(Rn)
-            Rh = (U_r * np.sqrt(lam_r)) @ U_r.T
-            Rhi = (U_r / np.sqrt(lam_r)) @ U_r.T
-            sigma_48 = float(np.linalg.norm(Rh @ M48n @ Rhi, 2))
-        else:
-            sigma_48 = float(np.linalg.norm(M48n, 2)) if n_a else 0.0
-        # (51): Q' - Psi L SG = Psi R^{-1} Psi^T W_dff (lifted, N n_u square), measured in the
-        # W_dff-norm of criterion (39) (for W_dff = w I: the Euclidean norm of the paper);
-        # Euclidean (thin QR, no N x N matrix) when W_dff is not positive semi-definite.
-        sigma_51 = 0.0
-        if n_a and np.any(self.W_dff):
-            wdff_psd = _sym_min_eig(self.W_dff) >= -1e-14 * max(1.0, float(np.max(np.abs(self.W_dff))))
-            if wdff_psd and pd:
-                Bn = PWdP / np.outer(scale, scale)
-                sigma_51 = float(np.max(np.abs(np.linalg.eigvalsh(Rhi @ Bn @ Rhi))))
-            else:
-                Pa = P[:, :, A_idx]
-                R1 = np.linalg.qr(Pa.reshape(self.N * self.n_u, n_a), mode="r")
-                WP = np.einsum("ij,kjq->kiq", self.W_dff, Pa).reshape(self.N * self.n_u, n_a)
-                R2 = np.linalg.qr(WP, mode="r")
-                del Pa, WP
-                sigma_51 = float(np.linalg.norm(R1 @ R_inv @ R2.T, 2))
+        inv = _RegressorInverse(R)
+        msgs.extend(inv.messages)
+        self._R_inv = R_inv = inv.R_inv
+        Qa = R_inv @ (JWJ + PWdP)
+        sigma_48_theta, rho_48, sigma_48 = _sigma_48(Qa - R_inv @ JWJ, inv)
+        sigma_51 = self._sigma_51(PWdP, inv) if n_a and np.any(self.W_dff) else 0.0
         if sigma_48 >= 1.0:
             msgs.append(f"(48) violated: sigma_max(Q - L SG Psi) = {sigma_48:.4g} >= 1"
                         + (f" (spectral radius {rho_48:.4g})" if rho_48 < 1 else ""))
@@ -544,8 +564,8 @@ class NormOptimalILC:
         self.R = R
         self.report = ConvergenceReport(
             sigma_48=sigma_48, sigma_48_theta=sigma_48_theta, rho_48=rho_48, sigma_51=sigma_51,
-            min_eig_52=min_eig,
-            min_eig_52_all=float(min_all), cond_52=cond, rank=rank, weights_ok=weights_ok,
+            min_eig_52=inv.min_eig,
+            min_eig_52_all=float(min_all), cond_52=inv.cond, rank=inv.rank, weights_ok=weights_ok,
             inactive=inactive, n_theta=self.n_theta, n_active=int(n_a), messages=tuple(msgs),
         )
         if not self.report.ok and self.on_violation != "ignore":
@@ -553,6 +573,25 @@ class NormOptimalILC:
             if self.on_violation == "raise":
                 raise ConvergenceError(text)
             warnings.warn(text, ConvergenceWarning, stacklevel=3)
+
+    def _sigma_51(self, PWdP: np.ndarray, inv: "_RegressorInverse") -> float:
+        """(51): sigma_max of Q' - Psi L SG = Psi R^{-1} Psi^T W_dff (lifted, N n_u square).
+
+        Measured in the W_dff-norm of criterion (39) (for W_dff = w I: the Euclidean norm of
+        the paper); Euclidean (thin QR, no N x N matrix) when W_dff is not positive
+        semi-definite or R is singular.
+        """
+        wdff_psd = _sym_min_eig(self.W_dff) >= -1e-14 * max(1.0, float(np.max(np.abs(self.W_dff))))
+        if wdff_psd and inv.pd:
+            Bn = PWdP / np.outer(inv.scale, inv.scale)
+            return float(np.max(np.abs(np.linalg.eigvalsh(inv.Rhi @ Bn @ inv.Rhi))))
+        Pa = self.Psi[:, :, self._A]
+        n_a = self._A.size
+        R1 = np.linalg.qr(Pa.reshape(self.N * self.n_u, n_a), mode="r")
+        WP = np.einsum("ij,kjq->kiq", self.W_dff, Pa).reshape(self.N * self.n_u, n_a)
+        R2 = np.linalg.qr(WP, mode="r")
+        del Pa, WP
+        return float(np.linalg.norm(R1 @ inv.R_inv @ R2.T, 2))
 
     # -- learning -------------------------------------------------------------
     def _check_e(self, e: Any) -> np.ndarray:

@@ -143,6 +143,21 @@ def lti_response(
     """
     if method not in _METHODS:
         raise ValueError(f"method must be 'auto', 'block', 'modal' or 'loop'; got {method!r}")
+    A, B, C, D = _check_system(A, B, C, D)
+    X = check_finite_array("U", U)
+    n_u = B.shape[1]
+    if X.ndim != 3 or X.shape[1] != n_u:
+        raise ValueError(f"U must have shape (N, n_u={n_u}, n_c); got shape {X.shape}")
+    X0 = _check_x0(x0, A.shape[0], X.shape[2])
+    if method in ("auto", "block"):
+        Y, XN = _lti_block(A, B, C, D, X, X0, final_state)
+    else:
+        Y, XN = _lti_modal(A, B, C, D, X, X0, final_state, method)
+    return (Y, XN) if final_state else Y
+
+
+def _check_system(A: Any, B: Any, C: Any, D: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) as 2-D float arrays of consistent shapes."""
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
     nx = A.shape[0]
     if A.shape != (nx, nx) or B.shape[0] != nx or C.shape[1] != nx or D.shape != (C.shape[0], B.shape[1]):
@@ -150,43 +165,49 @@ def lti_response(
             f"A, B, C, D must have consistent shapes (n_x, n_x), (n_x, n_u), (n_y, n_x), (n_y, n_u); "
             f"got {A.shape}, {B.shape}, {C.shape}, {D.shape}"
         )
-    X = check_finite_array("U", U)
-    n_u, n_y = B.shape[1], C.shape[0]
-    if X.ndim != 3 or X.shape[1] != n_u:
-        raise ValueError(f"U must have shape (N, n_u={n_u}, n_c); got shape {X.shape}")
+    return A, B, C, D
+
+
+def _check_x0(x0: Any, nx: int, n_c: int) -> np.ndarray | None:
+    """The initial states as an (n_x, n_c) array, or None when absent or all zero."""
+    if x0 is None:
+        return None
+    X0 = check_finite_array("x0", x0)
+    if X0.ndim == 1:
+        X0 = np.repeat(X0[:, None], n_c, axis=1)
+    if X0.shape != (nx, n_c):
+        raise ValueError(f"x0 must have shape (n_x={nx},) or (n_x, n_c)=({nx}, {n_c}); got shape {X0.shape}")
+    return X0 if np.any(X0) else None
+
+
+# ---------------------------------------------------------------------------
+# Modal and loop paths: per subsystem, real modal filters, SISO cascades or the recursion
+# ---------------------------------------------------------------------------
+
+
+def _lti_modal(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, X: np.ndarray,
+               X0: np.ndarray | None, final_state: bool, method: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`lti_response` by the ``"modal"`` or ``"loop"`` path (see the module docstring).
+
+    Each subsystem without initial or final state whose SISO cascade passes its check
+    (:func:`_siso_cascade`) is run tile by tile at the end (:func:`_cascades_tiled`); every
+    other one runs on a signal-major copy of the inputs (:func:`_run_columns`). D is added
+    last.
+    """
     N, _, n_c = X.shape
-    X0 = None
-    if x0 is not None:
-        X0 = check_finite_array("x0", x0)
-        if X0.ndim == 1:
-            X0 = np.repeat(X0[:, None], n_c, axis=1)
-        if X0.shape != (nx, n_c):
-            raise ValueError(f"x0 must have shape (n_x={nx},) or (n_x, n_c)=({nx}, {n_c}); got shape {X0.shape}")
-        if not np.any(X0):
-            X0 = None
-    if method in ("auto", "block"):
-        Y, XN = _lti_block(A, B, C, D, X, X0, final_state)
-        return (Y, XN) if final_state else Y
+    nx, n_y = A.shape[0], C.shape[0]
     Yi = None  # signal-major accumulator (n_y, n_c, N) of the whole-array paths
     XT = None  # signal-major copy of the inputs, made only when a whole-array path needs it
     XN = np.zeros((nx, n_c)) if final_state else None
     tiled: list[tuple[int, int, tuple, np.ndarray]] = []  # SISO cascades run tile by tile
     active = None
-    chunk = max(1, min(n_c, _BLOCK // max(N, 1)))
     for idx, ins, outs in state_components(A, B, C):
-        Ac, Bc, Cc = A[np.ix_(idx, idx)], B[np.ix_(idx, ins)], C[np.ix_(outs, idx)]
         if not outs and not final_state:
             continue
         if not ins and X0 is None:
             continue
-        use_modal, modal, sos = False, None, None
-        if method != "loop":
-            lam, V = np.linalg.eig(Ac)
-            if method == "modal" or np.linalg.cond(V) < 1e6:
-                modal = _modal_data(lam, V, Bc, Cc)
-                use_modal = modal is not None
-            if use_modal and len(ins) == 1 and len(outs) == 1 and X0 is None and not final_state:
-                sos = _siso_cascade(Ac, Bc, Cc, lam)
+        Ac, Bc, Cc = A[np.ix_(idx, idx)], B[np.ix_(idx, ins)], C[np.ix_(outs, idx)]
+        modal, sos = _subsystem_filters(Ac, Bc, Cc, method, X0 is None and not final_state)
         if sos is not None:
             if active is None:
                 active = np.any(X, axis=0)  # (n_u, n_c), one pass over the inputs
@@ -197,31 +218,8 @@ def lti_response(
         if XT is None:
             XT = _tiled_transpose_to_signal_major(X)
             Yi = np.zeros((n_y, n_c, N))
-        for c0 in range(0, n_c, chunk):
-            c1 = min(n_c, c0 + chunk)
-            U2 = XT[ins, c0:c1]  # (n_in, nc, N)
-            x0c = None if X0 is None else X0[idx, c0:c1]
-            # skip signals that are zero on this subsystem (no input, no initial state)
-            act = np.array([np.any(U2[:, c]) for c in range(c1 - c0)], dtype=bool)
-            if x0c is not None:
-                act |= np.any(x0c != 0, axis=0)
-            if not np.any(act):
-                continue
-            cols = np.nonzero(act)[0]
-            full = cols.size == c1 - c0
-            Ua = U2 if full else U2[:, cols]
-            xa = None if x0c is None else (x0c if full else x0c[:, cols])
-            if use_modal:
-                Yc, xN = _modal_run(modal, Ua, xa, final_state)
-            else:
-                Yc, xN = _loop_run(Ac, Bc, Cc, Ua, xa, final_state)
-            for i, o in enumerate(outs):
-                if full:
-                    Yi[o, c0:c1] += Yc[i]
-                else:
-                    Yi[o, c0 + cols] += Yc[i]
-            if final_state:
-                XN[np.ix_(idx, c0 + cols)] = xN
+        sub = (idx, ins, outs, Ac, Bc, Cc)
+        _run_columns(sub, modal, XT, None if X0 is None else X0[idx], Yi, XN)
     del XT
     Y = np.zeros((N, n_y, n_c)) if Yi is None else _tiled_transpose_to_sample_major(Yi)
     del Yi
@@ -229,7 +227,67 @@ def lti_response(
         _cascades_tiled(X, Y, tiled)
     if np.any(D):
         Y += np.einsum("yu,kuc->kyc", D, X)
-    return (Y, XN) if final_state else Y
+    return Y, XN
+
+
+def _subsystem_filters(A: np.ndarray, B: np.ndarray, C: np.ndarray, method: str,
+                       zero_state: bool) -> tuple[dict | None, tuple | None]:
+    """(modal data, SISO cascade) of one subsystem; either None when that form is not used.
+
+    ``"loop"`` uses neither; ``"modal"`` the modal form when every complex eigenvalue has a
+    conjugate partner, ``"auto"`` also only when cond(V) < 1e6; a SISO subsystem with
+    ``zero_state`` (no initial, no final state) in modal form is tried as a cascade.
+    """
+    if method == "loop":
+        return None, None
+    modal, sos = None, None
+    lam, V = np.linalg.eig(A)
+    if method == "modal" or np.linalg.cond(V) < 1e6:
+        modal = _modal_data(lam, V, B, C)
+    if modal is not None and B.shape[1] == 1 and C.shape[0] == 1 and zero_state:
+        sos = _siso_cascade(A, B, C, lam)
+    return modal, sos
+
+
+def _run_columns(sub: tuple, modal: dict | None, XT: np.ndarray, x0: np.ndarray | None,
+                 Yi: np.ndarray, XN: np.ndarray | None) -> None:
+    """Add one subsystem's response to Yi (n_y, n_c, N) and write its final state into XN.
+
+    ``sub`` is (states, inputs, outputs, A, B, C) of the subsystem, ``XT`` the signal-major
+    inputs (n_u, n_c, N), ``x0`` its initial states (n_x_sub, n_c) or None. Signals are
+    taken in chunks of at most ``_BLOCK`` samples x columns; signals that are zero on the
+    subsystem's inputs and have no initial state are skipped. Runs the modal filters
+    (:func:`_modal_run`) when ``modal`` is given, else the recursion (:func:`_loop_run`).
+    """
+    idx, ins, outs, Ac, Bc, Cc = sub
+    _, n_c, N = XT.shape
+    final_state = XN is not None
+    chunk = max(1, min(n_c, _BLOCK // max(N, 1)))
+    for c0 in range(0, n_c, chunk):
+        c1 = min(n_c, c0 + chunk)
+        U2 = XT[ins, c0:c1]  # (n_in, nc, N)
+        x0c = None if x0 is None else x0[:, c0:c1]
+        # skip signals that are zero on this subsystem (no input, no initial state)
+        act = np.array([np.any(U2[:, c]) for c in range(c1 - c0)], dtype=bool)
+        if x0c is not None:
+            act |= np.any(x0c != 0, axis=0)
+        if not np.any(act):
+            continue
+        cols = np.nonzero(act)[0]
+        full = cols.size == c1 - c0
+        Ua = U2 if full else U2[:, cols]
+        xa = None if x0c is None else (x0c if full else x0c[:, cols])
+        if modal is not None:
+            Yc, xN = _modal_run(modal, Ua, xa, final_state)
+        else:
+            Yc, xN = _loop_run(Ac, Bc, Cc, Ua, xa, final_state)
+        for i, o in enumerate(outs):
+            if full:
+                Yi[o, c0:c1] += Yc[i]
+            else:
+                Yi[o, c0 + cols] += Yc[i]
+        if final_state:
+            XN[np.ix_(idx, c0 + cols)] = xN
 
 
 # ---------------------------------------------------------------------------

@@ -8,7 +8,7 @@ flexible-beam example resembling the setup of section 6 (Fig. 8-9).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import control
 import numpy as np
@@ -427,57 +427,24 @@ def beam_model(Ts: float = 1.0 / 128.0, params: ModalBeamParameters | None = Non
     """
     Ts = check_positive("Ts", Ts)
     p = ModalBeamParameters() if params is None else params
-    m = check_positive("params.mass", p.mass)
-    J = check_positive("params.inertia", p.inertia)
-    L = check_positive("params.length", p.length)
-    d = float(p.com_offset)
-    if not np.isfinite(d) or abs(d) >= L / 2:
-        raise ValueError(f"params.com_offset must be finite with |d| < length/2 = {L / 2}; got {d!r}")
-    k_y = check_nonnegative("params.k_y", p.k_y)
-    k_r = check_nonnegative("params.k_rz", p.k_rz)
-    k_c = float(p.k_yrz)
-    zr = check_nonnegative("params.zeta_rigid", p.zeta_rigid)
-    zf = check_nonnegative("params.zeta_flex", p.zeta_flex)
-    a = check_positive("params.actuator_arm", p.actuator_arm)
-    s_arm = check_positive("params.sensor_arm", p.sensor_arm)
-    flex_hz = check_finite_array("params.flex_hz", p.flex_hz, ndim=1)
-    if flex_hz.size > len(_BETA_L_FREE_FREE):
-        raise ValueError(
-            f"params.flex_hz may hold at most {len(_BETA_L_FREE_FREE)} modes; got {flex_hz.size}"
-        )
-    for i, f in enumerate(flex_hz):
-        check_positive(f"params.flex_hz[{i}]", f)
-    for name, arm in (("actuator_arm", a), ("sensor_arm", s_arm)):
-        if arm + abs(d) > L / 2:
-            raise ValueError(
-                f"params.{name} must lie on the beam (arm + |com_offset| <= length/2 = {L / 2}); "
-                f"got {name}={arm!r}, com_offset={d!r}"
-            )
-
-    M = np.array([[m, m * d], [m * d, J + m * d * d]])
-    K = np.array([[k_y, k_c], [k_c, k_r]])
+    v = _checked_beam_parameters(p)
+    m, d, L, zr = v["mass"], v["com_offset"], v["length"], v["zeta_rigid"]
+    flex_hz = v["flex_hz"]
+    M = np.array([[m, m * d], [m * d, v["inertia"] + m * d * d]])
+    K = np.array([[v["k_y"], v["k_yrz"]], [v["k_yrz"], v["k_rz"]]])
     if np.min(np.linalg.eigvalsh(K)) < 0:
         raise ValueError(
             "the suspension stiffness matrix [[k_y, k_yrz], [k_yrz, k_rz]] must be positive "
-            f"semi-definite; got k_y={k_y}, k_rz={k_r}, k_yrz={k_c}"
+            f"semi-definite; got k_y={v['k_y']}, k_rz={v['k_rz']}, k_yrz={v['k_yrz']}"
         )
     lam, phi = scipy.linalg.eigh(K, M)  # phi^T M phi = I
     w_r = np.sqrt(np.clip(lam, 0.0, None))
     C = M @ phi @ np.diag(2.0 * zr * w_r) @ phi.T @ M
-
-    # Flexible modes: free-free shapes, beam centre at +d in the decoupling frame.
-    def shape(n: int, x: float) -> float:
-        return float(_free_free_shape(n, (x - d + L / 2) / L)) / np.sqrt(m)
-
-    b_f, c_f = [], []
-    for n in range(flex_hz.size):
-        b_f.append([(shape(n, -a) + shape(n, a)) / 2.0, (shape(n, a) - shape(n, -a)) / (2.0 * a)])
-        c_f.append([(shape(n, -s_arm) + shape(n, s_arm)) / 2.0,
-                    (shape(n, s_arm) - shape(n, -s_arm)) / (2.0 * s_arm)])
+    b_f, c_f = _flexible_mode_gains(flex_hz.size, m, d, L, v["actuator_arm"], v["sensor_arm"])
     omegas = np.concatenate([w_r, 2.0 * np.pi * flex_hz])
-    zetas = np.concatenate([np.full(2, zr), np.full(flex_hz.size, zf)])
-    b = np.vstack([phi.T, np.array(b_f).reshape(-1, 2)])
-    c = np.hstack([phi, np.array(c_f).reshape(-1, 2).T])
+    zetas = np.concatenate([np.full(2, zr), np.full(flex_hz.size, v["zeta_flex"])])
+    b = np.vstack([phi.T, b_f])
+    c = np.hstack([phi, c_f.T])
     rigid = (0, 1)
     G_c = modal_model(omegas, zetas, b, c)
     G_r = modal_model(w_r, np.full(2, zr), phi.T, phi)
@@ -487,3 +454,60 @@ def beam_model(Ts: float = 1.0 / 128.0, params: ModalBeamParameters | None = Non
         params=p, Ts=Ts, M=M, C=C, K=K, omegas=omegas, zetas=zetas, b=b, c=c,
         rigid=rigid, D=D, G_c=G_c, G_r=G_r, G_d=G_d,
     )
+
+
+def _checked_beam_parameters(p: ModalBeamParameters) -> dict[str, Any]:
+    """The fields of ``p`` as floats (``flex_hz`` an array), each checked; the arms and the
+    centre-of-mass offset must keep actuators and sensors on the beam."""
+    m = check_positive("params.mass", p.mass)
+    J = check_positive("params.inertia", p.inertia)
+    L = check_positive("params.length", p.length)
+    d = float(p.com_offset)
+    if not np.isfinite(d) or abs(d) >= L / 2:
+        raise ValueError(f"params.com_offset must be finite with |d| < length/2 = {L / 2}; got {d!r}")
+    out: dict[str, Any] = {
+        "mass": m, "inertia": J, "length": L, "com_offset": d,
+        "k_y": check_nonnegative("params.k_y", p.k_y), "k_rz": check_nonnegative("params.k_rz", p.k_rz),
+        "k_yrz": float(p.k_yrz),
+        "zeta_rigid": check_nonnegative("params.zeta_rigid", p.zeta_rigid),
+        "zeta_flex": check_nonnegative("params.zeta_flex", p.zeta_flex),
+        "actuator_arm": check_positive("params.actuator_arm", p.actuator_arm),
+        "sensor_arm": check_positive("params.sensor_arm", p.sensor_arm),
+    }
+    flex_hz = check_finite_array("params.flex_hz", p.flex_hz, ndim=1)
+    if flex_hz.size > len(_BETA_L_FREE_FREE):
+        raise ValueError(
+            f"params.flex_hz may hold at most {len(_BETA_L_FREE_FREE)} modes; got {flex_hz.size}"
+        )
+    for i, f in enumerate(flex_hz):
+        check_positive(f"params.flex_hz[{i}]", f)
+    out["flex_hz"] = flex_hz
+    for name in ("actuator_arm", "sensor_arm"):
+        arm = out[name]
+        if arm + abs(d) > L / 2:
+            raise ValueError(
+                f"params.{name} must lie on the beam (arm + |com_offset| <= length/2 = {L / 2}); "
+                f"got {name}={arm!r}, com_offset={d!r}"
+            )
+    return out
+
+
+def _flexible_mode_gains(n_modes: int, m: float, d: float, L: float, a: float,
+                         s_arm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Input rows b_k and output columns c_k (eq. 32) of the free-free bending modes.
+
+    The shapes (mass-normalised with the moving mass m, beam centre at +d in the
+    decoupling frame) are evaluated at the actuators (x = +-a) and sensors (x = +-s_arm)
+    and transformed by the static decoupling ``F_y = f_1 + f_2``, ``T_z = a (f_2 - f_1)``,
+    ``y = (y_1 + y_2) / 2``, ``R_z = (y_2 - y_1) / (2 s)``. Returns two (n_modes, 2) arrays.
+    """
+
+    def shape(n: int, x: float) -> float:
+        return float(_free_free_shape(n, (x - d + L / 2) / L)) / np.sqrt(m)
+
+    b_f, c_f = [], []
+    for n in range(n_modes):
+        b_f.append([(shape(n, -a) + shape(n, a)) / 2.0, (shape(n, a) - shape(n, -a)) / (2.0 * a)])
+        c_f.append([(shape(n, -s_arm) + shape(n, s_arm)) / 2.0,
+                    (shape(n, s_arm) - shape(n, -s_arm)) / (2.0 * s_arm)])
+    return np.array(b_f).reshape(-1, 2), np.array(c_f).reshape(-1, 2)

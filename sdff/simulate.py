@@ -53,8 +53,6 @@ class SampledDataResult:
         return self.t.size
 
 
-
-
 def _as_ss(sys, name: str) -> control.StateSpace:
     if isinstance(sys, control.TransferFunction):
         sys = control.tf2ss(sys)
@@ -111,16 +109,7 @@ def simulate_sampled_data(
     A, B, C, D = (np.asarray(M, dtype=float) for M in (G.A, G.B, G.C, G.D))
     nx, n_u = B.shape
     n_y = C.shape[0]
-    if u_ff is None:
-        uff = np.zeros((N, n_u))
-    else:
-        uff = check_finite_array("u_ff", u_ff)
-        if uff.ndim == 1 and n_u == 1:
-            uff = uff[:, None]
-        if uff.shape != (N, n_u):
-            raise ValueError(
-                f"u_ff must have shape (n_samples, n_u)=({N}, {n_u}); got shape {uff.shape}"
-            )
+    uff = _check_feedforward(u_ff, N, n_u)
     ref = as_reference(reference, n_y)
     t = np.arange(N) * Ts
     t_fine = np.arange(N * F) * (Ts / F)
@@ -135,40 +124,88 @@ def simulate_sampled_data(
         raise ValueError(f"x0 must have shape ({nx},); got shape {x.shape}")
 
     Ad, Bd = zoh_discretize(A, B, Ts)
-    X = np.empty((N, nx))
-    u = np.empty((N, n_u))
-    u_fb = np.zeros((N, n_u))
     if controller is None:
-        for k in range(N):
-            X[k] = x
-            x = Ad @ x + Bd @ uff[k]
-        u[:] = uff
+        X, u, u_fb = _open_loop(Ad, Bd, x, uff)
     else:
-        K = _as_ss(controller, "controller")
-        if not control.isdtime(K, strict=True) or not np.isclose(float(K.dt), Ts, rtol=1e-12):
-            raise ValueError(
-                f"controller must be discrete with dt=Ts={Ts!r}; got dt={K.dt!r}"
-            )
-        if K.ninputs != n_y or K.noutputs != n_u:
-            raise ValueError(
-                f"controller must map n_y={n_y} errors to n_u={n_u} inputs; got "
-                f"{K.ninputs} inputs and {K.noutputs} outputs"
-            )
+        K = _check_controller(controller, Ts, n_y, n_u)
         if np.any(D != 0):
             raise ValueError("plant must be strictly proper (D = 0) when a controller closes the loop")
-        Ak, Bk, Ck, Dk = (np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
-        xk = np.zeros(Ak.shape[0])
-        for k in range(N):
-            X[k] = x
-            ek = r[k] - C @ x
-            ufb = Ck @ xk + Dk @ ek
-            xk = Ak @ xk + Bk @ ek
-            u_fb[k] = ufb
-            uk = uff[k] + ufb
-            u[k] = uk
-            x = Ad @ x + Bd @ uk
+        X, u, u_fb = _closed_loop(Ad, Bd, C, K, x, uff, r)
     y = X @ C.T + (u @ D.T if np.any(D) else 0.0)
-    # intersample: x(k Ts + f h) = A_f x_k + B_f u_k
+    y_fine = _intersample_outputs(A, B, C, D, Ts, F, X, u)
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(y_fine))):
+        raise FloatingPointError("simulation produced non-finite outputs (unstable loop?)")
+    return SampledDataResult(
+        Ts=Ts, fine=F, t=t, r=r, y=y, e=r - y, t_fine=t_fine, r_fine=r_fine,
+        y_fine=y_fine, e_fine=r_fine - y_fine, u_ff=uff, u_fb=u_fb, u=u, x=X,
+    )
+
+
+def _check_feedforward(u_ff: np.ndarray | None, N: int, n_u: int) -> np.ndarray:
+    """``u_ff`` as an (N, n_u) array (zero when None; a 1-D signal for n_u = 1)."""
+    if u_ff is None:
+        return np.zeros((N, n_u))
+    uff = check_finite_array("u_ff", u_ff)
+    if uff.ndim == 1 and n_u == 1:
+        uff = uff[:, None]
+    if uff.shape != (N, n_u):
+        raise ValueError(
+            f"u_ff must have shape (n_samples, n_u)=({N}, {n_u}); got shape {uff.shape}"
+        )
+    return uff
+
+
+def _check_controller(controller, Ts: float, n_y: int, n_u: int) -> control.StateSpace:
+    """The feedback K as a discrete StateSpace with ``dt = Ts`` from n_y errors to n_u inputs."""
+    K = _as_ss(controller, "controller")
+    if not control.isdtime(K, strict=True) or not np.isclose(float(K.dt), Ts, rtol=1e-12):
+        raise ValueError(
+            f"controller must be discrete with dt=Ts={Ts!r}; got dt={K.dt!r}"
+        )
+    if K.ninputs != n_y or K.noutputs != n_u:
+        raise ValueError(
+            f"controller must map n_y={n_y} errors to n_u={n_u} inputs; got "
+            f"{K.ninputs} inputs and {K.noutputs} outputs"
+        )
+    return K
+
+
+def _open_loop(Ad: np.ndarray, Bd: np.ndarray, x: np.ndarray,
+               uff: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States x_k at the samples, inputs u = u_ff and u_fb = 0 of the loop without feedback."""
+    N, n_u = uff.shape
+    X = np.empty((N, x.size))
+    for k in range(N):
+        X[k] = x
+        x = Ad @ x + Bd @ uff[k]
+    return X, uff.copy(), np.zeros((N, n_u))
+
+
+def _closed_loop(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, K: control.StateSpace, x: np.ndarray,
+                 uff: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States, held inputs u[k] = u_ff[k] + K e[k] (eq. 2) and u_fb of the loop closed by K."""
+    N, n_u = uff.shape
+    Ak, Bk, Ck, Dk = (np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
+    X = np.empty((N, x.size))
+    u = np.empty((N, n_u))
+    u_fb = np.zeros((N, n_u))
+    xk = np.zeros(Ak.shape[0])
+    for k in range(N):
+        X[k] = x
+        ek = r[k] - C @ x
+        ufb = Ck @ xk + Dk @ ek
+        xk = Ak @ xk + Bk @ ek
+        u_fb[k] = ufb
+        uk = uff[k] + ufb
+        u[k] = uk
+        x = Ad @ x + Bd @ uk
+    return X, u, u_fb
+
+
+def _intersample_outputs(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, Ts: float, F: int,
+                         X: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """y(t_i) on the fine grid, shape (N F, n_y): x(k Ts + f h) = A_f x_k + B_f u_k, h = Ts / F."""
+    N, n_y = X.shape[0], C.shape[0]
     Y_fine = np.empty((N, F, n_y))
     for f in range(F):
         if f == 0:
@@ -177,10 +214,4 @@ def simulate_sampled_data(
             Af, Bf = zoh_discretize(A, B, f * Ts / F)
             Xf = X @ Af.T + u @ Bf.T
         Y_fine[:, f, :] = Xf @ C.T + u @ D.T
-    y_fine = Y_fine.reshape(N * F, n_y)
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(y_fine))):
-        raise FloatingPointError("simulation produced non-finite outputs (unstable loop?)")
-    return SampledDataResult(
-        Ts=Ts, fine=F, t=t, r=r, y=y, e=r - y, t_fine=t_fine, r_fine=r_fine,
-        y_fine=y_fine, e_fine=r_fine - y_fine, u_ff=uff, u_fb=u_fb, u=u, x=X,
-    )
+    return Y_fine.reshape(N * F, n_y)

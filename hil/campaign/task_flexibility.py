@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from sdff._validation import check_int, check_positive
-from sdff.flexibility import LearnerFactory
+from sdff.flexibility import LearnerFactory, basis_and_lifted_learners
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
 
 from hil.model.conditions import AXES, MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION
@@ -68,7 +68,7 @@ def emulator_case(*, sensor: Any = None, profile: str = "ideal", lifted_W_dff: f
         Also a ``"rational"`` learner (:class:`sdff.rational.RationalBasisILC`: the same
         numerator basis over a learned denominator of order ``rational_den_order`` per
         input in the backward difference, every time constant starting at
-        ``rational_tau0`` s), as in :func:`sdff.flexibility.linear_beam_case`.
+        ``rational_tau0`` s), as in :func:`sdff.paper.beam_flexibility.linear_beam_case`.
 
     Returns
     -------
@@ -77,8 +77,7 @@ def emulator_case(*, sensor: Any = None, profile: str = "ideal", lifted_W_dff: f
         "n_samples", "model", "structure", "differentiator", "setup"}``.
     """
     from sdff.differentiators import make_differentiator
-    from sdff.ilc import NormOptimalILC, process_sensitivity
-    from sdff.lifted_ilc import LiftedILC
+    from sdff.ilc import process_sensitivity
 
     from hil.linear.control_design import nominal_rigid_body_model
     from hil.loop.emulator import BeamEmulator
@@ -96,35 +95,31 @@ def emulator_case(*, sensor: Any = None, profile: str = "ideal", lifted_W_dff: f
 
     def make_runner(ref: Any) -> EmulatorRunner:
         r = EmulatorRunner(emu, ref, n_samples(ref), controller=K)
-        r.n_u = 2
+        r.n_u = int(model.ninputs)
         return r
 
-    def basis(ref: Any, N: int) -> NormOptimalILC:
-        return NormOptimalILC(st.basis(ref, diff, N), model, names=st.names, on_violation="ignore")
-
-    def lifted(ref: Any, N: int) -> LiftedILC:
-        return LiftedILC(model, N, W_dff=lifted_W_dff)
-
-    learners = {
-        "basis": LearnerFactory(basis, lambda lr: np.zeros(lr.n_theta)),
-        "lifted": LearnerFactory(lifted, lambda lr: np.zeros((lr.N, lr.n_u))),
-    }
+    learners = basis_and_lifted_learners(st, diff, model, lifted_W_dff=lifted_W_dff)
     if rational:
-        from sdff.rational import RationalBasisILC
-
         tau0 = check_positive("rational_tau0", rational_tau0)
         order = check_int("rational_den_order", rational_den_order, minimum=1)
-
-        def rational_learner(ref: Any, N: int) -> RationalBasisILC:
-            return RationalBasisILC(st.basis(ref, diff, N), model, den_order=order, names=st.names)
-
-        def rational_initial(lr: RationalBasisILC) -> np.ndarray:
-            # every input's denominator (1 + tau0 delta)^order: stable, nonzero (see sdff.rational)
-            a = [comb(order, l) * tau0**l for l in range(1, order + 1)]
-            return np.concatenate([np.zeros(lr.n_b), np.tile(a, lr.n_u)])
-
-        learners["rational"] = LearnerFactory(rational_learner, rational_initial)
+        learners["rational"] = _rational_learner(st, diff, model, order, tau0)
     assert isinstance(emu, BeamEmulator)
     return {"references": emulator_references(), "make_runner": make_runner, "learners": learners,
             "learn_on": "A: y 1 mm", "axis_names": AXES, "n_samples": n_samples, "model": model,
             "structure": st, "differentiator": diff, "setup": setup}
+
+
+def _rational_learner(st: Any, diff: Any, model: Any, order: int, tau0: float) -> LearnerFactory:
+    """:class:`sdff.rational.RationalBasisILC` on the structure's basis, a denominator of
+    ``order`` per input, every time constant starting at ``tau0`` s."""
+    from sdff.rational import RationalBasisILC
+
+    def rational_learner(ref: Any, N: int) -> RationalBasisILC:
+        return RationalBasisILC(st.basis(ref, diff, N), model, den_order=order, names=st.names)
+
+    def rational_initial(lr: RationalBasisILC) -> np.ndarray:
+        # every input's denominator (1 + tau0 delta)^order: stable, nonzero (see sdff.rational)
+        a = [comb(order, l) * tau0**l for l in range(1, order + 1)]
+        return np.concatenate([np.zeros(lr.n_b), np.tile(a, lr.n_u)])
+
+    return LearnerFactory(rational_learner, rational_initial)

@@ -293,8 +293,6 @@ def learning_targets(plant, Ts: float, orders, differentiator: Differentiator, *
         If the arguments are inconsistent, or if the series does not converge on the circle
         (the two radii disagree), naming the radius.
     """
-    import control
-
     Ts = check_positive("Ts", Ts)
     orders = [check_int(f"orders[{i}]", m, minimum=0) for i, m in enumerate(orders)]
     if not orders or len(set(orders)) != len(orders):
@@ -303,12 +301,7 @@ def learning_targets(plant, Ts: float, orders, differentiator: Differentiator, *
         raise TypeError(f"differentiator must be a Differentiator; got {type(differentiator).__name__}")
     if not np.isclose(differentiator.Ts, Ts, rtol=1e-12):
         raise ValueError(f"differentiator.Ts must equal Ts={Ts}; got differentiator.Ts={differentiator.Ts}")
-    G = control.tf2ss(plant) if isinstance(plant, control.TransferFunction) else plant
-    if not isinstance(G, control.StateSpace) or not control.isctime(G, strict=True):
-        raise ValueError(f"plant must be a continuous-time StateSpace or TransferFunction; got {plant!r}")
-    if G.ninputs != G.noutputs:
-        raise ValueError(f"plant must be square; got {G.ninputs} inputs and {G.noutputs} outputs")
-    A, B, C, D = (np.asarray(M, dtype=float) for M in (G.A, G.B, G.C, G.D))
+    A, B, C, D = _square_continuous_plant(plant)
     Ad, Bd = zoh_discretize(A, B, Ts)
     nx = A.shape[0]
 
@@ -320,10 +313,38 @@ def learning_targets(plant, Ts: float, orders, differentiator: Differentiator, *
         radius = 0.25 * min(np.pi / Ts, _nearest_zero(Ad, Bd, C, D, Ts))
     radius = check_positive("radius", radius)
     k_max = max(orders)
+    Q, e = _checked_series(inverse, lambda s: np.array([differentiator_gain(differentiator, n, s) for n in orders]),
+                           k_max, radius)
+    T = e[orders, :]  # T[k, n]: coefficient of s^k in E_n, k and n over `orders`
+    n_y = Q.shape[1]
+    Theta = np.linalg.solve(T, Q[orders].reshape(len(orders), -1)).reshape(len(orders), n_y, n_y)
+    matrices = {n: Theta[i] for i, n in enumerate(orders)}
+    unmatched = {k: np.tensordot(e[k], Theta, axes=(0, 0)) - Q[k]
+                 for k in range(k_max + 1) if k not in orders}
+    return LearningTargets(matrices=matrices, inverse_series=Q, unmatched=unmatched, radius=float(radius))
+
+
+def _square_continuous_plant(plant: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of a square continuous-time StateSpace or TransferFunction."""
+    import control
+
+    G = control.tf2ss(plant) if isinstance(plant, control.TransferFunction) else plant
+    if not isinstance(G, control.StateSpace) or not control.isctime(G, strict=True):
+        raise ValueError(f"plant must be a continuous-time StateSpace or TransferFunction; got {plant!r}")
+    if G.ninputs != G.noutputs:
+        raise ValueError(f"plant must be square; got {G.ninputs} inputs and {G.noutputs} outputs")
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (G.A, G.B, G.C, G.D))
+    return A, B, C, D
+
+
+def _checked_series(inverse: Any, gains: Any, k_max: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Real Taylor coefficients up to s^k_max of the inverse plant and of the basis gains,
+    on the circle of ``radius``; a ValueError when those of the inverse at radius / 2 differ
+    (the circle leaves the series' convergence disc)."""
     series = []
     for rho in (radius, radius / 2.0):
         Q = _taylor(inverse, k_max, rho)
-        e = _taylor(lambda s: np.array([differentiator_gain(differentiator, n, s) for n in orders]), k_max, rho)
+        e = _taylor(gains, k_max, rho)
         series.append((Q.real, e.real))
     (Q, e), (Q2, e2) = series
     scale = np.max(np.abs(Q) * radius ** np.arange(k_max + 1)[:, None, None])
@@ -333,13 +354,7 @@ def learning_targets(plant, Ts: float, orders, differentiator: Differentiator, *
             f"radius must lie inside the convergence disc of the inverse plant's series; got "
             f"radius={radius} rad/s (coefficients at radius and radius/2 differ by {dev / scale:.1e})"
         )
-    T = e[orders, :]  # T[k, n]: coefficient of s^k in E_n, k and n over `orders`
-    n_y = Q.shape[1]
-    Theta = np.linalg.solve(T, Q[orders].reshape(len(orders), -1)).reshape(len(orders), n_y, n_y)
-    matrices = {n: Theta[i] for i, n in enumerate(orders)}
-    unmatched = {k: np.tensordot(e[k], Theta, axes=(0, 0)) - Q[k]
-                 for k in range(k_max + 1) if k not in orders}
-    return LearningTargets(matrices=matrices, inverse_series=Q, unmatched=unmatched, radius=float(radius))
+    return Q, e
 
 
 def _run(setup: DemoSetup, trials: int, callback: Any = None) -> ILCResult:

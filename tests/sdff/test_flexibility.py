@@ -5,7 +5,8 @@ import control
 import numpy as np
 import pytest
 
-from sdff.flexibility import LearnerFactory, linear_beam_case, task_flexibility
+from sdff.flexibility import LearnerFactory, task_flexibility
+from sdff.paper.beam_flexibility import linear_beam_case
 from sdff.ilc import process_sensitivity, simulate_columns
 
 
