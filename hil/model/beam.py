@@ -381,12 +381,6 @@ class BeamParameters:
         return self.kelvin_voigt_time * self.joint_stiffness
 
     @property
-    def hinge_x(self) -> np.ndarray:
-        """x positions of the n_segments - 1 bending hinges, m."""
-        i = np.arange(1, self.n_segments)
-        return -0.5 * self.length + i * self.segment_length
-
-    @property
     def segment_edges(self) -> np.ndarray:
         """x positions of the n_segments + 1 segment ends (beam ends included), m."""
         i = np.arange(self.n_segments + 1)

@@ -198,10 +198,6 @@ class Effects:
         d["enabled"] = self.enabled()
         return d
 
-    def kf_factor(self, x: np.ndarray) -> np.ndarray:
-        """Force-constant factors of the three coils at coil displacements ``x`` (m)."""
-        return np.asarray(self.kf_gain) * (1.0 - self.kf_curvature * np.asarray(x) ** 2)
-
 
 #: The ``experiment`` profile's values (module table).
 EXPERIMENT: Effects = Effects(

@@ -68,12 +68,6 @@ class SensorModel:
             return None
         return np.random.default_rng([0 if self.seed is None else self.seed, int(trial_index)])
 
-    def quantize(self, y: np.ndarray) -> np.ndarray:
-        """Round to the sensor resolution (identity when ``resolution == 0``)."""
-        if self.resolution == 0.0:
-            return y
-        return np.round(y / self.resolution) * self.resolution
-
 
 @dataclass(frozen=True)
 class ActuatorModel:
