@@ -77,8 +77,8 @@ def _frd(sys: Any, f_hz: np.ndarray) -> np.ndarray:
     """Frequency response as an array (n_f, n_y, n_u).
 
     ``C (zI - A)^-1 B + D`` of the state-space realisation at every point in one batched
-    solve (python-control evaluates point by point: 100x slower on the 3000-point grids
-    of the design checks; the result is the same to rounding).
+    solve (python-control's frequency response evaluates point by point, one solve per
+    frequency; the result is the same to rounding).
     """
     ss = control.ss(sys)
     z = np.exp(1j * 2 * np.pi * f_hz * ss.dt) if ss.isdtime() else 1j * 2 * np.pi * f_hz

@@ -618,8 +618,8 @@ class NormOptimalILC:
     def learning_gain(self, e: Any) -> np.ndarray:
         """:math:`L e` of eq. (46), length n_theta (zero for frozen parameters), O(N n_theta)."""
         E = self._check_e(e)
-        # W_e e[k] per sample (W_e symmetric); (W E^T)^T: numpy's tall (N, n) @ (n, n)
-        # product is several times slower than the wide one
+        # W_e e[k] per sample (W_e symmetric), as (W E^T)^T: the wide (n, n) @ (n, N)
+        # product rather than numpy's slower tall (N, n) @ (n, n) one
         WE = E if np.array_equal(self.W_e, np.eye(self.n_y)) else np.ascontiguousarray((self.W_e @ E.T).T)
         g = WE.reshape(-1) @ self.response.reshape(self.N * self.n_y, self.n_theta)
         out = np.zeros(self.n_theta)

@@ -383,8 +383,8 @@ def _block_sizes(n_c: int, subsystems: list[tuple[int, int, int]]) -> tuple[int,
     ``subsystems`` holds (n_x, n_in, n_out) of every subsystem. Few signals get longer
     blocks, so that a tile still holds enough work to amortise the per-tile Python
     overhead. Every product of a tile is kept at m n k <= 2^18, the size below which
-    OpenBLAS runs a product on one thread: on a shared machine threaded small products
-    were up to 10x slower (thread hand-off while the other core is busy).
+    OpenBLAS runs a product on one thread: a threaded small product hands its work to
+    another thread, which waits whenever the other core is busy (a shared machine).
     """
     T = 128 if n_c == 1 else 64 if n_c <= 3 else 32
     nb = _BLOCK_NB

@@ -46,9 +46,8 @@ def _save(fig, path: Path) -> Path:
 
 
 def _lean_log_axis(ax) -> None:
-    """A log y axis with minor ticks at 2 and 5 only (all eight per decade were about 40 % of
-    the figure's drawing time; 2 and 5 still get labels when the data span less than a
-    decade) and grid lines at the decades, over integer trial numbers."""
+    """A log y axis with minor ticks at 2 and 5 only (fewer ticks to lay out and draw than all
+    eight per decade; 2 and 5 still get labels when the data span less than a decade) and grid lines at the decades, over integer trial numbers."""
     from matplotlib.ticker import LogLocator, MaxNLocator
 
     ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))

@@ -145,8 +145,8 @@ class BatchedRunner:
         parallel.
     ``"thread"``
         A pool of threads on the jobs' own :class:`PlantCore` objects. MuJoCo releases the
-        GIL while it integrates, but the per-sample Python of the loop holds it: about 1.3x
-        on 2 cores.
+        GIL while it integrates, but the per-sample Python of the loop holds it, so threads
+        overlap only the integration (hence processes by default).
 
     Parameters
     ----------

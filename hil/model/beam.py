@@ -22,8 +22,8 @@ suspension centre is the root body; it carries the suspension slide (y) and hing
 joints, with the leaf-spring stiffness and damping, and the chain branches outwards from
 it to both ends. Voice-coil moving masses are welded at the actuator positions: a coil geom
 and site on the segment that carries it, with the coil's mass and rotary inertia merged
-into that segment's ``<inertial>`` (a separate joint-less body would cost ~8 % more step
-time for no change in the physics).
+into that segment's ``<inertial>`` (a separate joint-less body would add a body to every
+step for no change in the physics).
 
 Run ``python -m hil.model.beam`` to print the parameter table, ``python -m hil.model.beam --write DIR``
 to regenerate ``beam.xml`` and ``scene.xml`` (the committed files live in

@@ -378,7 +378,7 @@ class UdpPlantRunner:
     period_lockstep : bool or None
         Lockstep: send one HOLD per controller period (``Ts / tick`` ticks) and receive
         its readings in one SENSOR_BLOCK, instead of one COMMAND per tick (the same
-        trial bit for bit, several times faster). ``None`` (default): whenever the server
+        trial bit for bit, one round trip per period instead of one per tick). ``None`` (default): whenever the server
         offers it; ``True``: require it (ValueError otherwise); ``False``: per tick.
         Real time always runs per tick.
 

@@ -22,14 +22,15 @@ Setup (documented choices; the paper gives the conditions of section 6.2 only):
 With r_Rz = 0 the R_z-reference columns of the full structure (58) are zero: those
 parameters (theta_12, theta_22) are frozen at 0 and reported, as in the paper (Fig. 13).
 
-Measured with these settings (20 trials, RMS of the last trial): the full structure cuts
-the R_z error about 1900x against the diagonal one, and the multirate ZOH basis the y
-error about 30x against the backward one -- the paper reports ~100x and ~5x in its
+:func:`ilc_comparison` runs the full and diagonal structures with the multirate ZOH and
+backward bases and reports the RMS errors of every trial (``sdff ilc-demo`` runs one of
+them); the paper reports the full structure cutting the R_z error ~100x against the
+diagonal one and the multirate ZOH basis the y error ~5x against the backward one in its
 simulation. This linear model has no delay, noise or dynamics outside the basis besides
-the two bending modes, so learning gets much closer to perfect tracking (e_y ~ 8 nm for a
-1 mm move); the ordering and the mechanisms (interaction terms theta_21 ~ m d learned with
-a diagonal model; no intersample ripple, RMS e(t) ~ RMS e[k], with the multirate basis)
-are the paper's.
+the two bending modes, so learning can get closer to perfect tracking than the paper's
+simulation; the mechanisms (interaction terms theta_21 ~ m d learned with a diagonal
+model; no intersample ripple, RMS e(t) ~ RMS e[k], with the multirate basis) are the
+paper's.
 """
 
 from __future__ import annotations
