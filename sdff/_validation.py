@@ -17,6 +17,7 @@ __all__ = [
     "check_int",
     "check_integer_ratio",
     "check_finite_array",
+    "check_signal",
 ]
 
 
@@ -89,4 +90,20 @@ def check_finite_array(name: str, value: Any, *, ndim: int | None = None) -> np.
     if not quick and not np.all(np.isfinite(arr)):
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise ValueError(f"{name} must be finite; got {bad} non-finite entries in {name}")
+    return arr
+
+
+def check_signal(name: str, value: Any, n_samples: int, n_channels: int, *,
+                 dims: tuple[str, str] = ("N", "n_y")) -> np.ndarray:
+    """Return ``value`` as a finite float array of shape (n_samples, n_channels).
+
+    A 1-D signal is accepted (as one column) when ``n_channels == 1``. ``dims`` names the
+    two dimensions in the error, e.g. ``e must have shape (N, n_y)=(256, 2); got shape (256,)``.
+    """
+    arr = check_finite_array(name, value)
+    if arr.ndim == 1 and n_channels == 1:
+        arr = arr[:, None]
+    if arr.shape != (n_samples, n_channels):
+        raise ValueError(f"{name} must have shape ({dims[0]}, {dims[1]})=({n_samples}, {n_channels}); "
+                         f"got shape {arr.shape}")
     return arr

@@ -53,7 +53,7 @@ from typing import Any, Callable, Sequence
 import control
 import numpy as np
 
-from sdff._validation import check_finite_array, check_int, check_positive
+from sdff._validation import check_finite_array, check_int, check_positive, check_signal
 from sdff.lti import lti_response
 from sdff.runner import PlantRunner, TrialResult
 
@@ -595,12 +595,7 @@ class NormOptimalILC:
 
     # -- learning -------------------------------------------------------------
     def _check_e(self, e: Any) -> np.ndarray:
-        E = check_finite_array("e", e)
-        if E.ndim == 1 and self.n_y == 1:
-            E = E[:, None]
-        if E.shape != (self.N, self.n_y):
-            raise ValueError(f"e must have shape (N, n_y)=({self.N}, {self.n_y}); got shape {E.shape}")
-        return E
+        return check_signal("e", e, self.N, self.n_y)
 
     def _check_theta(self, theta: Any) -> np.ndarray:
         th = check_finite_array("theta", theta, ndim=1)

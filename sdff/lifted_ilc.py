@@ -63,7 +63,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from sdff._validation import check_finite_array, check_int, check_positive
+from sdff._validation import check_int, check_positive, check_signal
 from sdff.ilc import _discrete_ss, _weight, lifted_weight
 from sdff.lti import lti_response
 
@@ -295,22 +295,12 @@ class LiftedILC:
     # -- learning interface (duck-typed like NormOptimalILC for run_ilc) ---
     def check_parameters(self, f: Any) -> np.ndarray:
         """Validate a feedforward ``f`` of shape (N, n_u) ((N,) accepted for n_u = 1)."""
-        F = check_finite_array("f", f)
-        if F.ndim == 1 and self.n_u == 1:
-            F = F[:, None]
-        if F.shape != (self.N, self.n_u):
-            raise ValueError(f"f must have shape (N, n_u)=({self.N}, {self.n_u}); got shape {F.shape}")
-        return F
+        return check_signal("f", f, self.N, self.n_u, dims=("N", "n_u"))
 
     _check_theta = check_parameters
 
     def _check_e(self, e: Any) -> np.ndarray:
-        E = check_finite_array("e", e)
-        if E.ndim == 1 and self.n_y == 1:
-            E = E[:, None]
-        if E.shape != (self.N, self.n_y):
-            raise ValueError(f"e must have shape (N, n_y)=({self.N}, {self.n_y}); got shape {E.shape}")
-        return E
+        return check_signal("e", e, self.N, self.n_y)
 
     def feedforward(self, f: Any) -> np.ndarray:
         """The feedforward is the learned signal itself: ``u_ff = f``, shape (N, n_u)."""

@@ -58,7 +58,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.signal import lfilter
 
-from sdff._validation import check_finite_array, check_int
+from sdff._validation import check_finite_array, check_int, check_signal
 from sdff.ilc import _discrete_ss, _weight, simulate_columns
 
 __all__ = ["RationalBasisILC", "RationalReport", "denominator_coefficients"]
@@ -224,11 +224,7 @@ class RationalBasisILC:
     def update(self, theta: Any, e: Any) -> np.ndarray:
         """One rational-basis ILC update (see module docstring)."""
         th = self.check_parameters(theta)
-        E = check_finite_array("e", e)
-        if E.ndim == 1 and self.n_y == 1:
-            E = E[:, None]
-        if E.shape != (self.N, self.n_y):
-            raise ValueError(f"e must have shape (N, n_y)=({self.N}, {self.n_y}); got shape {E.shape}")
+        E = check_signal("e", e, self.N, self.n_y)
         Phi = self.regressor(th)
         u = self.feedforward(th)
         J = simulate_columns(self.G, Phi)  # SG Phi, (N, n_y, n_theta)

@@ -27,7 +27,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from sdff._validation import check_finite_array, check_int, check_positive
+from sdff._validation import check_finite_array, check_int, check_positive, check_signal
 
 __all__ = ["TrialResult", "PlantRunner", "LinearPlantRunner", "DiscretePlantRunner", "check_u_ff"]
 
@@ -119,12 +119,7 @@ class PlantRunner(Protocol):
 
 def check_u_ff(u_ff: Any, n_samples: int, n_u: int) -> np.ndarray:
     """Validate a feedforward signal: finite, shape (n_samples, n_u) ((N,) accepted if n_u = 1)."""
-    u = check_finite_array("u_ff", u_ff)
-    if u.ndim == 1 and n_u == 1:
-        u = u[:, None]
-    if u.shape != (n_samples, n_u):
-        raise ValueError(f"u_ff must have shape (n_samples, n_u)=({n_samples}, {n_u}); got shape {u.shape}")
-    return u
+    return check_signal("u_ff", u_ff, n_samples, n_u, dims=("n_samples", "n_u"))
 
 
 class LinearPlantRunner:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from sdff._validation import check_finite_array, check_int, check_positive
+from sdff._validation import check_finite_array, check_int, check_positive, check_signal
 from sdff.sampling import zoh_discretize
 from sdff.trajectory import as_reference
 
@@ -145,14 +145,7 @@ def _check_feedforward(u_ff: np.ndarray | None, N: int, n_u: int) -> np.ndarray:
     """``u_ff`` as an (N, n_u) array (zero when None; a 1-D signal for n_u = 1)."""
     if u_ff is None:
         return np.zeros((N, n_u))
-    uff = check_finite_array("u_ff", u_ff)
-    if uff.ndim == 1 and n_u == 1:
-        uff = uff[:, None]
-    if uff.shape != (N, n_u):
-        raise ValueError(
-            f"u_ff must have shape (n_samples, n_u)=({N}, {n_u}); got shape {uff.shape}"
-        )
-    return uff
+    return check_signal("u_ff", u_ff, N, n_u, dims=("n_samples", "n_u"))
 
 
 def _check_controller(controller, Ts: float, n_y: int, n_u: int) -> control.StateSpace:
