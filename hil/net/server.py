@@ -104,7 +104,7 @@ DROP_CAUSES: tuple[str, ...] = (
 
 _RESYNC_NS = 100_000_000  # realtime: a tick later than 0.1 s re-anchors the clock
 _SESSION_BUDGET = 64      # datagrams of the owner's socket read per tick at most
-_STATS_SLACK_NS = 300_000  # realtime: a STATS reply is built only when at least this long remains before a deadline
+_STATS_SLACK_NS = 300_000  # realtime: a STATS reply (~0.15 ms) is built only this long before a deadline
 _STATS_WAIT_NS = 20_000_000  # ... or, should the slack never be that long, after waiting this long
 _MAX_PENDING_STATS = 4
 _RECV = 2048              # receive buffer: larger datagrams are truncated (and malformed)
