@@ -58,7 +58,8 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.signal import lfilter
 
-from sdff._validation import check_finite_array, check_int, check_signal
+from sdff._validation import check_signal
+from sdff._validation import check_finite_array, check_int
 from sdff.ilc import _discrete_ss, _weight, simulate_columns
 
 __all__ = ["RationalBasisILC", "RationalReport", "denominator_coefficients"]
