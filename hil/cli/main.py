@@ -10,6 +10,7 @@ Trials are numbered from 0 everywhere.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -212,14 +213,25 @@ def _fmt(v) -> str:
 
 
 def _summary_table(summary: dict) -> str:
+    """The RMS table (one header line, units in it) and the learned parameters (only when some are non-zero).
+
+    An aborted trial's RMS covers only the samples before the abort: it is marked ``*`` and
+    the abort reason follows the table.
+    """
+    cols = ("e[k] y [m]", "e(t) y [m]", "e[k] rz [rad]", "e(t) rz [rad]")
     lines = ["RMS tracking error per trial (trials numbered from 0)",
-             f"{'trial':>5} {'e[k] y [m]':>10} {'e(t) y [m]':>10} {'e[k] rz':>10} {'e(t) rz':>10}  aborted",
-             f"{'':>5} {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}"]
+             f"{'trial':>5} " + " ".join(f"{c:>13}" for c in cols)]
+    notes = []
     for t in summary["trials"]:
-        lines.append(f"{t['trial']:5d} {_fmt(t['rms_ek']['y']):>10} {_fmt(t['rms_et']['y']):>10} "
-                     f"{_fmt(t['rms_ek']['rz']):>10} {_fmt(t['rms_et']['rz']):>10}  {'yes' if t['aborted'] else ''}")
-    if summary["trials"]:
-        last = summary["trials"][-1]["theta"]
+        mark = "*" if t["aborted"] else " "
+        vals = (t["rms_ek"]["y"], t["rms_et"]["y"], t["rms_ek"]["rz"], t["rms_et"]["rz"])
+        lines.append(f"{t['trial']:5d} " + " ".join(f"{_fmt(v) + mark:>13}" for v in vals))
+        if t["aborted"]:
+            notes.append(f"  * trial {t['trial']} aborted ({t.get('abort_reason') or 'no reason recorded'}): "
+                         "RMS of the samples before the abort")
+    lines += notes
+    last = summary["trials"][-1]["theta"] if summary["trials"] else {}
+    if any(v != 0.0 for v in last.values()):
         units = summary.get("units", {})
         lines.append("")
         lines.append(f"{'parameter':>10} {'value':>12}  unit   (used in the last trial)")
@@ -310,26 +322,16 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
     checks.check_plant(plant, scenario)  # reached before the run folder is created
     from hil.campaign.learn import run_campaign
 
-    bar = {"obj": None}
+    from hil.cli.trial_progress import TrialProgress
 
-    def progress(j, n, t):
-        if bar["obj"] is None:
-            bar["obj"] = click.progressbar(length=n, label="ILC trials", file=sys.stderr,
-                                           show_pos=True, item_show_func=lambda s: s)
-            bar["obj"].__enter__()
-            bar["obj"].update(j)
-        msg = (f"trial {j}: RMS e[k] y {_fmt(t['rms_ek']['y'])} m, rz {_fmt(t['rms_ek']['rz'])} rad | "
-               f"e(t) y {_fmt(t['rms_et']['y'])} m, rz {_fmt(t['rms_et']['rz'])} rad")
-        bar["obj"].update(1, msg)
-
+    progress = TrialProgress()
     try:
         summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
                                resume=resume_dir is not None, rerun=rerun_mode,
                                plant=plant, progress=progress, figures=figures,
                                trials=trials if resume_dir is not None else None)
     finally:
-        if bar["obj"] is not None:
-            bar["obj"].__exit__(None, None, None)
+        progress.close()
     table = _summary_table(summary)
     if as_json:
         click.echo(table, err=True)
@@ -337,11 +339,38 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
                     "trials": [{k: t[k] for k in ("rms_ek", "rms_et", "theta", "aborted")} for t in summary["trials"]]})
     else:
         click.echo(table)
-    if rerun_mode.startswith("save="):
-        click.echo(f"open the recording with: rerun {rerun_mode[5:]}   (rerun is in .venv/bin)", err=True)
+    _closing_lines(summary, rerun_mode)
     codes = {"completed": 0, "aborted": EXIT_ABORT, "diverged": EXIT_ABORT, "interrupted": EXIT_INTERRUPTED}
     if codes.get(summary["status"], 1):
         sys.exit(codes.get(summary["status"], 1))
+
+
+def _has_display() -> bool:
+    """A desktop the native Rerun viewer can open on (X11, Wayland, macOS or Windows)."""
+    return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def rerun_hint(path: str | Path) -> str:
+    """How to open a saved recording here: the native viewer on a desktop, else the web viewer."""
+    if _has_display():
+        return f"open the recording: .venv/bin/rerun {path}"
+    return (f"open the recording (no display here): .venv/bin/rerun --serve-web {path}, then browse "
+            f"http://127.0.0.1:9090 (from another machine: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST)")
+
+
+def _closing_lines(summary: dict, rerun_mode: str) -> None:
+    """What ran, where its figures are and how to open its recording (stderr, once)."""
+    from sdff.registry import DIFFERENTIATORS, STRUCTURES
+
+    sc = summary.get("scenario", {})
+    st, df = STRUCTURES.get(sc.get("structure")), DIFFERENTIATORS.get(sc.get("differentiator"))
+    click.echo(f"ran: {sc.get('structure')} structure{f' {st.equation}' if st and st.equation else ''}, "
+               f"{sc.get('differentiator')} differentiator{f' {df.equation}' if df and df.equation else ''}", err=True)
+    if summary.get("figures"):
+        names = ", ".join(Path(p).name for p in summary["figures"])
+        click.echo(f"figures: {Path(summary['figures'][0]).parent}/ {names}", err=True)
+    if rerun_mode.startswith("save="):
+        click.echo(rerun_hint(rerun_mode[5:]), err=True)
 
 
 @main.command(short_help="Run the default 20-trial campaign with a Rerun recording.")
@@ -382,8 +411,6 @@ def demo(ctx, out_dir) -> None:
                delay_ticks=None, seed=None, profile=None, out_dir=None if resume else Path(run),
                resume_dir=Path(run) if resume else None, rerun_mode=f"save={rrd}",
                plant=None, figures=True, as_json=False)
-    click.echo(f"figures: {Path(run) / 'figures'}/errors.png, rms.png, parameters.png")
-    click.echo(f"watch it in the Rerun viewer: .venv/bin/rerun {rrd}   (or stream live: hil campaign --rerun spawn)")
 
 
 @main.command(short_help="Put several campaign runs side by side (table and figures).")

@@ -308,11 +308,11 @@ def test_bad_input_end_to_end_no_traceback(name, tmp_path, finished_run):
 
 
 def test_the_exit_codes_are_the_documented_ones():
-    """The README's table lists exactly the codes of sdff.cli.usererrors."""
+    """The docs' table (docs/guide/usage.md) lists exactly the codes of sdff.cli.usererrors."""
     from sdff.cli.usererrors import EXIT_CODES
 
-    readme = (ROOT / "README.md").read_text()
-    table = readme.split("### Exit codes", 1)[1].split("\n\n", 2)[1]
+    readme = (ROOT / "docs" / "guide" / "usage.md").read_text()
+    table = readme.split("## Exit codes", 1)[1].split("\n\n", 2)[1]
     listed = {int(line.split("|")[1].strip().strip("`")) for line in table.splitlines()[2:] if line.startswith("|")}
     assert listed == set(EXIT_CODES) == {0, 1, 2, 3, 4, 5, 130}
     assert (EXIT_USAGE, EXIT_RUN_FOLDER, EXIT_PLANT) == (2, 4, 5)
