@@ -244,6 +244,7 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
     token = secrets.token_hex(4)
     try:
         if scheduler is not None:
+            s.progress.note(f"sweep: connecting to the Dask scheduler {scheduler} ...")
             try:
                 client = Client(scheduler, timeout=connect_timeout_s)
                 client.wait_for_workers(1, timeout=connect_timeout_s)
@@ -252,6 +253,8 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
                                  f"{connect_timeout_s:g} s; got {type(exc).__name__}: {exc}") from None
         else:
             n = workers or default_workers()
+            s.progress.note(f"sweep: starting a local Dask cluster of {n} worker processes (each imports the "
+                            "emulator; this takes a while on a busy machine) ...")
             import dask
 
             # a worker's event loop takes the GIL from the campaign (between its physics calls)
@@ -259,12 +262,16 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
             # 10 ms, the blocked-loop watchdog ticks every 20 ms, the monitors every 0.1-0.5 s.
             # The sweep uses none of them at that rate.
             with dask.config.set(_QUIET_WORKERS):
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                # dashboard_address=None still binds the scheduler's HTTP server to 8787 (and warns
+                # when another cluster has it): ":0" takes a free port, silently
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                        silence_logs=logging.ERROR)
             client = Client(cluster)
         client.register_plugin(WarmUp(), name=WarmUp.name)
         timing["workers"] = len(client.nthreads())
         timing["cluster_start_s"] = time.perf_counter() - t0
+        s.progress.note(f"sweep: {timing['workers']} workers ready after {timing['cluster_start_s']:.1f} s; "
+                        f"running {len(todo)} points")
         stop = Event(f"hil-sweep-stop-{token}", client=client)
         t1 = time.perf_counter()
         s.progress.start()

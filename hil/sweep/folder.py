@@ -8,7 +8,7 @@ Layout::
       results.csv       one row per finished point (:mod:`hil.sweep.table`)
       status.json       the last session: status, counts, timing (written at its end)
       sweep.png         the summary figure (:mod:`hil.sweep.figure`)
-      sweep.lock        exclusive lock of the sweep client using the folder (fcntl.flock)
+      sweep.lock        exclusive lock of the sweep client using the folder (fcntl.flock; removed at the end)
       points/p00000/    point 0's campaign run folder (:mod:`hil.campaign.runfolder`), ...
 
 The sweep folder itself is made by :func:`hil.campaign.runfolder.unique_run_dir` (unless ``--out``
@@ -91,22 +91,38 @@ class SweepFolder:
     def lock(self) -> None:
         """Take the folder's exclusive lock (non-blocking); :class:`SweepFolderError` if held."""
         self.path.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path / "sweep.lock", os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
+        path = self.path / "sweep.lock"
+        while True:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                os.close(fd)
+                if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise SweepFolderError(f"sweep folder {str(self.path)!r} must be used by one sweep at a time; "
+                                           "another sweep holds its lock (sweep.lock)") from None
+                raise
+            try:  # the holder before us may have removed the file (unlock): lock the one on disk
+                if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                    break
+            except FileNotFoundError:
+                pass
             os.close(fd)
-            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise SweepFolderError(f"sweep folder {str(self.path)!r} must be used by one sweep at a time; "
-                                       "another sweep holds its lock (sweep.lock)") from None
-            raise
         os.ftruncate(fd, 0)
         os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "argv": sys.argv}).encode())
         self._lock_fd = fd
 
     def unlock(self) -> None:
-        """Release the lock (idempotent)."""
+        """Release the lock and remove ``sweep.lock`` (idempotent).
+
+        The file is removed while still locked; a sweep that opened it just before checks,
+        once it holds the lock, that its file is still the one on disk (:meth:`lock`).
+        """
         if self._lock_fd is not None:
+            try:
+                os.unlink(self.path / "sweep.lock")
+            except FileNotFoundError:
+                pass
             os.close(self._lock_fd)
             self._lock_fd = None
 

@@ -52,6 +52,12 @@ class SweepProgress:
         self._last_draw = 0.0
         self._last_state: tuple | None = None
 
+    def note(self, text: str) -> None:
+        """Print one line of its own (e.g. what the sweep is doing before the first point)."""
+        if self.enabled:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
     def start(self) -> None:
         """Start the clock (when the points are submitted: the cluster start does not count)."""
         self.t0 = time.monotonic()
