@@ -442,22 +442,24 @@ def compare(run_dirs, out_file, force, as_json) -> None:
         last = good[-1] if good else None
         rows.append({"run_dir": str(rd), "structure": sc["structure"], "differentiator": sc["differentiator"],
                      "quantization": sc["sensor"]["quantization"], "trials": len(s["trials"]), "status": s["status"],
-                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None})
+                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None,
+                     "scenario": sc})
     labels = compare_labels(rows)
     for r, lab in zip(rows, labels):
         r["label"] = lab
+        del r["scenario"]
     figs = compare_figures(run_dirs, labels, out)
     if as_json:
         emit_json({"runs": rows, "figure": str(figs["rms"]), "figures": {k: str(v) for k, v in figs.items()}})
         return
     w = max(len(lab) for lab in labels)
-    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: {'e[k] y [m]':>10} {'e(t) y [m]':>10} "
-               f"{'e[k] rz':>10} {'e(t) rz':>10}")
+    cols = ("e[k] y [m]", "e(t) y [m]", "e[k] rz [rad]", "e(t) rz [rad]")
+    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: " + " ".join(f"{c:>13}" for c in cols))
     for r in rows:
         ek, et = r["final_rms_ek"] or {}, r["final_rms_et"] or {}
-        click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             {_fmt(ek.get('y')):>10} "
-                   f"{_fmt(et.get('y')):>10} {_fmt(ek.get('rz')):>10} {_fmt(et.get('rz')):>10}")
-    click.echo(f"{'':{w}s} {'':>6} {'':>11}             {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}")
+        vals = (ek.get("y"), et.get("y"), ek.get("rz"), et.get("rz"))
+        click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             "
+                   + " ".join(f"{_fmt(v):>13}" for v in vals))
     for r in rows:
         click.echo(f"{r['label']}: {r['run_dir']}")
     click.echo("wrote " + ", ".join(str(p) for p in figs.values()), err=True)

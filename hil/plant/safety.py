@@ -105,4 +105,5 @@ def overcurrent_reason(currents: Sequence[float], limit: float, max_ticks: int, 
 def watchdog_reason(silence_s: float, limit_s: float, tick: int, tick_s: float) -> str:
     """Reason text of a watchdog trip of the served plant."""
     return (f"watchdog: no valid command for {silence_s * 1e3:.2f} ms (limit {limit_s * 1e3:.2f} ms); "
-            f"actuators off {_at(tick, tick_s)}")
+            f"actuators off {_at(tick, tick_s)}. The controller missed its real-time deadlines (a busy "
+            f"machine or a slow client): serve with --mode lockstep to have the plant wait for each command")

@@ -102,3 +102,13 @@ def test_a_corrupt_trial_stops_compare_before_any_figure_is_written(runs, tmp_pa
     with pytest.raises(RunFolderCorrupt, match="trial_001.npz"):
         compare_figures([a, bad], ["A", "bad"], tmp_path / "c.png")
     assert not list(tmp_path.glob("c*.png"))
+
+
+def test_the_compare_table_keeps_units_in_its_header_and_labels_say_what_differs(runs, tmp_path):
+    a, b, _ = runs
+    res = CliRunner().invoke(hil.cli.main.main, ["compare", str(a), str(b), "--out", str(tmp_path / "t.png")])
+    assert res.exit_code == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert "e[k] rz [rad]" in lines[0] and not any(ln.strip() in ("[rad]", "[rad] [rad]") for ln in lines)
+    labels = [ln.split(":")[0] for ln in lines[-2:]]
+    assert labels == ["full/multirate noise=0 seed=0 trials=2", "full/multirate noise=1e-07 seed=1 trials=3"]

@@ -49,3 +49,11 @@ def test_a_campaign_says_what_ran_where_the_figures_are_and_once_how_to_open_it(
 def test_with_a_display_the_hint_is_the_native_viewer(monkeypatch):
     monkeypatch.setenv("DISPLAY", ":0")
     assert hil.cli.main.rerun_hint("x.rrd") == "open the recording: .venv/bin/rerun x.rrd"
+
+
+def test_a_watchdog_trip_says_why_and_what_to_do():
+    from hil.plant.safety import watchdog_reason
+
+    text = watchdog_reason(0.05, 0.02, 100, 1 / 1024)
+    assert text.startswith("watchdog: no valid command for 50.00 ms (limit 20.00 ms)")
+    assert "missed its real-time deadlines" in text and "--mode lockstep" in text
