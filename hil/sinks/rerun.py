@@ -55,20 +55,27 @@ import rerun.blueprint as rrb
 from hil.sinks.base import CampaignInfo, TrialRecord
 
 __all__ = ["RerunSink", "parse_rerun_mode", "blueprint", "web_viewer_url", "DISPLACEMENT_SCALE", "APP_ID",
-           "TIMELINE", "DEFAULT_WEB_PORT", "DEFAULT_GRPC_PORT", "SERVE_LINGER_S", "COLORS"]
+           "TIMELINE", "DEFAULT_WEB_PORT", "DEFAULT_GRPC_PORT", "SERVE_LINGER_S", "COLORS", "ERROR_SCALE"]
 
 APP_ID = "sdff_hil_campaign"
 TIMELINE = "campaign_time"
 DISPLACEMENT_SCALE = 100.0
 DEFAULT_WEB_PORT = 9090
 DEFAULT_GRPC_PORT = 9876
-SERVE_LINGER_S = 60.0
+#: ``serve`` keeps serving after the campaign until the user stops it (Ctrl-C, SIGTERM): a
+#: viewer on a slow machine may still be loading what was streamed.
+SERVE_LINGER_S = math.inf
 MODES = "off | spawn | connect[=URL] | save=PATH.rrd | serve[=PORT]"
 
-# series colours (also what the browser test looks for on the page)
+#: Error views show micrometres / microradians: the errors after learning are ~1e-7 m, and the
+#: viewer's tick labels have too few digits to show them in metres (only a "0" tick).
+ERROR_SCALE = {"m": (1e6, "um"), "rad": (1e6, "urad")}
+
+# series colours, the same as the static figures' (sdff.paper.figstyle: true e(t) the main
+# trace, measured lighter, e[k] red points); also what the browser test looks for on the page
 COLORS = {
-    "e_t": (31, 119, 180),        # e(t) measured: blue
-    "e_t_true": (255, 127, 14),   # e(t) true: orange
+    "e_t": (160, 160, 160),       # e(t) measured: light grey
+    "e_t_true": (31, 119, 180),   # e(t) true: blue, the main trace
     "e_k": (214, 39, 40),         # e[k]: red points
     "reference": (90, 90, 90),    # reference: grey
     "output": (44, 160, 44),      # output: green
@@ -157,22 +164,26 @@ def blueprint(info: CampaignInfo, trial_length: float, *,
     units = dict(zip(info.axes, info.axis_units))
     in_units = dict(zip(info.inputs, info.input_units))
 
-    def one_trial(origin: str, name: str) -> rrb.TimeSeriesView:
+    def one_trial(origin: str, name: str, legend: bool = True) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[window], axis_x=x_window,
-                                  plot_legend=rrb.PlotLegend(corner="LeftTop"))
+                                  plot_legend=rrb.PlotLegend(corner="LeftTop", visible=legend))
 
-    errors = [one_trial(f"errors/{a}", f"e_{a} [{units[a]}]: e(t) measured, e(t) true, e[k] (trial at cursor)")
-              for a in info.axes]
+    def eunit(a: str) -> str:
+        return ERROR_SCALE.get(units[a], (1.0, units[a]))[1]
+
+    # the error views' legend would cover the data: the colours are in the title
+    errors = [one_trial(f"errors/{a}", f"e_{a} [{eunit(a)}]: e(t) true (blue), measured (grey), e[k] (red)",
+                        legend=False) for a in info.axes]
     signals = [one_trial(f"signals/{a}", f"{a} [{units[a]}]: reference and output") for a in info.axes]
     inputs = [one_trial(f"inputs/{u}", f"{u} [{in_units[u]}]: u_ff and u_fb") for u in info.inputs]
-    rms = [rrb.TimeSeriesView(origin=f"rms_log10/{a}", name=f"RMS e_{a} per trial: log10(RMS / 1 {units[a]})",
+    rms = [rrb.TimeSeriesView(origin=f"rms_log10/{a}", name=f"log10 RMS e_{a} [{units[a]}], trial j at (j+1) T",
                               time_ranges=[whole], plot_legend=rrb.PlotLegend(corner="RightTop"))
            for a in info.axes]
     active = _active(info)
     pu = _units(info)
     theta_views = [rrb.TimeSeriesView(
         origin="theta_log10", contents=[f"theta_log10/{n}" for n in active] or "$origin/**",
-        name=f"parameters per trial: log10 |theta| (SI units; {len(info.frozen)} frozen hidden)",
+        name="log10 |theta| per trial",
         time_ranges=[whole], plot_legend=rrb.PlotLegend(corner="RightBottom"))]
     by_unit: dict[str, list[str]] = {}
     for n in active:
@@ -181,8 +192,8 @@ def blueprint(info: CampaignInfo, trial_length: float, *,
                                        name=f"theta [{u}]: {', '.join(names)}", time_ranges=[whole])
                     for u, names in by_unit.items()]
     beam = rrb.Spatial3DView(
-        origin="beam", name=f"beam from above (y displacements x{displacement_scale:g})",
-        eye_controls=rrb.EyeControls3D(kind="Orbital", position=(0.0, 0.05, 0.55), look_target=(0.0, 0.05, 0.0),
+        origin="beam", name=f"beam (y x{displacement_scale:g})",
+        eye_controls=rrb.EyeControls3D(kind="Orbital", position=(0.0, 0.05, 0.36), look_target=(0.0, 0.05, 0.0),
                                        eye_up=(0.0, 1.0, 0.0)),
         line_grid=rrb.LineGrid3D(visible=False))
     log = rrb.TextLogView(origin="log", name="trial log")
@@ -192,7 +203,7 @@ def blueprint(info: CampaignInfo, trial_length: float, *,
             rrb.Horizontal(*signals, *inputs),
             rrb.Horizontal(*rms, rrb.Tabs(*theta_views, active_tab=0), rrb.Tabs(beam, log, active_tab=0),
                            column_shares=[1, 1, 1.3, 1]),
-            row_shares=[3, 2, 3],
+            row_shares=[3.4, 2, 2.6],
         ),
         rrb.TimePanel(state="expanded", timeline=TIMELINE, play_state="following"),
         rrb.BlueprintPanel(state="collapsed"),
@@ -314,12 +325,16 @@ class RerunSink:
             self._blueprint_sent = True
         off = j * self.T
         tk, tF = t + off, tf + off
+        units = dict(zip(info.axes, info.axis_units))
         for i, ax in enumerate(info.axes):
-            self._series(f"errors/{ax}/e_t", tF, a["e_fine"][:, i])
+            k = ERROR_SCALE.get(units[ax], (1.0, ""))[0]
+            self._series(f"errors/{ax}/e_t", tF, k * np.asarray(a["e_fine"][:, i], float))
             if "e_fine_true" in a:
-                self._series(f"errors/{ax}/e_t_true", tF, a["e_fine_true"][:, i])
-            self._series(f"errors/{ax}/e_k", tk, a["e"][:, i])
-            self._series(f"signals/{ax}/reference", tF, a["r_fine"][:, i])
+                self._series(f"errors/{ax}/e_t_true", tF, k * np.asarray(a["e_fine_true"][:, i], float))
+            self._series(f"errors/{ax}/e_k", tk, k * np.asarray(a["e"][:, i], float))
+            # the reference is a smooth polynomial: its controller samples draw the same line
+            # as its 1024 Hz samples, for an eighth of the recording
+            self._series(f"signals/{ax}/reference", tk, a["r"][:, i])
             self._series(f"signals/{ax}/output", tF, a["y_fine"][:, i])
         for i, u in enumerate(info.inputs):
             self._series(f"inputs/{u}/u_ff", tk, a["u_ff"][:, i])
@@ -353,8 +368,10 @@ class RerunSink:
         except Exception as exc:  # rerun raises on timeout
             msg = f"Rerun stream ({self.mode}) could not be flushed within {timeout_s:g} s: {exc}"
         if self.mode == "serve" and self.info is not None and self.serve_linger_s > 0:
-            self._say(f"campaign {status}; still serving {self.url} for {self.serve_linger_s:g} s "
-                      "(Ctrl-C to stop now; an open viewer keeps the data afterwards)")
+            until = ("until you stop it (Ctrl-C)" if math.isinf(self.serve_linger_s)
+                     else f"for {self.serve_linger_s:g} s (Ctrl-C to stop now)")
+            self._say(f"campaign {status}; still serving {self.url} {until}: a viewer that is still loading, or "
+                      "opens now, gets the whole campaign (an open viewer keeps the data after the server stops)")
             try:
                 end = time.monotonic() + self.serve_linger_s
                 while time.monotonic() < end:
@@ -399,12 +416,13 @@ class RerunSink:
         units = dict(zip(info.axes, info.axis_units))
         for ax in info.axes:
             u = units[ax]
-            rec.log(f"errors/{ax}/e_t", rr.SeriesLines(colors=c["e_t"], names=f"e_{ax}(t) measured, 1024 Hz [{u}]",
-                                                       widths=2.5), static=True)
-            rec.log(f"errors/{ax}/e_t_true", rr.SeriesLines(colors=c["e_t_true"], widths=1.0,
-                                                            names=f"e_{ax}(t) true (noise-free) [{u}]"), static=True)
-            rec.log(f"errors/{ax}/e_k", rr.SeriesPoints(colors=c["e_k"], names=f"e_{ax}[k], 128 Hz [{u}]",
-                                                        markers="circle", marker_sizes=1.5), static=True)
+            eu = ERROR_SCALE.get(u, (1.0, u))[1]
+            rec.log(f"errors/{ax}/e_t", rr.SeriesLines(colors=c["e_t"], names=f"e_{ax}(t) measured, 1024 Hz [{eu}]",
+                                                       widths=1.0), static=True)
+            rec.log(f"errors/{ax}/e_t_true", rr.SeriesLines(colors=c["e_t_true"], widths=2.0,
+                                                            names=f"e_{ax}(t) true (noise-free) [{eu}]"), static=True)
+            rec.log(f"errors/{ax}/e_k", rr.SeriesPoints(colors=c["e_k"], names=f"e_{ax}[k], 128 Hz [{eu}]",
+                                                        markers="circle", marker_sizes=2.0), static=True)
             rec.log(f"signals/{ax}/reference", rr.SeriesLines(colors=c["reference"], names=f"r_{ax} [{u}]",
                                                               widths=2.0), static=True)
             rec.log(f"signals/{ax}/output", rr.SeriesLines(colors=c["output"], names=f"{ax}(t) measured [{u}]",

@@ -109,12 +109,16 @@ def test_rrd_signals_lie_end_to_end_on_campaign_time(recording):
         ok = np.isfinite(a["e_fine"][:, 0])
         sel = (times >= j * T) & (times < (j + 1) * T)
         np.testing.assert_allclose(times[sel], a["t_fine"][ok] + j * T, atol=2e-9)
-        np.testing.assert_array_equal(vals[sel], a["e_fine"][ok, 0])
+        np.testing.assert_array_equal(vals[sel], 1e6 * a["e_fine"][ok, 0])  # the error views show um
     assert vals.size == 2 * 2048 + 1024  # trial 2 aborted half way: no NaN rows
     kv, kt, _ = _column(chunks, "/errors/rz/e_k", "Scalars:scalars")
-    np.testing.assert_array_equal(np.array([v[0] for v in kv])[kt < T], recs[0].arrays["e"][:, 1])
+    np.testing.assert_array_equal(np.array([v[0] for v in kv])[kt < T], 1e6 * recs[0].arrays["e"][:, 1])  # urad
     tv, _, _ = _column(chunks, "/errors/y/e_t_true", "Scalars:scalars")
-    np.testing.assert_array_equal(np.array([v[0] for v in tv])[:2048], recs[0].arrays["e_fine_true"][:, 0])
+    np.testing.assert_array_equal(np.array([v[0] for v in tv])[:2048], 1e6 * recs[0].arrays["e_fine_true"][:, 0])
+    # the reference at the controller samples (a smooth polynomial: the same line, 1/8 of the rows)
+    rv, rt, _ = _column(chunks, "/signals/y/reference", "Scalars:scalars")
+    np.testing.assert_array_equal(np.array([v[0] for v in rv])[rt < T], recs[0].arrays["r"][:, 0])
+    np.testing.assert_allclose(rt[rt < T], recs[0].arrays["t"], atol=2e-9)
 
 
 def test_rrd_per_trial_values_at_the_end_of_each_trial(recording):
@@ -154,3 +158,33 @@ def test_rrd_beam_is_a_line_strip_with_magnified_y(recording):
               (ch.to_record_batch().column("Points3D:labels").to_pylist()
                if "Points3D:labels" in ch.to_record_batch().schema.names else [])]
     assert labels == [["s1", "s2", "s3", "s4", "s5"]]
+
+
+def test_serve_keeps_serving_after_the_campaign_until_the_user_stops_it(monkeypatch):
+    """No fixed linger: the served campaign waits for Ctrl-C (the clock here is the test's)."""
+    import io
+
+    import hil.sinks.rerun as hr
+
+    rb_spec = importlib.util.spec_from_file_location("rerun_browser", ROOT / "scripts" / "rerun_browser.py")
+    rb = importlib.util.module_from_spec(rb_spec)
+    rb_spec.loader.exec_module(rb)
+    assert math.isinf(hr.SERVE_LINGER_S)
+    info, recs = synth.synthetic_campaign(1)
+    log = io.StringIO()
+    sink = RerunSink(f"serve={rb.free_port(pair=True)}", log=log)
+    sink.start(info)
+    sink.trial(recs[0])
+    clock = {"t": 0.0, "sleeps": 0}
+
+    def sleep(s):
+        clock["sleeps"] += 1
+        clock["t"] += s
+        if clock["t"] > 3600 * 24 * 7:  # a week of serving: the user presses Ctrl-C
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(hr.time, "sleep", sleep)
+    monkeypatch.setattr(hr.time, "monotonic", lambda: clock["t"])
+    assert sink.close("completed") is None
+    assert clock["t"] > 3600 * 24 * 7 and "until you stop it (Ctrl-C)" in log.getvalue()
+    assert log.getvalue().rstrip().endswith("stopped serving")
