@@ -10,7 +10,6 @@ Trials are numbered from 0 everywhere.
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -249,7 +248,7 @@ def _summary_table(summary: dict) -> str:
 @main.command(short_help="Run N ILC trials on the emulator into a run folder.")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TOML scenario file (flags override it).")
-@click.option("--trials", type=int, default=None, help="Number of ILC trials [20].")
+@click.option("--trials", type=int, default=None, help="Number of ILC trials, 1..10000 [20].")
 @click.option("--structure", type=click.Choice(_names("structure")), default=None,
               help=_describe("structure") + " [full]")
 @click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default=None,
@@ -297,12 +296,16 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
     # shell that started us ignored SIGINT (a background job of a script does)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if rerun_mode != "off":
-        from hil.sinks.rerun import parse_rerun_mode
+        from hil.sinks.rerun import has_display, parse_rerun_mode
 
         try:
-            parse_rerun_mode(rerun_mode)
+            mode, _ = parse_rerun_mode(rerun_mode)
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--rerun") from None
+        if mode == "spawn" and not has_display():
+            raise click.BadParameter("spawn needs a display for the native viewer (DISPLAY and WAYLAND_DISPLAY are "
+                                     "unset here); use --rerun serve (Rerun's web viewer, prints the address to open) "
+                                     "or --rerun save=PATH.rrd", param_hint="--rerun")
         checks.check_rerun_save(rerun_mode)
     overrides = {"trials": trials, "structure": structure, "differentiator": differentiator,
                  "initial": initial, "learner": learner, "seed": seed, "weights.W_e": W_e, "weights.W_ff": W_ff,
@@ -345,14 +348,11 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
         sys.exit(codes.get(summary["status"], 1))
 
 
-def _has_display() -> bool:
-    """A desktop the native Rerun viewer can open on (X11, Wayland, macOS or Windows)."""
-    return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
 def rerun_hint(path: str | Path) -> str:
     """How to open a saved recording here: the native viewer on a desktop, else the web viewer."""
-    if _has_display():
+    from hil.sinks.rerun import has_display
+
+    if has_display():
         return f"open the recording: .venv/bin/rerun {path}"
     return (f"open the recording (no display here): .venv/bin/rerun --serve-web {path}, then browse "
             f"http://127.0.0.1:9090 (from another machine: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST)")

@@ -42,6 +42,7 @@ Whole-trial arrays go out with ``send_columns``, one call per entity and trial.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 import urllib.parse
@@ -55,7 +56,8 @@ import rerun.blueprint as rrb
 from hil.sinks.base import CampaignInfo, TrialRecord
 
 __all__ = ["RerunSink", "parse_rerun_mode", "blueprint", "web_viewer_url", "DISPLACEMENT_SCALE", "APP_ID",
-           "TIMELINE", "DEFAULT_WEB_PORT", "DEFAULT_GRPC_PORT", "SERVE_LINGER_S", "COLORS", "ERROR_SCALE"]
+           "TIMELINE", "DEFAULT_WEB_PORT", "DEFAULT_GRPC_PORT", "SERVE_LINGER_S", "COLORS", "ERROR_SCALE",
+           "check_grpc_url", "has_display"]
 
 APP_ID = "sdff_hil_campaign"
 TIMELINE = "campaign_time"
@@ -88,6 +90,27 @@ COLORS = {
 }
 
 
+def check_grpc_url(url: str) -> str:
+    """``url`` if it is a Rerun gRPC address ``rerun+http://HOST:PORT/proxy`` (or ``rerun+https``,
+    ``rerun``), else a ValueError naming ``--rerun connect=URL`` (checked before anything runs:
+    Rerun itself fails on a bad one only when the stream opens)."""
+    u = urllib.parse.urlsplit(url)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.hostname or port is None or \
+            u.path != "/proxy":
+        raise ValueError("--rerun connect=URL needs a Rerun gRPC address rerun+http://HOST:PORT/proxy (e.g. "
+                         f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy); got {url!r}")
+    return url
+
+
+def has_display() -> bool:
+    """Whether a native viewer can open here (X11 or Wayland display, macOS, Windows)."""
+    return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def parse_rerun_mode(spec: str | None) -> tuple[str, str | None]:
     """Split ``off | spawn | connect[=URL] | save=PATH | serve[=PORT]`` into (mode, argument)."""
     if spec is None or spec == "off":
@@ -96,6 +119,8 @@ def parse_rerun_mode(spec: str | None) -> tuple[str, str | None]:
     if mode == "spawn" and not eq:
         return "spawn", None
     if mode == "connect":
+        if arg:
+            check_grpc_url(arg)
         return "connect", arg or None
     if mode == "save":
         if not arg:

@@ -180,6 +180,10 @@ CASES = {
                             "--trials"),
     "campaign --rerun save=FOLDER": (lambda t, r: (H, ["campaign", "--rerun", f"save={t}", "--out", str(t / "o")],
                                                    t / "o"), 2, "--rerun"),
+    "campaign --rerun connect=bad:addr": (lambda t, r: (H, ["campaign", "--rerun", "connect=bad:addr", "--out",
+                                                            str(t / "o")], t / "o"), 2, "rerun+http://HOST:PORT/proxy"),
+    "campaign --trials 1000000": (lambda t, r: (H, ["campaign", "--trials", "1000000", "--out", str(t / "o")], t / "o"),
+                                  2, "--trials"),
     # --plant
     "campaign --plant bad scheme": (lambda t, r: (H, ["campaign", "--plant", "tcp://127.0.0.1:5555", "--out",
                                                       str(t / "o")], t / "o"), 2, "udp://"),
@@ -394,3 +398,16 @@ def test_plant_with_another_sensor_model_is_refused_before_the_run_folder(tmp_pa
     finally:
         srv.terminate()
         srv.communicate(timeout=30)
+
+
+def test_spawn_without_a_display_is_refused_with_the_modes_that_work(tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(H, ["campaign", "--rerun", "spawn", "--out", str(tmp_path / "o")])
+    _check(res.stderr, res.exit_code, 2, "spawn needs a display")
+    assert "--rerun serve" in res.stderr and not (tmp_path / "o").exists() and not (tmp_path / "runs").exists()
+
+
+def test_the_trials_limit_is_in_the_help():
+    assert "1..10000" in CliRunner().invoke(H, ["campaign", "--help"]).stdout
