@@ -327,3 +327,29 @@ def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
         raise RunFolderProblem(f"{rf.summary_path} must hold the campaign's scenario and per-trial RMS, theta and "
                                f"aborted; it {what}: {recover}") from None
     return s
+
+
+#: Seconds ``hil sweep --scheduler`` waits for the scheduler to accept a connection.
+SCHEDULER_CONNECT_S = 5.0
+
+
+def check_scheduler(scheduler: str | None, timeout_s: float = SCHEDULER_CONNECT_S) -> None:
+    """``--scheduler tcp://HOST:PORT``: well formed (else exit 2) and accepting connections within
+    ``timeout_s`` (else exit 5, like a served plant that does not answer), before anything is written."""
+    if scheduler is None:
+        return
+    import socket
+    import urllib.parse
+
+    u = urllib.parse.urlsplit(scheduler)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme != "tcp" or not u.hostname or port is None or u.path not in ("", "/"):
+        raise BadInput(f"--scheduler must be a Dask scheduler address tcp://HOST:PORT; got {scheduler!r}")
+    try:
+        socket.create_connection((u.hostname, port), timeout=timeout_s).close()
+    except OSError as exc:
+        raise PlantUnreachable(f"--scheduler {scheduler} must accept connections within {timeout_s:g} s (start it "
+                               f"with: dask scheduler --port {port}); got {type(exc).__name__}: {exc}") from None

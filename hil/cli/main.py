@@ -498,6 +498,7 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         raise click.UsageError("--resume needs --out SWEEP_DIR (the sweep folder to continue)")
     if retry_failed and not resume:
         raise click.UsageError("--retry-failed needs --resume")
+    checks.check_scheduler(scheduler)  # before the sweep folder is written
     try:
         spec = load_spec(spec_file)
         summary = run_sweep(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume,

@@ -55,7 +55,7 @@ EXIT_CODES: dict[int, str] = {
     EXIT_USAGE: "bad command line or input (option value, scenario file, output path, existing output)",
     EXIT_ABORT: "safety abort or divergence (the trials up to it are saved)",
     EXIT_RUN_FOLDER: "run-folder problem (missing, not a run folder, corrupt, locked, already holds a campaign)",
-    EXIT_PLANT: "the served plant does not answer",
+    EXIT_PLANT: "the served plant (or hil sweep's Dask scheduler) does not answer",
     EXIT_INTERRUPTED: "interrupted (continue a campaign with --resume)",
     1: "unexpected internal error (a bug; the traceback is shown)",
 }

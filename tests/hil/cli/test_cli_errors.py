@@ -50,6 +50,13 @@ def finished_run(tmp_path_factory) -> Path:
     return run
 
 
+def free_tcp_port() -> int:
+    """A TCP port on loopback that nothing listens on (bound, then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -184,6 +191,11 @@ CASES = {
                                                             str(t / "o")], t / "o"), 2, "rerun+http://HOST:PORT/proxy"),
     "campaign --trials 1000000": (lambda t, r: (H, ["campaign", "--trials", "1000000", "--out", str(t / "o")], t / "o"),
                                   2, "--trials"),
+    "sweep --scheduler notaurl": (lambda t, r: (H, ["sweep", str(_file(t, "s.toml")), "--scheduler", "notaurl",
+                                                    "--out", str(t / "o")], t / "s.toml"), 2, "tcp://HOST:PORT"),
+    "sweep --scheduler nothing listening": (lambda t, r: (H, ["sweep", str(_file(t, "s.toml")), "--scheduler",
+                                                              f"tcp://127.0.0.1:{free_tcp_port()}", "--out",
+                                                              str(t / "o")], t / "s.toml"), 5, "accept connections"),
     # --plant
     "campaign --plant bad scheme": (lambda t, r: (H, ["campaign", "--plant", "tcp://127.0.0.1:5555", "--out",
                                                       str(t / "o")], t / "o"), 2, "udp://"),
