@@ -353,3 +353,23 @@ def check_scheduler(scheduler: str | None, timeout_s: float = SCHEDULER_CONNECT_
     except OSError as exc:
         raise PlantUnreachable(f"--scheduler {scheduler} must accept connections within {timeout_s:g} s (start it "
                                f"with: dask scheduler --port {port}); got {type(exc).__name__}: {exc}") from None
+
+
+def check_udp_port_free(host: str, port: int) -> None:
+    """``hil serve --port``: the UDP port must be free on ``host`` (exit 2 otherwise), checked before the
+    emulator is built (port 0: the system picks one)."""
+    import errno
+    import socket
+
+    if not port:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise BadInput(f"--port must be a free UDP port on {host}; got --port {port}, which is in use "
+                               "(another hil serve?): choose another --port or stop that process") from None
+            raise BadInput(f"--bind {host} --port {port} must be an address this machine can serve on; got "
+                           f"{type(exc).__name__}: {exc}") from None

@@ -629,6 +629,7 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
                               duration=duration, secret=secret, insecure=insecure, lease=lease_s)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
+    checks.check_udp_port_free(ip, port)
     p = BeamParameters()
     emu = BeamEmulator(sensor=_sensor(quantization, noise, delay, seed), safety=SafetyLimits(stroke=stroke),
                        actuator=ActuatorModel(force_constant=p.force_constant,

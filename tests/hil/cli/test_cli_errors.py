@@ -423,3 +423,11 @@ def test_spawn_without_a_display_is_refused_with_the_modes_that_work(tmp_path, m
 
 def test_the_trials_limit_is_in_the_help():
     assert "1..10000" in CliRunner().invoke(H, ["campaign", "--help"]).stdout
+
+
+def test_serve_on_a_port_in_use_is_bad_input_before_anything_starts():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        res = CliRunner().invoke(H, ["serve", "--port", str(port), "--duration", "1"])
+    _check(res.stderr, res.exit_code, 2, f"got --port {port}, which is in use")
