@@ -501,6 +501,9 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
     checks.check_scheduler(scheduler)  # before the sweep folder is written
     try:
         spec = load_spec(spec_file)
+        if progress or not as_json:
+            click.echo(f"sweep {spec.name}: {len(spec)} points ({spec.n_variants} grid variants x {spec.samples} "
+                       "samples)", err=True)
         summary = run_sweep(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume,
                             retry_failed=retry_failed, figure=figure, progress=progress,
                             spec_text=spec_file.read_text())

@@ -37,7 +37,7 @@ import numpy as np
 from hil.campaign.runfolder import scenario_hash
 from hil.campaign.scenario import PLANT_RANGES, ScenarioError, load_scenario, validate_scenario
 
-__all__ = ["SweepSpecError", "SweepSpec", "Point", "DISTRIBUTIONS", "load_spec", "parse_spec"]
+__all__ = ["SweepSpecError", "SweepSpec", "Point", "DISTRIBUTIONS", "MAX_POINTS", "load_spec", "parse_spec"]
 
 #: Distributions of ``[random]`` keys and their parameters (required, optional).
 DISTRIBUTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -52,6 +52,10 @@ _GRID_FORMS = ("range", "linspace", "logspace")
 _SECTIONS = {"sweep", "base", "grid", "random"}
 _SWEEP_KEYS = {"name", "seed", "samples", "scenario"}
 _MAX_REJECTIONS = 10_000
+#: Most points a sweep may have (grid combinations x samples), checked before any point is made:
+#: at about 2 s of computing and 200 kB of run folder per 10-trial campaign, 100000 points are
+#: days of work and 20 GB; split a larger study into several sweeps.
+MAX_POINTS = 100_000
 
 
 class SweepSpecError(ValueError):
@@ -119,6 +123,9 @@ def _grid_values(key: str, v: Any) -> list[Any]:
                     or any(isinstance(a, bool) or not isinstance(a, int) for a in args)):
                 raise SweepSpecError(f"{where}.range must be [start, stop] or [start, stop, step] integers "
                                      f"(stop excluded); got {where}.range={args!r}")
+            if len(range(*args)) > MAX_POINTS:
+                raise SweepSpecError(f"{where}.range must give at most {MAX_POINTS} values (MAX_POINTS); got "
+                                     f"{len(range(*args))} from {where}.range={args!r}")
             vals = list(range(*args))
             if not vals:
                 raise SweepSpecError(f"{where}.range must give at least one value; got {where}.range={args!r}")
@@ -127,6 +134,8 @@ def _grid_values(key: str, v: Any) -> list[Any]:
                 or not isinstance(args[2], int) or args[2] < 1):
             raise SweepSpecError(f"{where}.{form} must be [first, last, n] with an integer n >= 1; "
                                  f"got {where}.{form}={args!r}")
+        if args[2] > MAX_POINTS:
+            raise SweepSpecError(f"{where}.{form} must give at most {MAX_POINTS} values (MAX_POINTS); got n={args[2]}")
         a, b = _number(f"{where}.{form}[0]", args[0]), _number(f"{where}.{form}[1]", args[1])
         if form == "logspace":
             if a <= 0 or b <= 0:
@@ -388,6 +397,10 @@ def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
         raise SweepSpecError(f"sweep.samples > 1 needs [random] keys (the draws would be identical); "
                              f"got sweep.samples={samples} and no [random] table")
     spec = SweepSpec(name=name, seed=seed, samples=samples, base=base, grid=grid, random=random)
+    if len(spec) > MAX_POINTS:  # counted, not made
+        sizes = " x ".join(f"{len(v)} ({k})" for k, v in grid.items()) or "1"
+        raise SweepSpecError(f"a sweep must have at most {MAX_POINTS} points (MAX_POINTS); got {len(spec)} = "
+                             f"{sizes} grid variants x {samples} samples: split it into several sweeps")
     spec.points()  # validates every point's scenario
     return spec
 

@@ -431,3 +431,21 @@ def test_serve_on_a_port_in_use_is_bad_input_before_anything_starts():
         port = held.getsockname()[1]
         res = CliRunner().invoke(H, ["serve", "--port", str(port), "--duration", "1"])
     _check(res.stderr, res.exit_code, 2, f"got --port {port}, which is in use")
+
+
+@pytest.mark.parametrize("grid, needle", [
+    ("seed = { range = [0, 10_000_000] }", "at most 100000 values (MAX_POINTS); got 10000000"),
+    ("seed = { range = [0, 5000] }\nsensor.noise = { linspace = [0.0, 1e-7, 2000] }",
+     "at most 100000 points (MAX_POINTS); got 10000000 = 5000 (seed) x 2000 (sensor.noise)"),
+])
+def test_a_huge_sweep_is_counted_and_refused_at_once(grid, needle, tmp_path, monkeypatch):
+    from hil.sweep.spec import SweepSpec
+
+    def never(self):
+        raise AssertionError("the points of a refused sweep must not be made")
+
+    monkeypatch.setattr(SweepSpec, "points", never)  # counted, not enumerated
+    spec = _file(tmp_path, "big.toml", f'[sweep]\nname = "big"\n[grid]\n{grid}\n'.encode())
+    res = CliRunner().invoke(H, ["sweep", str(spec), "--out", str(tmp_path / "o")])
+    _check(res.stderr, res.exit_code, 2, needle)
+    assert not (tmp_path / "o").exists()
