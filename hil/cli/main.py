@@ -422,11 +422,12 @@ def demo(ctx, out_dir) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def compare(run_dirs, out_file, force, as_json) -> None:
     """Put several runs side by side: final RMS e[k] and e(t) per axis in one table, and
-    three figures as the paper's comparisons: RMS per trial (Figs. 12/18), the errors of
-    the last completed trial (Figs. 11/17) and the parameters per trial (Figs. 13/19).
+    three figures as the paper's comparisons: RMS per trial (cf. Figs. 12, 15, 18, 21), the
+    errors of each run's last completed trial (cf. Figs. 11, 14, 17, 20) and the parameters per
+    trial (cf. Figs. 13, 16, 19, 22).
 
-    Each run gets a unique label (structure/differentiator, plus the run folder's name when
-    two runs share it). Existing figures are not replaced without --force (exit 2).
+    Each run gets a unique label (structure/differentiator and the scenario fields that differ
+    between the runs, plus the run folder's name when two runs still share it). Existing figures are not replaced without --force (exit 2).
     Trials are numbered from 0.
     """
     from hil.campaign.figures import compare_figures, compare_labels, compare_paths
