@@ -82,9 +82,9 @@ def test_rrd_holds_both_rates_and_matches_the_run_folder(short_run):
         data = rf.read_trial(j)
         in_j = (times >= j * T - 1e-9) & (times < (j + 1) * T - 1e-9)
         np.testing.assert_allclose(times[in_j], j * T + data["t_fine"], atol=1e-9)
-        np.testing.assert_array_equal(vals[in_j], data["e_fine"][:, 0])
+        np.testing.assert_array_equal(vals[in_j], 1e6 * data["e_fine"][:, 0])  # the error views show um, urad
         kin = (ktimes >= j * T - 1e-9) & (ktimes < (j + 1) * T - 1e-9)
-        np.testing.assert_array_equal(ks[kin], data["e"][:, 1])
+        np.testing.assert_array_equal(ks[kin], 1e6 * data["e"][:, 1])
     a21, _ = column("/theta/a21")
     s = rf.read_summary()
     np.testing.assert_allclose(a21, [t["theta"]["a21"] for t in s["trials"]], rtol=0, atol=0)
