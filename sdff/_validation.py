@@ -18,6 +18,7 @@ __all__ = [
     "check_integer_ratio",
     "check_finite_array",
     "check_signal",
+    "as_state_space",
 ]
 
 
@@ -107,3 +108,15 @@ def check_signal(name: str, value: Any, n_samples: int, n_channels: int, *,
         raise ValueError(f"{name} must have shape ({dims[0]}, {dims[1]})=({n_samples}, {n_channels}); "
                          f"got shape {arr.shape}")
     return arr
+
+
+def as_state_space(name: str, sys: Any) -> Any:
+    """Return ``sys`` as a python-control ``StateSpace`` (a ``TransferFunction`` is realised
+    with ``tf2ss``), else raise ``TypeError`` naming the argument and the type received."""
+    import control  # python-control only where a system is checked
+
+    if isinstance(sys, control.TransferFunction):
+        sys = control.tf2ss(sys)
+    if not isinstance(sys, control.StateSpace):
+        raise TypeError(f"{name} must be a python-control StateSpace or TransferFunction; got {type(sys).__name__}")
+    return sys

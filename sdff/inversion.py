@@ -19,7 +19,7 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from sdff._validation import check_int, check_positive
+from sdff._validation import as_state_space, check_int, check_positive
 from sdff.sampling import multirate_sample, zoh_discretize
 
 __all__ = ["MultirateFeedforward"]
@@ -39,12 +39,7 @@ class MultirateFeedforward:
 
     def __init__(self, plant, Ts: float):
         self.Ts = check_positive("Ts", Ts)
-        if isinstance(plant, control.TransferFunction):
-            plant = control.tf2ss(plant)
-        if not isinstance(plant, control.StateSpace):
-            raise TypeError(
-                f"plant must be a python-control StateSpace or TransferFunction; got {type(plant).__name__}"
-            )
+        plant = as_state_space("plant", plant)
         if plant.ninputs != 1 or plant.noutputs != 1:
             raise ValueError(
                 f"plant must be SISO; got {plant.ninputs} inputs and {plant.noutputs} outputs"

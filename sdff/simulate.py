@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from sdff._validation import check_finite_array, check_int, check_positive, check_signal
+from sdff._validation import as_state_space, check_finite_array, check_int, check_positive, check_signal
 from sdff.sampling import zoh_discretize
 from sdff.trajectory import as_reference
 
@@ -51,17 +51,6 @@ class SampledDataResult:
     def n_samples(self) -> int:
         """Number of controller samples N."""
         return self.t.size
-
-
-def _as_ss(sys, name: str) -> control.StateSpace:
-    if isinstance(sys, control.TransferFunction):
-        sys = control.tf2ss(sys)
-    if not isinstance(sys, control.StateSpace):
-        raise TypeError(
-            f"{name} must be a python-control StateSpace or TransferFunction; "
-            f"got {type(sys).__name__}"
-        )
-    return sys
 
 
 def simulate_sampled_data(
@@ -103,7 +92,7 @@ def simulate_sampled_data(
     Ts = check_positive("Ts", Ts)
     N = check_int("n_samples", n_samples, minimum=1)
     F = check_int("fine", fine, minimum=1)
-    G = _as_ss(plant, "plant")
+    G = as_state_space("plant", plant)
     if not control.isctime(G, strict=True):
         raise ValueError(f"plant must be continuous-time (dt=0); got dt={G.dt!r}")
     A, B, C, D = (np.asarray(M, dtype=float) for M in (G.A, G.B, G.C, G.D))
@@ -150,7 +139,7 @@ def _check_feedforward(u_ff: np.ndarray | None, N: int, n_u: int) -> np.ndarray:
 
 def _check_controller(controller, Ts: float, n_y: int, n_u: int) -> control.StateSpace:
     """The feedback K as a discrete StateSpace with ``dt = Ts`` from n_y errors to n_u inputs."""
-    K = _as_ss(controller, "controller")
+    K = as_state_space("controller", controller)
     if not control.isdtime(K, strict=True) or not np.isclose(float(K.dt), Ts, rtol=1e-12):
         raise ValueError(
             f"controller must be discrete with dt=Ts={Ts!r}; got dt={K.dt!r}"
