@@ -62,3 +62,18 @@ def test_bad_arguments(table_and_case):
         task_flexibility(case["make_runner"], refs, case["learners"], learn_on="B")
     with pytest.raises(TypeError, match="make_runner must return a PlantRunner"):
         task_flexibility(lambda r: object(), refs, {"x": LearnerFactory(None, None)}, learn_on="A: y 1 mm")
+
+
+def test_learning_that_stopped_early_keeps_the_best_parameters_tried():
+    """Diverged or aborted: the parameters of the trial with the smallest RMS e[k] norm
+    (non-finite trials never chosen); else the next parameters."""
+    from types import SimpleNamespace
+
+    from sdff.flexibility import _learned_parameters
+
+    thetas = np.array([[0.0], [1.0], [2.0], [3.0]])
+    rms = np.array([[3.0, 4.0], [0.6, 0.8], [np.nan, 0.1], [2.0, 0.0]])
+    stopped = SimpleNamespace(stopped_early=True, thetas=thetas, rms_ek=rms, theta_next=np.array([9.0]))
+    assert _learned_parameters(stopped).tolist() == [1.0]
+    done = SimpleNamespace(stopped_early=False, thetas=thetas, rms_ek=rms, theta_next=np.array([9.0]))
+    assert _learned_parameters(done).tolist() == [9.0]
