@@ -354,13 +354,32 @@ def _normalised_min_eig(R: np.ndarray) -> float:
 
 
 class _RegressorInverse:
-    """R^{-1} of (46) with condition (52), computed in unit-free (unit diagonal) coordinates.
+    r"""R^{-1} of (46) with condition (52), computed in unit-free (unit diagonal) coordinates.
 
-    Attributes: ``scale`` (the diagonal's square roots, 1 where not positive), ``Rn`` (R
-    scaled to a unit diagonal), ``rank``, ``min_eig`` (normalised smallest eigenvalue,
-    <= 0 when rank deficient), ``cond``, ``pd`` (R positive definite), ``R_inv`` (the
-    inverse, the pseudo-inverse when singular: least-norm update), ``Rhi`` (Rn^{-1/2},
-    only when ``pd``) and ``messages`` (the (52) violation, if any).
+    Parameters
+    ----------
+    R : ndarray, shape (n_a, n_a)
+        :math:`\Psi^T((SG)^T W_e SG + W_{ff} + W_{\Delta ff})\Psi` on the active parameters.
+
+    Attributes
+    ----------
+    n_a : int
+    scale : ndarray (n_a,)
+        Square roots of R's diagonal (1 where not positive).
+    Rn : ndarray (n_a, n_a)
+        R scaled to a unit diagonal.
+    rank : int
+    min_eig : float
+        Normalised smallest eigenvalue of (52) (<= 0 when rank deficient).
+    cond : float
+    pd : bool
+        R positive definite.
+    R_inv : ndarray (n_a, n_a)
+        The inverse, the pseudo-inverse when singular (least-norm update).
+    Rh, Rhi : ndarray (n_a, n_a) or None
+        :math:`R_n^{1/2}` and :math:`R_n^{-1/2}`, only when ``pd``.
+    messages : list of str
+        The (52) violation, if any.
     """
 
     def __init__(self, R: np.ndarray):
