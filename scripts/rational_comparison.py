@@ -69,7 +69,7 @@ def _case(args: argparse.Namespace) -> dict[str, Any]:
 
 def compare(args: argparse.Namespace) -> dict[str, Any]:
     """Run both learners; returns the JSON-friendly result (see :func:`main`)."""
-    from sdff.ilc import run_ilc
+    from sdff.learning import NormDivergence, learn
 
     case = _case(args)
     ref_name = args.reference or case["learn_on"]
@@ -85,7 +85,8 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
         runner = case["make_runner"](ref)
         ilc = fac.make(ref, int(runner.n_samples))
         t0 = time.perf_counter()
-        res = run_ilc(runner, ilc, fac.initial(ilc), args.trials, axis_names=axes, keep_trials="none")
+        res = learn(runner, ilc, fac.initial(ilc), args.trials, stop=NormDivergence(), learn_on_stop=False,
+                    axis_names=axes).record
         rec: dict[str, Any] = {
             "rms_et": res.rms_et.tolist(), "rms_ek": res.rms_ek.tolist(),
             "stopped_early": res.stopped_early, "stop_reason": res.stop_reason,

@@ -6,7 +6,7 @@ for multivariable motion systems", Mechatronics 106 (2025).
 
 The public names below are re-exported lazily (PEP 562): ``import sdff`` and the ``sdff``
 command (e.g. ``sdff --help``) start without importing python-control or scipy; a name's
-module is imported on first access (``sdff.g2``, ``from sdff import run_ilc``).
+module is imported on first access (``sdff.g2``, ``from sdff import learn``).
 The paper's section-6 conditions are in :mod:`sdff.defaults`.
 """
 
@@ -38,8 +38,8 @@ _EXPORTS: dict[str, str] = {
     "LiftedILC": "lifted_ilc", "LiftedReport": "lifted_ilc", "RationalBasisILC": "rational",
     "FlexibilityTable": "flexibility", "LearnerFactory": "flexibility", "task_flexibility": "flexibility",
     "lti_response": "lti",
-    "LearningOutcome": "learning", "NormDivergence": "learning", "RmsGrowth": "learning", "learn": "learning",
-    "Choice": "registry", "DIFFERENTIATORS": "registry", "LEARNERS": "registry", "STRUCTURES": "registry",
+    "LearningOutcome": "learning", "Learner": "learning", "LearningProblem": "learning", "NormDivergence": "learning", "RmsGrowth": "learning", "learn": "learning",
+    "Choice": "registry", "Registry": "registry", "DIFFERENTIATORS": "registry", "INITIAL": "registry", "LEARNERS": "registry", "STRUCTURES": "registry",
     "PointToPoint": "trajectory", "Reference": "trajectory", "Trajectory": "trajectory",
     "ZeroTrajectory": "trajectory", "plan_point_to_point": "trajectory",
 }

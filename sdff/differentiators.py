@@ -28,6 +28,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from sdff._validation import check_int, check_positive
+from sdff.registry import DIFFERENTIATORS
 from sdff.sampling import multirate_sample, zoh_integrator
 
 __all__ = [
@@ -38,7 +39,6 @@ __all__ = [
     "SingleRatePoleWarning",
     "make_differentiator",
     "eulerian_polynomial",
-    "DIFFERENTIATOR_NAMES",
 ]
 
 
@@ -284,19 +284,20 @@ class MultirateZOHDifferentiator(Differentiator):
         return U.reshape(-1)[:n_samples]
 
 
-DIFFERENTIATOR_NAMES = {
-    "backward": BackwardDifferentiator,
-    "single_rate": SingleRateZOHDifferentiator,
-    "multirate": MultirateZOHDifferentiator,
-}
+# -- registration (sdff.registry): the CLI's order, the one place naming each differentiator
+DIFFERENTIATORS.add("multirate", "Multirate ZOH differentiator: exact state at every n-th sample.",
+                    equation="eq. (23)")(MultirateZOHDifferentiator)
+DIFFERENTIATORS.add("backward", "Backward-difference differentiator with phase compensation.",
+                    equation="eq. (6)")(BackwardDifferentiator)
+DIFFERENTIATORS.add("single_rate", "Single-rate ZOH differentiator (poles at z = -1; SISO studies only).",
+                    equation="eq. (8)", campaign=False)(SingleRateZOHDifferentiator)
 _ALIASES = {"bd": "backward", "sr": "single_rate", "single-rate": "single_rate", "mr": "multirate"}
 
 
 def make_differentiator(name: str, Ts: float, **kwargs) -> Differentiator:
-    """Build a differentiator by name: ``"backward"``, ``"single_rate"`` or ``"multirate"``."""
+    """Build a registered differentiator by name (:data:`sdff.registry.DIFFERENTIATORS`):
+    ``"backward"`` (6), ``"single_rate"`` (8) or ``"multirate"`` (23), or a short alias."""
     key = _ALIASES.get(str(name).lower(), str(name).lower())
-    if key not in DIFFERENTIATOR_NAMES:
-        raise ValueError(
-            f"name must be one of {sorted(DIFFERENTIATOR_NAMES)}; got name={name!r}"
-        )
-    return DIFFERENTIATOR_NAMES[key](Ts, **kwargs)
+    if key not in DIFFERENTIATORS:
+        raise ValueError(f"name must be one of {sorted(DIFFERENTIATORS)}; got name={name!r}")
+    return DIFFERENTIATORS.create(key, Ts, **kwargs)

@@ -6,7 +6,7 @@ so a theta learned on reference A gives :math:`u_{ff} = \Psi(r_B)\theta` on any 
 B; the free signal f of lifted ILC (:mod:`sdff.lifted_ilc`) compensates one error signal
 and has no meaning elsewhere. :func:`task_flexibility` measures this:
 
-1. for every learner, run ILC on the learning reference A (:func:`sdff.ilc.run_ilc`);
+1. for every learner, run ILC on the learning reference A (:func:`sdff.learning.learn`);
 2. apply the result to every test reference B: a basis learner (``reference_specific``
    False: :class:`~sdff.ilc.NormOptimalILC`, :class:`~sdff.rational.RationalBasisILC`) is
    rebuilt on B (recomputing :math:`\Psi(B)`) and the learned theta reused; a lifted
@@ -29,7 +29,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from sdff._validation import check_int
-from sdff.ilc import run_ilc
+from sdff.learning import NormDivergence, learn
 from sdff.runner import PlantRunner, TrialResult
 
 __all__ = ["LearnerFactory", "FlexibilityRow", "FlexibilityTable", "task_flexibility", "linear_beam_case"]
@@ -197,13 +197,14 @@ def task_flexibility(
     run_A = runners[learn_on]
     for ln, fac in learners.items():
         lrn_A = fac.make(ref_A, int(run_A.n_samples))
-        res = run_ilc(run_A, lrn_A, fac.initial(lrn_A), trials, axis_names=axis_names)
+        res = learn(run_A, lrn_A, fac.initial(lrn_A), trials, stop=NormDivergence(), learn_on_stop=False,
+                    axis_names=axis_names, keep_trials="first_last").record
         if res.stopped_early:  # diverged / aborted: keep the best parameters actually tried
             norms = np.where(np.isfinite(res.rms_ek).all(axis=1), np.linalg.norm(res.rms_ek, axis=1), np.inf)
             x = res.thetas[int(np.argmin(norms))]
         else:
             x = res.theta_next
-        spec = bool(getattr(lrn_A, "reference_specific", False))
+        spec = bool(lrn_A.reference_specific)
         learned[ln] = {"parameters": x, "result": res}
         for rf, rn in runners.items():
             N = int(rn.n_samples)

@@ -55,6 +55,8 @@ import numpy as np
 
 from sdff._validation import check_finite_array, check_int, check_positive
 from sdff.lti import lti_response
+from sdff.learning import ILCResult, LearningProblem, NormDivergence, learn
+from sdff.registry import LEARNERS
 from sdff.runner import PlantRunner, TrialResult
 
 __all__ = [
@@ -63,13 +65,14 @@ __all__ = [
     "ConvergenceReport",
     "NormOptimalILC",
     "ILCResult",
+    "basis_learner",
+    "run_ilc",
     "process_sensitivity",
     "simulate_columns",
     "lifted_matrix",
     "lifted_weight",
     "dense_learning_matrices",
     "dense_convergence",
-    "run_ilc",
 ]
 
 
@@ -576,6 +579,11 @@ class NormOptimalILC:
     #: theta is a property of the plant, not of the reference (task flexibility, Sec. 5.2)
     reference_specific = False
 
+    @property
+    def inactive(self) -> tuple[str, ...]:
+        """Parameters whose basis column is identically zero (frozen: the update cannot move them)."""
+        return tuple(self.report.inactive)
+
     def learning_gain(self, e: Any) -> np.ndarray:
         """:math:`L e` of eq. (46), length n_theta (zero for frozen parameters), O(N n_theta)."""
         E = self._check_e(e)
@@ -666,180 +674,28 @@ def dense_convergence(T: Any, Psi_stacked: Any, W_e: Any, W_ff: Any, W_dff: Any)
 
 
 # ---------------------------------------------------------------------------
-# The learning loop
+# Registration (sdff.registry.LEARNERS) and the deprecated loop alias
 # ---------------------------------------------------------------------------
 
 
-def _rms_cols(x: np.ndarray | None, n: int) -> np.ndarray:
-    if x is None:
-        return np.full(n, np.nan)
-    a = np.asarray(x, dtype=float)
-    if a.ndim == 1:
-        a = a[:, None]
-    with np.errstate(invalid="ignore"):
-        return np.sqrt(np.mean(a**2, axis=0))
+@LEARNERS.add("basis", "Norm-optimal ILC of the fixed-structure parameters theta (task-flexible).",
+              equation="eq. (44)")
+def basis_learner(problem: LearningProblem) -> tuple[NormOptimalILC, np.ndarray]:
+    """:class:`NormOptimalILC` on theta (eq. 44) with the model ``S G_d`` of ``problem``, from ``theta0``."""
+    ilc = NormOptimalILC.from_loop(problem.Psi, problem.G_d, problem.K, W_e=problem.W_e, W_ff=problem.W_ff,
+                                   W_dff=problem.W_dff, names=problem.names, on_violation=problem.on_violation)
+    theta0 = np.zeros(ilc.n_theta) if problem.theta0 is None else problem.theta0
+    return ilc, theta0
 
 
-@dataclass
-class ILCResult:
-    """Record of an ILC run (:func:`run_ilc`).
-
-    Attributes
-    ----------
-    thetas : ndarray (n_run, n_theta)
-        ``thetas[j]`` is the parameter vector used in trial j.
-    theta_next : ndarray (n_theta,)
-        Parameters after the last learning update (for the next trial).
-    rms_ek, rms_et : ndarray (n_run, n_y)
-        RMS of the sampled errors e[k] and of the fine-grid errors e(t) per trial and axis
-        (NaN where the runner gives no fine grid, or for aborted trials).
-    aborted : ndarray of bool (n_run,)
-    trials : list of TrialResult
-        The kept trials (see ``keep_trials`` of :func:`run_ilc`).
-    stopped_early : bool
-    stop_reason : str or None
-    report : ConvergenceReport or LiftedReport or RationalReport
-        The learner's report (anything with ``as_dict()``).
-    names : tuple of str or None
-        Parameter names (None for a learner without named parameters, e.g. the lifted
-        learner, whose "parameters" are the N n_u samples of f).
-    axis_names : tuple of str
-    reference_specific : bool
-        True when the learned result applies only to the reference it was learned on
-        (:class:`sdff.lifted_ilc.LiftedILC`); False for basis-function learners.
-    """
-
-    thetas: np.ndarray
-    theta_next: np.ndarray
-    rms_ek: np.ndarray
-    rms_et: np.ndarray
-    aborted: np.ndarray
-    trials: list
-    stopped_early: bool
-    stop_reason: str | None
-    report: ConvergenceReport
-    names: tuple[str, ...]
-    axis_names: tuple[str, ...]
-    kept_indices: list = field(default_factory=list)
-    reference_specific: bool = False
-
-    @property
-    def n_trials(self) -> int:
-        """Number of trials run."""
-        return self.thetas.shape[0]
-
-    def as_dict(self) -> dict[str, Any]:
-        """JSON-friendly per-trial records and the convergence report."""
-        def num(x: float) -> float | None:
-            return None if not np.isfinite(x) else float(x)
-
-        trials = []
-        for j in range(self.n_trials):
-            rec = {
-                "rms_ek": {a: num(self.rms_ek[j, i]) for i, a in enumerate(self.axis_names)},
-                "rms_et": {a: num(self.rms_et[j, i]) for i, a in enumerate(self.axis_names)},
-                "aborted": bool(self.aborted[j]),
-            }
-            if self.names is not None:
-                rec["theta"] = {n: float(v) for n, v in zip(self.names, self.thetas[j])}
-            trials.append(rec)
-        out: dict[str, Any] = {"trials": trials}
-        if self.names is not None:
-            out["theta_final"] = {n: float(v) for n, v in zip(self.names, self.theta_next)}
-        out["reference_specific"] = bool(self.reference_specific)
-        out["convergence"] = {**self.report.as_dict(), "stopped_early": self.stopped_early,
-                              "stop_reason": self.stop_reason, "n_trials": self.n_trials}
-        return out
-
-
-def run_ilc(
-    runner: PlantRunner,
-    ilc: Any,
-    theta0: Any,
-    trials: int,
-    *,
-    axis_names: Sequence[str] | None = None,
-    divergence_factor: float = 10.0,
-    keep_trials: str = "first_last",
-    callback: Callable[[int, np.ndarray, TrialResult], None] | None = None,
-) -> ILCResult:
-    """Run trial-to-trial learning: ``u_ff = Psi theta_j`` -> trial -> ``theta_{j+1}`` (44).
-
-    Parameters
-    ----------
-    runner : PlantRunner
-        Produces the measured trials (linear simulator, emulator, ...).
-    ilc : NormOptimalILC, LiftedILC or RationalBasisILC
-        The learning law (its model is independent of the runner's plant). Any object with
-        ``N``, ``n_y``, ``Ts``, ``report``, ``names``, ``feedforward(x)``, ``update(x, e)``
-        and ``check_parameters(x)`` (or ``_check_theta``) works; ``reference_specific``
-        (default False) is carried into the result.
-    theta0 : array_like
-        Initial parameters (n_theta,), or the initial signal f0 (N, n_u) of a lifted learner.
-    trials : int
-        Number of trials (>= 1).
-    axis_names : sequence of str, optional
-        Output names for the report (default ``e0, e1, ...``).
-    divergence_factor : float, default 10
-        Stop when ``||e_j||_2`` exceeds ``divergence_factor`` times the smallest error
-        norm so far (floored at 1e-6 of the first trial's) -- learning diverges.
-    keep_trials : {"all", "first_last", "none"}
-        Which TrialResult objects to keep (memory).
-    callback : callable(j, theta_j, trial), optional
-        Called after each trial (e.g. logging, streaming).
-
-    Returns
-    -------
-    ILCResult
-        Stops early (``stopped_early=True`` with ``stop_reason``) on an aborted trial
-        (never learning from it), on non-finite data, or on divergence.
-    """
-    trials = check_int("trials", trials, minimum=1)
+def run_ilc(runner: PlantRunner, ilc: Any, theta0: Any, trials: int, *, axis_names: Sequence[str] | None = None,
+            divergence_factor: float = 10.0, keep_trials: str = "first_last",
+            callback: Callable[[int, np.ndarray, TrialResult], None] | None = None) -> ILCResult:
+    """Deprecated: ``learn(runner, ilc, theta0, trials, stop=NormDivergence(divergence_factor),
+    learn_on_stop=False, keep_trials="first_last", ...).record`` (:func:`sdff.learning.learn`)."""
+    warnings.warn("sdff.ilc.run_ilc is deprecated: use sdff.learning.learn(...).record", DeprecationWarning,
+                  stacklevel=2)
     divergence_factor = check_positive("divergence_factor", divergence_factor)
-    if keep_trials not in ("all", "first_last", "none"):
-        raise ValueError(f"keep_trials must be 'all', 'first_last' or 'none'; got {keep_trials!r}")
-    if not isinstance(runner, PlantRunner):
-        raise TypeError(
-            f"runner must implement the PlantRunner protocol (Ts, n_samples, run_trial); got {type(runner).__name__}"
-        )
-    if int(runner.n_samples) != ilc.N:
-        raise ValueError(f"runner.n_samples must equal the basis length N={ilc.N}; got {runner.n_samples}")
-    if ilc.Ts is not None and not math.isclose(float(runner.Ts), ilc.Ts, rel_tol=1e-9):
-        raise ValueError(f"runner.Ts must equal the learning model's dt={ilc.Ts}; got {runner.Ts}")
-    check = getattr(ilc, "check_parameters", None) or ilc._check_theta
-    theta = check(theta0).copy()
-    names_ax = tuple(axis_names) if axis_names is not None else tuple(f"e{i}" for i in range(ilc.n_y))
-    if len(names_ax) != ilc.n_y:
-        raise ValueError(f"axis_names must have n_y={ilc.n_y} entries; got {len(names_ax)}")
-    from sdff.learning import CallbackObserver, NormDivergence, learn  # the one learning loop
-
-    thetas, ek, et, ab, kept, kept_idx = [], [], [], [], [], []
-    last: list[TrialResult] = []
-
-    def record(j: int, th: np.ndarray, th_next: np.ndarray, trial: TrialResult) -> None:
-        if not trial.aborted and trial.e.shape != (ilc.N, ilc.n_y):
-            raise ValueError(f"trial.e must have shape ({ilc.N}, {ilc.n_y}); got {trial.e.shape}")
-        thetas.append(th.copy())
-        ab.append(bool(trial.aborted))
-        ek.append(np.full(ilc.n_y, np.nan) if trial.aborted else _rms_cols(trial.e, ilc.n_y))
-        et.append(np.full(ilc.n_y, np.nan) if trial.aborted else _rms_cols(trial.e_fine, ilc.n_y))
-        if keep_trials == "all" or (keep_trials == "first_last" and j == 0):
-            kept.append(trial)
-            kept_idx.append(j)
-        last[:] = [trial]
-        if callback is not None and not trial.aborted:
-            callback(j, th.copy(), trial)
-
-    out = learn(runner, ilc, theta, trials, stop=NormDivergence(divergence_factor),
-                observers=[CallbackObserver(record)], learn_on_stop=False)
-    theta = out.theta
-    stop_reason = out.stop_reason
-    if keep_trials == "first_last" and kept_idx and kept_idx[-1] != len(thetas) - 1:
-        kept.append(last[0])
-        kept_idx.append(len(thetas) - 1)
-    return ILCResult(
-        thetas=np.array(thetas), theta_next=theta.copy(), rms_ek=np.array(ek), rms_et=np.array(et),
-        aborted=np.array(ab, dtype=bool), trials=kept, stopped_early=stop_reason is not None,
-        stop_reason=stop_reason, report=ilc.report, names=ilc.names, axis_names=names_ax,
-        kept_indices=kept_idx, reference_specific=bool(getattr(ilc, "reference_specific", False)),
-    )
+    out = learn(runner, ilc, theta0, trials, stop=NormDivergence(divergence_factor), learn_on_stop=False,
+                axis_names=axis_names, keep_trials=keep_trials, callback=callback)
+    return out.record

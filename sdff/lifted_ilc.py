@@ -65,9 +65,11 @@ from scipy.linalg import solve_discrete_are
 
 from sdff._validation import check_finite_array, check_int, check_positive
 from sdff.ilc import _discrete_ss, _weight, lifted_weight
+from sdff.learning import LearningProblem
 from sdff.lti import lti_response
+from sdff.registry import LEARNERS
 
-__all__ = ["LiftedILC", "LiftedReport", "dense_lifted_update"]
+__all__ = ["LiftedILC", "LiftedReport", "dense_lifted_update", "lifted_learner"]
 
 
 @dataclass(frozen=True)
@@ -292,7 +294,10 @@ class LiftedILC:
         self._Hinv_tail = Hinv[::-1]
         self._min_eig_H = min_eig
 
-    # -- learning interface (duck-typed like NormOptimalILC for run_ilc) ---
+    # -- learning interface (the sdff.learning.Learner protocol) ---------
+    #: a signal has no frozen parameters
+    inactive: tuple[str, ...] = ()
+
     def check_parameters(self, f: Any) -> np.ndarray:
         """Validate a feedforward ``f`` of shape (N, n_u) ((N,) accepted for n_u = 1)."""
         F = check_finite_array("f", f)
@@ -301,8 +306,6 @@ class LiftedILC:
         if F.shape != (self.N, self.n_u):
             raise ValueError(f"f must have shape (N, n_u)=({self.N}, {self.n_u}); got shape {F.shape}")
         return F
-
-    _check_theta = check_parameters
 
     def _check_e(self, e: Any) -> np.ndarray:
         E = check_finite_array("e", e)
@@ -418,3 +421,16 @@ def dense_lifted_update(T: Any, f: Any, e: Any, W_e: Any, W_ff: Any, W_dff: Any)
     rhs = Te.T @ We @ E.reshape(-1) - Wf @ F.reshape(-1)
     return F + (np.linalg.pinv(H, hermitian=True, rcond=1e-12) @ rhs).reshape(N, n_u)
 
+
+@LEARNERS.add("lifted", "Classic lifted norm-optimal ILC of the free signal f[k] (applies to its training "
+              "reference only; needs W_ff or W_dff > 0).", equation="eq. (39) without Psi")
+def lifted_learner(problem: LearningProblem) -> tuple[LiftedILC, np.ndarray]:
+    """:class:`LiftedILC` on the free signal f (N, n_u) with the model ``S G_d`` of ``problem``;
+    it starts from the feedforward ``Psi theta0`` of the initial parameters (zero without them)."""
+    from sdff.ilc import process_sensitivity
+
+    N, n_u, n_theta = problem.Psi.shape
+    ilc = LiftedILC(process_sensitivity(problem.G_d, problem.K), N, W_e=problem.W_e, W_ff=problem.W_ff,
+                    W_dff=problem.W_dff, on_violation=problem.on_violation)
+    theta0 = np.zeros(n_theta) if problem.theta0 is None else problem.theta0
+    return ilc, problem.Psi @ theta0

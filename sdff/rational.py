@@ -59,9 +59,11 @@ import numpy as np
 from scipy.signal import lfilter
 
 from sdff._validation import check_finite_array, check_int
-from sdff.ilc import _discrete_ss, _weight, simulate_columns
+from sdff.ilc import _discrete_ss, _weight, process_sensitivity, simulate_columns
+from sdff.learning import LearningProblem
+from sdff.registry import LEARNERS
 
-__all__ = ["RationalBasisILC", "RationalReport", "denominator_coefficients"]
+__all__ = ["RationalBasisILC", "RationalReport", "denominator_coefficients", "rational_learner"]
 
 
 def denominator_coefficients(theta_a: Any, Ts: float) -> np.ndarray:
@@ -91,7 +93,7 @@ def _stable(c: np.ndarray) -> bool:
 
 @dataclass(frozen=True)
 class RationalReport:
-    """Settings and status of a :class:`RationalBasisILC` (``as_dict`` for run_ilc)."""
+    """Settings and status of a :class:`RationalBasisILC` (``as_dict`` for the learning record)."""
 
     n_b: int
     den_order: int
@@ -142,6 +144,8 @@ class RationalBasisILC:
     """
 
     reference_specific = False
+    #: every parameter can move (the denominators' are kept stable by step halving)
+    inactive: tuple[str, ...] = ()
 
     def __init__(self, Psi_b: Any, model: Any, *, den_order: int = 1, W_e: Any = 1.0, W_ff: Any = 0.0,
                  W_dff: Any = 0.0, names: Sequence[str] | None = None, max_halvings: int = 30):
@@ -186,8 +190,6 @@ class RationalBasisILC:
                 raise ValueError(f"theta must give stable denominators 1/A_i; got an unstable A_{i} "
                                  f"with theta_a={self._theta_a(th)[i].tolist()!r}")
         return th
-
-    _check_theta = check_parameters
 
     def _theta_a(self, th: np.ndarray) -> np.ndarray:
         return th[self.n_b:].reshape(self.n_u, self.den_order)
@@ -253,3 +255,14 @@ class RationalBasisILC:
             halvings += 1
         self.history.append({"halvings": halvings, "step_norm": float(np.linalg.norm(step / np.where(th != 0, np.abs(th), 1.0)))})
         return new
+
+
+@LEARNERS.add("rational", "Rational basis functions B(theta)/A(theta) with a learned denominator "
+              "(sdff.rational; linear studies).", equation="section 7 outlook", campaign=False)
+def rational_learner(problem: LearningProblem, *, den_order: int = 1) -> tuple[RationalBasisILC, np.ndarray]:
+    """:class:`RationalBasisILC` with numerator basis ``Psi`` and the model ``S G_d`` of ``problem``;
+    it starts from ``[theta0, 0]`` (the denominators A_i = 1)."""
+    ilc = RationalBasisILC(problem.Psi, process_sensitivity(problem.G_d, problem.K), den_order=den_order,
+                           W_e=problem.W_e, W_ff=problem.W_ff, W_dff=problem.W_dff, names=problem.names or None)
+    theta0 = np.zeros(ilc.n_b) if problem.theta0 is None else np.asarray(problem.theta0, dtype=float)
+    return ilc, np.concatenate([theta0, np.zeros(ilc.n_theta - ilc.n_b)])

@@ -1,17 +1,34 @@
-"""The one registry of choices: differentiators, feedforward structures and learners.
+"""The one registry of choices: differentiators, feedforward structures, learners, initial values.
 
-The command lines (``sdff``, ``hil``) and the scenario validation read their choices
-from here, so adding a differentiator, a structure or a learner is a change in one place
-(an entry below plus its implementation). Every entry is a :class:`Choice` with a
-one-line description (shown in ``--help``) and the paper's equation.
+Every entry is registered next to its implementation with a decorator (as dm_control's
+``@SUITE.add`` in ``suite/cartpole.py``)::
+
+    @DIFFERENTIATORS.add("multirate", "Multirate ZOH differentiator: ...", equation="eq. (23)")
+    class MultirateZOHDifferentiator(Differentiator):
+        ...
+
+and built by name through its factory (``DIFFERENTIATORS.create("multirate", Ts)``). The
+command lines (``sdff``, ``hil``) and the scenario validation read their choices from here, so
+adding a differentiator, a structure or a learner is one decorated implementation. A registry
+knows the modules that hold its entries (:attr:`Registry.providers`) and imports them on the
+first question about its entries, so that importing this module (``hil --help``) stays cheap.
+
+The registries are :data:`DIFFERENTIATORS` (``sdff.differentiators``), :data:`STRUCTURES`
+(``sdff.structure``), :data:`LEARNERS` (``sdff.ilc``, ``sdff.lifted_ilc``, ``sdff.rational``)
+and :data:`INITIAL` (the initial parameters of a campaign; entries without a factory, the
+campaign builder knows what each means).
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
+from typing import Any, Callable, Iterator, TypeVar
 
-__all__ = ["Choice", "DIFFERENTIATORS", "STRUCTURES", "LEARNERS", "INITIAL", "names", "describe",
-           "check_choice"]
+__all__ = ["Choice", "Registry", "DIFFERENTIATORS", "STRUCTURES", "LEARNERS", "INITIAL", "REGISTRIES", "names",
+           "describe", "check_choice", "registry"]
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -29,64 +46,129 @@ class Choice:
     campaign : bool
         Whether an emulator campaign can use it (the single-rate ZOH differentiator has
         poles at z = -1 and is for the SISO studies only).
+    factory : callable or None
+        What builds it (a class or a function); ``None`` for a plain choice.
     """
 
     name: str
     summary: str
     equation: str = ""
     campaign: bool = True
+    factory: Callable[..., Any] | None = None
 
 
-DIFFERENTIATORS: dict[str, Choice] = {c.name: c for c in (
-    Choice("multirate", "Multirate ZOH differentiator: exact state at every n-th sample.", "eq. (23)"),
-    Choice("backward", "Backward-difference differentiator with phase compensation.", "eq. (6)"),
-    Choice("single_rate", "Single-rate ZOH differentiator (poles at z = -1; SISO studies only).", "eq. (8)",
-           campaign=False),
-)}
-
-STRUCTURES: dict[str, Choice] = {c.name: c for c in (
-    Choice("diagonal", "Diagonal structure: each input compensates its own axis only.", "eq. (57)"),
-    Choice("full", "Full structure with interaction (off-diagonal) terms.", "eq. (58)"),
-)}
-
-LEARNERS: dict[str, Choice] = {c.name: c for c in (
-    Choice("basis", "Norm-optimal ILC of the fixed-structure parameters theta (task-flexible).", "eq. (44)"),
-    Choice("lifted", "Classic lifted norm-optimal ILC of the free signal f[k] (applies to its training "
-           "reference only; needs W_ff or W_dff > 0).", "eq. (39) without Psi"),
-    Choice("rational", "Rational basis functions B(theta)/A(theta) with a learned denominator "
-           "(sdff.rational; linear studies).", "section 7 outlook", campaign=False),
-)}
-
-INITIAL: dict[str, Choice] = {c.name: c for c in (
-    Choice("zero", "Start learning from theta = 0."),
-    Choice("model", "Start from the nominal rigid-body parameters (mass, inertia, stiffness, damping)."),
-)}
-
-_KINDS = {"differentiator": DIFFERENTIATORS, "structure": STRUCTURES, "learner": LEARNERS, "initial": INITIAL}
-
-
-def names(kind: str, *, campaign: bool = False) -> list[str]:
-    """Registered names of ``kind`` (``"differentiator"``, ``"structure"``, ``"learner"``, ``"initial"``).
+class Registry:
+    """Named choices of one kind, each with a factory, registered next to the implementation.
 
     Parameters
     ----------
+    kind : str
+        What the entries are (``"differentiator"``), for messages.
+    providers : tuple of str
+        Modules whose import registers the entries; imported on the first look-up.
+    """
+
+    def __init__(self, kind: str, providers: tuple[str, ...] = ()) -> None:
+        self.kind = kind
+        self.providers = tuple(providers)
+        self._entries: dict[str, Choice] = {}
+        self._loaded = not self.providers
+
+    def add(self, name: str, summary: str, *, equation: str = "", campaign: bool = True
+            ) -> Callable[[T], T]:
+        """Decorator registering a class or factory function under ``name``."""
+        def deco(factory: T) -> T:
+            self.register(Choice(name, summary, equation, campaign, factory))  # type: ignore[arg-type]
+            return factory
+        return deco
+
+    def register(self, choice: Choice) -> Choice:
+        """Register ``choice`` (a name may be registered once; re-importing a provider is harmless)."""
+        old = self._entries.get(choice.name)
+        if old is not None and old.factory is not None and choice.factory is not None and (
+                getattr(old.factory, "__qualname__", None) != getattr(choice.factory, "__qualname__", None)):
+            raise ValueError(f"{self.kind} name must be unique; got {choice.name!r} registered twice "
+                             f"({old.factory!r} and {choice.factory!r})")
+        self._entries[choice.name] = choice
+        return choice
+
+    def _load(self) -> None:
+        if not self._loaded:
+            self._loaded = True
+            for mod in self.providers:
+                importlib.import_module(mod)
+
+    def entries(self) -> dict[str, Choice]:
+        """Name -> :class:`Choice`, in registration order."""
+        self._load()
+        return dict(self._entries)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.entries())
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.entries()
+
+    def __getitem__(self, name: str) -> Choice:
+        return self.get(name)
+
+    def names(self, *, campaign: bool = False) -> list[str]:
+        """Registered names (only those an emulator campaign can use when ``campaign``)."""
+        return [c.name for c in self.entries().values() if c.campaign or not campaign]
+
+    def get(self, name: str, *, campaign: bool = False, key: str | None = None) -> Choice:
+        """The entry ``name``; a ValueError naming ``key`` (default the kind) and the choices."""
+        ok = self.names(campaign=campaign)
+        if not isinstance(name, str) or name not in ok:
+            raise ValueError(f"{key or self.kind} must be one of {ok}; got {key or self.kind}={name!r}")
+        return self._entries[name]
+
+    def create(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        """Build entry ``name`` with its factory: ``factory(*args, **kwargs)``."""
+        choice = self.get(name)
+        if choice.factory is None:
+            raise TypeError(f"{self.kind} {name!r} is a plain choice without a factory")
+        return choice.factory(*args, **kwargs)
+
+
+DIFFERENTIATORS = Registry("differentiator", ("sdff.differentiators",))
+STRUCTURES = Registry("structure", ("sdff.structure",))
+LEARNERS = Registry("learner", ("sdff.ilc", "sdff.lifted_ilc", "sdff.rational"))
+INITIAL = Registry("initial")
+INITIAL.register(Choice("zero", "Start learning from theta = 0."))
+INITIAL.register(Choice("model", "Start from the nominal rigid-body parameters (mass, inertia, stiffness, damping)."))
+
+#: Kind -> registry.
+REGISTRIES: dict[str, Registry] = {"differentiator": DIFFERENTIATORS, "structure": STRUCTURES, "learner": LEARNERS,
+                                   "initial": INITIAL}
+
+
+def registry(kind: str) -> Registry:
+    """The registry of ``kind`` (``"differentiator"``, ``"structure"``, ``"learner"``, ``"initial"``)."""
+    if kind not in REGISTRIES:
+        raise ValueError(f"kind must be one of {sorted(REGISTRIES)}; got kind={kind!r}")
+    return REGISTRIES[kind]
+
+
+def names(kind: str, *, campaign: bool = False) -> list[str]:
+    """Registered names of ``kind``.
+
+    Parameters
+    ----------
+    kind : str
+        ``"differentiator"``, ``"structure"``, ``"learner"`` or ``"initial"``.
     campaign : bool
         Only the choices an emulator campaign can use.
     """
-    if kind not in _KINDS:
-        raise ValueError(f"kind must be one of {sorted(_KINDS)}; got kind={kind!r}")
-    return [c.name for c in _KINDS[kind].values() if c.campaign or not campaign]
+    return registry(kind).names(campaign=campaign)
 
 
 def describe(kind: str, *, campaign: bool = False) -> str:
-    """``"name: summary; ..."`` for a ``--help`` text."""
-    reg = _KINDS[kind]
+    """``"name: summary ..."`` for a ``--help`` text."""
+    reg = registry(kind).entries()
     return " ".join(f"{n}: {reg[n].summary}" for n in names(kind, campaign=campaign))
 
 
 def check_choice(kind: str, value: object, *, campaign: bool = False, key: str | None = None) -> str:
     """``value`` if it is a registered ``kind``, else a ValueError naming the key and the choices."""
-    ok = names(kind, campaign=campaign)
-    if not isinstance(value, str) or value not in ok:
-        raise ValueError(f"{key or kind} must be one of {ok}; got {key or kind}={value!r}")
-    return value
+    return registry(kind).get(value, campaign=campaign, key=key).name  # type: ignore[arg-type]

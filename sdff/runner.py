@@ -1,6 +1,6 @@
 """Plant runners: anything that turns a feedforward ``u_ff`` into a measured trial.
 
-The ILC loop (:func:`sdff.ilc.run_ilc`) talks only to the small :class:`PlantRunner`
+The ILC loop (:func:`sdff.learning.learn`) talks only to the small :class:`PlantRunner`
 protocol, so the same learning code runs against
 
 * :class:`LinearPlantRunner` -- the exact linear sampled-data simulator

@@ -37,12 +37,15 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from sdff._validation import check_finite_array, check_int
+from sdff.registry import STRUCTURES
 
 __all__ = [
     "Parameter",
     "FeedforwardStructure",
     "stack_basis",
     "unstack_basis",
+    "diagonal_pairs",
+    "full_pairs",
     "derived_unit",
     "ORDER_LETTERS",
 ]
@@ -170,6 +173,18 @@ def _letter(order: int) -> str:
     return ORDER_LETTERS.get(order, f"d{order}")
 
 
+@STRUCTURES.add("diagonal", "Diagonal structure: each input compensates its own axis only.", equation="eq. (57)")
+def diagonal_pairs(n: int) -> list[tuple[int, int]]:
+    """The (input i, output j) pairs of the diagonal structure (57): ``i == j``."""
+    return [(i, i) for i in range(n)]
+
+
+@STRUCTURES.add("full", "Full structure with interaction (off-diagonal) terms.", equation="eq. (58)")
+def full_pairs(n: int) -> list[tuple[int, int]]:
+    """The (input i, output j) pairs of the full structure (58): every pair, sorted by i then j."""
+    return [(i, j) for i in range(n) for j in range(n)]
+
+
 class FeedforwardStructure:
     """A MIMO fixed-structure feedforward parameterisation F(theta), eq. (38).
 
@@ -224,12 +239,9 @@ class FeedforwardStructure:
         self.input_units = self._names("input_units", input_units, defaults_uin, n)
         self.output_units = self._names("output_units", output_units, defaults_uout, n)
         if isinstance(pairs, str):
-            if pairs == "diagonal":
-                pl = [(i, i) for i in range(n)]
-            elif pairs == "full":
-                pl = [(i, j) for i in range(n) for j in range(n)]
-            else:
-                raise ValueError(f"pairs must be 'diagonal', 'full' or a list of (i, j); got {pairs!r}")
+            if pairs not in STRUCTURES:
+                raise ValueError(f"pairs must be one of {STRUCTURES.names()} or a list of (i, j); got {pairs!r}")
+            pl = STRUCTURES.create(pairs, n)
             self.kind = pairs
         else:
             pl = []

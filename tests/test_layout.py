@@ -18,7 +18,7 @@ LONG_TODO = {
     ("sdff/lti.py", "lti_response"), ("sdff/ilc.py", "_setup"), ("sdff/simulate.py", "simulate_sampled_data"),
     ("hil/campaign/learn.py", "_run_locked"), ("hil/sweep/engine.py", "run_sweep"),
     ("hil/campaign/figures.py", "compare_figures"), ("hil/sweep/figure.py", "sweep_figure"),
-    ("sdff/paper/ilc_demo.py", "learning_targets"), ("sdff/plants.py", "beam_model"), ("sdff/ilc.py", "run_ilc"),
+    ("sdff/paper/ilc_demo.py", "learning_targets"), ("sdff/plants.py", "beam_model"),
     ("sdff/feedback.py", "design_pd_notch"), ("hil/sweep/engine.py", "_run"), ("sdff/flexibility.py", "task_flexibility"),
     ("hil/campaign/task_flexibility.py", "emulator_case"),
 }

@@ -49,7 +49,8 @@ from sdff.differentiators import (
     make_differentiator,
 )
 from sdff.feedback import FeedbackDesign, design_beam_feedback
-from sdff.ilc import ILCResult, NormOptimalILC, process_sensitivity, run_ilc
+from sdff.ilc import ILCResult, NormOptimalILC, process_sensitivity
+from sdff.learning import NormDivergence, learn
 from sdff.plants import BeamModel, beam_model
 from sdff.sampling import zoh_discretize, zoh_integrator
 from sdff.runner import LinearPlantRunner
@@ -343,8 +344,8 @@ def learning_targets(plant, Ts: float, orders, differentiator: Differentiator, *
 
 
 def _run(setup: DemoSetup, trials: int, callback: Any = None) -> ILCResult:
-    return run_ilc(setup.runner, setup.ilc, setup.theta0, trials, axis_names=_AXES, keep_trials="first_last",
-                   callback=callback)
+    return learn(setup.runner, setup.ilc, setup.theta0, trials, stop=NormDivergence(), learn_on_stop=False,
+                 axis_names=_AXES, keep_trials="first_last", callback=callback).record
 
 
 def _result_dict(setup: DemoSetup, res: ILCResult, structure: str, differentiator: str) -> dict[str, Any]:

@@ -2,6 +2,8 @@
 learning of physical (incl. interaction) parameters, the learning loop and runners."""
 
 
+import math
+
 import control
 import numpy as np
 import pytest
@@ -18,18 +20,25 @@ from sdff.ilc import (
     lifted_matrix,
     lifted_weight,
     process_sensitivity,
-    run_ilc,
     simulate_columns,
 )
 from sdff.plants import rigid_body_model
 from sdff.runner import DiscretePlantRunner, LinearPlantRunner, PlantRunner, TrialResult
 from sdff.structure import FeedforwardStructure, stack_basis
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
+from sdff.learning import NormDivergence, learn
 
 TS = 1 / 128
 M_TRUE = np.array([[0.2, 1.6e-3], [1.6e-3, 4.2e-3]])
 C_TRUE = np.array([[0.3, 1e-3], [1e-3, 6e-3]])
 K_TRUE = np.array([[70.0, 0.05], [0.05, 2.5]])
+
+
+
+def run(runner, ilc, theta0, trials, **kw):
+    """The learning loop as the tests drive it: stop at 10x divergence, without learning from that trial."""
+    kw.setdefault("keep_trials", "first_last")
+    return learn(runner, ilc, theta0, trials, stop=NormDivergence(), learn_on_stop=False, **kw).record
 
 
 @pytest.fixture(scope="module")
@@ -227,7 +236,7 @@ def test_learns_physical_values_exactly_representable_plant(loop, reference):
     assert ilc.report.ok
     th_true = s.theta(matrices={0: K_TRUE, 1: C_TRUE, 2: M_TRUE})
     assert np.max(np.abs(runner.run_trial(ilc.feedforward(th_true)).e)) < 1e-15
-    res = run_ilc(runner, ilc, np.zeros(s.n_theta), 25, axis_names=("y", "rz"))
+    res = run(runner, ilc, np.zeros(s.n_theta), 25, axis_names=("y", "rz"))
     assert not res.stopped_early
     np.testing.assert_allclose(res.theta_next, th_true, rtol=1e-8)
     assert res.rms_ek[-1, 0] < 1e-10 * res.rms_ek[0, 0]
@@ -249,7 +258,7 @@ def test_learns_coupled_mass_with_multirate_and_sampled_data(loop, reference):
     Psi = s.basis(reference, make_differentiator("multirate", TS), N)
     ilc = NormOptimalILC.from_loop(Psi, Gd, K, names=s.names)
     runner = LinearPlantRunner(Gc, TS, N, reference=reference, controller=K, fine=8)
-    res = run_ilc(runner, ilc, np.zeros(4), 8)
+    res = run(runner, ilc, np.zeros(4), 8)
     np.testing.assert_allclose(res.theta_next, s.theta(matrices={2: M_TRUE}), rtol=1e-3)
     # e(t) ~ e[k]: no intersample ripple with the multirate basis
     assert res.rms_et[-1, 0] < 5 * res.rms_ek[-1, 0]
@@ -290,9 +299,9 @@ def _model_setup(loop, sign=1.0, abort_at=None):
     return ilc, runner
 
 
-def test_run_ilc_stops_on_abort_without_learning(loop):
+def test_learn_stops_on_abort_without_learning(loop):
     ilc, runner = _model_setup(loop, sign=0.5, abort_at=2)
-    res = run_ilc(runner, ilc, np.zeros(3), 10, keep_trials="all")
+    res = run(runner, ilc, np.zeros(3), 10, keep_trials="all")
     assert res.stopped_early and "trial 2 aborted: safety" in res.stop_reason
     assert res.n_trials == 3 and list(res.aborted) == [False, False, True]
     np.testing.assert_array_equal(res.theta_next, res.thetas[2])  # nothing learned from trial 2
@@ -302,16 +311,16 @@ def test_run_ilc_stops_on_abort_without_learning(loop):
     assert d["convergence"]["stopped_early"] is True
 
 
-def test_run_ilc_stops_on_divergence(loop):
+def test_learn_stops_on_divergence(loop):
     ilc, runner = _model_setup(loop, sign=-1.0)  # the machine responds with the opposite sign
-    res = run_ilc(runner, ilc, np.zeros(3), 20)
+    res = run(runner, ilc, np.zeros(3), 20)
     assert res.stopped_early and res.stop_reason.startswith("diverged")
     assert res.n_trials < 20
 
 
-def test_run_ilc_converges_on_mismatched_gain(loop):
+def test_learn_converges_on_mismatched_gain(loop):
     ilc, runner = _model_setup(loop, sign=0.6)
-    res = run_ilc(runner, ilc, np.zeros(3), 40, keep_trials="none")
+    res = run(runner, ilc, np.zeros(3), 40, keep_trials="none")
     np.testing.assert_allclose(res.theta_next, runner.th, rtol=1e-9)
     assert np.all(np.diff(res.rms_ek[:, 0]) <= 1e-15)  # monotonic
     assert res.trials == []
@@ -345,13 +354,13 @@ def test_bad_inputs(loop):
     with pytest.raises(ValueError, match="theta must have length n_theta=3"):
         ilc.update(np.zeros(2), np.zeros((10, 2)))
     with pytest.raises(TypeError, match="PlantRunner protocol"):
-        run_ilc(object(), ilc, np.zeros(3), 2)
+        run(object(), ilc, np.zeros(3), 2)
     runner = _ModelRunner(ilc.response, np.zeros(3))
     runner.n_samples = 11
     with pytest.raises(ValueError, match="runner.n_samples must equal"):
-        run_ilc(runner, ilc, np.zeros(3), 2)
+        run(runner, ilc, np.zeros(3), 2)
     with pytest.raises(ValueError, match="trials must be an integer >= 1"):
-        run_ilc(runner, ilc, np.zeros(3), 0)
+        run(runner, ilc, np.zeros(3), 0)
     with pytest.raises(ValueError, match="e must be finite for a trial that was not aborted"):
         TrialResult(e=np.full((3, 1), np.nan), u_ff=np.zeros((3, 1)))
     with pytest.raises(ValueError, match="K must have the same dt"):
@@ -365,3 +374,41 @@ def test_linear_runner_checks_u_ff(reference):
         r.run_trial(np.zeros((20, 3)))
     tr = r.run_trial(np.zeros((20, 2)))
     assert tr.e.shape == (20, 2) and tr.e_fine.shape == (160, 2) and not tr.aborted
+
+
+def test_run_ilc_is_a_deprecated_alias_of_learn(loop):
+    import sdff.ilc
+
+    ilc, runner = _model_setup(loop, sign=0.6)
+    with pytest.deprecated_call(match="use sdff.learning.learn"):
+        old = sdff.ilc.run_ilc(runner, ilc, np.zeros(3), 5)
+    new = run(runner, ilc, np.zeros(3), 5)
+    np.testing.assert_array_equal(old.thetas, new.thetas)
+    np.testing.assert_array_equal(old.rms_ek, new.rms_ek)
+    assert old.kept_indices == new.kept_indices == [0, 4]
+
+
+@pytest.mark.parametrize("name", ["basis", "lifted", "rational"])
+def test_every_registered_learner_implements_the_protocol(name):
+    from sdff.learning import Learner, LearningProblem, check_learner
+    from sdff.registry import LEARNERS
+
+    Ts = 1 / 128
+    G_d = rigid_body_model([1.0], Ts=Ts)
+    K = control.ss([], [], [], [[2.0]], Ts)
+    N = 64
+    ref = plan_point_to_point(1e-3, 2, t_start=0.05, v_max=0.05, a_max=1.0)
+    st = FeedforwardStructure("diagonal", (0, 1, 2), n_axes=1)
+    Psi = st.basis(Reference([ref]), make_differentiator("multirate", Ts), N)
+    problem = LearningProblem(Psi=Psi, G_d=G_d, K=K, W_e=1.0, W_ff=0.0, W_dff=1e-6, names=st.names,
+                              theta0=np.zeros(st.n_theta), on_violation="ignore")
+    learner, x0 = LEARNERS.create(name, problem)
+    assert isinstance(learner, Learner) and check_learner(learner) is learner
+    assert learner.N == N and learner.n_y == 1 and math.isclose(learner.Ts, Ts)
+    x = learner.check_parameters(x0)
+    assert learner.feedforward(x).shape == (N, 1)
+    assert np.asarray(learner.update(x, np.zeros((N, 1)))).shape == np.asarray(x).shape
+    assert isinstance(learner.report.as_dict(), dict) and isinstance(learner.inactive, tuple)
+    with pytest.raises(TypeError, match="lacks check_parameters"):
+        check_learner(type("Half", (), {"N": 1, "n_y": 1, "Ts": None, "names": None, "reference_specific": False,
+                                        "inactive": (), "report": None, "feedforward": 0, "update": 0})())

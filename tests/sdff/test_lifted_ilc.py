@@ -8,12 +8,20 @@ from hypothesis import given, settings, strategies as st
 from scipy.signal import lfilter
 
 from sdff.feedback import design_pd_notch
-from sdff.ilc import ConvergenceError, lifted_matrix, process_sensitivity, run_ilc
+from sdff.ilc import ConvergenceError, lifted_matrix, process_sensitivity
 from sdff.lifted_ilc import LiftedILC, dense_lifted_update
 from sdff.plants import rigid_body_model
 from sdff.runner import DiscretePlantRunner
+from sdff.learning import NormDivergence, learn
 
 TS = 1 / 128
+
+
+
+def run(runner, ilc, theta0, trials, **kw):
+    """The learning loop as the tests drive it: stop at 10x divergence, without learning from that trial."""
+    kw.setdefault("keep_trials", "first_last")
+    return learn(runner, ilc, theta0, trials, stop=NormDivergence(), learn_on_stop=False, **kw).record
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +123,7 @@ def test_converges_to_the_exact_inverse_with_a_mismatched_model():
     runner = DiscretePlantRunner(G, r, controller=K)
     model = process_sensitivity(1.25 * G, K)  # 25 % gain error in the learning model
     ilc = LiftedILC(model, N)
-    res = run_ilc(runner, ilc, np.zeros((N, 1)), 14)
+    res = run(runner, ilc, np.zeros((N, 1)), 14)
     assert res.reference_specific and res.as_dict()["reference_specific"] is True
     assert "theta_final" not in res.as_dict()
     # exact inverse of G: f*[k] = 100 (1 - q^-1)(1 - 0.8 q^-1)/(1 - 0.5 q^-1) r[k + 1]

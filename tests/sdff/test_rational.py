@@ -6,15 +6,23 @@ import numpy as np
 import pytest
 
 from sdff.differentiators import make_differentiator
-from sdff.ilc import NormOptimalILC, run_ilc
+from sdff.ilc import NormOptimalILC
 from sdff.rational import RationalBasisILC, denominator_coefficients
 from sdff.runner import DiscretePlantRunner
 from sdff.structure import FeedforwardStructure
 from sdff.trajectory import plan_point_to_point
+from sdff.learning import NormDivergence, learn
 
 TS = 1 / 128
 B0, B1 = 2.0, 0.5  # numerator: stiffness (N/m) and damping (N s/m) on xi^0 r, xi^1 r
 A1, A2 = 0.02, 1e-4  # denominator 1 + A1 delta + A2 delta^2 (s, s^2): omega_n = 100 rad/s, zeta = 1
+
+
+
+def run(runner, ilc, theta0, trials, **kw):
+    """The learning loop as the tests drive it: stop at 10x divergence, without learning from that trial."""
+    kw.setdefault("keep_trials", "first_last")
+    return learn(runner, ilc, theta0, trials, stop=NormDivergence(), learn_on_stop=False, **kw).record
 
 
 def _plant(a=(A1, A2)):
@@ -45,7 +53,7 @@ def test_recovers_a_second_order_denominator(setup):
     ref, N, d, G, runner = setup
     st = FeedforwardStructure.diagonal(orders=(0, 1), n_axes=1)
     ilc = RationalBasisILC(st.basis(ref, d, N), 1.15 * G, den_order=2, names=st.names)
-    res = run_ilc(runner, ilc, np.array([0.0, 0.0, A1 / 2, 0.0]), 12)
+    res = run(runner, ilc, np.array([0.0, 0.0, A1 / 2, 0.0]), 12)
     np.testing.assert_allclose(res.theta_next, [B0, B1, A1, A2], rtol=1e-6)
     assert res.rms_ek[-1, 0] < 1e-9 * res.rms_ek[0, 0]
     assert res.as_dict()["reference_specific"] is False
@@ -58,7 +66,7 @@ def test_recovers_a_first_order_denominator_from_zero(setup):
     runner = DiscretePlantRunner(G, ref.derivative(np.arange(N) * TS, 0)[:, None])
     st = FeedforwardStructure.diagonal(orders=(0, 1), n_axes=1)
     ilc = RationalBasisILC(st.basis(ref, d, N), 1.15 * G, den_order=1)
-    res = run_ilc(runner, ilc, np.zeros(3), 12)
+    res = run(runner, ilc, np.zeros(3), 12)
     np.testing.assert_allclose(res.theta_next, [B0, B1, A1], rtol=1e-6)
     assert res.rms_ek[-1, 0] < 1e-9 * res.rms_ek[0, 0]
 
@@ -69,7 +77,7 @@ def test_polynomial_basis_cannot_represent_it(setup):
     ref, N, d, G, runner = setup
     st = FeedforwardStructure.diagonal(orders=(0, 1, 2, 3, 4), n_axes=1)
     ilc = NormOptimalILC(st.basis(ref, d, N), G)
-    res = run_ilc(runner, ilc, np.zeros(st.n_theta), 3)
+    res = run(runner, ilc, np.zeros(st.n_theta), 3)
     # measured: 1.2e-4 of the initial RMS error, converged (rational: ~1e-15, test < 1e-9)
     assert res.rms_ek[-1, 0] > 1e-5 * res.rms_ek[0, 0]
     assert res.rms_ek[-1, 0] == pytest.approx(res.rms_ek[-2, 0], rel=1e-6)
