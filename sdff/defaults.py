@@ -29,6 +29,9 @@ ILC_WEIGHTS : Mapping[str, float]
     ``W_ff = W_dff = O`` (given as the scalars multiplying I).
 N_TRIALS : int
     Number of learning trials (iterations) of sections 6.4-6.5.
+SENSOR_RESOLUTION : float
+    Resolution of the fiber-optic displacement sensors, m (section 6.1: "about 1 um"); the
+    emulator quantises its measurements to it by default.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ __all__ = [
     "MOTION_START",
     "N_TRIALS",
     "REFERENCE_BOUNDS",
+    "SENSOR_RESOLUTION",
     "TRIAL_DURATION",
 ]
 
@@ -55,3 +59,4 @@ MOTION_START: float = 0.25
 TRIAL_DURATION: float = 2.0
 ILC_WEIGHTS: Mapping[str, float] = MappingProxyType({"W_e": 1.0, "W_ff": 0.0, "W_dff": 0.0})
 N_TRIALS: int = 20
+SENSOR_RESOLUTION: float = 1e-6

@@ -66,11 +66,16 @@ class Registry:
         What the entries are (``"differentiator"``), for messages.
     providers : tuple of str
         Modules whose import registers the entries; imported on the first look-up.
+    lazy : dict of str -> str, optional
+        Entries known by name before their module is imported (Gymnasium's
+        ``entry_point``): name -> the module that registers it, imported when the entry is
+        first used (a heavy dependency, e.g. the Rerun SDK, loads only then).
     """
 
-    def __init__(self, kind: str, providers: tuple[str, ...] = ()) -> None:
+    def __init__(self, kind: str, providers: tuple[str, ...] = (), *, lazy: dict[str, str] | None = None) -> None:
         self.kind = kind
         self.providers = tuple(providers)
+        self.lazy = dict(lazy or {})
         self._entries: dict[str, Choice] = {}
         self._loaded = not self.providers
 
@@ -99,28 +104,40 @@ class Registry:
                 importlib.import_module(mod)
 
     def entries(self) -> dict[str, Choice]:
-        """Name -> :class:`Choice`, in registration order."""
+        """Name -> :class:`Choice`, in registration order (lazy entries imported)."""
         self._load()
+        for name in self.lazy:
+            self._load_lazy(name)
         return dict(self._entries)
 
+    def _load_lazy(self, name: str) -> None:
+        if name in self.lazy and name not in self._entries:
+            importlib.import_module(self.lazy[name])
+            if name not in self._entries:
+                raise LookupError(f"{self.kind} {name!r} must be registered by module {self.lazy[name]!r}; it is not")
+
     def __iter__(self) -> Iterator[str]:
-        return iter(self.entries())
+        return iter(self.names())
 
     def __contains__(self, name: object) -> bool:
-        return name in self.entries()
+        return name in self.names()
 
     def __getitem__(self, name: str) -> Choice:
         return self.get(name)
 
     def names(self, *, campaign: bool = False) -> list[str]:
-        """Registered names (only those an emulator campaign can use when ``campaign``)."""
-        return [c.name for c in self.entries().values() if c.campaign or not campaign]
+        """Registered names (only those an emulator campaign can use when ``campaign``); lazy entries
+        are listed without importing them."""
+        self._load()
+        out = [c.name for c in self._entries.values() if c.campaign or not campaign]
+        return out + [n for n in self.lazy if n not in self._entries]
 
     def get(self, name: str, *, campaign: bool = False, key: str | None = None) -> Choice:
         """The entry ``name``; a ValueError naming ``key`` (default the kind) and the choices."""
         ok = self.names(campaign=campaign)
         if not isinstance(name, str) or name not in ok:
             raise ValueError(f"{key or self.kind} must be one of {ok}; got {key or self.kind}={name!r}")
+        self._load_lazy(name)
         return self._entries[name]
 
     def create(self, name: str, *args: Any, **kwargs: Any) -> Any:

@@ -16,7 +16,7 @@ LONG_OK = {("hil/model/beam.py", "generate_mjcf")}
 #: Functions still above the limit, each to be split (this list only shrinks).
 LONG_TODO = {
     ("sdff/lti.py", "lti_response"), ("sdff/ilc.py", "_setup"), ("sdff/simulate.py", "simulate_sampled_data"),
-    ("hil/campaign/learn.py", "_run_locked"), ("hil/sweep/engine.py", "run_sweep"),
+    ("hil/sweep/engine.py", "run_sweep"),
     ("hil/campaign/figures.py", "compare_figures"), ("hil/sweep/figure.py", "sweep_figure"),
     ("sdff/paper/ilc_demo.py", "learning_targets"), ("sdff/plants.py", "beam_model"),
     ("sdff/feedback.py", "design_pd_notch"), ("hil/sweep/engine.py", "_run"), ("sdff/flexibility.py", "task_flexibility"),

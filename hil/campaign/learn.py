@@ -1,4 +1,4 @@
-"""ILC campaigns on the emulator: trials, learning, persistence, resume, sinks.
+"""ILC campaigns on the emulator: ``learn(setup, stop, sinks)``, persistence, resume.
 
 One campaign = ``trials`` trials of the emulated machine with the fixed-structure
 feedforward ``u_ff = Psi theta_j`` (eqs. 38, 43, 57/58), learning
@@ -7,7 +7,9 @@ feedforward ``u_ff = Psi theta_j`` (eqs. 38, 43, 57/58), learning
 feedback, as in the paper. The loop is sdff's (:func:`sdff.learning.learn`), with the
 campaign's stop rule (RMS e[k] of an axis growing 10x over the first trial's) and one
 observer that hands every trial to the sinks (:mod:`hil.sinks`: run folder, Rerun,
-progress), which receive arrays only.
+progress), which receive arrays only. :func:`run_campaign` is the whole campaign: the run
+folder, :func:`hil.campaign.setup.build` (the set-up from the typed scenario), :func:`learn`
+(the trials), the summary and the figures.
 
 Persistence: the run folder is locked for the campaign's life; every completed trial is
 written atomically before the next starts; ``resume`` verifies the folder (scenario hash,
@@ -20,33 +22,29 @@ progress is dropped (status ``interrupted``, resumable).
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from sdff.ilc import NormOptimalILC
-from sdff.learning import RmsGrowth, learn
+from sdff.learning import RmsGrowth, StopRule
+from sdff.learning import learn as learn_trials
 from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
-from hil.model.beam import BeamParameters
-from hil.linear.control_design import nominal_rigid_body_model
 from hil.model.conditions import AXES, AXIS_UNITS, INPUT_UNITS, INPUTS
-from hil.plant.io import SensorModel
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
-from hil.campaign.scenario import resolve_scenario, validate_scenario
-from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord
-from hil.sinks.callback import ProgressSink
-from hil.sinks.persist import RunFolderSink
-from hil.loop.batch import EmulatorRunner
-from hil.campaign.setup import TrialSetup, nominal_theta
+from hil.campaign.scenario import Scenario, parse_scenario
+from hil.campaign.setup import Setup, build
+from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord, make_sink
 
-__all__ = ["CampaignError", "run_campaign", "build_campaign", "default_run_dir", "trial_arrays",
+__all__ = ["CampaignError", "CampaignOutcome", "run_campaign", "learn", "default_run_dir", "trial_arrays",
            "trial_summary_record"]
 
 
@@ -54,49 +52,10 @@ class CampaignError(RuntimeError):
     """The campaign cannot start or continue (e.g. an existing run folder without --resume)."""
 
 
-def default_run_dir(scenario: dict[str, Any], root: str | Path = "runs") -> Path:
+def default_run_dir(scenario: Scenario | Mapping[str, Any], root: str | Path = "runs") -> Path:
     """A new, unique ``runs/<UTC time to the us>_<random>_<structure>_<differentiator>`` (created)."""
-    return unique_run_dir(root, f"{scenario['structure']}_{scenario['differentiator']}")
-
-
-def build_campaign(scenario: dict[str, Any]) -> tuple[TrialSetup, Any, np.ndarray]:
-    """Emulator set-up, learning law and initial parameters for a resolved scenario.
-
-    ``learner = "basis"``: :class:`sdff.ilc.NormOptimalILC` on theta (eq. 44), initial
-    theta zero or the nominal model's. ``learner = "lifted"``: :class:`sdff.lifted_ilc.LiftedILC`
-    on the free signal f[k] (N, 2), initial f zero or the nominal model's feedforward
-    ``Psi theta_model``; its result applies only to the reference it learned on.
-    """
-    ref = dict(scenario["reference"])
-    duration = ref.pop("duration")
-    t_start = ref.pop("t_start")
-    order = ref.pop("order", 4)
-    rz_distance = ref.pop("rz_distance", 0.0)
-    sen = scenario["sensor"]
-    sensor = SensorModel(resolution=sen["quantization"], noise_std=sen["noise"],
-                         delay_ticks=sen["delay_ticks"], seed=scenario["seed"])
-    plant = scenario.get("plant") or {}  # None: the nominal machine from the committed model files
-    params = BeamParameters().replace(**plant) if plant else None
-    setup = TrialSetup.build(structure=scenario["structure"], differentiator=scenario["differentiator"],
-                             sensor=sensor, params=params, bounds=ref, duration=duration, t_start=t_start, order=order,
-                             rz_distance=rz_distance, profile=scenario.get("profile", "ideal"),
-                             effects=scenario.get("effects"))
-    w = scenario["weights"]
-    G_d = nominal_rigid_body_model(setup.emulator.params, setup.emulator.Ts)
-    if scenario["initial"] == "model":
-        theta0 = nominal_theta(setup.structure, setup.emulator.params)
-    else:
-        theta0 = np.zeros(setup.structure.n_theta)
-    if scenario.get("learner", "basis") == "lifted":
-        from sdff.ilc import process_sensitivity
-        from sdff.lifted_ilc import LiftedILC
-
-        ilc = LiftedILC(process_sensitivity(G_d, setup.feedback.K), setup.n_samples, W_e=w["W_e"],
-                        W_ff=w["W_ff"], W_dff=w["W_dff"], on_violation="raise")
-        return setup, ilc, setup.structure.feedforward(setup.Psi, theta0)
-    ilc = NormOptimalILC.from_loop(setup.Psi, G_d, setup.feedback.K, W_e=w["W_e"], W_ff=w["W_ff"],
-                                   W_dff=w["W_dff"], names=setup.structure.names, on_violation="raise")
-    return setup, ilc, theta0
+    sc = parse_scenario(scenario)
+    return unique_run_dir(root, f"{sc.structure}_{sc.differentiator}")
 
 
 def trial_arrays(j: int, res: TrialResult, theta: np.ndarray, theta_next: np.ndarray) -> dict[str, Any]:
@@ -178,8 +137,159 @@ def _interrupt_handler(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
+@contextlib.contextmanager
+def _clean_stop() -> Iterator[None]:
+    """SIGINT / SIGTERM raise KeyboardInterrupt (a clean, resumable stop), whatever the process
+    inherited; only the main thread may set handlers (a campaign in a sweep's worker thread leaves them)."""
+    main = threading.current_thread() is threading.main_thread()
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    try:
+        for s in old:
+            signal.signal(s, _interrupt_handler)
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@dataclass
+class CampaignOutcome:
+    """How :func:`learn` ended: ``status`` (``completed``, ``aborted``, ``diverged``, ``interrupted``),
+    the reason, the per-trial records and the time spent in physics and in the sinks."""
+
+    status: str
+    stop_reason: str | None
+    trials: list[dict] = field(default_factory=list)
+    physics_s: float = 0.0
+    sinks_s: float = 0.0
+    trials_run: int = 0
+
+    @property
+    def timing(self) -> dict[str, Any]:
+        """``physics_s``, ``sinks_s``, ``trials_run`` as the summary records them."""
+        return {"physics_s": self.physics_s, "sinks_s": self.sinks_s, "trials_run": self.trials_run}
+
+
+def _campaign_info(setup: Setup, folder: RunFolder, first_trial: int) -> CampaignInfo:
+    lrn, st, emu = setup.learner, setup.structure, setup.trial.emulator
+    names = tuple(lrn.names or ())  # none for the lifted learner (it learns a signal, not parameters)
+    point_names, groups = emu.core.beam_point_groups()
+    return CampaignInfo(
+        run_dir=str(folder.path), scenario=setup.scenario.to_dict(), trials=setup.scenario.trials, axes=AXES,
+        axis_units=AXIS_UNITS, inputs=INPUTS, input_units=INPUT_UNITS, parameter_names=names,
+        parameter_units=tuple(p.unit for p in st.parameters) if names else (), frozen=tuple(lrn.inactive),
+        Ts=emu.Ts, tick=emu.tick, beam_groups=groups, beam_point_names=tuple(point_names), first_trial=first_trial)
+
+
+def _replay(folder: RunFolder, done: Sequence[int], obs: _SinkObserver, resume: bool, theta: np.ndarray
+            ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Re-send the trials already on disk (a resumed campaign); the theta to continue from, the errors."""
+    if resume:
+        folder.reset_records(())
+    history = []
+    for j in done:
+        data = folder.read_trial(j)
+        obs.emit(j, data, replayed=True)
+        if resume:
+            folder.append_record(obs.trials[-1])
+        history.append(data["e"])
+        theta = data["theta_next"]
+        if obs.last_aborted:
+            break
+    return theta, history
+
+
+def _run_trials(setup: Setup, stop: StopRule, obs: _SinkObserver, theta: np.ndarray, history: list,
+                record_points: bool) -> tuple[str, str | None]:
+    start, n = len(obs.trials), setup.scenario.trials
+    if obs.trials and obs.last_aborted:
+        return "aborted", obs.trials[-1]["abort_reason"]
+    if start >= n:
+        return "completed", None
+    runner = setup.runner(start, record_points=record_points)
+    try:
+        out = learn_trials(_Timed(runner, obs), setup.learner, theta, n, first_trial=start, stop=stop,
+                           observers=[obs], history=history)
+    finally:
+        close = getattr(runner, "close", None)
+        if close is not None:
+            close()
+    return {"non_finite": "diverged"}.get(out.status, out.status), out.stop_reason
+
+
+def learn(setup: Setup, stop: StopRule | None, sinks: Sequence[CampaignSink], *, folder: RunFolder,
+          done: Sequence[int] = (), resume: bool = False, record_points: bool = False) -> CampaignOutcome:
+    """Run a built campaign's trials into its sinks (module docstring); stop cleanly on SIGINT / SIGTERM.
+
+    Parameters
+    ----------
+    setup : Setup
+        From :func:`hil.campaign.setup.build`.
+    stop : StopRule or None
+        Default: RMS e[k] of an axis growing 10x over the first trial's (:class:`sdff.learning.RmsGrowth`).
+    sinks : sequence of CampaignSink
+        They receive every trial (replayed ones too, with ``replayed=True``).
+    folder : RunFolder
+        The locked run folder (its trials ``done`` are replayed; the interrupted trial is lost).
+    done : sequence of int
+        Trials already in the folder.
+    resume : bool
+        The folder's records are rewritten from its trials while replaying.
+    record_points : bool
+        Record the beam's points for a viewer.
+    """
+    stop = RmsGrowth(10.0, axis_names=AXES) if stop is None else stop
+    info = _campaign_info(setup, folder, len(done))
+    obs = _SinkObserver(list(sinks), info.parameter_names)
+    status, reason = "running", None
+    try:
+        with _clean_stop():
+            for s in obs.sinks:
+                s.start(info)
+            folder.write_summary(_summary(folder, setup, [], "running", {}))
+            theta, history = _replay(folder, done, obs, resume, setup.theta0)
+            status, reason = _run_trials(setup, stop, obs, theta, history, record_points)
+    except KeyboardInterrupt:  # the trial in progress is lost; the completed ones are on disk
+        for j in folder.completed_trials()[len(obs.trials):]:  # written just before the interrupt
+            obs.trials.append(trial_summary_record(j, folder.read_trial(j), obs.names))
+            folder.append_record(obs.trials[-1])
+        status = "interrupted"
+        reason = (f"interrupted after {len(obs.trials)} completed trials; continue with "
+                  f"hil campaign --resume {folder.path}")
+    return CampaignOutcome(status, reason, obs.trials, obs.physics_s, obs.sink_s, len(obs.trials) - len(done))
+
+
+def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials: int | None
+                 ) -> tuple[Scenario, list[int]]:
+    """Create the campaign in ``rf``, or verify it and read its scenario (extended to ``trials``)."""
+    try:
+        if not resume:
+            return scenario, rf.create(scenario.to_dict())
+        done = rf.verify()
+        scenario = parse_scenario(rf.read_scenario())
+        if trials is not None and trials != scenario.trials:
+            scenario = scenario.replace({"trials": trials})
+            rf.write_scenario(scenario.to_dict())
+            rf.write_manifest(scenario.to_dict())
+        elif rf.read_manifest() is None:  # a folder made before run.json
+            rf.write_manifest(scenario.to_dict())
+        return scenario, done
+    except (RunFolderCorrupt, FileExistsError) as exc:
+        raise CampaignError(str(exc)) from None
+
+
+def _sinks(rf: RunFolder, rerun: str | None, progress: Callable | None, extra: Sequence[CampaignSink]
+           ) -> list[CampaignSink]:
+    sinks: list[CampaignSink] = [make_sink("runfolder", rf)]
+    if rerun not in (None, "off"):  # rerun is imported only when a campaign streams
+        sinks.append(make_sink("rerun", rerun, recording_id=rf.path.name))
+    if progress is not None:
+        sinks.append(make_sink("progress", progress))
+    return [*sinks, *extra]
+
+
 def run_campaign(
-    scenario: dict[str, Any] | None = None,
+    scenario: Scenario | Mapping[str, Any] | None = None,
     run_dir: str | Path | None = None,
     *,
     resume: bool = False,
@@ -194,9 +304,9 @@ def run_campaign(
 
     Parameters
     ----------
-    scenario : dict, optional
-        A resolved scenario (:func:`hil.campaign.scenario.resolve_scenario`); ignored when resuming
-        (the run folder's own scenario is used). Default: the paper's section 6.2.
+    scenario : Scenario or mapping, optional
+        The scenario (a mapping is validated, :func:`hil.campaign.scenario.parse_scenario`);
+        ignored when resuming (the run folder's own scenario is used). Default: the paper's section 6.2.
     run_dir : path, optional
         The run folder; default a new ``runs/<time>_<random>_<structure>_<differentiator>``.
     resume : bool
@@ -222,119 +332,34 @@ def run_campaign(
         if not rf.exists():
             raise CampaignError(f"run folder to resume must contain scenario.json; got {str(run_dir)!r}")
     else:
-        scenario = resolve_scenario() if scenario is None else validate_scenario(scenario)
+        scenario = parse_scenario({} if scenario is None else scenario)
         rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
     try:
         rf.lock()
     except RunFolderLocked as exc:
         raise CampaignError(str(exc)) from None
     try:
-        return _run_locked(rf, scenario, resume, rerun, plant, progress, figures, list(sinks), trials)
+        sc, done = _open_folder(rf, scenario, resume, trials)
+        setup = build(sc, plant=plant)
+        all_sinks = _sinks(rf, rerun, progress, sinks)
+        out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
+                    record_points=rerun not in (None, "off"))
+        return _finish(rf, setup, out, all_sinks, figures)
     finally:
         rf.unlock()
 
 
-def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str | None, plant: str | None,
-                progress: Callable | None, figures: bool, extra_sinks: list, trials: int | None) -> dict[str, Any]:
-    try:
-        if resume:
-            done = rf.verify()
-            scenario = validate_scenario(rf.read_scenario())
-            if trials is not None and trials != scenario["trials"]:
-                scenario = validate_scenario({**scenario, "trials": trials})
-                rf.write_scenario(scenario)
-                rf.write_manifest(scenario)
-            elif rf.read_manifest() is None:  # a folder made before run.json
-                rf.write_manifest(scenario)
-        else:
-            done = rf.create(scenario)
-    except (RunFolderCorrupt, FileExistsError) as exc:
-        raise CampaignError(str(exc)) from None
-    setup, ilc, theta = build_campaign(scenario)
-    names = tuple(ilc.names or ())  # none for the lifted learner (it learns a signal, not parameters)
-    want_points = rerun not in (None, "off")
-    sinks: list[CampaignSink] = [RunFolderSink(rf)]
-    rerun_sink = None
-    if want_points:
-        from hil.sinks.rerun import RerunSink  # rerun is imported only when a campaign streams
-
-        rerun_sink = RerunSink(rerun, recording_id=rf.path.name)
-        sinks.append(rerun_sink)
-    if progress is not None:
-        sinks.append(ProgressSink(progress))
-    sinks.extend(extra_sinks)
-    core = setup.emulator.core
-    point_names, groups = core.beam_point_groups()
-    info = CampaignInfo(
-        run_dir=str(rf.path), scenario=scenario, trials=scenario["trials"], axes=AXES, axis_units=AXIS_UNITS,
-        inputs=INPUTS, input_units=INPUT_UNITS, parameter_names=tuple(names),
-        parameter_units=tuple(p.unit for p in setup.structure.parameters) if names else (),
-        frozen=tuple(getattr(ilc.report, "inactive", ()) or ()), Ts=setup.emulator.Ts, tick=setup.emulator.tick,
-        beam_groups=groups, beam_point_names=tuple(point_names), first_trial=len(done))
-    obs = _SinkObserver(sinks, names)
-    history = []
-    # SIGINT / SIGTERM: a clean, resumable stop, whatever the process inherited
-    # (only the main thread may set handlers: a campaign in a worker thread, e.g. of a sweep, leaves them alone)
-    main = threading.current_thread() is threading.main_thread()
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
-    status, stop_reason = "running", None
-    try:
-        for s in old:
-            signal.signal(s, _interrupt_handler)
-        for s in sinks:
-            s.start(info)
-        rf.write_summary(_summary(rf, scenario, setup, ilc, [], "running", {}))
-        if resume:
-            rf.reset_records(())
-        for j in done:  # a resumed campaign: replay what is already there
-            data = rf.read_trial(j)
-            obs.emit(j, data, replayed=True)
-            if resume:
-                rf.append_record(obs.trials[-1])
-            history.append(data["e"])
-            theta = data["theta_next"]
-            if obs.last_aborted:
-                break
-        start = len(obs.trials)
-        if obs.trials and obs.last_aborted:
-            status, stop_reason = "aborted", obs.trials[-1]["abort_reason"]
-        elif start >= scenario["trials"]:
-            status = "completed"
-        else:
-            runner = _make_runner(setup, plant, start, want_points)
-            try:
-                out = learn(_Timed(runner, obs), ilc, theta, scenario["trials"], first_trial=start,
-                            stop=RmsGrowth(10.0, axis_names=AXES), observers=[obs], history=history)
-            finally:
-                close = getattr(runner, "close", None)
-                if close is not None:
-                    close()
-            status = {"non_finite": "diverged"}.get(out.status, out.status)
-            stop_reason = out.stop_reason
-    except KeyboardInterrupt:  # the trial in progress is lost; the completed ones are on disk
-        for j in rf.completed_trials()[len(obs.trials):]:  # written just before the interrupt
-            obs.trials.append(trial_summary_record(j, rf.read_trial(j), names))
-            rf.append_record(obs.trials[-1])
-        status = "interrupted"
-        stop_reason = (f"interrupted after {len(obs.trials)} completed trials; continue with "
-                       f"hil campaign --resume {rf.path}")
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    start = info.first_trial
-    # the outcome is on disk before the sinks close (a served Rerun stream lingers there)
-    rf.write_summary(_summary(rf, scenario, setup, ilc, obs.trials, status,
-                              {"stop_reason": stop_reason, "stream_warning": None,
-                               "timing": {"physics_s": obs.physics_s, "sinks_s": obs.sink_s,
-                                          "trials_run": len(obs.trials) - start}}))
-    warnings = [w for w in (s.close(status, stop_reason) for s in sinks) if w]
+def _finish(rf: RunFolder, setup: Setup, out: CampaignOutcome, sinks: Sequence[CampaignSink],
+            figures: bool) -> dict[str, Any]:
+    """The summary: on disk before the sinks close (a served Rerun stream lingers there), then with
+    the sinks' warnings, then with the figures."""
+    extra = {"stop_reason": out.stop_reason, "stream_warning": None, "timing": out.timing}
+    rf.write_summary(_summary(rf, setup, out.trials, out.status, extra))
+    warnings = [w for w in (s.close(out.status, out.stop_reason) for s in sinks) if w]
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    start = info.first_trial
-    extra = {"stop_reason": stop_reason, "stream_warning": "; ".join(warnings) or None,
-             "timing": {"physics_s": obs.physics_s, "sinks_s": obs.sink_s,
-                        "trials_run": len(obs.trials) - start}}
-    summary = _summary(rf, scenario, setup, ilc, obs.trials, status, extra)
+    extra["stream_warning"] = "; ".join(warnings) or None
+    summary = _summary(rf, setup, out.trials, out.status, extra)
     if figures:
         from hil.campaign.figures import campaign_figures
 
@@ -344,30 +369,19 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
     return summary
 
 
-def _make_runner(setup: TrialSetup, plant: str | None, start: int, points: bool) -> Any:
-    if plant is None:
-        return EmulatorRunner(setup.emulator, setup.reference, setup.n_samples, controller=setup.feedback.K,
-                              first_trial_index=start, record_points=points)
-    from hil.net.client import UdpPlantRunner
-
-    return UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,
-                          params=setup.emulator.params, first_trial_index=start, sensor=setup.emulator.sensor)
-
-
-def _summary(rf: RunFolder, scenario: dict, setup: TrialSetup, ilc: NormOptimalILC, trials: list[dict],
-             status: str, extra: dict[str, Any]) -> dict[str, Any]:
-    st = setup.structure
-    lifted = bool(getattr(ilc, "reference_specific", False))
+def _summary(rf: RunFolder, setup: Setup, trials: list[dict], status: str, extra: dict[str, Any]) -> dict[str, Any]:
+    lrn, sc = setup.learner, setup.scenario
+    lifted = bool(lrn.reference_specific)
     return {
         "run_dir": str(rf.path),
         "status": status,
-        "scenario": scenario,
-        "learner": {"name": scenario.get("learner", "basis"), "reference_specific": lifted,
+        "scenario": sc.to_dict(),
+        "learner": {"name": sc.learner, "reference_specific": lifted,
                     "note": ("the learned feedforward f[k] applies only to the reference it was learned on"
                              if lifted else "theta applies to any reference (Psi is recomputed for it)")},
-        "units": {p.name: p.unit for p in st.parameters} if not lifted else {},
-        "convergence": ilc.report.as_dict(),
-        "feedback": setup.feedback.as_dict(),
+        "units": {p.name: p.unit for p in setup.structure.parameters} if not lifted else {},
+        "convergence": lrn.report.as_dict(),
+        "feedback": setup.trial.feedback.as_dict(),
         "trials": trials,
         **extra,
     }

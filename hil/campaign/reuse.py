@@ -87,8 +87,8 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
         The trial's summary (RMS per axis, measured and true), ``theta_from`` and
         ``run_dir``.
     """
-    from hil.campaign.learn import build_campaign, trial_arrays, trial_summary_record
-    from hil.loop.batch import EmulatorRunner
+    from hil.campaign.learn import trial_arrays, trial_summary_record
+    from hil.campaign.setup import build
 
     theta, scenario, source = final_theta(run_dir)
     sc = copy.deepcopy(scenario)
@@ -103,9 +103,10 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
     if profile is not None:
         sc["profile"] = profile
     sc["trials"] = 1
-    sc = validate_scenario(sc)
-    setup, learner, _ = build_campaign(sc)
-    lifted = bool(getattr(learner, "reference_specific", False))
+    built = build(sc)
+    sc = built.scenario.to_dict()
+    setup, learner = built.trial, built.learner
+    lifted = bool(learner.reference_specific)
     if lifted:
         if theta.shape != (setup.n_samples, 2):
             raise ScenarioError(f"the lifted learner's f has {theta.shape[0]} samples and applies to its own "
@@ -123,8 +124,7 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
     rf.lock()
     try:
         rf.create(sc)
-        runner = EmulatorRunner(setup.emulator, setup.reference, setup.n_samples, controller=setup.feedback.K)
-        res = runner.run_trial(u_ff)
+        res = built.runner().run_trial(u_ff)
         arrays = trial_arrays(0, res, theta, theta)
         names = tuple(learner.names or ())
         rec = trial_summary_record(0, arrays, names)

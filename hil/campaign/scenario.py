@@ -43,12 +43,22 @@ A scenario file is TOML with top-level keys and four tables::
     youngs_modulus = 210e9                 # Pa, [5e10, 4e11]
     kelvin_voigt_time = 8e-5               # s, [0, 1e-3]: beam (structural) damping
 
+    machine = "flexible_beam"     # the machine description: a name under models/ or a path (a top-level key)
+
 The ``[plant]`` keys are fields of :class:`hil.model.beam.BeamParameters`; only the keys given
 are stored in the resolved scenario (an empty table is the nominal machine, built from
 the committed model files).
 
 Unknown keys and out-of-range values raise :class:`ScenarioError` naming the key; the
 command line overrides the file, which overrides the defaults (the paper's section 6.2).
+
+One table, :data:`KEYS`, lists every scalar key once: its default, its check, its help and
+the ``hil campaign`` flag that sets it (the CLI generates its options from it,
+:func:`hil.cli.checks.scenario_options`). A scenario is parsed and validated once, from a
+TOML file, flags (dotted keys, :func:`merge_overrides`) or sweep keys (the same path), into
+the frozen :class:`Scenario`; below the campaign builder nobody reads a dict. The run
+folder's ``scenario.json`` is :meth:`Scenario.to_dict` (the layout of the tables above; a
+folder written before ``machine`` existed reads as the default machine).
 
 Bounds that are not the physics' but the computer's:
 
@@ -64,30 +74,33 @@ Bounds that are not the physics' but the computer's:
 
 from __future__ import annotations
 
-import copy
 import math
 import os
 import stat
 import tomllib
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Mapping
 
-from sdff.registry import names as _registered
-
+from sdff import defaults as _paper
 from sdff.cli.usererrors import short_repr as _r
+from sdff.registry import registry as _registry
 
-from hil.model.conditions import CONTROL_TS, MAX_TRIAL_DURATION, MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION, TRIALS
-
-__all__ = ["ScenarioError", "DEFAULT_SCENARIO", "PLANT_RANGES", "MAX_SCENARIO_BYTES", "MIN_WEIGHT", "MAX_WEIGHT",
-           "load_scenario", "resolve_scenario", "validate_scenario"]
+__all__ = ["ScenarioError", "Scenario", "Weights", "ReferenceSpec", "SensorSpec", "Key", "KEYS", "DEFAULT_SCENARIO",
+           "DEFAULT_MACHINE", "PLANT_RANGES", "MAX_SCENARIO_BYTES", "MAX_TRIALS", "MIN_WEIGHT", "MAX_WEIGHT",
+           "load_scenario", "merge_overrides", "parse_scenario", "resolve", "resolve_scenario", "validate_scenario"]
 
 #: Largest scenario file read, bytes (a scenario is a few hundred bytes).
 MAX_SCENARIO_BYTES: int = 1 << 20
+#: Most trials of a campaign.
+MAX_TRIALS: int = 10_000
 #: Smallest and largest non-zero weight (see the module docstring for why).
 MIN_WEIGHT: float = 1e-20
 MAX_WEIGHT: float = 1e20
 #: Largest reference bound (v_max, a_max, j_max, s_max), SI.
 MAX_REFERENCE_BOUND: float = 1e6
+#: The machine a scenario runs on unless it says otherwise (``models/flexible_beam``).
+DEFAULT_MACHINE: str = "flexible_beam"
 _WEIGHT_WHY = ("the criterion depends only on the ratios of the weights, and beyond this range the "
                "learning matrices overflow or underflow float64")
 
@@ -109,42 +122,7 @@ class ScenarioError(ValueError):
         self.key = key
 
 
-DEFAULT_SCENARIO: dict[str, Any] = {
-    "trials": TRIALS,
-    "structure": "full",
-    "differentiator": "multirate",
-    "initial": "zero",
-    "learner": "basis",
-    "seed": 0,
-    "weights": {"W_e": 1.0, "W_ff": 0.0, "W_dff": 0.0},
-    "reference": {**REFERENCE_BOUNDS, "t_start": MOTION_START, "duration": TRIAL_DURATION, "order": 4,
-                  "rz_distance": 0.0},
-    "sensor": {"quantization": 1e-6, "noise": 0.0, "delay_ticks": 0},
-    "profile": "ideal",
-    "effects": {},
-    "plant": {},
-}
-
-#: The ``[plant]`` keys (fields of :class:`hil.model.beam.BeamParameters`): (low, high, length),
-#: length 0 for a scalar; the ranges are physically sensible bounds around the nominal machine.
-PLANT_RANGES: dict[str, tuple[float, float, int]] = {
-    "coil_mass": (0.0, 0.05, 3),
-    "suspension_stiffness_y": (7.0, 700.0, 0),
-    "suspension_stiffness_rz": (0.4, 40.0, 0),
-    "suspension_damping_y": (0.0, 1.5, 0),
-    "suspension_damping_rz": (0.0, 0.05, 0),
-    "suspension_x_offset": (-0.02, 0.02, 0),
-    "youngs_modulus": (5e10, 4e11, 0),
-    "kelvin_voigt_time": (0.0, 1e-3, 0),
-}
-
-_PROFILES = ("ideal", "experiment")  # hil.plant.effects.PROFILES (not imported: keeps scenario light)
-_EFFECTS = ("delay", "amplifier", "dac", "sensor_noise", "floor", "force_constant", "mismatch", "coupling")
-
-#: Keys whose values are registered choices (:mod:`sdff.registry`, campaign-capable only).
-_CHOICES = {key: tuple(_registered(key, campaign=True))
-            for key in ("structure", "differentiator", "initial", "learner")}
-
+# ----------------------------------------------------------------------------- checks of single values
 
 def _num(key: str, v: Any, *, lo: float, lo_open: bool = False, hi: float = math.inf, why: str = "",
          err_key: str | None = None) -> float:
@@ -180,111 +158,401 @@ def _weight1(key: str, v: Any, *, positive: bool, err_key: str) -> float:
     return x
 
 
-def _weight(key: str, v: Any, *, positive: bool) -> float | list[float]:
-    if isinstance(v, list):
-        if len(v) != 2:
-            raise ScenarioError(f"{key} must be a scalar or a list of 2 (y, rz); got {key}={_r(v)}", key)
-        return [_weight1(f"{key}[{i}]", x, positive=positive, err_key=key) for i, x in enumerate(v)]
-    return _weight1(key, v, positive=positive, err_key=key)
+def _weight(positive: bool) -> Callable[[str, Any], float | tuple[float, ...]]:
+    def check(key: str, v: Any) -> float | tuple[float, ...]:
+        if isinstance(v, (list, tuple)):
+            if len(v) != 2:
+                raise ScenarioError(f"{key} must be a scalar or a list of 2 (y, rz); got {key}={_r(v)}", key)
+            return tuple(_weight1(f"{key}[{i}]", x, positive=positive, err_key=key) for i, x in enumerate(v))
+        return _weight1(key, v, positive=positive, err_key=key)
+    return check
 
 
-def _check_motion_fits(ref: dict[str, float]) -> None:
+def _number(lo: float, hi: float = math.inf, *, lo_open: bool = False, why: str = "") -> Callable[[str, Any], float]:
+    return lambda key, v: _num(key, v, lo=lo, lo_open=lo_open, hi=hi, why=why)
+
+
+def _integer(lo: int, hi: int) -> Callable[[str, Any], int]:
+    return lambda key, v: _int(key, v, lo=lo, hi=hi)
+
+
+def _choice(kind: str) -> Callable[[str, Any], str]:
+    def check(key: str, v: Any) -> str:
+        choices = _registry(kind).names(campaign=True)
+        if not isinstance(v, str) or v not in choices:
+            raise ScenarioError(f"{key} must be one of {choices}; got {key}={_r(v)}", key)
+        return v
+    return check
+
+
+def _profile(key: str, v: Any) -> str:
+    from hil.plant.effects import PROFILES
+
+    if not isinstance(v, str) or v not in PROFILES:
+        raise ScenarioError(f"profile must be one of {list(PROFILES)}; got profile={_r(v)}", key)
+    return v
+
+
+def _machine(key: str, v: Any) -> str:
+    if not isinstance(v, str) or not v.strip() or "\0" in v or len(v) > 4096:
+        raise ScenarioError(f"{key} must be a machine name (a folder under models/) or the path of a machine "
+                            f"folder; got {key}={_r(v)}", key)
+    return v
+
+
+def _duration(key: str, v: Any) -> float:
+    from hil.model.conditions import MAX_TRIAL_DURATION
+
+    return _num(key, v, lo=0.0, lo_open=True, hi=MAX_TRIAL_DURATION,
+                why="the longest trial; about 1 MB of memory per second of trial")
+
+
+def _t_start(key: str, v: Any) -> float:
+    from hil.model.conditions import MAX_TRIAL_DURATION
+
+    return _num(key, v, lo=0.0, hi=MAX_TRIAL_DURATION)
+
+
+# ----------------------------------------------------------------------------- the one table
+
+@dataclass(frozen=True)
+class Key:
+    """One scalar scenario key: its default, its check, its help and its command-line flag.
+
+    Attributes
+    ----------
+    key : str
+        Dotted key (``"reference.duration"``).
+    default : object
+        The default value (the paper's section 6.2 conditions).
+    check : callable
+        ``check(key, value) -> value``: the normalised value, or :class:`ScenarioError`.
+    help : str
+        One line for ``--help`` (with the unit).
+    flag : str or None
+        The ``hil campaign`` option that sets it (None: only in scenario files and sweeps).
+    param : str or None
+        The Python name of the option's parameter (default: the key's last part).
+    kind : str
+        ``"float"``, ``"int"``, ``"str"``, ``"profile"`` or ``"choice:KIND"`` (a registry, :mod:`sdff.registry`).
+    """
+
+    key: str
+    default: Any
+    check: Callable[[str, Any], Any]
+    help: str
+    flag: str | None = None
+    param: str | None = None
+    kind: str = "float"
+
+    @property
+    def name(self) -> str:
+        """The option's parameter name."""
+        return self.param or self.key.rsplit(".", 1)[-1]
+
+
+_B = _paper.REFERENCE_BOUNDS
+#: Every scalar key, in the order it is checked (``effects`` and ``plant`` are the open tables).
+KEYS: tuple[Key, ...] = (
+    Key("trials", _paper.N_TRIALS, _integer(1, MAX_TRIALS), f"Number of ILC trials, at most {MAX_TRIALS}",
+        "--trials", kind="int"),
+    Key("seed", 0, _integer(0, 2**32 - 1), "Sensor-noise seed (trial j uses [seed, j])", "--seed", kind="int"),
+    Key("profile", "ideal", _profile, "Realism profile of the plant (hil.plant.effects): ideal twin or the "
+        "experiment's effects", "--profile", kind="profile"),
+    Key("structure", "full", _choice("structure"), "Feedforward structure", "--structure", kind="choice:structure"),
+    Key("differentiator", "multirate", _choice("differentiator"), "Differentiator of the basis", "--differentiator",
+        kind="choice:differentiator"),
+    Key("initial", "zero", _choice("initial"), "Initial parameters", "--initial", kind="choice:initial"),
+    Key("learner", "basis", _choice("learner"), "Learning law", "--learner", kind="choice:learner"),
+    Key("weights.W_e", _paper.ILC_WEIGHTS["W_e"], _weight(True), "Error weight W_e > 0 (file: or [w_y, w_rz])",
+        "--W-e", "W_e"),
+    Key("weights.W_ff", _paper.ILC_WEIGHTS["W_ff"], _weight(False), "Feedforward weight W_ff >= 0", "--W-ff", "W_ff"),
+    Key("weights.W_dff", _paper.ILC_WEIGHTS["W_dff"], _weight(False), "Change weight W_dff >= 0", "--W-dff",
+        "W_dff"),
+    Key("reference.distance", _B["distance"], _number(-1e-3, 1e-3), "y move in m", "--distance"),
+    *(Key(f"reference.{k}", _B[k], _number(0.0, MAX_REFERENCE_BOUND, lo_open=True), f"{what} bound of the y profile")
+      for k, what in (("v_max", "Velocity"), ("a_max", "Acceleration"), ("j_max", "Jerk"), ("s_max", "Snap"))),
+    Key("reference.duration", _paper.TRIAL_DURATION, _duration, "Trial length in s", "--duration"),
+    Key("reference.t_start", _paper.MOTION_START, _t_start, "Start of the move in s"),
+    Key("reference.order", 4, _integer(1, 4), "Profile order 1..4", kind="int"),
+    Key("reference.rz_distance", 0.0, _number(-1e-3, 1e-3), "R_z move in rad (0: R_z = 0)"),
+    Key("sensor.quantization", _paper.SENSOR_RESOLUTION, _number(0.0, 1e-4), "Sensor quantization in m, 0 = off",
+        "--quantization"),
+    Key("sensor.noise", 0.0, _number(0.0, 1e-4), "Sensor noise std in m", "--noise"),
+    Key("sensor.delay_ticks", 0, _integer(0, 1024), "Sensor delay in 1024 Hz ticks", "--delay", "delay_ticks",
+        kind="int"),
+    Key("machine", DEFAULT_MACHINE, _machine, "Machine description: a name under models/ or a machine folder",
+        "--machine", kind="str"),
+)
+_BY_KEY: dict[str, Key] = {k.key: k for k in KEYS}
+#: Top-level keys in the layout of ``scenario.json``, and the tables among them.
+_TOP: tuple[str, ...] = ("trials", "structure", "differentiator", "initial", "learner", "seed", "weights",
+                         "reference", "sensor", "profile", "effects", "plant", "machine")
+_TABLES = ("weights", "reference", "sensor", "effects", "plant")
+_REFERENCE_LAYOUT = ("distance", "v_max", "a_max", "j_max", "s_max", "t_start", "duration", "order", "rz_distance")
+
+#: The ``[plant]`` keys (fields of :class:`hil.model.beam.BeamParameters`): (low, high, length),
+#: length 0 for a scalar; the ranges are physically sensible bounds around the nominal machine.
+PLANT_RANGES: dict[str, tuple[float, float, int]] = {
+    "coil_mass": (0.0, 0.05, 3),
+    "suspension_stiffness_y": (7.0, 700.0, 0),
+    "suspension_stiffness_rz": (0.4, 40.0, 0),
+    "suspension_damping_y": (0.0, 1.5, 0),
+    "suspension_damping_rz": (0.0, 0.05, 0),
+    "suspension_x_offset": (-0.02, 0.02, 0),
+    "youngs_modulus": (5e10, 4e11, 0),
+    "kelvin_voigt_time": (0.0, 1e-3, 0),
+}
+
+
+# ----------------------------------------------------------------------------- the typed scenario
+
+@dataclass(frozen=True)
+class Weights:
+    """Weights of criterion (39): scalars, or (y, rz) pairs for W_e / W_ff / W_dff."""
+
+    W_e: float | tuple[float, ...] = 1.0
+    W_ff: float | tuple[float, ...] = 0.0
+    W_dff: float | tuple[float, ...] = 0.0
+
+    def lists(self) -> dict[str, float | list[float]]:
+        """The weights as ``scenario.json`` writes them (pairs as lists)."""
+        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """The reference of a campaign: an ``order``-th order y profile and an optional R_z move (SI)."""
+
+    distance: float
+    v_max: float
+    a_max: float
+    j_max: float
+    s_max: float
+    t_start: float
+    duration: float
+    order: int
+    rz_distance: float
+
+    def bounds(self) -> dict[str, float]:
+        """``distance`` and the bounds ``v_max .. s_max`` (those above ``order`` are not used)."""
+        return {k: getattr(self, k) for k in ("distance", "v_max", "a_max", "j_max", "s_max")}
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """The displacement sensors: quantisation step and noise std in m, delay in I/O ticks."""
+
+    quantization: float
+    noise: float
+    delay_ticks: int
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated campaign scenario (module docstring); build it with :meth:`parse`.
+
+    ``effects`` (switches of single realism effects) and ``plant`` (the physics that differ
+    from the nominal machine) hold only the keys given, as sorted-by-insertion pairs.
+    """
+
+    trials: int
+    structure: str
+    differentiator: str
+    initial: str
+    learner: str
+    seed: int
+    weights: Weights
+    reference: ReferenceSpec
+    sensor: SensorSpec
+    profile: str
+    effects: tuple[tuple[str, bool], ...] = ()
+    plant: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
+    machine: str = DEFAULT_MACHINE
+
+    @classmethod
+    def parse(cls, data: Mapping[str, Any] | "Scenario") -> "Scenario":
+        """Validate a scenario mapping (defaults fill what it omits); see :func:`parse_scenario`."""
+        return parse_scenario(data)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON-friendly form ``scenario.json`` stores (the module docstring's layout)."""
+        out: dict[str, Any] = {}
+        for key in _TOP:
+            v = getattr(self, key)
+            if key == "weights":
+                out[key] = v.lists()
+            elif key == "reference":
+                out[key] = {k: getattr(v, k) for k in _REFERENCE_LAYOUT}
+            elif key == "sensor":
+                out[key] = {f.name: getattr(v, f.name) for f in fields(v)}
+            elif key in ("effects", "plant"):
+                out[key] = {k: _plain(x) for k, x in v}
+            else:
+                out[key] = v
+        return out
+
+    def replace(self, overrides: Mapping[str, Any]) -> "Scenario":
+        """A new scenario with dotted-key ``overrides`` (validated as a whole)."""
+        return parse_scenario(merge_overrides(self.to_dict(), overrides))
+
+    @property
+    def effects_dict(self) -> dict[str, bool]:
+        """The effect switches as a dict (for :func:`hil.plant.effects.profile_effects`)."""
+        return dict(self.effects)
+
+    @property
+    def plant_dict(self) -> dict[str, Any]:
+        """The ``[plant]`` values as :meth:`hil.model.beam.BeamParameters.replace` takes them."""
+        return {k: _plain(v) for k, v in self.plant}
+
+
+def _plain(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _defaults() -> dict[str, Any]:
+    out: dict[str, Any] = {"effects": {}, "plant": {}}
+    for k in KEYS:
+        if "." in k.key:
+            table, sub = k.key.split(".", 1)
+            out.setdefault(table, {})[sub] = k.default
+        else:
+            out[k.key] = k.default
+    out["reference"] = {k: out["reference"][k] for k in _REFERENCE_LAYOUT}
+    return {k: out[k] for k in _TOP}
+
+
+#: The defaults as a scenario mapping (what an empty scenario file resolves to).
+DEFAULT_SCENARIO: dict[str, Any] = _defaults()
+
+
+# ----------------------------------------------------------------------------- parsing
+
+def _unknown(key: str, expected: list[str]) -> ScenarioError:
+    return ScenarioError(f"unknown scenario key {_r(key)}; expected one of {expected}", key[:80])
+
+
+def _flatten(sc: Mapping[str, Any]) -> dict[str, Any]:
+    """Top-level keys and table entries -> dotted keys; unknown names and bad tables refused."""
+    from hil.plant.effects import EFFECT_NAMES
+
+    flat: dict[str, Any] = {}
+    for key, val in sc.items():
+        if key not in _TOP:
+            raise ScenarioError(f"unknown scenario key {_r(key)}; expected one of {sorted(_TOP)}", str(key)[:80])
+        if key not in _TABLES:
+            flat[key] = val
+            continue
+        if not isinstance(val, Mapping):
+            raise ScenarioError(f"{key} must be a table; got {key}={_r(val)}", key)
+        known = (EFFECT_NAMES if key == "effects" else PLANT_RANGES if key == "plant"
+                 else [k.split(".", 1)[1] for k in _BY_KEY if k.startswith(f"{key}.")])
+        for sub, v in val.items():
+            dotted = f"{key}.{str(sub)[:80]}"
+            if sub not in known:
+                raise _unknown(dotted, sorted(f"{key}.{s}" for s in known))
+            if key == "effects" and not isinstance(v, bool):
+                raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(v)}", dotted)
+            flat[f"{key}.{sub}"] = v
+    return flat
+
+
+def _plant(flat: Mapping[str, Any]) -> tuple[tuple[str, float | tuple[float, ...]], ...]:
+    """Check the ``[plant]`` values against :data:`PLANT_RANGES` (tuples for vector fields)."""
+    out = []
+    for dotted, v in flat.items():
+        if not dotted.startswith("plant."):
+            continue
+        sub = dotted[len("plant."):]
+        lo, hi, n = PLANT_RANGES[sub]
+        if n:
+            if not isinstance(v, (list, tuple)) or len(v) != n:
+                raise ScenarioError(f"{dotted} must be a list of {n} numbers; got {dotted}={v!r}")
+            out.append((sub, tuple(_num(f"{dotted}[{i}]", x, lo=lo, hi=hi) for i, x in enumerate(v))))
+        else:
+            out.append((sub, _num(dotted, v, lo=lo, hi=hi)))
+    return tuple(out)
+
+
+def _check_lifted(learner: str, w: Weights) -> None:
+    def anyw(x: float | tuple[float, ...]) -> bool:
+        return any(x) if isinstance(x, tuple) else bool(x)
+
+    if learner == "lifted" and not (anyw(w.W_ff) or anyw(w.W_dff)):
+        raise ScenarioError("learner = 'lifted' needs weights.W_ff > 0 or weights.W_dff > 0 (e.g. W_dff = 1e-6): "
+                            "with both zero the lifted problem is singular at the ZOH zero z = -1; "
+                            f"got W_ff={_plain(w.W_ff)!r}, W_dff={_plain(w.W_dff)!r}")
+
+
+def _check_motion_fits(ref: ReferenceSpec) -> None:
     """The profile of ``ref`` (its ``order``) must be computable and end within the trial."""
+    from hil.model.conditions import MAX_TRIAL_DURATION
     from sdff.trajectory import plan_point_to_point  # lazy: scipy
 
-    order = int(ref.get("order", 4))
-    bounds = {k: ref[k] for k in ("v_max", "a_max", "j_max", "s_max")[:order]}
+    order = ref.order
+    bounds = {k: getattr(ref, k) for k in ("v_max", "a_max", "j_max", "s_max")[:order]}
     try:
-        t_end = float(plan_point_to_point(ref["distance"], order, t_start=ref["t_start"], **bounds).t_end)
+        t_end = float(plan_point_to_point(ref.distance, order, t_start=ref.t_start, **bounds).t_end)
     except (ArithmeticError, ValueError, RuntimeError) as exc:
         raise ScenarioError(f"reference bounds must give a computable order-{order} profile; got "
                             f"{', '.join(f'reference.{k}={v!r}' for k, v in bounds.items())} "
                             f"({type(exc).__name__}: {exc})", "reference") from None
-    n = int(round(ref["duration"] / CONTROL_TS))
-    if not (math.isfinite(t_end) and t_end <= n * CONTROL_TS):
+    Ts = _paper.CONTROL_TS
+    n = int(round(ref.duration / Ts))
+    if not (math.isfinite(t_end) and t_end <= n * Ts):
         raise ScenarioError(
             f"reference.duration must cover the motion, which ends at {t_end:.4g} s (t_start "
-            f"{ref['t_start']:g} s + the profile); got reference.duration={ref['duration']!r}"
+            f"{ref.t_start:g} s + the profile); got reference.duration={ref.duration!r}"
             + ("" if t_end <= MAX_TRIAL_DURATION else
                f" (and a trial is at most {MAX_TRIAL_DURATION:g} s: raise v_max/a_max/j_max/s_max)"),
             "reference.duration")
 
 
-def _as_list(v: float | list[float]) -> list[float]:
-    return list(v) if isinstance(v, list) else [v]
+def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
+    """Check every key and value of a scenario mapping once; the defaults fill what it omits.
 
+    Parameters
+    ----------
+    data : mapping or Scenario
+        Top-level keys and tables as in a scenario file (or ``scenario.json``); a
+        :class:`Scenario` is returned as it is.
 
-def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
-    """Check every key and value of a full scenario; return a normalised copy."""
-    out = copy.deepcopy(DEFAULT_SCENARIO)
-    for key, val in sc.items():
-        if key not in DEFAULT_SCENARIO:
-            raise ScenarioError(f"unknown scenario key {_r(key)}; expected one of {sorted(DEFAULT_SCENARIO)}",
-                                str(key)[:80])
-        default = DEFAULT_SCENARIO[key]
-        if isinstance(default, dict):
-            if not isinstance(val, dict):
-                raise ScenarioError(f"{key} must be a table; got {key}={_r(val)}", key)
-            for sub in val:
-                if key == "effects":
-                    if sub not in _EFFECTS:
-                        raise ScenarioError(f"unknown scenario key 'effects.{str(sub)[:80]}'; expected one of "
-                                            f"{sorted(f'effects.{s}' for s in _EFFECTS)}", f"effects.{str(sub)[:80]}")
-                    if not isinstance(val[sub], bool):
-                        raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(val[sub])}",
-                                            f"effects.{sub}")
-                elif sub not in (PLANT_RANGES if key == "plant" else default):
-                    raise ScenarioError(f"unknown scenario key '{key}.{str(sub)[:80]}'; expected one of "
-                                        f"{sorted(f'{key}.{s}' for s in (PLANT_RANGES if key == 'plant' else default))}", f"{key}.{str(sub)[:80]}")
-            out[key].update(val)
-        else:
-            out[key] = val
-    out["trials"] = _int("trials", out["trials"], lo=1, hi=10_000)
-    out["seed"] = _int("seed", out["seed"], lo=0, hi=2**32 - 1)
-    if out["profile"] not in _PROFILES:
-        raise ScenarioError(f"profile must be one of {list(_PROFILES)}; got profile={out['profile']!r}")
-    for key, choices in _CHOICES.items():
-        if out[key] not in choices:
-            raise ScenarioError(f"{key} must be one of {list(choices)}; got {key}={_r(out[key])}", key)
-    w = out["weights"]
-    w["W_e"] = _weight("weights.W_e", w["W_e"], positive=True)
-    w["W_ff"] = _weight("weights.W_ff", w["W_ff"], positive=False)
-    w["W_dff"] = _weight("weights.W_dff", w["W_dff"], positive=False)
-    if out["learner"] == "lifted" and not (any(_as_list(w["W_ff"])) or any(_as_list(w["W_dff"]))):
-        raise ScenarioError("learner = 'lifted' needs weights.W_ff > 0 or weights.W_dff > 0 (e.g. W_dff = 1e-6): "
-                            "with both zero the lifted problem is singular at the ZOH zero z = -1; "
-                            f"got W_ff={w['W_ff']!r}, W_dff={w['W_dff']!r}")
-    ref = out["reference"]
-    ref["distance"] = _num("reference.distance", ref["distance"], lo=-1e-3, hi=1e-3)
-    for k in ("v_max", "a_max", "j_max", "s_max"):
-        ref[k] = _num(f"reference.{k}", ref[k], lo=0.0, lo_open=True, hi=MAX_REFERENCE_BOUND)
-    ref["duration"] = _num("reference.duration", ref["duration"], lo=0.0, lo_open=True, hi=MAX_TRIAL_DURATION,
-                           why="the longest trial; about 1 MB of memory per second of trial")
-    ref["t_start"] = _num("reference.t_start", ref["t_start"], lo=0.0, hi=MAX_TRIAL_DURATION)
-    ref["order"] = _int("reference.order", ref["order"], lo=1, hi=4)
-    ref["rz_distance"] = _num("reference.rz_distance", ref["rz_distance"], lo=-1e-3, hi=1e-3)
-    sen = out["sensor"]
-    sen["quantization"] = _num("sensor.quantization", sen["quantization"], lo=0.0, hi=1e-4)
-    sen["noise"] = _num("sensor.noise", sen["noise"], lo=0.0, hi=1e-4)
-    sen["delay_ticks"] = _int("sensor.delay_ticks", sen["delay_ticks"], lo=0, hi=1024)
-    out["plant"] = _plant(out["plant"])
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key, the expectation and the value received.
+    """
+    if isinstance(data, Scenario):
+        return data
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"scenario must be a table of keys; got {_r(data)}")
+    flat = _flatten(data)
+    v = {k.key: k.check(k.key, flat.get(k.key, k.default)) for k in KEYS}
+    tables: dict[str, dict[str, Any]] = {}
+    for key, val in v.items():
+        if "." in key:
+            table, sub = key.split(".", 1)
+            tables.setdefault(table, {})[sub] = val
+    weights = Weights(**tables["weights"])
+    _check_lifted(v["learner"], weights)
+    ref = ReferenceSpec(**tables["reference"])
+    sc = Scenario(trials=v["trials"], structure=v["structure"], differentiator=v["differentiator"],
+                  initial=v["initial"], learner=v["learner"], seed=v["seed"], weights=weights, reference=ref,
+                  sensor=SensorSpec(**tables["sensor"]), profile=v["profile"],
+                  effects=tuple((k[len("effects."):], b) for k, b in flat.items() if k.startswith("effects.")),
+                  plant=_plant(flat), machine=v["machine"])
     _check_motion_fits(ref)
-    return out
+    return sc
 
 
-def _plant(plant: dict[str, Any]) -> dict[str, Any]:
-    """Check the ``[plant]`` values against :data:`PLANT_RANGES` (lists for vector fields)."""
-    out: dict[str, Any] = {}
-    for sub, v in plant.items():
-        lo, hi, n = PLANT_RANGES[sub]
-        key = f"plant.{sub}"
-        if n:
-            if not isinstance(v, (list, tuple)) or len(v) != n:
-                raise ScenarioError(f"{key} must be a list of {n} numbers; got {key}={v!r}")
-            out[sub] = [_num(f"{key}[{i}]", x, lo=lo, hi=hi) for i, x in enumerate(v)]
-        else:
-            out[sub] = _num(key, v, lo=lo, hi=hi)
-    return out
+def validate_scenario(sc: Mapping[str, Any]) -> dict[str, Any]:
+    """Check every key and value of a scenario; return its normalised JSON form (:meth:`Scenario.to_dict`)."""
+    return parse_scenario(sc).to_dict()
 
 
 def load_scenario(path: str | Path) -> dict[str, Any]:
@@ -343,9 +611,13 @@ def load_scenario(path: str | Path) -> dict[str, Any]:
                             "or inline tables are nested too deeply to parse", "scenario") from None
 
 
-def resolve_scenario(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Defaults <- scenario file <- command-line overrides (dotted keys like 'sensor.noise')."""
-    merged: dict[str, Any] = load_scenario(path) if path is not None else {}
+def merge_overrides(base: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``base`` with dotted-key ``overrides`` set (``"sensor.noise"``; ``None`` values skipped).
+
+    The one way flags (:func:`hil.cli.checks.scenario_from`) and sweep keys
+    (:mod:`hil.sweep.spec`) change a scenario; the result is checked by :func:`parse_scenario`.
+    """
+    merged: dict[str, Any] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in base.items()}
     for key, val in (overrides or {}).items():
         if val is None:
             continue
@@ -357,4 +629,14 @@ def resolve_scenario(path: str | Path | None = None, overrides: dict[str, Any] |
             merged[table][sub] = val
         else:
             merged[key] = val
-    return validate_scenario(merged)
+    return merged
+
+
+def resolve(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Defaults <- scenario file <- command-line overrides (dotted keys like ``'sensor.noise'``)."""
+    return parse_scenario(merge_overrides(load_scenario(path) if path is not None else {}, overrides))
+
+
+def resolve_scenario(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """:func:`resolve`, in the JSON form of ``scenario.json`` (:meth:`Scenario.to_dict`)."""
+    return resolve(path, overrides).to_dict()

@@ -1,5 +1,12 @@
-"""The default, paper-like trial of the emulated machine (section 6.2 conditions).
+"""The campaign set-up: ``build(scenario) -> Setup``, and the default paper-like trial (section 6.2).
 
+:func:`build` turns a typed :class:`~hil.campaign.scenario.Scenario` into everything a
+campaign needs, once: the machine, the plant (emulator and the port it is driven through),
+the feedback controller, the reference, the fixed structure with its basis Psi (eq. 43) and
+the learner (a factory of :data:`sdff.registry.LEARNERS`, eq. 44) with its initial
+parameters. Nothing below it reads the scenario's dict.
+
+The default trial:
 y follows a 4th-order point-to-point profile (the bounds of
 :data:`hil.model.conditions.REFERENCE_BOUNDS`, those of the linear section-6 demo), R_z = 0; Ts = 1/128 s, I/O at
 1024 Hz; diagonal PD + notch feedback with 5 Hz bandwidth; the feedforward is either
@@ -11,12 +18,14 @@ multirate ZOH differentiator.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 from sdff._validation import check_positive
 from sdff.differentiators import make_differentiator
+from sdff.learning import Learner, LearningProblem
+from sdff.registry import LEARNERS
 from sdff.metrics import rms_per_axis
 from sdff.structure import FeedforwardStructure
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
@@ -27,8 +36,9 @@ from hil.model.conditions import AXES, MOTION_START, REFERENCE_BOUNDS, TRIAL_DUR
 from hil.loop.emulator import BeamEmulator
 from hil.loop.trial import EmulatorTrial
 from hil.plant.io import SensorModel
+from hil.campaign.scenario import Scenario, parse_scenario
 
-__all__ = ["TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
+__all__ = ["Setup", "build", "TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
            "run_default_trial", "TRIAL_DURATION", "MOTION_START"]
 
 
@@ -125,6 +135,99 @@ class TrialSetup:
         diff = make_differentiator(differentiator, emu.Ts)
         return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
                    differentiator=diff, Psi=st.basis(ref, diff, N))
+
+
+@dataclass
+class Setup:
+    """Everything a campaign runs with, built once from its scenario by :func:`build`.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The validated scenario it was built from.
+    machine : str
+        The machine description (a name under ``models/`` or a path) the plant emulates.
+    trial : TrialSetup
+        Emulator, reference, samples per trial, feedback, structure, differentiator, basis Psi.
+    learner : Learner
+        The learning law (:class:`sdff.learning.Learner`), registered in :data:`sdff.registry.LEARNERS`.
+    theta0 : ndarray
+        The learner's initial parameters (theta, or the signal f of a lifted learner).
+    plant : str or None
+        The port's address: ``None`` for the in-process plant core, ``udp://HOST:PORT`` for a served plant.
+    """
+
+    scenario: Scenario
+    machine: str
+    trial: TrialSetup
+    learner: Learner
+    theta0: np.ndarray
+    plant: str | None = None
+
+    @property
+    def controller(self) -> Any:
+        """The discrete feedback controller K (PD + notch)."""
+        return self.trial.feedback.K
+
+    @property
+    def reference(self) -> Reference:
+        """The reference of every trial."""
+        return self.trial.reference
+
+    @property
+    def structure(self) -> FeedforwardStructure:
+        """The fixed structure (57) / (58)."""
+        return self.trial.structure
+
+    def runner(self, first_trial: int = 0, *, record_points: bool = False) -> Any:
+        """The plant runner of the port (:class:`sdff.runner.PlantRunner`), its first trial ``first_trial``."""
+        t = self.trial
+        if self.plant is None:
+            from hil.loop.batch import EmulatorRunner
+
+            return EmulatorRunner(t.emulator, t.reference, t.n_samples, controller=self.controller,
+                                  first_trial_index=first_trial, record_points=record_points)
+        from hil.net.client import UdpPlantRunner
+
+        return UdpPlantRunner(self.plant, t.reference, t.n_samples, controller=self.controller,
+                              params=t.emulator.params, first_trial_index=first_trial, sensor=t.emulator.sensor)
+
+
+def _trial_setup(sc: Scenario) -> TrialSetup:
+    ref, sen = sc.reference, sc.sensor
+    sensor = SensorModel(resolution=sen.quantization, noise_std=sen.noise, delay_ticks=sen.delay_ticks, seed=sc.seed)
+    params = BeamParameters().replace(**sc.plant_dict) if sc.plant else None  # None: the committed model files
+    return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor, params=params,
+                            bounds=ref.bounds(), duration=ref.duration, t_start=ref.t_start, order=ref.order,
+                            rz_distance=ref.rz_distance, profile=sc.profile, effects=sc.effects_dict)
+
+
+def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None) -> Setup:
+    """Build a campaign's set-up from its scenario (module docstring).
+
+    The learner is built by its registered factory from the diagonal rigid-body model G_d in
+    closed loop with the feedback (the paper's learning model ``S G_d``), the basis Psi and
+    the weights of (39); initial parameters zero or the nominal model's (``initial``).
+
+    Parameters
+    ----------
+    scenario : Scenario or mapping
+        A scenario (a mapping is validated first, :func:`hil.campaign.scenario.parse_scenario`).
+    plant : str, optional
+        The port's address (``None``: the in-process plant core).
+    """
+    from hil.linear.control_design import nominal_rigid_body_model
+
+    sc = parse_scenario(scenario)
+    trial = _trial_setup(sc)
+    params = trial.emulator.params
+    theta0 = nominal_theta(trial.structure, params) if sc.initial == "model" else np.zeros(trial.structure.n_theta)
+    w = sc.weights.lists()
+    problem = LearningProblem(Psi=trial.Psi, G_d=nominal_rigid_body_model(params, trial.emulator.Ts),
+                              K=trial.feedback.K, W_e=w["W_e"], W_ff=w["W_ff"], W_dff=w["W_dff"],
+                              names=trial.structure.names, theta0=theta0, on_violation="raise")
+    learner, x0 = LEARNERS.create(sc.learner, problem)
+    return Setup(scenario=sc, machine=sc.machine, trial=trial, learner=learner, theta0=x0, plant=plant)
 
 
 def trial_summary(tr: EmulatorTrial) -> dict:

@@ -15,21 +15,19 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
+
+import click
 
 from sdff.cli.usererrors import (EXIT_PLANT, BadInput, OneLineErrorGroup, PlantUnreachable, RunFolderProblem,
-                             UserError, check_out_dir, check_out_file)
+                                UserError, check_out_dir, check_out_file)
+from sdff.registry import describe, registry
 
-__all__ = ["HilGroup", "translate", "SCENARIO_FLAGS", "scenario_from", "check_campaign_out",
+from hil.campaign.scenario import KEYS, Key, Scenario
+
+__all__ = ["HilGroup", "translate", "LazyChoice", "registered_choice", "registry_option", "PROFILE_CHOICE", "scenario_options", "scenario_overrides", "scenario_from",
+           "check_campaign_out",
            "check_resume_dir", "check_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
-
-#: Scenario key -> the ``hil campaign`` flag that sets it.
-SCENARIO_FLAGS: dict[str, str] = {
-    "trials": "--trials", "structure": "--structure", "differentiator": "--differentiator",
-    "initial": "--initial", "seed": "--seed", "weights.W_e": "--W-e", "weights.W_ff": "--W-ff",
-    "weights.W_dff": "--W-dff", "reference.distance": "--distance", "reference.duration": "--duration",
-    "sensor.quantization": "--quantization", "sensor.noise": "--noise", "sensor.delay_ticks": "--delay",
-}
 
 #: Names a run folder may hold (anything else means the folder is someone else's).
 RUN_FOLDER_ENTRIES: frozenset[str] = frozenset({
@@ -77,7 +75,91 @@ class HilGroup(OneLineErrorGroup):
         return translate(exc)
 
 
-def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> dict[str, Any]:
+class LazyChoice(click.Choice):
+    """A choice whose names are looked up on first use (so that ``hil --help`` imports nothing heavy).
+
+    Parameters
+    ----------
+    source : callable
+        Returns the allowed names.
+    """
+
+    def __init__(self, source: Callable[[], Any]) -> None:
+        self.source, self.case_sensitive = source, True
+
+    @property
+    def choices(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(self.source())
+
+
+def registered_choice(kind: str, *, campaign: bool = True) -> LazyChoice:
+    """The registered names of ``kind`` (:mod:`sdff.registry`), campaign-capable ones only by default."""
+    return LazyChoice(lambda: registry(kind).names(campaign=campaign))
+
+
+def _profiles() -> tuple[str, ...]:
+    from hil.plant.effects import PROFILES
+
+    return PROFILES
+
+
+#: The realism profiles (:data:`hil.plant.effects.PROFILES`).
+PROFILE_CHOICE = LazyChoice(_profiles)
+
+
+class _LazyHelpOption(click.Option):
+    """An option whose help text is computed when ``--help`` shows it."""
+
+    def __init__(self, *args: Any, help_fn: Callable[[], str] | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._help_fn = help_fn
+
+    def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
+        if self._help_fn is not None:
+            self.help, self._help_fn = self._help_fn(), None
+        return super().get_help_record(ctx)
+
+
+def _default_text(k: Key) -> str:
+    return f"{k.default:g}" if isinstance(k.default, float) else str(k.default)
+
+
+def _option(k: Key) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """The ``hil campaign`` option of scenario key ``k``: no default (the scenario's applies), the
+    value checked by the scenario (:func:`scenario_from` names the flag)."""
+    if k.kind.startswith("choice:"):
+        kind = k.kind.split(":", 1)[1]
+        return click.option(k.flag, k.name, type=registered_choice(kind), default=None, cls=_LazyHelpOption,
+                            help_fn=lambda: f"{describe(kind, campaign=True)} [{k.default}]")
+    if k.kind == "profile":
+        return click.option(k.flag, k.name, type=PROFILE_CHOICE, default=None, help=f"{k.help} [{k.default}].")
+    typ = {"float": float, "int": int, "str": str}[k.kind]
+    return click.option(k.flag, k.name, type=typ, default=None, help=f"{k.help} [{_default_text(k)}].")
+
+
+def registry_option(flag: str, kind: str, default: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """An option choosing a registered ``kind`` (campaign-capable), its help listing the registry's summaries."""
+    return click.option(flag, type=registered_choice(kind), default=default, show_default=True, cls=_LazyHelpOption,
+                        help_fn=lambda: describe(kind, campaign=True))
+
+
+#: The scenario keys ``hil campaign`` has a flag for (:data:`hil.campaign.scenario.KEYS`).
+FLAGGED: tuple[Key, ...] = tuple(k for k in KEYS if k.flag)
+
+
+def scenario_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorate a command with one option per flagged scenario key, generated from the one table."""
+    for k in reversed(FLAGGED):
+        f = _option(k)(f)
+    return f
+
+
+def scenario_overrides(params: dict[str, Any]) -> dict[str, Any]:
+    """Pop the scenario options from a command's ``params``; return dotted key -> value (``None``: not given)."""
+    return {k.key: params.pop(k.name, None) for k in FLAGGED}
+
+
+def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> Scenario:
     """Resolve a scenario, naming the flag when a command-line value is at fault.
 
     Parameters
@@ -89,7 +171,7 @@ def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> dict
 
     Returns
     -------
-    dict
+    Scenario
         The resolved scenario.
 
     Raises
@@ -97,13 +179,13 @@ def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> dict
     BadInput
         Exit 2, with the flag (``--duration``) or ``--scenario FILE`` named.
     """
-    from hil.campaign.scenario import ScenarioError, resolve_scenario
+    from hil.campaign.scenario import ScenarioError, resolve
 
     try:
-        return resolve_scenario(scenario_file, overrides)
+        return resolve(scenario_file, overrides)
     except ScenarioError as exc:
         key = (exc.key or "").split("[")[0]
-        flag = SCENARIO_FLAGS.get(key)
+        flag = next((k.flag for k in FLAGGED if k.key == key), None)
         if flag is not None and overrides.get(key) is not None:
             raise BadInput(f"{flag}: {exc}") from None
         if scenario_file is not None:
@@ -162,7 +244,7 @@ def check_campaign_out(out_dir: Path | None, *, resume_hint: bool = True) -> str
     return "new"
 
 
-def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
+def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
     """Check ``--resume RUN_DIR`` read-only (as the campaign will) and return its scenario.
 
     Parameters
@@ -174,7 +256,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
 
     Returns
     -------
-    dict
+    Scenario
         The folder's scenario, with ``trials`` replaced when extending.
 
     Raises
@@ -190,7 +272,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
     if not resume_dir.is_dir():
         raise RunFolderProblem(f"--resume must name a run folder; got {str(resume_dir)!r}, which is a file")
     from hil.campaign.runfolder import RunFolder, RunFolderCorrupt
-    from hil.campaign.scenario import ScenarioError, validate_scenario
+    from hil.campaign.scenario import ScenarioError, parse_scenario
 
     rf = RunFolder(resume_dir)
     if not rf.exists():
@@ -198,7 +280,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
                                f"{str(resume_dir)!r}, which has none")
     try:
         done = rf.verify()
-        scenario = validate_scenario(rf.read_scenario())
+        scenario = parse_scenario(rf.read_scenario())
     except RunFolderCorrupt as exc:
         raise RunFolderProblem(str(exc)) from None
     except ScenarioError as exc:
@@ -213,20 +295,20 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
             raise BadInput(f"--trials must be >= the {len(done)} trials already completed in {str(resume_dir)!r} "
                            f"(a campaign is extended, never shortened); got --trials={trials}")
         try:
-            scenario = validate_scenario({**scenario, "trials": trials})
+            scenario = scenario.replace({"trials": trials})
         except ScenarioError as exc:
             raise BadInput(f"--trials: {exc}") from None
     return scenario
 
 
-def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
+def check_plant(address: str | None, scenario: Scenario) -> None:
     """Check ``--plant``: the address parses and a ``hil serve`` answers there with a matching sensor.
 
     Parameters
     ----------
     address : str or None
         ``udp://HOST:PORT``; ``None`` (the in-process emulator) passes.
-    scenario : dict
+    scenario : Scenario
         The resolved scenario (its sensor model must be the server's).
 
     Raises
@@ -255,9 +337,9 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
     except (ConnectionError, TimeoutError, OSError) as exc:
         raise PlantUnreachable(f"--plant must name a running plant server (hil serve); got --plant={address!r}, "
                                f"which does not answer ({exc})", EXIT_PLANT) from None
-    sen = scenario["sensor"]
-    want = dataclasses.asdict(SensorModel(resolution=sen["quantization"], noise_std=sen["noise"],
-                                          delay_ticks=sen["delay_ticks"], seed=scenario["seed"]))
+    sen = scenario.sensor
+    want = dataclasses.asdict(SensorModel(resolution=sen.quantization, noise_std=sen.noise,
+                                          delay_ticks=sen.delay_ticks, seed=scenario.seed))
     got = dict((info.get("config") or {}).get("sensor") or {})
     if got and want != got:
         diff = ", ".join(f"{k} {got.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(want) | set(got))

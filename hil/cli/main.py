@@ -15,11 +15,10 @@ from pathlib import Path
 
 import click
 
-from sdff.registry import describe as _describe
-from sdff.registry import names as _names
 from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteFloat, RunFolderProblem,
                              check_out_file, out_dir_callback)
 
+from hil.campaign.scenario import DEFAULT_SCENARIO as _DEFAULT
 from hil.cli import checks
 
 __all__ = ["main"]
@@ -42,7 +41,8 @@ def _sensor(quantization: float, noise: float, delay: int, seed: int):
 
 
 sensor_options = [
-    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=1e-6, show_default=True,
+    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=_DEFAULT["sensor"]["quantization"],
+                 show_default=True,
                  help="Sensor quantization step in m (0 = off)."),
     click.option("--noise", type=FiniteFloat(0, 1e-4), default=0.0, show_default=True,
                  help="Sensor noise standard deviation in m."),
@@ -80,10 +80,8 @@ def main() -> None:
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
-@click.option("--structure", type=click.Choice(_names("structure")), default="full", show_default=True,
-              help=_describe("structure"))
-@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default="multirate",
-              show_default=True, help=_describe("differentiator", campaign=True))
+@checks.registry_option("--structure", "structure", _DEFAULT["structure"])
+@checks.registry_option("--differentiator", "differentiator", _DEFAULT["differentiator"])
 @with_sensor_options
 @click.option("--theta-from", "theta_from", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Use the final theta (or f) a campaign learned, from its run folder, on the reference "
@@ -99,7 +97,7 @@ def main() -> None:
 @click.option("--t-start", type=float, default=None, help="With --theta-from: start of the move in s.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="With --theta-from: run folder of the trial [runs/<time>_<random>_trial].")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
@@ -164,7 +162,7 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
               help="Multisine period in s (frequency resolution 1/period).")
 @click.option("--periods", type=click.IntRange(2, 20), default=3, show_default=True,
               help="Periods per experiment; the first is discarded as transient.")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects (the FRF gets those that belong in it).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def validate(out_dir, period_s, periods, profile, as_json) -> None:
@@ -237,26 +235,7 @@ def _summary_table(summary: dict) -> str:
 @main.command(short_help="Run N ILC trials on the emulator into a run folder.")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TOML scenario file (flags override it).")
-@click.option("--trials", type=int, default=None, help="Number of ILC trials [20].")
-@click.option("--structure", type=click.Choice(_names("structure")), default=None,
-              help=_describe("structure") + " [full]")
-@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default=None,
-              help=_describe("differentiator", campaign=True) + " [multirate]")
-@click.option("--initial", type=click.Choice(_names("initial")), default=None,
-              help=_describe("initial") + " [zero]")
-@click.option("--learner", type=click.Choice(_names("learner", campaign=True)), default=None,
-              help=_describe("learner", campaign=True) + " [basis]")
-@click.option("--W-e", "W_e", type=float, default=None, help="Error weight W_e > 0 [1].")
-@click.option("--W-ff", "W_ff", type=float, default=None, help="Feedforward weight W_ff >= 0 [0].")
-@click.option("--W-dff", "W_dff", type=float, default=None, help="Change weight W_dff >= 0 [0].")
-@click.option("--distance", type=float, default=None, help="y move in m [1e-3].")
-@click.option("--duration", type=float, default=None, help="Trial length in s [2].")
-@click.option("--quantization", type=float, default=None, help="Sensor quantization in m, 0 = off [1e-6].")
-@click.option("--noise", type=float, default=None, help="Sensor noise std in m [0].")
-@click.option("--delay", "delay_ticks", type=int, default=None, help="Sensor delay in 1024 Hz ticks [0].")
-@click.option("--seed", type=int, default=None, help="Noise seed [0].")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None, show_default=False,
-              help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects [ideal].")
+@checks.scenario_options
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Run folder [runs/<time>_<structure>_<differentiator>].")
 @click.option("--resume", "resume_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
@@ -268,9 +247,7 @@ def _summary_table(summary: dict) -> str:
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def campaign(scenario_file, trials, structure, differentiator, initial, learner, W_e, W_ff, W_dff, distance, duration,
-             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, figures,
-             as_json) -> None:
+def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, figures, as_json, **flags) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -292,11 +269,8 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--rerun") from None
         checks.check_rerun_save(rerun_mode)
-    overrides = {"trials": trials, "structure": structure, "differentiator": differentiator,
-                 "initial": initial, "learner": learner, "seed": seed, "weights.W_e": W_e, "weights.W_ff": W_ff,
-                 "weights.W_dff": W_dff, "reference.distance": distance, "reference.duration": duration,
-                 "sensor.quantization": quantization, "sensor.noise": noise, "sensor.delay_ticks": delay_ticks,
-                 "profile": profile}
+    overrides = checks.scenario_overrides(flags)
+    trials = overrides["trials"]
     if resume_dir is not None:
         if scenario_file is not None or out_dir is not None or any(
                 v is not None for k, v in overrides.items() if k != "trials"):
@@ -372,16 +346,12 @@ def demo(ctx, out_dir) -> None:
     rrd = Path(run) / "campaign.rrd"
     if resume:
         n = len(RunFolder(run).completed_trials())
-        click.echo(f"{run} already holds the demo campaign ({n} of {default['trials']} trials done): "
-                   + ("continuing it" if n < default["trials"] else "showing it again"), err=True)
+        click.echo(f"{run} already holds the demo campaign ({n} of {default.trials} trials done): "
+                   + ("continuing it" if n < default.trials else "showing it again"), err=True)
     else:
         click.echo(f"running the default campaign (20 ILC trials on the MuJoCo emulator) into {run}", err=True)
-    ctx.invoke(campaign, scenario_file=None, trials=None, structure=None, differentiator=None, initial=None,
-               learner=None,
-               W_e=None, W_ff=None, W_dff=None, distance=None, duration=None, quantization=None, noise=None,
-               delay_ticks=None, seed=None, profile=None, out_dir=None if resume else Path(run),
-               resume_dir=Path(run) if resume else None, rerun_mode=f"save={rrd}",
-               plant=None, figures=True, as_json=False)
+    ctx.invoke(campaign, out_dir=None if resume else Path(run), resume_dir=Path(run) if resume else None,
+               rerun_mode=f"save={rrd}")
     click.echo(f"figures: {Path(run) / 'figures'}/errors.png, rms.png, parameters.png")
     click.echo(f"watch it in the Rerun viewer: .venv/bin/rerun {rrd}   (or stream live: hil campaign --rerun spawn)")
 
@@ -537,7 +507,7 @@ def _check_bind(ctx, param, value):
               help="Amplifier current limit in A [the beam parameters', 1.5].")
 @click.option("--max-saturated-ticks", type=click.IntRange(min=1), default=102, show_default=True,
               help="Clipped for more than this many consecutive ticks trips OVERCURRENT.")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects.")
 def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command_window_ms, spin_us, duration,
           quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile) -> None:

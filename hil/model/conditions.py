@@ -14,10 +14,12 @@ from hil.plant.safety import DEFAULT_STROKE
 
 __all__ = ["CONTROL_TS", "IO_TICK", "DEFAULT_STROKE", "REFERENCE_BOUNDS", "MOTION_START",
            "TRIAL_DURATION", "TRIALS", "AXES", "AXIS_UNITS", "INPUTS", "INPUT_UNITS",
-           "MAX_TRIAL_DURATION"]
+           "MAX_TRIAL_DURATION", "SENSOR_RESOLUTION"]
 
 #: The paper's controller sampling time, 1/128 s (section 6.2).
 CONTROL_TS: float = _paper.CONTROL_TS
+#: The displacement sensors' resolution, m (section 6.1): the default quantisation step.
+SENSOR_RESOLUTION: float = _paper.SENSOR_RESOLUTION
 #: Bounds of the paper-like 4th-order y profile (SI units): distance, v, a, j, s.
 REFERENCE_BOUNDS: dict[str, float] = dict(_paper.REFERENCE_BOUNDS)
 #: Start of the motion within a trial, s.

@@ -18,6 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from sdff._validation import check_int, check_nonnegative, check_positive
+from sdff.defaults import SENSOR_RESOLUTION
 
 __all__ = ["SensorModel", "ActuatorModel"]
 
@@ -41,7 +42,7 @@ class SensorModel:
         ``default_rng([seed, trial_index])``).
     """
 
-    resolution: float = 1e-6
+    resolution: float = SENSOR_RESOLUTION
     noise_std: float = 0.0
     delay_ticks: int = 0
     seed: int | None = 0

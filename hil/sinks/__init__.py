@@ -6,8 +6,8 @@ arrays and JSON-friendly dicts, never the physics engine.
 
 from __future__ import annotations
 
-from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord
+from hil.sinks.base import SINKS, CampaignInfo, CampaignSink, TrialRecord, make_sink
 from hil.sinks.callback import ProgressSink
 from hil.sinks.persist import RunFolderSink
 
-__all__ = ["CampaignInfo", "CampaignSink", "TrialRecord", "ProgressSink", "RunFolderSink"]
+__all__ = ["CampaignInfo", "CampaignSink", "TrialRecord", "ProgressSink", "RunFolderSink", "SINKS", "make_sink"]

@@ -20,7 +20,10 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["CampaignInfo", "TrialRecord", "CampaignSink"]
+from sdff.defaults import CONTROL_TS
+from sdff.registry import Registry
+
+__all__ = ["CampaignInfo", "TrialRecord", "CampaignSink", "SINKS", "make_sink"]
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class CampaignInfo:
     parameter_names: tuple[str, ...] = ()
     parameter_units: tuple[str, ...] = ()
     frozen: tuple[str, ...] = ()
-    Ts: float = 1.0 / 128.0
+    Ts: float = CONTROL_TS
     tick: float = 1.0 / 1024.0
     beam_groups: dict[str, list[int]] = field(default_factory=dict)
     beam_point_names: tuple[str, ...] = ()
@@ -119,3 +122,14 @@ class CampaignSink(Protocol):
 
     def close(self, status: str, reason: str | None) -> str | None:
         """Called once at the end; returns a warning (e.g. a stream not flushed) or None."""
+
+
+#: The sink registry: each sink registers its factory next to its implementation
+#: (``@SINKS.add("name", "summary")``); ``rerun`` is listed before its module (and the
+#: Rerun SDK) is imported.
+SINKS = Registry("sink", ("hil.sinks.persist", "hil.sinks.callback"), lazy={"rerun": "hil.sinks.rerun"})
+
+
+def make_sink(name: str, *args: Any, **kwargs: Any) -> CampaignSink:
+    """Build the registered sink ``name`` (``"runfolder"``, ``"progress"``, ``"rerun"``) with its factory."""
+    return SINKS.create(name, *args, **kwargs)

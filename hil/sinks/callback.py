@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Callable
 
-from hil.sinks.base import CampaignInfo, TrialRecord
+from hil.sinks.base import SINKS, CampaignInfo, TrialRecord
 
 __all__ = ["ProgressSink"]
 
 
+@SINKS.add("progress", "A callback progress(j, trials, summary) after every computed trial.")
 class ProgressSink:
     """Calls ``progress(j, trials, summary)`` after every trial this run computes."""
 

@@ -7,11 +7,12 @@ O(1)); ``summary.json`` is written by the campaign at its start and end only.
 from __future__ import annotations
 
 from hil.campaign.runfolder import RunFolder
-from hil.sinks.base import CampaignInfo, TrialRecord
+from hil.sinks.base import SINKS, CampaignInfo, TrialRecord
 
 __all__ = ["RunFolderSink"]
 
 
+@SINKS.add("runfolder", "The run folder: every trial's arrays and record, written atomically.")
 class RunFolderSink:
     """Writes each computed trial to the run folder (replayed trials are already there)."""
 

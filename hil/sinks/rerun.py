@@ -52,7 +52,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from hil.sinks.base import CampaignInfo, TrialRecord
+from hil.sinks.base import SINKS, CampaignInfo, TrialRecord
 
 __all__ = ["RerunSink", "parse_rerun_mode", "blueprint", "web_viewer_url", "DISPLACEMENT_SCALE", "APP_ID",
            "TIMELINE", "DEFAULT_WEB_PORT", "DEFAULT_GRPC_PORT", "SERVE_LINGER_S", "COLORS"]
@@ -200,6 +200,7 @@ def blueprint(info: CampaignInfo, trial_length: float, *,
     )
 
 
+@SINKS.add("rerun", "Stream every trial to the Rerun viewer (spawn, connect, serve or save an .rrd).")
 class RerunSink:
     """Streams a campaign to Rerun; implements :class:`~hil.sinks.base.CampaignSink`.
 

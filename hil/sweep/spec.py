@@ -35,7 +35,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from hil.campaign.runfolder import scenario_hash
-from hil.campaign.scenario import PLANT_RANGES, ScenarioError, load_scenario, validate_scenario
+from hil.campaign.scenario import PLANT_RANGES, ScenarioError, load_scenario, merge_overrides, validate_scenario
 
 __all__ = ["SweepSpecError", "SweepSpec", "Point", "DISTRIBUTIONS", "load_spec", "parse_spec"]
 
@@ -137,6 +137,58 @@ def _grid_values(key: str, v: Any) -> list[Any]:
                          f"got {where}={v!r}")
 
 
+def _dist_table(where: str, v: Any) -> tuple[str, dict[str, Any]]:
+    """The ``dist`` of a ``[random]`` table and its arguments, their names checked."""
+    if not isinstance(v, dict) or "dist" not in v:
+        raise SweepSpecError(f"{where} must be a table with dist = one of {list(DISTRIBUTIONS)}; "
+                             f"got {where}={v!r}")
+    dist = v["dist"]
+    if dist not in DISTRIBUTIONS:
+        raise SweepSpecError(f"{where}.dist must be one of {list(DISTRIBUTIONS)}; got {where}.dist={dist!r}")
+    required, optional = DISTRIBUTIONS[dist]
+    args = {k: x for k, x in v.items() if k != "dist"}
+    for k in args:
+        if k not in required + optional:
+            raise SweepSpecError(f"unknown key {where}.{k} for dist = {dist!r}; expected "
+                                 f"{list(required + optional)}")
+    for k in required:
+        if k not in args:
+            raise SweepSpecError(f"{where} with dist = {dist!r} needs {where}.{k}; got only {sorted(args)}")
+    return dist, args
+
+
+def _dist_size(key: str, where: str, args: dict[str, Any]) -> int | None:
+    """Pop ``size``: given, else the length of list arguments, else a vector plant key's length (None: scalar)."""
+    size = args.pop("size", None)
+    if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
+        raise SweepSpecError(f"{where}.size must be an integer >= 1; got {where}.size={size!r}")
+    lengths = {len(x) for x in args.values() if isinstance(x, list)}
+    if size is None and lengths:
+        size = lengths.pop() if len(lengths) == 1 else -1
+    if size is None and key.startswith("plant.") and PLANT_RANGES.get(key[6:], (0, 0, 0))[2]:
+        size = PLANT_RANGES[key[6:]][2]
+    for k, x in args.items():
+        for i, e in enumerate(x if isinstance(x, list) else [x]):
+            _number(f"{where}.{k}" + (f"[{i}]" if isinstance(x, list) else ""), e)
+        if isinstance(x, list) and len(x) != size:
+            raise SweepSpecError(f"{where}.{k} must be a number or a list of {size}; got {where}.{k}={x!r}")
+    return size
+
+
+def _check_dist_values(where: str, dist: str, args: dict[str, Any]) -> None:
+    """Integer bounds of ``integers``, positive spreads and medians, low <= high."""
+    arr = {k: np.asarray(x, dtype=float) for k, x in args.items()}
+    if dist == "integers" and not all(float(a).is_integer() for k in ("low", "high") for a in np.ravel(arr[k])):
+        raise SweepSpecError(f"{where}.low and .high must be integers; got low={args['low']!r}, high={args['high']!r}")
+    for k in ("std", "sigma"):
+        if k in arr and np.any(arr[k] <= 0):
+            raise SweepSpecError(f"{where}.{k} must be > 0; got {where}.{k}={args[k]!r}")
+    if dist == "lognormal" and np.any(arr["median"] <= 0):
+        raise SweepSpecError(f"{where}.median must be > 0; got {where}.median={args['median']!r}")
+    if "low" in arr and "high" in arr and np.any(arr["low"] > arr["high"]):
+        raise SweepSpecError(f"{where}.low must be <= {where}.high; got low={args['low']!r}, high={args['high']!r}")
+
+
 @dataclass(frozen=True)
 class _Distribution:
     key: str
@@ -147,48 +199,13 @@ class _Distribution:
     @classmethod
     def parse(cls, key: str, v: Any) -> "_Distribution":
         where = f"random.{key}"
-        if not isinstance(v, dict) or "dist" not in v:
-            raise SweepSpecError(f"{where} must be a table with dist = one of {list(DISTRIBUTIONS)}; "
-                                 f"got {where}={v!r}")
-        dist = v["dist"]
-        if dist not in DISTRIBUTIONS:
-            raise SweepSpecError(f"{where}.dist must be one of {list(DISTRIBUTIONS)}; got {where}.dist={dist!r}")
-        required, optional = DISTRIBUTIONS[dist]
-        args = {k: x for k, x in v.items() if k != "dist"}
-        for k in args:
-            if k not in required + optional:
-                raise SweepSpecError(f"unknown key {where}.{k} for dist = {dist!r}; expected "
-                                     f"{list(required + optional)}")
-        for k in required:
-            if k not in args:
-                raise SweepSpecError(f"{where} with dist = {dist!r} needs {where}.{k}; got only {sorted(args)}")
+        dist, args = _dist_table(where, v)
         if dist == "choice":
             if not isinstance(args["values"], list) or not args["values"]:
                 raise SweepSpecError(f"{where}.values must be a non-empty list; got {where}.values={args['values']!r}")
             return cls(key, dist, args, None)
-        size = args.pop("size", None)
-        if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
-            raise SweepSpecError(f"{where}.size must be an integer >= 1; got {where}.size={size!r}")
-        lengths = {len(x) for x in args.values() if isinstance(x, list)}
-        if size is None and lengths:
-            size = lengths.pop() if len(lengths) == 1 else -1
-        if size is None and key.startswith("plant.") and PLANT_RANGES.get(key[6:], (0, 0, 0))[2]:
-            size = PLANT_RANGES[key[6:]][2]
-        for k, x in args.items():
-            for i, e in enumerate(x if isinstance(x, list) else [x]):
-                _number(f"{where}.{k}" + (f"[{i}]" if isinstance(x, list) else ""), e)
-            if isinstance(x, list) and len(x) != size:
-                raise SweepSpecError(f"{where}.{k} must be a number or a list of {size}; got {where}.{k}={x!r}")
-        arr = {k: np.asarray(x, dtype=float) for k, x in args.items()}
-        if dist == "integers" and not all(float(a).is_integer() for k in ("low", "high") for a in np.ravel(arr[k])):
-            raise SweepSpecError(f"{where}.low and .high must be integers; got low={args['low']!r}, high={args['high']!r}")
-        for k in ("std", "sigma"):
-            if k in arr and np.any(arr[k] <= 0):
-                raise SweepSpecError(f"{where}.{k} must be > 0; got {where}.{k}={args[k]!r}")
-        if dist == "lognormal" and np.any(arr["median"] <= 0):
-            raise SweepSpecError(f"{where}.median must be > 0; got {where}.median={args['median']!r}")
-        if "low" in arr and "high" in arr and np.any(arr["low"] > arr["high"]):
-            raise SweepSpecError(f"{where}.low must be <= {where}.high; got low={args['low']!r}, high={args['high']!r}")
+        size = _dist_size(key, where, args)
+        _check_dist_values(where, dist, args)
         return cls(key, dist, args, size)
 
     def draw(self, rng: np.random.Generator) -> Any:
@@ -211,17 +228,6 @@ class _Distribution:
                 return cast(x) if self.size is None else [cast(e) for e in x]
         raise SweepSpecError(f"random.{self.key}: the bounds rejected {_MAX_REJECTIONS} draws in a row; "
                              f"widen low/high or move the distribution inside them (got {self.args!r})")
-
-
-def _set(sc: dict[str, Any], key: str, value: Any) -> None:
-    parts = key.split(".")
-    node = sc
-    for p in parts[:-1]:
-        nxt = node.setdefault(p, {})
-        if not isinstance(nxt, dict):
-            raise SweepSpecError(f"{key} must name a key of a table, but {p} is not a table (it is {nxt!r})")
-        node = nxt
-    node[parts[-1]] = copy.deepcopy(value)
 
 
 @dataclass(frozen=True)
@@ -290,11 +296,8 @@ class SweepSpec:
             gvals = dict(zip(self.grid, combo))
             for s, dvals in enumerate(draws):
                 params = {**gvals, **dvals}
-                sc = copy.deepcopy(self.base)
-                for k, v in params.items():
-                    _set(sc, k, v)
-                try:
-                    resolved = validate_scenario(sc)
+                try:  # the path of the command line's flags: dotted keys over the base, checked once
+                    resolved = validate_scenario(merge_overrides(self.base, params))
                 except ScenarioError as exc:
                     src = ", ".join(f"{'grid' if k in self.grid else 'random'}.{k}={v!r}" for k, v in params.items())
                     raise SweepSpecError(f"point {g * self.samples + s} ({src or 'base'}) is not a valid "
@@ -324,6 +327,46 @@ def _is_num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _sweep_table(sw: dict[str, Any]) -> tuple[str, int, int]:
+    """``name``, ``seed`` and ``samples`` of the ``[sweep]`` table, checked."""
+    for k in sw:
+        if k not in _SWEEP_KEYS:
+            raise SweepSpecError(f"unknown SPEC key sweep.{k}; expected some of {sorted(_SWEEP_KEYS)}")
+    name = sw.get("name", "sweep")
+    if not isinstance(name, str) or not name or any(c in name for c in "/\\\0") or name in (".", ".."):
+        raise SweepSpecError(f"sweep.name must be a non-empty file-name-safe string; got sweep.name={name!r}")
+    seed = sw.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise SweepSpecError(f"sweep.seed must be an integer >= 0; got sweep.seed={seed!r}")
+    samples = sw.get("samples", 1)
+    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= 1_000_000:
+        raise SweepSpecError(f"sweep.samples must be an integer in [1, 1000000]; got sweep.samples={samples!r}")
+    return name, seed, samples
+
+
+def _base_scenario(sw: dict[str, Any], table: dict[str, Any], base_dir: str | Path) -> dict[str, Any]:
+    """The base scenario: ``sweep.scenario`` (a file) overridden key by key by ``[base]``, validated."""
+    base: dict[str, Any] = {}
+    if "scenario" in sw:
+        f = sw["scenario"]
+        if not isinstance(f, str):
+            raise SweepSpecError(f"sweep.scenario must be a path to a scenario TOML file; got sweep.scenario={f!r}")
+        try:
+            base = load_scenario(Path(base_dir) / f)
+        except ScenarioError as exc:
+            raise SweepSpecError(f"sweep.scenario: {exc}") from None
+    for k, v in table.items():  # the [base] table overrides the file, key by key
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            base[k] = {**base[k], **v}
+        else:
+            base[k] = v
+    try:
+        validate_scenario(base)
+    except ScenarioError as exc:
+        raise SweepSpecError(f"base: {exc}") from None
+    return base
+
+
 def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
     """Validate a SPEC read from TOML (see the module docstring) and return it.
 
@@ -345,36 +388,8 @@ def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
         if not isinstance(raw[k], dict):
             raise SweepSpecError(f"{k} must be a table; got {k}={raw[k]!r}")
     sw = raw.get("sweep", {})
-    for k in sw:
-        if k not in _SWEEP_KEYS:
-            raise SweepSpecError(f"unknown SPEC key sweep.{k}; expected some of {sorted(_SWEEP_KEYS)}")
-    name = sw.get("name", "sweep")
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\\0") or name in (".", ".."):
-        raise SweepSpecError(f"sweep.name must be a non-empty file-name-safe string; got sweep.name={name!r}")
-    seed = sw.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
-        raise SweepSpecError(f"sweep.seed must be an integer >= 0; got sweep.seed={seed!r}")
-    samples = sw.get("samples", 1)
-    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= 1_000_000:
-        raise SweepSpecError(f"sweep.samples must be an integer in [1, 1000000]; got sweep.samples={samples!r}")
-    base: dict[str, Any] = {}
-    if "scenario" in sw:
-        f = sw["scenario"]
-        if not isinstance(f, str):
-            raise SweepSpecError(f"sweep.scenario must be a path to a scenario TOML file; got sweep.scenario={f!r}")
-        try:
-            base = load_scenario(Path(base_dir) / f)
-        except ScenarioError as exc:
-            raise SweepSpecError(f"sweep.scenario: {exc}") from None
-    for k, v in raw.get("base", {}).items():  # the [base] table overrides the file, key by key
-        if isinstance(v, dict) and isinstance(base.get(k), dict):
-            base[k] = {**base[k], **v}
-        else:
-            base[k] = v
-    try:
-        validate_scenario(base)
-    except ScenarioError as exc:
-        raise SweepSpecError(f"base: {exc}") from None
+    name, seed, samples = _sweep_table(sw)
+    base = _base_scenario(sw, raw.get("base", {}), base_dir)
     grid = {k: _grid_values(k, v) for k, v in
             _flatten("grid", raw.get("grid", {}),
                      lambda n: isinstance(n, list) or (isinstance(n, dict) and len(n) == 1

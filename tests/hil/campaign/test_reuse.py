@@ -9,7 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from hil.campaign.learn import build_campaign, run_campaign
+from hil.campaign.learn import run_campaign
+from hil.campaign.setup import build
 from hil.campaign.reuse import final_theta, run_with_theta
 from hil.campaign.runfolder import RunFolder
 from hil.campaign.scenario import ScenarioError, resolve_scenario
@@ -34,7 +35,7 @@ def test_theta_from_a_campaign_drives_a_trial_on_a_new_reference(learned, tmp_pa
     sc = rf.read_scenario()
     assert sc["reference"]["distance"] == -8e-4 and sc["reference"]["order"] == 3
     # the feedforward is Psi(new reference) theta: rebuild it independently
-    setup, _, _ = build_campaign(sc)
+    setup = build(sc).trial
     u_expected = setup.structure.feedforward(setup.Psi, theta)
     t0 = rf.read_trial(0)
     np.testing.assert_array_equal(t0["u_ff"], u_expected)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hil.model.beam import BeamParameters
-from hil.campaign.learn import build_campaign
+from hil.campaign.setup import build
 from hil.campaign.scenario import ScenarioError, resolve_scenario, validate_scenario
 from hil.sweep import SweepSpecError, load_spec, parse_spec
 from hil.sweep.progress import SweepProgress, format_duration
@@ -118,12 +118,12 @@ def test_plant_table_validates_and_reaches_the_emulator():
                                  "plant.kelvin_voigt_time": 1e-4})
     assert sc["plant"] == {"suspension_stiffness_y": 90.0, "coil_mass": [0.01, 0.02, 0.015],
                            "kelvin_voigt_time": 1e-4}
-    setup, _, _ = build_campaign(sc)
+    setup = build(sc).trial
     p = setup.emulator.params
     assert p.suspension_stiffness_y == 90.0 and p.coil_mass == (0.01, 0.02, 0.015) and p.kelvin_voigt_time == 1e-4
     assert p.suspension_stiffness_rz == BeamParameters().suspension_stiffness_rz
     assert resolve_scenario()["plant"] == {}
-    assert build_campaign(resolve_scenario())[0].emulator.params == BeamParameters()
+    assert build(resolve_scenario()).trial.emulator.params == BeamParameters()
     for bad, needle in ((["plant.youngs_modulus", 1e9], "plant.youngs_modulus must be a finite number >= 5e+10"),
                         (["plant.coil_mass", [0.01, 0.2, 0.01]], "plant.coil_mass[1] must be a finite number"),
                         (["plant.coil_mass", 0.01], "plant.coil_mass must be a list of 3 numbers"),
