@@ -206,15 +206,15 @@ def test_sigint_stops_cleanly_with_a_resumable_run_folder(tmp_path):
 
 
 def test_an_aborted_trial_ends_the_campaign_and_is_not_learned_from(tmp_path, monkeypatch):
-    import hil.campaign.learn as hc
+    import hil.loop.batch as batch
 
-    class Kicking(hc.EmulatorRunner):
+    class Kicking(batch.EmulatorRunner):
         """The real emulator, with trial 1's feedforward scaled so the beam leaves its stroke."""
 
         def run_trial(self, u_ff):
             return super().run_trial(u_ff * (2000.0 if self.trial_index == 1 else 1.0))
 
-    monkeypatch.setattr(hc, "EmulatorRunner", Kicking)
+    monkeypatch.setattr(batch, "EmulatorRunner", Kicking)  # the in-process port of Setup.runner
     s = run_campaign(resolve_scenario(None, {"trials": 5}), tmp_path / "abort", figures=False)
     assert s["status"] == "aborted" and "stroke exceeded" in s["stop_reason"]
     assert [t["aborted"] for t in s["trials"]] == [False, True]
