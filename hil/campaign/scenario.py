@@ -252,19 +252,17 @@ class Key:
 
 
 _B = _paper.REFERENCE_BOUNDS
-#: Every scalar key, in the order it is checked (``effects`` and ``plant`` are the open tables).
+#: Every scalar key, in the order it is checked and listed by ``hil campaign --help`` (``effects``
+#: and ``plant`` are the open tables, checked after these).
 KEYS: tuple[Key, ...] = (
     Key("trials", _paper.N_TRIALS, _integer(1, MAX_TRIALS), f"Number of ILC trials, at most {MAX_TRIALS}",
         "--trials", kind="int"),
-    Key("seed", 0, _integer(0, 2**32 - 1), "Sensor-noise seed (trial j uses [seed, j])", "--seed", kind="int"),
-    Key("profile", "ideal", _profile, "Realism profile of the plant (hil.plant.effects): ideal twin or the "
-        "experiment's effects", "--profile", kind="profile"),
     Key("structure", "full", _choice("structure"), "Feedforward structure", "--structure", kind="choice:structure"),
     Key("differentiator", "multirate", _choice("differentiator"), "Differentiator of the basis", "--differentiator",
         kind="choice:differentiator"),
     Key("initial", "zero", _choice("initial"), "Initial parameters", "--initial", kind="choice:initial"),
     Key("learner", "basis", _choice("learner"), "Learning law", "--learner", kind="choice:learner"),
-    Key("weights.W_e", _paper.ILC_WEIGHTS["W_e"], _weight(True), "Error weight W_e > 0 (file: or [w_y, w_rz])",
+    Key("weights.W_e", _paper.ILC_WEIGHTS["W_e"], _weight(True), "Error weight W_e > 0 (a scenario file may give [w_y, w_rz])",
         "--W-e", "W_e"),
     Key("weights.W_ff", _paper.ILC_WEIGHTS["W_ff"], _weight(False), "Feedforward weight W_ff >= 0", "--W-ff", "W_ff"),
     Key("weights.W_dff", _paper.ILC_WEIGHTS["W_dff"], _weight(False), "Change weight W_dff >= 0", "--W-dff",
@@ -281,6 +279,9 @@ KEYS: tuple[Key, ...] = (
     Key("sensor.noise", 0.0, _number(0.0, 1e-4), "Sensor noise std in m", "--noise"),
     Key("sensor.delay_ticks", 0, _integer(0, 1024), "Sensor delay in 1024 Hz ticks", "--delay", "delay_ticks",
         kind="int"),
+    Key("seed", 0, _integer(0, 2**32 - 1), "Sensor-noise seed (trial j uses [seed, j])", "--seed", kind="int"),
+    Key("profile", "ideal", _profile, "Realism profile of the plant (hil.plant.effects): ideal twin or the "
+        "experiment's effects", "--profile", kind="profile"),
     Key("machine", DEFAULT_MACHINE, _machine, "Machine description: a name under models/ or a machine folder",
         "--machine", kind="str"),
 )

@@ -19,13 +19,14 @@ from typing import Any, Callable
 
 import click
 
-from sdff.cli.usererrors import (EXIT_PLANT, BadInput, OneLineErrorGroup, PlantUnreachable, RunFolderProblem,
-                                UserError, check_out_dir, check_out_file)
-from sdff.registry import describe, registry
+from sdff.cli.usererrors import (EXIT_PLANT, BadInput, LazyChoice, LazyHelpOption, OneLineErrorGroup,
+                                PlantUnreachable, RunFolderProblem, UserError, check_out_dir, check_out_file,
+                                registered_choice)
+from sdff.registry import describe
 
 from hil.campaign.scenario import KEYS, Key, Scenario
 
-__all__ = ["HilGroup", "translate", "LazyChoice", "registered_choice", "registry_option", "PROFILE_CHOICE", "scenario_options", "scenario_overrides", "scenario_from",
+__all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "scenario_options", "scenario_overrides", "scenario_from",
            "check_campaign_out",
            "check_resume_dir", "check_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
 
@@ -75,28 +76,6 @@ class HilGroup(OneLineErrorGroup):
         return translate(exc)
 
 
-class LazyChoice(click.Choice):
-    """A choice whose names are looked up on first use (so that ``hil --help`` imports nothing heavy).
-
-    Parameters
-    ----------
-    source : callable
-        Returns the allowed names.
-    """
-
-    def __init__(self, source: Callable[[], Any]) -> None:
-        self.source, self.case_sensitive = source, True
-
-    @property
-    def choices(self) -> tuple[str, ...]:  # type: ignore[override]
-        return tuple(self.source())
-
-
-def registered_choice(kind: str, *, campaign: bool = True) -> LazyChoice:
-    """The registered names of ``kind`` (:mod:`sdff.registry`), campaign-capable ones only by default."""
-    return LazyChoice(lambda: registry(kind).names(campaign=campaign))
-
-
 def _profiles() -> tuple[str, ...]:
     from hil.plant.effects import PROFILES
 
@@ -105,19 +84,6 @@ def _profiles() -> tuple[str, ...]:
 
 #: The realism profiles (:data:`hil.plant.effects.PROFILES`).
 PROFILE_CHOICE = LazyChoice(_profiles)
-
-
-class _LazyHelpOption(click.Option):
-    """An option whose help text is computed when ``--help`` shows it."""
-
-    def __init__(self, *args: Any, help_fn: Callable[[], str] | None = None, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._help_fn = help_fn
-
-    def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
-        if self._help_fn is not None:
-            self.help, self._help_fn = self._help_fn(), None
-        return super().get_help_record(ctx)
 
 
 def _default_text(k: Key) -> str:
@@ -129,18 +95,12 @@ def _option(k: Key) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     value checked by the scenario (:func:`scenario_from` names the flag)."""
     if k.kind.startswith("choice:"):
         kind = k.kind.split(":", 1)[1]
-        return click.option(k.flag, k.name, type=registered_choice(kind), default=None, cls=_LazyHelpOption,
+        return click.option(k.flag, k.name, type=registered_choice(kind), default=None, cls=LazyHelpOption,
                             help_fn=lambda: f"{describe(kind, campaign=True)} [{k.default}]")
     if k.kind == "profile":
         return click.option(k.flag, k.name, type=PROFILE_CHOICE, default=None, help=f"{k.help} [{k.default}].")
     typ = {"float": float, "int": int, "str": str}[k.kind]
     return click.option(k.flag, k.name, type=typ, default=None, help=f"{k.help} [{_default_text(k)}].")
-
-
-def registry_option(flag: str, kind: str, default: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """An option choosing a registered ``kind`` (campaign-capable), its help listing the registry's summaries."""
-    return click.option(flag, type=registered_choice(kind), default=default, show_default=True, cls=_LazyHelpOption,
-                        help_fn=lambda: describe(kind, campaign=True))
 
 
 #: The scenario keys ``hil campaign`` has a flag for (:data:`hil.campaign.scenario.KEYS`).

@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteFloat, RunFolderProblem,
-                             check_out_file, out_dir_callback)
+                                check_out_file, out_dir_callback, registry_option)
 
 from hil.campaign.scenario import DEFAULT_SCENARIO as _DEFAULT
 from hil.cli import checks
@@ -80,8 +80,8 @@ def main() -> None:
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
-@checks.registry_option("--structure", "structure", _DEFAULT["structure"])
-@checks.registry_option("--differentiator", "differentiator", _DEFAULT["differentiator"])
+@registry_option("--structure", "structure", _DEFAULT["structure"])
+@registry_option("--differentiator", "differentiator", _DEFAULT["differentiator"])
 @with_sensor_options
 @click.option("--theta-from", "theta_from", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Use the final theta (or f) a campaign learned, from its run folder, on the reference "

@@ -19,8 +19,7 @@ from pathlib import Path
 import click
 
 from sdff.defaults import N_TRIALS
-from sdff.registry import describe, names
-from sdff.cli.usererrors import OneLineErrorGroup, out_dir_callback
+from sdff.cli.usererrors import OneLineErrorGroup, out_dir_callback, registry_option
 
 __all__ = ["main"]
 
@@ -112,10 +111,8 @@ def table1(reference: str, as_json: bool) -> None:
 
 
 @main.command("ilc-demo", short_help="Run the section-6 MIMO ILC in linear simulation.")
-@click.option("--structure", type=click.Choice(names("structure")), default="full", show_default=True,
-              help=describe("structure"))
-@click.option("--differentiator", type=click.Choice(names("differentiator", campaign=True)), default="multirate",
-              show_default=True, help=describe("differentiator", campaign=True))
+@registry_option("--structure", "structure", "full")
+@registry_option("--differentiator", "differentiator", "multirate")
 @click.option("--trials", type=click.IntRange(1, 10_000), default=N_TRIALS, show_default=True,
               help="Number of learning trials (the paper uses 20), numbered from 0.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,

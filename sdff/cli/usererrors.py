@@ -39,7 +39,8 @@ import click
 __all__ = [
     "EXIT_OK", "EXIT_USAGE", "EXIT_ABORT", "EXIT_RUN_FOLDER", "EXIT_PLANT", "EXIT_INTERRUPTED", "EXIT_CODES",
     "UserError", "BadInput", "RunFolderProblem", "PlantUnreachable", "OneLineErrorGroup", "FiniteFloat",
-    "check_out_dir", "check_out_file", "short_repr",
+    "check_out_dir", "check_out_file", "short_repr", "LazyChoice", "LazyHelpOption", "registered_choice",
+    "registry_option",
 ]
 
 EXIT_OK = 0
@@ -313,3 +314,50 @@ def out_dir_callback(name: str = "--out") -> Callable[[click.Context, click.Para
         return check_out_dir(value, name)
 
     return cb
+
+
+class LazyChoice(click.Choice):
+    """A choice whose names are looked up on first use (so that ``--help`` of the group imports
+    nothing heavy, e.g. the implementations behind a registry).
+
+    Parameters
+    ----------
+    source : callable
+        Returns the allowed names.
+    """
+
+    def __init__(self, source: Callable[[], Any]) -> None:
+        self.source, self.case_sensitive = source, True
+
+    @property
+    def choices(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(self.source())
+
+
+class LazyHelpOption(click.Option):
+    """An option whose help text is computed when ``--help`` shows it (``help_fn``)."""
+
+    def __init__(self, *args: Any, help_fn: Callable[[], str] | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._help_fn = help_fn
+
+    def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
+        if self._help_fn is not None:
+            self.help, self._help_fn = self._help_fn(), None
+        return super().get_help_record(ctx)
+
+
+def registered_choice(kind: str, *, campaign: bool = True) -> LazyChoice:
+    """The registered names of ``kind`` (:mod:`sdff.registry`), campaign-capable ones only by default."""
+    from sdff.registry import registry
+
+    return LazyChoice(lambda: registry(kind).names(campaign=campaign))
+
+
+def registry_option(flag: str, kind: str, default: str, *, campaign: bool = True
+                    ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """An option choosing a registered ``kind``, its help listing the registry's summaries (computed lazily)."""
+    from sdff.registry import describe
+
+    return click.option(flag, type=registered_choice(kind, campaign=campaign), default=default, show_default=True,
+                        cls=LazyHelpOption, help_fn=lambda: describe(kind, campaign=campaign))

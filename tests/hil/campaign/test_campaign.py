@@ -9,11 +9,14 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import rerun.chunk as rrc
 
 from hil.campaign.learn import CampaignError, run_campaign
 from hil.campaign.runfolder import RunFolder
-from hil.campaign.scenario import ScenarioError, resolve_scenario
+from hil.campaign.scenario import (DEFAULT_SCENARIO, KEYS, Scenario, ScenarioError, merge_overrides, parse_scenario,
+                                   resolve, resolve_scenario)
 
 CLI = [sys.executable, "-m", "hil.cli"]
 
@@ -224,3 +227,72 @@ def test_an_aborted_trial_ends_the_campaign_and_is_not_learned_from(tmp_path, mo
     np.testing.assert_array_equal(t1["theta_next"], t1["theta"])  # nothing learned
     assert np.isnan(t1["e"][-1]).all() and np.isfinite(t1["e"][0]).all()
     assert s["trials"][1]["rms_ek"]["y"] is not None  # the samples before the abort count
+
+
+# ----------------------------------------------------------------------------- the typed scenario
+
+_VALID = {  # a strategy of valid values per scalar key (the table's checks accept them)
+    "trials": st.integers(1, 50), "structure": st.sampled_from(["diagonal", "full"]),
+    "differentiator": st.sampled_from(["multirate", "backward"]), "initial": st.sampled_from(["zero", "model"]),
+    "weights.W_e": st.one_of(st.floats(1e-3, 1e3), st.lists(st.floats(1e-3, 1e3), min_size=2, max_size=2)),
+    "weights.W_ff": st.one_of(st.just(0.0), st.floats(1e-3, 1e3)),
+    "reference.distance": st.one_of(st.floats(-1e-3, -1e-6), st.floats(1e-6, 1e-3)),
+    "sensor.noise": st.floats(0.0, 1e-6), "sensor.delay_ticks": st.integers(0, 1024), "seed": st.integers(0, 2**32 - 1),
+    "profile": st.sampled_from(["ideal", "experiment"]), "machine": st.sampled_from(["flexible_beam", "models/x"]),
+    "effects.floor": st.booleans(), "plant.youngs_modulus": st.floats(5e10, 4e11),
+}
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.dictionaries(st.sampled_from(sorted(_VALID)), st.none(), max_size=len(_VALID)).flatmap(
+    lambda d: st.fixed_dictionaries({k: _VALID[k] for k in d})))
+def test_a_scenario_is_parsed_once_and_its_json_form_reads_back_equal(overrides):
+    sc = resolve(None, overrides)
+    assert isinstance(sc, Scenario) and parse_scenario(sc.to_dict()) == sc and parse_scenario(sc) is sc
+    d = sc.to_dict()
+    assert list(d) == list(DEFAULT_SCENARIO) and json.loads(json.dumps(d)) == d
+    for key, val in overrides.items():  # every dotted key lands where the file layout puts it
+        table, _, sub = key.partition(".")
+        got = d[table][sub] if sub else d[table]
+        assert got == (list(map(float, val)) if isinstance(val, list) else val), key
+    with pytest.raises(AttributeError):
+        sc.trials = 3  # frozen
+
+
+def test_the_defaults_table_is_the_paper_and_every_key_checks_its_default():
+    from sdff import defaults
+
+    d = DEFAULT_SCENARIO
+    assert d["trials"] == defaults.N_TRIALS and d["sensor"]["quantization"] == defaults.SENSOR_RESOLUTION
+    assert d["reference"]["duration"] == defaults.TRIAL_DURATION and d["machine"] == "flexible_beam"
+    assert resolve().to_dict() == d
+    for k in KEYS:
+        assert k.check(k.key, k.default) == k.default, k.key
+    with pytest.raises(ScenarioError, match=r"^weights must be a table; got weights=3$"):
+        merge_overrides({"weights": 3}, {"weights.W_e": 1.0})
+
+
+def test_a_run_folder_written_before_machine_existed_resumes(tmp_path):
+    """The JSON layout is kept: an old scenario.json (no ``machine``) reads as the default machine."""
+    run = tmp_path / "old"
+    run_campaign(resolve_scenario(None, {"trials": 1}), run, figures=False)
+    rf = RunFolder(run)
+    old = {k: v for k, v in rf.read_scenario().items() if k != "machine"}
+    rf.write_scenario(old)
+    rf.write_manifest(old)  # as the folder was created then
+    s = run_campaign(None, run, resume=True, trials=2, figures=False)
+    assert s["status"] == "completed" and len(s["trials"]) == 2 and s["scenario"]["machine"] == "flexible_beam"
+
+
+def test_build_gives_the_setup_of_the_scenario():
+    from hil.campaign.setup import build
+    from sdff.learning import Learner
+    from sdff.lifted_ilc import LiftedILC
+
+    setup = build(resolve(None, {"initial": "model", "machine": "flexible_beam"}))
+    assert setup.machine == "flexible_beam" and isinstance(setup.learner, Learner) and setup.plant is None
+    np.testing.assert_array_equal(setup.theta0, setup.learner.check_parameters(setup.theta0))
+    assert setup.learner.N == setup.trial.n_samples and setup.controller is setup.trial.feedback.K
+    lifted = build({"learner": "lifted", "weights": {"W_dff": 1e-6}, "initial": "model"})
+    assert isinstance(lifted.learner, LiftedILC) and lifted.theta0.shape == (lifted.trial.n_samples, 2)
+    np.testing.assert_array_equal(lifted.theta0, lifted.trial.Psi @ setup.theta0)

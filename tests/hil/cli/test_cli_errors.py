@@ -178,6 +178,8 @@ CASES = {
                                "0 or between 1e-20 and 1e+20"),
     "campaign --trials 0": (lambda t, r: (H, ["campaign", "--trials", "0", "--out", str(t / "o")], t / "o"), 2,
                             "--trials"),
+    "campaign --machine empty": (lambda t, r: (H, ["campaign", "--machine", " ", "--out", str(t / "o")], t / "o"), 2,
+                                 "--machine: machine must be a machine name"),
     "campaign --rerun save=FOLDER": (lambda t, r: (H, ["campaign", "--rerun", f"save={t}", "--out", str(t / "o")],
                                                    t / "o"), 2, "--rerun"),
     # --plant
@@ -394,3 +396,29 @@ def test_plant_with_another_sensor_model_is_refused_before_the_run_folder(tmp_pa
     finally:
         srv.terminate()
         srv.communicate(timeout=30)
+
+
+def test_campaign_options_are_generated_from_the_scenario_table():
+    """Every flagged scenario key is an option of hil campaign (and nothing else sets the scenario),
+    its help shows the table's default, and a flag's bad value is reported with the flag's name."""
+    from hil.campaign.scenario import DEFAULT_SCENARIO, KEYS
+
+    cmd = hil.cli.main.main.commands["campaign"]
+    opts = {o.name: o for o in cmd.params}
+    for k in KEYS:
+        if k.flag is None:
+            continue
+        assert k.flag in opts[k.name].opts and opts[k.name].default is None, k.key
+    help_text = CliRunner().invoke(hil.cli.main.main, ["campaign", "--help"]).output
+    assert "[flexible_beam]" in help_text and "[1e-06]" in help_text and "multirate: Multirate ZOH" in help_text
+    assert DEFAULT_SCENARIO["sensor"]["quantization"] == 1e-6 and DEFAULT_SCENARIO["machine"] == "flexible_beam"
+    res = CliRunner().invoke(hil.cli.main.main, ["campaign", "--delay", "5000"])
+    assert res.exit_code == EXIT_USAGE and res.stderr.startswith("error: --delay: sensor.delay_ticks must be an "
+                                                                 "integer in [0, 1024]; got sensor.delay_ticks=5000")
+
+
+def test_hil_help_imports_neither_the_engine_nor_the_learners():
+    code = ("import sys, hil.cli.main; print(sorted(m for m in ('mujoco', 'control', 'rerun', 'numpy', 'sdff.ilc', "
+            "'sdff.differentiators') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr
