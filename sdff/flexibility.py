@@ -29,6 +29,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from sdff._validation import check_int
+from sdff.defaults import CONTROL_TS
 from sdff.learning import NormDivergence, learn
 from sdff.runner import PlantRunner, TrialResult
 
@@ -235,7 +236,7 @@ def _n_u(runner: PlantRunner) -> int:
 # ---------------------------------------------------------------------------
 
 
-def linear_beam_case(*, Ts: float = 1.0 / 128.0, fine: int = 8, settle: float = 0.75,
+def linear_beam_case(*, Ts: float = CONTROL_TS, fine: int = 8, settle: float = 0.75,
                      lifted_W_dff: float = 1e-6, rational_tau0: float = 1e-3) -> dict[str, Any]:
     """References, runner factory and learner factories for the section-6 linear model.
 

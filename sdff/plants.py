@@ -15,6 +15,7 @@ import numpy as np
 import scipy.linalg
 
 from sdff._validation import check_finite_array, check_nonnegative, check_positive
+from sdff.defaults import CONTROL_TS
 
 __all__ = [
     "modal_model",
@@ -396,7 +397,7 @@ def rigid_body_model(
     return control.c2d(sys, Ts, method="zoh")
 
 
-def beam_model(Ts: float = 1.0 / 128.0, params: ModalBeamParameters | None = None) -> BeamModel:
+def beam_model(Ts: float = CONTROL_TS, params: ModalBeamParameters | None = None) -> BeamModel:
     r"""2x2 flexible-beam model resembling the paper's setup (section 6.1, Fig. 8-9).
 
     Inputs ``(F_y [N], T_z [N m])`` and outputs ``(y [m], R_z [rad])`` after static

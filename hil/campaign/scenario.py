@@ -268,8 +268,9 @@ KEYS: tuple[Key, ...] = (
     Key("weights.W_dff", _paper.ILC_WEIGHTS["W_dff"], _weight(False), "Change weight W_dff >= 0", "--W-dff",
         "W_dff"),
     Key("reference.distance", _B["distance"], _number(-1e-3, 1e-3), "y move in m", "--distance"),
-    *(Key(f"reference.{k}", _B[k], _number(0.0, MAX_REFERENCE_BOUND, lo_open=True), f"{what} bound of the y profile")
-      for k, what in (("v_max", "Velocity"), ("a_max", "Acceleration"), ("j_max", "Jerk"), ("s_max", "Snap"))),
+    *(Key(f"reference.{k}", _B[k], _number(0.0, MAX_REFERENCE_BOUND, lo_open=True), f"{what} bound in {unit}")
+      for k, what, unit in (("v_max", "Velocity", "m/s"), ("a_max", "Acceleration", "m/s^2"),
+                            ("j_max", "Jerk", "m/s^3"), ("s_max", "Snap", "m/s^4"))),
     Key("reference.duration", _paper.TRIAL_DURATION, _duration, "Trial length in s", "--duration"),
     Key("reference.t_start", _paper.MOTION_START, _t_start, "Start of the move in s"),
     Key("reference.order", 4, _integer(1, 4), "Profile order 1..4", kind="int"),

@@ -26,7 +26,7 @@ from sdff.registry import describe
 
 from hil.campaign.scenario import KEYS, Key, Scenario
 
-__all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "scenario_options", "scenario_overrides", "scenario_from",
+__all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "reference_options", "reference_overrides", "scenario_options", "scenario_overrides", "scenario_from",
            "check_campaign_out",
            "check_resume_dir", "check_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
 
@@ -112,6 +112,25 @@ def scenario_options(f: Callable[..., Any]) -> Callable[..., Any]:
     for k in reversed(FLAGGED):
         f = _option(k)(f)
     return f
+
+
+#: The ``[reference]`` keys, options of ``hil trial --theta-from`` (``--rz-distance`` for ``reference.rz_distance``).
+REFERENCE_KEYS: tuple[Key, ...] = tuple(k for k in KEYS if k.key.startswith("reference."))
+
+
+def reference_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorate ``hil trial`` with one option per ``[reference]`` key of the table (parameter ``ref_<name>``)."""
+    for k in reversed(REFERENCE_KEYS):
+        sub = k.key.split(".", 1)[1]
+        f = click.option(f"--{sub.replace('_', '-')}", f"ref_{sub}", type={"float": float, "int": int}[k.kind],
+                         default=None, help=f"With --theta-from: {k.help}.")(f)
+    return f
+
+
+def reference_overrides(params: dict[str, Any]) -> dict[str, Any]:
+    """Pop the reference options from a command's ``params``; return the ``[reference]`` keys given."""
+    got = {k.key.split(".", 1)[1]: params.pop(f"ref_{k.key.split('.', 1)[1]}", None) for k in REFERENCE_KEYS}
+    return {k: v for k, v in got.items() if v is not None}
 
 
 def scenario_overrides(params: dict[str, Any]) -> dict[str, Any]:

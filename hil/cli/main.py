@@ -86,32 +86,22 @@ def main() -> None:
 @click.option("--theta-from", "theta_from", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Use the final theta (or f) a campaign learned, from its run folder, on the reference "
                    "given by the options below; the trial's run folder records where it came from.")
-@click.option("--distance", type=float, default=None, help="With --theta-from: y move in m.")
-@click.option("--duration", type=float, default=None, help="With --theta-from: trial length in s.")
-@click.option("--order", type=click.IntRange(1, 4), default=None, help="With --theta-from: profile order 1..4.")
-@click.option("--rz-distance", type=float, default=None, help="With --theta-from: an R_z move in rad.")
-@click.option("--v-max", type=float, default=None, help="With --theta-from: velocity bound in m/s.")
-@click.option("--a-max", type=float, default=None, help="With --theta-from: acceleration bound in m/s^2.")
-@click.option("--j-max", type=float, default=None, help="With --theta-from: jerk bound in m/s^3.")
-@click.option("--s-max", type=float, default=None, help="With --theta-from: snap bound in m/s^4.")
-@click.option("--t-start", type=float, default=None, help="With --theta-from: start of the move in s.")
+@checks.reference_options
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="With --theta-from: run folder of the trial [runs/<time>_<random>_trial].")
 @click.option("--profile", type=checks.PROFILE_CHOICE, default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, distance, duration,
-          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, as_json) -> None:
+def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, out_dir, profile,
+          as_json, **reference) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
     feedforward. With --theta-from RUN_DIR: the feedforward a campaign learned, on the
     reference of that campaign changed by the reference options.
     """
-    ref_opts = {"distance": distance, "duration": duration, "order": order, "rz_distance": rz_distance,
-                "v_max": v_max, "a_max": a_max, "j_max": j_max, "s_max": s_max, "t_start": t_start}
-    ref_opts = {k: v for k, v in ref_opts.items() if v is not None}
+    ref_opts = checks.reference_overrides(reference)
     if theta_from is None:
         if ref_opts or out_dir is not None:
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")

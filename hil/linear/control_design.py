@@ -15,6 +15,7 @@ import control
 import numpy as np
 
 from sdff._validation import check_positive
+from sdff.defaults import CONTROL_TS
 from sdff.feedback import FeedbackDesign, design_pd_notch
 from sdff.plants import rigid_body_model as sdff_rigid_body_model
 
@@ -59,7 +60,7 @@ def first_flexible_hz(params: BeamParameters | None = None) -> float:
 
 def design_feedback(
     params: BeamParameters | None = None,
-    Ts: float = 1.0 / 128.0,
+    Ts: float = CONTROL_TS,
     *,
     bandwidth_hz: float = 5.0,
     notch_hz: float | None | str = "first_flexible",

@@ -30,6 +30,8 @@ from typing import Any
 
 from distributed import WorkerPlugin
 
+from sdff.defaults import CONTROL_TS
+
 __all__ = ["run_point", "install_setup_cache", "WarmUp", "StopSink", "LOCK_WAIT_S"]
 
 #: How long a point waits for its run folder's lock (held by a campaign of an earlier,
@@ -56,7 +58,7 @@ def install_setup_cache(maxsize: int = _CACHE_SIZE) -> None:
     cache: OrderedDict[tuple, Any] = OrderedDict()
 
     @functools.wraps(original)
-    def design_feedback(params: Any = None, Ts: float = 1.0 / 128.0, *args: Any, **kwargs: Any) -> Any:
+    def design_feedback(params: Any = None, Ts: float = CONTROL_TS, *args: Any, **kwargs: Any) -> Any:
         if args or kwargs:
             return original(params, Ts, *args, **kwargs)
         key = (params, float(Ts))
