@@ -38,7 +38,7 @@ from sdff.learning import learn as learn_trials
 from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
-from hil.model.conditions import AXES, AXIS_UNITS, INPUT_UNITS, INPUTS
+from hil.model.conditions import AXES
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
 from hil.campaign.setup import Setup, build
@@ -74,20 +74,21 @@ def trial_arrays(j: int, res: TrialResult, theta: np.ndarray, theta_next: np.nda
     return arrays
 
 
-def _rms(x: np.ndarray | None) -> dict[str, float | None]:
+def _rms(x: np.ndarray | None, axes: Sequence[str]) -> dict[str, float | None]:
     if x is None:
-        return {a: None for a in AXES}
+        return {a: None for a in axes}
     ok = ~np.isnan(x).any(axis=1)
-    return rms_per_axis(x[ok], AXES) if ok.any() else {a: None for a in AXES}
+    return rms_per_axis(x[ok], tuple(axes)) if ok.any() else {a: None for a in axes}
 
 
-def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
-    """JSON-friendly summary of one trial (a line of ``trials.jsonl``)."""
+def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str],
+                         axes: Sequence[str] = AXES) -> dict[str, Any]:
+    """JSON-friendly summary of one trial (a line of ``trials.jsonl``); ``axes``: the machine's."""
     return {
         "trial": j,
-        "rms_ek": _rms(data["e"]),
-        "rms_et": _rms(data["e_fine"]),
-        "rms_et_true": _rms(data.get("e_fine_true")),
+        "rms_ek": _rms(data["e"], axes),
+        "rms_et": _rms(data["e_fine"], axes),
+        "rms_et_true": _rms(data.get("e_fine_true"), axes),
         "theta": {n: float(v) for n, v in zip(names, data["theta"])} if names else {},
         "aborted": bool(data["aborted"]),
         "abort_reason": str(data["abort_reason"]) or None,
@@ -97,8 +98,8 @@ def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str]) -> 
 class _SinkObserver:
     """The learning loop's observer: trial -> arrays + summary -> every sink."""
 
-    def __init__(self, sinks: list[CampaignSink], names: Sequence[str]) -> None:
-        self.sinks, self.names = sinks, tuple(names)
+    def __init__(self, sinks: list[CampaignSink], names: Sequence[str], axes: Sequence[str] = AXES) -> None:
+        self.sinks, self.names, self.axes = sinks, tuple(names), tuple(axes)
         self.trials: list[dict] = []
         self.physics_s = 0.0
         self.sink_s = 0.0
@@ -106,7 +107,7 @@ class _SinkObserver:
 
     def emit(self, j: int, arrays: dict[str, Any], replayed: bool) -> None:
         t0 = time.perf_counter()
-        summary = trial_summary_record(j, arrays, self.names)
+        summary = trial_summary_record(j, arrays, self.names, self.axes)
         self.trials.append(summary)
         rec = TrialRecord(index=j, arrays=arrays, summary=summary, replayed=replayed)
         for s in self.sinks:
@@ -173,10 +174,12 @@ class CampaignOutcome:
 def _campaign_info(setup: Setup, folder: RunFolder, first_trial: int) -> CampaignInfo:
     lrn, st, emu = setup.learner, setup.structure, setup.trial.emulator
     names = tuple(lrn.names or ())  # none for the lifted learner (it learns a signal, not parameters)
+    mach = emu.core.machine
     point_names, groups = emu.core.beam_point_groups()
     return CampaignInfo(
-        run_dir=str(folder.path), scenario=setup.scenario.to_dict(), trials=setup.scenario.trials, axes=AXES,
-        axis_units=AXIS_UNITS, inputs=INPUTS, input_units=INPUT_UNITS, parameter_names=names,
+        run_dir=str(folder.path), scenario=setup.scenario.to_dict(), trials=setup.scenario.trials,
+        axes=mach.axis_names, axis_units=mach.axis_units, inputs=mach.input_names, input_units=mach.input_units,
+        parameter_names=names,
         parameter_units=tuple(p.unit for p in st.parameters) if names else (), frozen=tuple(lrn.inactive),
         Ts=emu.Ts, tick=emu.tick, beam_groups=groups, beam_point_names=tuple(point_names), first_trial=first_trial)
 
@@ -238,9 +241,9 @@ def learn(setup: Setup, stop: StopRule | None, sinks: Sequence[CampaignSink], *,
     record_points : bool
         Record the beam's points for a viewer.
     """
-    stop = RmsGrowth(10.0, axis_names=AXES) if stop is None else stop
+    stop = RmsGrowth(10.0, axis_names=setup.machine.axis_names) if stop is None else stop
     info = _campaign_info(setup, folder, len(done))
-    obs = _SinkObserver(list(sinks), info.parameter_names)
+    obs = _SinkObserver(list(sinks), info.parameter_names, info.axes)
     status, reason = "running", None
     try:
         with _clean_stop():
@@ -251,7 +254,7 @@ def learn(setup: Setup, stop: StopRule | None, sinks: Sequence[CampaignSink], *,
             status, reason = _run_trials(setup, stop, obs, theta, history, record_points)
     except KeyboardInterrupt:  # the trial in progress is lost; the completed ones are on disk
         for j in folder.completed_trials()[len(obs.trials):]:  # written just before the interrupt
-            obs.trials.append(trial_summary_record(j, folder.read_trial(j), obs.names))
+            obs.trials.append(trial_summary_record(j, folder.read_trial(j), obs.names, obs.axes))
             folder.append_record(obs.trials[-1])
         status = "interrupted"
         reason = (f"interrupted after {len(obs.trials)} completed trials; continue with "

@@ -194,10 +194,26 @@ def _profile(key: str, v: Any) -> str:
 
 
 def _machine(key: str, v: Any) -> str:
-    if not isinstance(v, str) or not v.strip() or "\0" in v or len(v) > 4096:
-        raise ScenarioError(f"{key} must be a machine name (a folder under models/) or the path of a machine "
-                            f"folder; got {key}={_r(v)}", key)
+    """A machine of the library or a machine folder that :func:`hil.model.machine.load_machine` reads."""
+    from hil.model.machine import MachineError, load_machine
+
+    if not isinstance(v, str) or not v:
+        raise ScenarioError(f"machine must be a machine name or folder (a string); got machine={_r(v)}", key)
+    try:
+        load_machine(v)
+    except MachineError as exc:
+        raise ScenarioError(str(exc), key) from None
     return v
+
+
+def _check_machine_plant(machine: str, plant: tuple) -> None:
+    """``[plant]`` overrides are the flexible beam's parameters: a machine without them takes none."""
+    from hil.model.machine import load_machine
+
+    if plant and load_machine(machine).params is None:
+        raise ScenarioError(f"[plant] overrides are parameters of the flexible beam; machine "
+                            f"{load_machine(machine).name!r} takes none (got plant keys {sorted(k for k, _ in plant)})",
+                            "plant")
 
 
 def _duration(key: str, v: Any) -> float:
@@ -548,6 +564,7 @@ def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
                   sensor=SensorSpec(**tables["sensor"]), profile=v["profile"],
                   effects=tuple((k[len("effects."):], b) for k, b in flat.items() if k.startswith("effects.")),
                   plant=_plant(flat), machine=v["machine"])
+    _check_machine_plant(sc.machine, sc.plant)
     _check_motion_fits(ref)
     return sc
 

@@ -260,9 +260,11 @@ def test_a_scenario_is_parsed_once_and_its_json_form_reads_back_equal(overrides)
 
 
 def test_the_defaults_table_is_the_paper_and_every_key_checks_its_default():
+    from hil.model.machine import DEFAULT_MACHINE
     from sdff import defaults
 
     d = DEFAULT_SCENARIO
+    assert d["machine"] == DEFAULT_MACHINE
     assert d["trials"] == defaults.N_TRIALS and d["sensor"]["quantization"] == defaults.SENSOR_RESOLUTION
     assert d["reference"]["duration"] == defaults.TRIAL_DURATION and d["machine"] == "flexible_beam"
     assert resolve().to_dict() == d
