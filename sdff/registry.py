@@ -104,11 +104,11 @@ class Registry:
                 importlib.import_module(mod)
 
     def entries(self) -> dict[str, Choice]:
-        """Name -> :class:`Choice`, in registration order (lazy entries imported)."""
+        """Name -> :class:`Choice`, in the order of :meth:`names` (lazy entries imported)."""
         self._load()
         for name in self.lazy:
             self._load_lazy(name)
-        return dict(self._entries)
+        return {c.name: c for c in self._ordered()}
 
     def _load_lazy(self, name: str) -> None:
         if name in self.lazy and name not in self._entries:
@@ -125,11 +125,17 @@ class Registry:
     def __getitem__(self, name: str) -> Choice:
         return self.get(name)
 
+    def _ordered(self) -> list[Choice]:
+        """Entries in the order of their providers (then of registration), whatever imported them first."""
+        rank = {m: i for i, m in enumerate(self.providers)}
+        seq = list(self._entries.values())
+        return sorted(seq, key=lambda c: (rank.get(getattr(c.factory, "__module__", None), len(rank)), seq.index(c)))
+
     def names(self, *, campaign: bool = False) -> list[str]:
         """Registered names (only those an emulator campaign can use when ``campaign``); lazy entries
         are listed without importing them."""
         self._load()
-        out = [c.name for c in self._entries.values() if c.campaign or not campaign]
+        out = [c.name for c in self._ordered() if c.campaign or not campaign]
         return out + [n for n in self.lazy if n not in self._entries]
 
     def get(self, name: str, *, campaign: bool = False, key: str | None = None) -> Choice:

@@ -12,9 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 import rerun.chunk as rrc
+from click.testing import CliRunner
 
 from hil.campaign.learn import CampaignError, run_campaign
 from hil.campaign.runfolder import RunFolder
+from hil.cli.main import main as hil_main
 from hil.campaign.scenario import (DEFAULT_SCENARIO, KEYS, Scenario, ScenarioError, merge_overrides, parse_scenario,
                                    resolve, resolve_scenario)
 
@@ -122,9 +124,8 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
             proc.kill()
     n_before = len(RunFolder(killed).completed_trials())
     assert 4 <= n_before < trials
-    out = subprocess.run(CLI + ["campaign", "--resume", str(killed), "--json"], capture_output=True, text=True,
-                         timeout=600)
-    assert out.returncode == 0, out.stderr
+    out = CliRunner().invoke(hil_main, ["campaign", "--resume", str(killed), "--json"])  # in process: no kill here
+    assert out.exit_code == 0, out.stderr
     resumed = json.loads(out.stdout)
     assert len(resumed["trials"]) == trials
     run_campaign(resolve_scenario(None, {"trials": trials}), tmp_path / "straight", figures=False)
@@ -147,10 +148,9 @@ def test_bad_scenario_files_are_rejected_and_nothing_is_written(tmp_path, text, 
     f = tmp_path / "bad.toml"
     f.write_text(text)
     run = tmp_path / "run"
-    out = subprocess.run(CLI + ["campaign", "--scenario", str(f), "--out", str(run)], capture_output=True,
-                         text=True, timeout=120)
-    assert out.returncode != 0
-    assert key in out.stderr, out.stderr
+    out = CliRunner().invoke(hil_main, ["campaign", "--scenario", str(f), "--out", str(run)])
+    assert out.exit_code == 2 and isinstance(out.exception, SystemExit)
+    assert key in out.stderr and out.stderr.count("\n") == 1, out.stderr
     assert not run.exists()
     with pytest.raises(ScenarioError, match=key.split(".")[-1] if key != "not valid TOML" else key):
         resolve_scenario(f)
@@ -175,16 +175,15 @@ def test_compare_cli_tables_runs_side_by_side(short_run, tmp_path):
     other = tmp_path / "diag"
     run_campaign(resolve_scenario(None, {"trials": 2, "structure": "diagonal"}), other, figures=False)
     fig = tmp_path / "cmp.png"
-    out = subprocess.run(CLI + ["compare", str(run), str(other), "--out", str(fig), "--json"],
-                         capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
+    out = CliRunner().invoke(hil_main, ["compare", str(run), str(other), "--out", str(fig), "--json"])
+    assert out.exit_code == 0, out.stderr
     obj = json.loads(out.stdout)
     assert [r["structure"] for r in obj["runs"]] == ["full", "diagonal"]
     assert [r["trials"] for r in obj["runs"]] == [3, 2]
     assert obj["runs"][1]["final_rms_ek"]["rz"] > obj["runs"][0]["final_rms_ek"]["rz"]
     assert fig.stat().st_size > 5000
-    bad = subprocess.run(CLI + ["compare", str(tmp_path)], capture_output=True, text=True, timeout=60)
-    assert bad.returncode != 0 and "summary.json" in bad.stderr
+    bad = CliRunner().invoke(hil_main, ["compare", str(tmp_path)])
+    assert bad.exit_code == 4 and "summary.json" in bad.stderr
 
 
 def test_sigint_stops_cleanly_with_a_resumable_run_folder(tmp_path):
@@ -238,7 +237,7 @@ _VALID = {  # a strategy of valid values per scalar key (the table's checks acce
     "weights.W_ff": st.one_of(st.just(0.0), st.floats(1e-3, 1e3)),
     "reference.distance": st.one_of(st.floats(-1e-3, -1e-6), st.floats(1e-6, 1e-3)),
     "sensor.noise": st.floats(0.0, 1e-6), "sensor.delay_ticks": st.integers(0, 1024), "seed": st.integers(0, 2**32 - 1),
-    "profile": st.sampled_from(["ideal", "experiment"]), "machine": st.sampled_from(["flexible_beam", "models/x"]),
+    "profile": st.sampled_from(["ideal", "experiment"]), "machine": st.just("flexible_beam"),
     "effects.floor": st.booleans(), "plant.youngs_modulus": st.floats(5e10, 4e11),
 }
 
@@ -292,7 +291,8 @@ def test_build_gives_the_setup_of_the_scenario():
     from sdff.lifted_ilc import LiftedILC
 
     setup = build(resolve(None, {"initial": "model", "machine": "flexible_beam"}))
-    assert setup.machine == "flexible_beam" and isinstance(setup.learner, Learner) and setup.plant is None
+    assert setup.machine.name == "flexible_beam" and isinstance(setup.learner, Learner) and setup.plant is None
+    assert setup.machine is setup.trial.emulator.machine
     np.testing.assert_array_equal(setup.theta0, setup.learner.check_parameters(setup.theta0))
     assert setup.learner.N == setup.trial.n_samples and setup.controller is setup.trial.feedback.K
     lifted = build({"learner": "lifted", "weights": {"W_dff": 1e-6}, "initial": "model"})

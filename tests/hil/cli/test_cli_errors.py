@@ -179,7 +179,7 @@ CASES = {
     "campaign --trials 0": (lambda t, r: (H, ["campaign", "--trials", "0", "--out", str(t / "o")], t / "o"), 2,
                             "--trials"),
     "campaign --machine empty": (lambda t, r: (H, ["campaign", "--machine", " ", "--out", str(t / "o")], t / "o"), 2,
-                                 "--machine: machine must be a machine name"),
+                                 "--machine: machine must be a machine folder with a machine.toml"),
     "campaign --rerun save=FOLDER": (lambda t, r: (H, ["campaign", "--rerun", f"save={t}", "--out", str(t / "o")],
                                                    t / "o"), 2, "--rerun"),
     # --plant
@@ -413,7 +413,7 @@ def test_campaign_options_are_generated_from_the_scenario_table():
     assert "[flexible_beam]" in help_text and "[1e-06]" in help_text and "multirate: Multirate ZOH" in help_text
     assert DEFAULT_SCENARIO["sensor"]["quantization"] == 1e-6 and DEFAULT_SCENARIO["machine"] == "flexible_beam"
     res = CliRunner().invoke(hil.cli.main.main, ["campaign", "--delay", "5000"])
-    assert res.exit_code == EXIT_USAGE and res.stderr.startswith("error: --delay: sensor.delay_ticks must be an "
+    assert res.exit_code == EXIT_USAGE and res.stderr.startswith("Error: --delay: sensor.delay_ticks must be an "
                                                                  "integer in [0, 1024]; got sensor.delay_ticks=5000")
 
 
