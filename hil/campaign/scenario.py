@@ -371,7 +371,7 @@ class Scenario:
     """A validated campaign scenario (module docstring); build it with :meth:`parse`.
 
     ``effects`` (switches of single realism effects) and ``plant`` (the physics that differ
-    from the nominal machine) hold only the keys given, as sorted-by-insertion pairs.
+    from the nominal machine) hold only the keys given, as (name, value) pairs in the order given.
     """
 
     trials: int
