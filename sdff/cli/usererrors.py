@@ -331,6 +331,7 @@ class LazyChoice(click.Choice):
 
     @property
     def choices(self) -> tuple[str, ...]:  # type: ignore[override]
+        """The allowed names, from ``source`` (looked up each time: a registry may grow)."""
         return tuple(self.source())
 
 
@@ -342,6 +343,7 @@ class LazyHelpOption(click.Option):
         self._help_fn = help_fn
 
     def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
+        """Compute the help text (once), then click's help record of the option."""
         if self._help_fn is not None:
             self.help, self._help_fn = self._help_fn(), None
         return super().get_help_record(ctx)
