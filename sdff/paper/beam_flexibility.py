@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from sdff.defaults import REFERENCE_BOUNDS
+from sdff.defaults import CONTROL_TS, REFERENCE_BOUNDS
 from sdff.differentiators import make_differentiator
 from sdff.feedback import design_beam_feedback
 from sdff.flexibility import LearnerFactory, basis_and_lifted_learners
@@ -28,7 +28,7 @@ from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
 __all__ = ["linear_beam_case"]
 
 
-def linear_beam_case(*, Ts: float = 1.0 / 128.0, fine: int = 8, settle: float = 0.75,
+def linear_beam_case(*, Ts: float = CONTROL_TS, fine: int = 8, settle: float = 0.75,
                      lifted_W_dff: float = 1e-6, rational_tau0: float = 1e-3) -> dict[str, Any]:
     """References, runner factory and learner factories for the section-6 linear model.
 

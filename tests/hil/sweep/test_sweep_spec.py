@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hil.model.beam import BeamParameters
-from hil.campaign.learn import build_campaign
+from hil.campaign.setup import build
 from hil.campaign.scenario import ScenarioError, resolve_scenario, validate_scenario
 from hil.sweep import SweepSpecError, load_spec, parse_spec
 from hil.sweep.progress import SweepProgress, format_duration
@@ -118,12 +118,12 @@ def test_plant_table_validates_and_reaches_the_emulator():
                                  "plant.kelvin_voigt_time": 1e-4})
     assert sc["plant"] == {"suspension_stiffness_y": 90.0, "coil_mass": [0.01, 0.02, 0.015],
                            "kelvin_voigt_time": 1e-4}
-    setup, _, _ = build_campaign(sc)
+    setup = build(sc).trial
     p = setup.emulator.params
     assert p.suspension_stiffness_y == 90.0 and p.coil_mass == (0.01, 0.02, 0.015) and p.kelvin_voigt_time == 1e-4
     assert p.suspension_stiffness_rz == BeamParameters().suspension_stiffness_rz
     assert resolve_scenario()["plant"] == {}
-    assert build_campaign(resolve_scenario())[0].emulator.params == BeamParameters()
+    assert build(resolve_scenario()).trial.emulator.params == BeamParameters()
     for bad, needle in ((["plant.youngs_modulus", 1e9], "plant.youngs_modulus must be a finite number >= 5e+10"),
                         (["plant.coil_mass", [0.01, 0.2, 0.01]], "plant.coil_mass[1] must be a finite number"),
                         (["plant.coil_mass", 0.01], "plant.coil_mass must be a list of 3 numbers"),
@@ -159,23 +159,24 @@ def test_results_table_is_exact_appends_and_cuts_a_torn_line(tmp_path):
 
 def test_setup_cache_returns_the_same_design_for_the_same_plant():
     from hil.campaign import setup as trial_module
+    from hil.model.machine import load_machine
     from hil.sweep.worker import install_setup_cache
 
-    original = trial_module.design_feedback
+    original = trial_module.machine_feedback
     try:
         install_setup_cache(maxsize=2)
         install_setup_cache()  # idempotent
-        f = trial_module.design_feedback
+        f = trial_module.machine_feedback
         assert f is not original and f.sweep_cache is not None
-        p = BeamParameters().replace(suspension_stiffness_y=80.0)
+        p = load_machine(None, BeamParameters().replace(suspension_stiffness_y=80.0))
         a = f(p, 1 / 128)
-        assert f(BeamParameters().replace(suspension_stiffness_y=80.0), 1 / 128) is a
-        assert f(None, 1 / 128) is not a and f(BeamParameters(), 1 / 128) is not a
+        assert f(load_machine(None, BeamParameters().replace(suspension_stiffness_y=80.0)), 1 / 128) is a
+        assert f(load_machine(), 1 / 128) is not a and f(load_machine(None, BeamParameters()), 1 / 128) is not a
         assert len(f.sweep_cache) == 2  # maxsize
         ref = original(p, 1 / 128)
         assert np.array_equal(np.asarray(ref.K.A), np.asarray(a.K.A))
     finally:
-        trial_module.design_feedback = original
+        trial_module.machine_feedback = original
 
 
 def test_progress_line_and_eta():
