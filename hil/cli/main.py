@@ -326,8 +326,10 @@ def _closing_lines(summary: dict, rerun_mode: str) -> None:
     """What ran, where its figures are and how to open its recording (stderr, once)."""
     from sdff.registry import DIFFERENTIATORS, STRUCTURES
 
-    sc = summary.get("scenario", {})
-    st, df = STRUCTURES.get(sc.get("structure")), DIFFERENTIATORS.get(sc.get("differentiator"))
+    sc = summary.get("scenario") or {}
+    if not sc.get("structure") or not sc.get("differentiator"):
+        return
+    st, df = STRUCTURES.get(sc["structure"]), DIFFERENTIATORS.get(sc["differentiator"])
     click.echo(f"ran: {sc.get('structure')} structure{f' {st.equation}' if st and st.equation else ''}, "
                f"{sc.get('differentiator')} differentiator{f' {df.equation}' if df and df.equation else ''}", err=True)
     if summary.get("figures"):

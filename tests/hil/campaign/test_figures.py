@@ -57,13 +57,14 @@ def test_an_aborted_run_says_why_and_draws_without_warnings(tmp_path, monkeypatc
     import matplotlib.figure
 
     import hil.campaign.learn as hc
+    import hil.loop.batch as batch
     from hil.campaign.scenario import resolve_scenario
 
-    class Kicking(hc.EmulatorRunner):
+    class Kicking(batch.EmulatorRunner):
         def run_trial(self, u_ff):
             return super().run_trial(u_ff * (2000.0 if self.trial_index == 1 else 1.0))
 
-    monkeypatch.setattr(hc, "EmulatorRunner", Kicking)
+    monkeypatch.setattr(batch, "EmulatorRunner", Kicking)  # the in-process port of Setup.runner
     s = hc.run_campaign(resolve_scenario(None, {"trials": 3, "initial": "model"}), tmp_path / "r", figures=False)
     assert s["status"] == "aborted"
     texts = []
