@@ -11,25 +11,34 @@ Versions
 --------
 1
     The plain packets below; accepted by a server without a secret, which binds to a
-    loopback address only (unless started ``--insecure``).
+    loopback address only (unless started ``--insecure``). Nothing is authenticated.
 2
-    Authenticated: the same layout with version byte 2, followed by a 32-byte tag,
-    ``HMAC-SHA256(secret, every byte before the tag)``. A server with a secret accepts
-    only version 2 and answers with version 2.
+    Authenticated sessions (:mod:`hil.net.session`): HELLO / CHALLENGE with fresh nonces
+    from both sides, then every packet has the layout of version 1 with version byte 2,
+    followed by a 44-byte trailer: session id (u32), counter (u64, strictly increasing per
+    direction, checked by a sliding anti-replay window) and
+    ``HMAC-SHA256(K_dir, every byte before the tag)`` with the session's key of that
+    direction. A server with a secret accepts only version 2 and answers with version 2.
 
 =====  ================  =========  ======================================================
-type   name              direction  size (version 1; version 2 adds 32 bytes)
+type   name              direction  size (version 1; version 2 adds 44 bytes)
 =====  ================  =========  ======================================================
 1      SENSOR            S -> C     96 bytes: status, epoch, nonce, tick, time, 5 sensors,
                                     3 applied currents
 2      COMMAND           C -> S     48 bytes: epoch, tick, 3 currents
 3      RESET             C -> S     16 bytes: options, trial index, nonce
 4      STATS_REQUEST     C -> S     16 bytes: nonce
-5      STATS_REPLY       S -> C     16 bytes + UTF-8 JSON
-6      HOLD              C -> S     48 bytes: n, epoch, tick, 3 currents held n ticks
-                                    (lockstep: one packet per controller period)
+5      STATS_REPLY       S -> C     16 bytes + UTF-8 JSON (the full statistics only to the
+                                    owner or an authenticated session; else a small one)
+6      HOLD              C -> S     48 bytes: n (1..16), epoch, tick, 3 currents held n
+                                    ticks (lockstep: one packet per controller period)
 7      SENSOR_BLOCK      S -> C     32 + 80 n bytes: the n readings of a HOLD
 8      RELEASE           C -> S     16 bytes: epoch, nonce (ends the session)
+9      HELLO             C -> S     140 bytes, version 2 only: client nonce (padded to the
+                                    size of the CHALLENGE: no amplification)
+10     CHALLENGE         S -> C     140 bytes, version 2 only: client nonce, server nonce,
+                                    session id, the client's address, handshake tag
+11     BUSY              S -> C     32 bytes: nonce, owner for (s), lease ends in (s)
 =====  ================  =========  ======================================================
 
 :func:`decode` turns bytes into one of the packet classes or raises
@@ -64,6 +73,10 @@ __all__ = [
     "HOLD",
     "SENSOR_BLOCK",
     "RELEASE",
+    "HELLO",
+    "CHALLENGE",
+    "BUSY",
+    "TRAILER_SIZE",
     "Status",
     "TRIP_MASK",
     "RESET_CLEAR_FAULTS_ONLY",
@@ -75,6 +88,8 @@ __all__ = [
     "StatsRequest",
     "StatsReply",
     "SensorBlock",
+    "BusyPacket",
+    "Challenge",
     "BLOCK_ROW_DTYPE",
     "BLOCK_ROW_UNPACK",
     "ProtocolError",
@@ -87,7 +102,13 @@ __all__ = [
     "pack_release",
     "pack_stats_request",
     "pack_stats_reply",
-    "sign",
+    "seal",
+    "sealed_sid",
+    "pack_hello",
+    "decode_hello",
+    "pack_challenge",
+    "decode_challenge",
+    "pack_busy",
     "check_secret",
     "request_sizes",
     "parse_address",
@@ -105,14 +126,18 @@ VERSION: int = 1
 VERSION_AUTH: int = 2
 #: Size of the HMAC-SHA256 tag that ends a version-2 packet, bytes.
 TAG_SIZE: int = 32
+#: Size of the version-2 trailer: session id (u32), counter (u64), tag.
+TRAILER_SIZE: int = 12 + TAG_SIZE
 #: Most ticks one HOLD packet may hold (its SENSOR_BLOCK answer stays below 1472 bytes).
 MAX_HOLD: int = 16
 #: Shortest secret accepted, bytes.
 MIN_SECRET: int = 16
 
 SENSOR, COMMAND, RESET, STATS_REQUEST, STATS_REPLY, HOLD, SENSOR_BLOCK, RELEASE = 1, 2, 3, 4, 5, 6, 7, 8
+HELLO, CHALLENGE, BUSY = 9, 10, 11
 _TYPE_NAMES = {SENSOR: "SENSOR", COMMAND: "COMMAND", RESET: "RESET", STATS_REQUEST: "STATS_REQUEST",
-               STATS_REPLY: "STATS_REPLY", HOLD: "HOLD", SENSOR_BLOCK: "SENSOR_BLOCK", RELEASE: "RELEASE"}
+               STATS_REPLY: "STATS_REPLY", HOLD: "HOLD", SENSOR_BLOCK: "SENSOR_BLOCK", RELEASE: "RELEASE",
+               HELLO: "HELLO", CHALLENGE: "CHALLENGE", BUSY: "BUSY"}
 
 _PREFIX = struct.Struct("<4sBB")                # magic, version, type
 _SENSOR = struct.Struct("<4sBBHIIQd5d3d")        # 96 bytes
@@ -123,15 +148,20 @@ _STATS_HEAD = struct.Struct("<4sBBHII")          # 16 bytes + JSON
 _RELEASE = struct.Struct("<4sBBHII")             # 16 bytes: reserved, epoch, nonce
 _BLOCK_HEAD = struct.Struct("<4sBBHIIQH6x")      # 32 bytes: status, epoch, nonce, first tick, n
 _BLOCK_ROW = struct.Struct("<H6xd5d3d")          # 80 bytes: status, time, 5 sensors, 3 currents
+_BUSY = struct.Struct("<4sBBHIdd4x")             # 32 bytes: reserved, nonce, owner for s, lease ends in s
+_CHALLENGE = struct.Struct("<4sBB2xI16s16sB63s")  # 108 bytes + tag: sid, cn, sn, peer address (len, text)
+_HELLO = struct.Struct("<4sBB2x16s")              # 24 bytes, padded to the CHALLENGE's size
+_TRAILER = struct.Struct("<IQ")                  # session id, counter
+HANDSHAKE_SIZE = _CHALLENGE.size + TAG_SIZE      # 140 bytes
 #: unpack one SENSOR_BLOCK row at an offset: (status, time, 5 sensors, 3 currents)
 BLOCK_ROW_UNPACK = _BLOCK_ROW.unpack_from
 #: Fixed sizes of the fixed-size types (version 1; version 2 adds TAG_SIZE).
 SIZES = {SENSOR: _SENSOR.size, COMMAND: _COMMAND.size, RESET: _RESET.size,
-         STATS_REQUEST: _STATS_REQUEST.size, HOLD: _COMMAND.size, RELEASE: _RELEASE.size}
+         STATS_REQUEST: _STATS_REQUEST.size, HOLD: _COMMAND.size, RELEASE: _RELEASE.size, BUSY: _BUSY.size}
 assert (_SENSOR.size, _COMMAND.size, _RESET.size, _BLOCK_HEAD.size, _BLOCK_ROW.size) == (96, 48, 16, 32, 80)
 
 #: Largest JSON payload of a STATS_REPLY (fits one UDP datagram, with a tag).
-MAX_JSON = 65507 - _STATS_HEAD.size - TAG_SIZE
+MAX_JSON = 65507 - _STATS_HEAD.size - TRAILER_SIZE
 
 #: RESET option bit 0: clear latched faults only, keep the state and the tick counter.
 RESET_CLEAR_FAULTS_ONLY: int = 0x0001
@@ -140,8 +170,9 @@ RESET_CLEAR_FAULTS_ONLY: int = 0x0001
 def request_sizes(version: int) -> frozenset[int]:
     """Datagram sizes a server can accept (controller -> server types, and SENSOR, whose
     arrival is counted as ``unexpected_type``): a cheap first filter before decoding."""
-    extra = TAG_SIZE if version == VERSION_AUTH else 0
-    return frozenset(s + extra for s in (_RESET.size, _COMMAND.size, _SENSOR.size))
+    if version == VERSION_AUTH:
+        return frozenset([HANDSHAKE_SIZE] + [s + TRAILER_SIZE for s in (_RESET.size, _COMMAND.size, _SENSOR.size)])
+    return frozenset((_RESET.size, _COMMAND.size, _SENSOR.size))
 
 
 class Status:
@@ -309,6 +340,38 @@ class SensorBlock(NamedTuple):
         return np.frombuffer(self.rows, dtype=BLOCK_ROW_DTYPE)
 
 
+class BusyPacket(NamedTuple):
+    """BUSY (type 11, server -> client): the plant is owned by another session.
+
+    Attributes
+    ----------
+    nonce : int
+        The nonce of the refused request.
+    owner_for_s : float
+        How long the owner has held the plant, s.
+    lease_left_s : float
+        When the owner's lease ends without more control traffic, s from now.
+    """
+
+    nonce: int
+    owner_for_s: float
+    lease_left_s: float
+
+    def message(self) -> str:
+        """One line for humans."""
+        return (f"busy (owner since {self.owner_for_s:.1f} s ago, lease ends in {self.lease_left_s:.1f} s "
+                "unless the owner keeps commanding)")
+
+
+class Challenge(NamedTuple):
+    """CHALLENGE (type 10, server -> client): the server's half of the handshake."""
+
+    sid: int
+    cn: bytes
+    sn: bytes
+    peer: str
+
+
 # ---------------------------------------------------------------------- authentication
 def check_secret(name: str, secret: Any) -> bytes | None:
     """``secret`` as bytes (str: UTF-8; None: no authentication), at least 16 bytes.
@@ -329,23 +392,89 @@ def check_secret(name: str, secret: Any) -> bytes | None:
     return bytes(secret)
 
 
-def sign(data: bytes, key: bytes | None) -> bytes:
-    """Version 2: set the version byte to 2 and append ``HMAC-SHA256(key, data)``; no key:
-    ``data`` unchanged (version 1)."""
-    if key is None:
+def seal(data: bytes, ch: Any) -> bytes:
+    """Version 2: set the version byte to 2 and append the trailer (``ch.sid``, the next
+    counter of ``ch``) and ``HMAC-SHA256(ch.send_key, every byte before the tag)``; no
+    channel: ``data`` unchanged (version 1)."""
+    if ch is None:
         return data
-    data = data[:4] + b"\x02" + data[5:]
-    return data + hmac.digest(key, data, "sha256")
+    data = data[:4] + b"\x02" + data[5:] + _TRAILER.pack(ch.sid, ch.next_counter())
+    return data + hmac.digest(ch.send_key, data, "sha256")
+
+
+def sealed_sid(data: bytes) -> int:
+    """The session id in the trailer of a version-2 packet (before any check)."""
+    if len(data) < _PREFIX.size + TRAILER_SIZE:
+        raise ProtocolError("malformed", f"version-2 packet must be at least {_PREFIX.size + TRAILER_SIZE} "
+                            f"bytes; got {len(data)}")
+    return _TRAILER.unpack_from(data, len(data) - TRAILER_SIZE)[0]
+
+
+def _unseal(data: bytes, ch: Any) -> bytes:
+    """Check the trailer of a version-2 packet against ``ch``; the packet without it."""
+    n = len(data) - TRAILER_SIZE
+    if n < _PREFIX.size:
+        raise ProtocolError("malformed", f"version-2 packet must be at least {_PREFIX.size + TRAILER_SIZE} "
+                            f"bytes; got {len(data)}")
+    sid, counter = _TRAILER.unpack_from(data, n)
+    if sid != ch.sid:
+        raise ProtocolError("unknown_session", f"session id must be {ch.sid}; got {sid}")
+    m = len(data) - TAG_SIZE
+    if not hmac.compare_digest(hmac.digest(ch.recv_key, data[:m], "sha256"), data[m:]):
+        raise ProtocolError("bad_auth", "HMAC-SHA256 tag does not verify (wrong key or altered packet)")
+    if not ch.window.accept(counter):
+        raise ProtocolError("replay", f"counter {counter} was seen already or is older than the window "
+                            f"(newest {ch.window.top}): a replayed packet")
+    return data[:n]
+
+
+def pack_hello(cn: bytes) -> bytes:
+    """Encode a HELLO (version 2): the client's fresh nonce, padded to :data:`HANDSHAKE_SIZE`."""
+    return _HELLO.pack(MAGIC, VERSION_AUTH, HELLO, cn).ljust(HANDSHAKE_SIZE, b"\x00")
+
+
+def decode_hello(data: bytes) -> bytes:
+    """The client nonce of a HELLO (raises :class:`ProtocolError` ``malformed``)."""
+    if len(data) != HANDSHAKE_SIZE or data[:6] != MAGIC + bytes([VERSION_AUTH, HELLO]):
+        raise ProtocolError("malformed", f"HELLO must be {HANDSHAKE_SIZE} bytes of version 2; got {len(data)}")
+    return _HELLO.unpack_from(data)[3]
+
+
+def pack_challenge(sid: int, cn: bytes, sn: bytes, peer: str, k_hs: bytes) -> bytes:
+    """Encode a CHALLENGE tagged with the handshake key ``k_hs``."""
+    p = peer.encode()[:63]
+    data = _CHALLENGE.pack(MAGIC, VERSION_AUTH, CHALLENGE, sid, cn, sn, len(p), p)
+    return data + hmac.digest(k_hs, data, "sha256")
+
+
+def decode_challenge(data: bytes, k_hs: bytes) -> Challenge:
+    """Decode and verify a CHALLENGE (``malformed`` / ``bad_auth``)."""
+    if len(data) != HANDSHAKE_SIZE or data[:6] != MAGIC + bytes([VERSION_AUTH, CHALLENGE]):
+        raise ProtocolError("malformed", f"CHALLENGE must be {HANDSHAKE_SIZE} bytes of version 2; got {len(data)}")
+    m = _CHALLENGE.size
+    if not hmac.compare_digest(hmac.digest(k_hs, data[:m], "sha256"), data[m:]):
+        raise ProtocolError("bad_auth", "CHALLENGE tag does not verify: the server does not hold the secret")
+    _, _, _, sid, cn, sn, n, p = _CHALLENGE.unpack_from(data)
+    try:
+        peer = p[:n].decode()
+    except UnicodeDecodeError:
+        raise ProtocolError("malformed", "CHALLENGE address must be UTF-8") from None
+    return Challenge(sid, cn, sn, peer)
+
+
+def pack_busy(nonce: int, owner_for_s: float, lease_left_s: float, ch: Any = None) -> bytes:
+    """Encode a BUSY answer (32 bytes)."""
+    return seal(_BUSY.pack(MAGIC, VERSION, BUSY, 0, nonce, owner_for_s, lease_left_s), ch)
 
 
 # ---------------------------------------------------------------------- packing
 def pack_sensor(status: int, epoch: int, nonce: int, tick: int, time: float,
-                sensors: Any, currents: Any, key: bytes | None = None) -> bytes:
-    """Encode a SENSOR packet (96 bytes; version 2 with ``key``)."""
-    return sign(_SENSOR.pack(MAGIC, VERSION, SENSOR, status, epoch, nonce, tick, time, *sensors, *currents), key)
+                sensors: Any, currents: Any, ch: Any = None) -> bytes:
+    """Encode a SENSOR packet (96 bytes; version 2 sealed for the session ``ch``)."""
+    return seal(_SENSOR.pack(MAGIC, VERSION, SENSOR, status, epoch, nonce, tick, time, *sensors, *currents), ch)
 
 
-def pack_sensor_block(epoch: int, nonce: int, first: int, rows: Any, key: bytes | None = None) -> bytes:
+def pack_sensor_block(epoch: int, nonce: int, first: int, rows: Any, ch: Any = None) -> bytes:
     """Encode a SENSOR_BLOCK: ``rows`` of ``(status, time, sensors, currents)`` for ticks
     ``first, first + 1, ...``; the header's status is the last row's."""
     rows = list(rows)
@@ -354,35 +483,35 @@ def pack_sensor_block(epoch: int, nonce: int, first: int, rows: Any, key: bytes 
     parts = [_BLOCK_HEAD.pack(MAGIC, VERSION, SENSOR_BLOCK, rows[-1][0], epoch, nonce, first, len(rows))]
     row = _BLOCK_ROW.pack
     parts += [row(st, t, *s, *c) for st, t, s, c in rows]
-    return sign(b"".join(parts), key)
+    return seal(b"".join(parts), ch)
 
 
-def pack_command(epoch: int, tick: int, currents: Any, key: bytes | None = None) -> bytes:
+def pack_command(epoch: int, tick: int, currents: Any, ch: Any = None) -> bytes:
     """Encode a COMMAND packet (48 bytes)."""
-    return sign(_COMMAND.pack(MAGIC, VERSION, COMMAND, 0, epoch, 0, tick, *currents), key)
+    return seal(_COMMAND.pack(MAGIC, VERSION, COMMAND, 0, epoch, 0, tick, *currents), ch)
 
 
-def pack_hold(epoch: int, tick: int, n: int, currents: Any, key: bytes | None = None) -> bytes:
+def pack_hold(epoch: int, tick: int, n: int, currents: Any, ch: Any = None) -> bytes:
     """Encode a HOLD packet (48 bytes): ``currents`` held for ``n`` ticks from ``tick``."""
-    return sign(_COMMAND.pack(MAGIC, VERSION, HOLD, n, epoch, 0, tick, *currents), key)
+    return seal(_COMMAND.pack(MAGIC, VERSION, HOLD, n, epoch, 0, tick, *currents), ch)
 
 
-def pack_reset(trial_index: int = 0, nonce: int = 0, *, options: int = 0, key: bytes | None = None) -> bytes:
+def pack_reset(trial_index: int = 0, nonce: int = 0, *, options: int = 0, ch: Any = None) -> bytes:
     """Encode a RESET packet (16 bytes)."""
-    return sign(_RESET.pack(MAGIC, VERSION, RESET, options, trial_index, nonce), key)
+    return seal(_RESET.pack(MAGIC, VERSION, RESET, options, trial_index, nonce), ch)
 
 
-def pack_release(epoch: int = 0, nonce: int = 0, key: bytes | None = None) -> bytes:
+def pack_release(epoch: int = 0, nonce: int = 0, ch: Any = None) -> bytes:
     """Encode a RELEASE packet (16 bytes)."""
-    return sign(_RELEASE.pack(MAGIC, VERSION, RELEASE, 0, epoch, nonce), key)
+    return seal(_RELEASE.pack(MAGIC, VERSION, RELEASE, 0, epoch, nonce), ch)
 
 
-def pack_stats_request(nonce: int = 0, key: bytes | None = None) -> bytes:
+def pack_stats_request(nonce: int = 0, ch: Any = None) -> bytes:
     """Encode a STATS_REQUEST packet (16 bytes)."""
-    return sign(_STATS_REQUEST.pack(MAGIC, VERSION, STATS_REQUEST, 0, 0, nonce), key)
+    return seal(_STATS_REQUEST.pack(MAGIC, VERSION, STATS_REQUEST, 0, 0, nonce), ch)
 
 
-def pack_stats_reply(status: int, epoch: int, nonce: int, stats: dict, key: bytes | None = None) -> bytes:
+def pack_stats_reply(status: int, epoch: int, nonce: int, stats: dict, ch: Any = None) -> bytes:
     """Encode a STATS_REPLY packet: 16-byte header + compact UTF-8 JSON (NaN as null)."""
     try:  # fast path: nothing to replace
         payload = json.dumps(stats, separators=(",", ":"), allow_nan=False).encode()
@@ -391,7 +520,7 @@ def pack_stats_reply(status: int, epoch: int, nonce: int, stats: dict, key: byte
     if len(payload) > MAX_JSON:
         payload = json.dumps({"error": "statistics too large for one datagram",
                               "size": len(payload)}).encode()
-    return sign(_STATS_HEAD.pack(MAGIC, VERSION, STATS_REPLY, status, epoch, nonce) + payload, key)
+    return seal(_STATS_HEAD.pack(MAGIC, VERSION, STATS_REPLY, status, epoch, nonce) + payload, ch)
 
 
 def _json_safe(obj: Any) -> Any:
@@ -405,21 +534,30 @@ def _json_safe(obj: Any) -> Any:
 
 
 # ---------------------------------------------------------------------- decoding
-def decode(data: bytes, key: bytes | None = None) -> Any:
-    """Decode one datagram (version 1 without ``key``, version 2 with it).
+def decode(data: bytes, ch: Any = None) -> Any:
+    """Decode one datagram (version 1 without ``ch``, version 2 sealed for the session ``ch``).
+
+    Parameters
+    ----------
+    data : bytes
+    ch : hil.net.session.Channel, optional
+        The session whose receive key verifies the tag and whose window refuses replays
+        (the counter of an accepted packet is recorded).
 
     Returns
     -------
     SensorPacket, CommandPacket, HoldPacket, ResetPacket, ReleasePacket, StatsRequest,
-    StatsReply or SensorBlock
+    StatsReply, SensorBlock or BusyPacket
 
     Raises
     ------
     ProtocolError
         ``cause="malformed"`` (too short, wrong magic, wrong size for its type, bad JSON),
-        ``"bad_version"`` (magic right, version neither 1 nor 2, or 2 without a key),
-        ``"unauthenticated"`` (version 1 where a key requires version 2), ``"bad_auth"``
-        (version 2 whose tag does not verify) or ``"unknown_type"``.
+        ``"bad_version"`` (magic right, version neither 1 nor 2, or 2 without a session),
+        ``"unauthenticated"`` (version 1 where a session requires version 2),
+        ``"unknown_session"`` (another session's id), ``"bad_auth"`` (the tag does not
+        verify), ``"replay"`` (a counter seen before or older than the window) or
+        ``"unknown_type"``.
     """
     n = len(data)
     if n < _PREFIX.size:
@@ -427,7 +565,7 @@ def decode(data: bytes, key: bytes | None = None) -> Any:
     magic, version, ptype = _PREFIX.unpack_from(data)
     if magic != MAGIC:
         raise ProtocolError("malformed", f"packet must start with magic {MAGIC!r}; got {magic!r}")
-    if key is None:
+    if ch is None:
         if version != VERSION:
             raise ProtocolError("bad_version", f"protocol version must be {VERSION} (no secret configured); "
                                 f"got {version}")
@@ -437,13 +575,8 @@ def decode(data: bytes, key: bytes | None = None) -> Any:
                 raise ProtocolError("unauthenticated", f"protocol version must be {VERSION_AUTH} "
                                     "(authenticated: a secret is configured); got 1")
             raise ProtocolError("bad_version", f"protocol version must be {VERSION_AUTH}; got {version}")
-        if n < _PREFIX.size + TAG_SIZE:
-            raise ProtocolError("malformed", f"version-2 packet must be at least {_PREFIX.size + TAG_SIZE} "
-                                f"bytes; got {n}")
-        n -= TAG_SIZE
-        if not hmac.compare_digest(hmac.digest(key, data[:n], "sha256"), data[n:]):
-            raise ProtocolError("bad_auth", "HMAC-SHA256 tag does not verify (wrong secret or altered packet)")
-        data = data[:n]
+        data = _unseal(data, ch)
+        n = len(data)
     if ptype == STATS_REPLY:
         if n < _STATS_HEAD.size:
             raise ProtocolError("malformed", f"STATS_REPLY must be at least {_STATS_HEAD.size} bytes; got {n}")
@@ -483,6 +616,9 @@ def decode(data: bytes, key: bytes | None = None) -> Any:
     if ptype == RELEASE:
         f = _RELEASE.unpack(data)
         return ReleasePacket(f[4], f[5])
+    if ptype == BUSY:
+        f = _BUSY.unpack(data)
+        return BusyPacket(f[4], f[5], f[6])
     f = _STATS_REQUEST.unpack(data)
     return StatsRequest(f[5])
 
