@@ -189,6 +189,7 @@ def run_campaign(
     figures: bool = True,
     sinks: Sequence[CampaignSink] = (),
     trials: int | None = None,
+    plant_secret: bytes | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) an ILC campaign and return its summary.
 
@@ -214,6 +215,16 @@ def run_campaign(
     trials : int, optional
         Resume only: extend the campaign to this many trials (the scenario's ``trials``
         is updated).
+    plant_secret : bytes, optional
+        The served plant's shared secret (:func:`hil.net.secret.read_secret_file`).
+
+    Raises
+    ------
+    ConnectionError, TimeoutError
+        The served plant failed (no answer, busy, invalid answers); the summary says
+        "aborted" with the reason first.
+    CampaignError
+        The run folder became unwritable during the run (the summary updated if it can be).
     """
     if resume:
         if run_dir is None:
@@ -229,13 +240,14 @@ def run_campaign(
     except RunFolderLocked as exc:
         raise CampaignError(str(exc)) from None
     try:
-        return _run_locked(rf, scenario, resume, rerun, plant, progress, figures, list(sinks), trials)
+        return _run_locked(rf, scenario, resume, rerun, plant, progress, figures, list(sinks), trials, plant_secret)
     finally:
         rf.unlock()
 
 
 def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str | None, plant: str | None,
-                progress: Callable | None, figures: bool, extra_sinks: list, trials: int | None) -> dict[str, Any]:
+                progress: Callable | None, figures: bool, extra_sinks: list, trials: int | None,
+                plant_secret: bytes | None = None) -> dict[str, Any]:
     try:
         if resume:
             done = rf.verify()
@@ -277,7 +289,7 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
     # (only the main thread may set handlers: a campaign in a worker thread, e.g. of a sweep, leaves them alone)
     main = threading.current_thread() is threading.main_thread()
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
-    status, stop_reason = "running", None
+    status, stop_reason, failure = "running", None, None
     try:
         for s in old:
             signal.signal(s, _interrupt_handler)
@@ -301,7 +313,7 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
         elif start >= scenario["trials"]:
             status = "completed"
         else:
-            runner = _make_runner(setup, plant, start, want_points)
+            runner = _make_runner(setup, plant, start, want_points, plant_secret)
             try:
                 out = learn(_Timed(runner, obs), ilc, theta, scenario["trials"], first_trial=start,
                             stop=RmsGrowth(10.0, axis_names=AXES), observers=[obs], history=history)
@@ -318,15 +330,22 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
         status = "interrupted"
         stop_reason = (f"interrupted after {len(obs.trials)} completed trials; continue with "
                        f"hil campaign --resume {rf.path}")
+    except (ConnectionError, TimeoutError) as exc:  # the served plant failed or misbehaved
+        failure, status, stop_reason = exc, "aborted", f"served plant: {exc}"
+    except OSError as exc:  # the run folder became unwritable (exit 4 with the path)
+        failure, status, stop_reason = exc, "aborted", f"run folder: {exc}"
     finally:
         for s, h in old.items():
             signal.signal(s, h)
     start = info.first_trial
     # the outcome is on disk before the sinks close (a served Rerun stream lingers there)
-    rf.write_summary(_summary(rf, scenario, setup, ilc, obs.trials, status,
-                              {"stop_reason": stop_reason, "stream_warning": None,
-                               "timing": {"physics_s": obs.physics_s, "sinks_s": obs.sink_s,
-                                          "trials_run": len(obs.trials) - start}}))
+    final = _summary(rf, scenario, setup, ilc, obs.trials, status,
+                     {"stop_reason": stop_reason, "stream_warning": None,
+                      "timing": {"physics_s": obs.physics_s, "sinks_s": obs.sink_s,
+                                 "trials_run": len(obs.trials) - start}})
+    if failure is not None:
+        _fail(rf, final, failure, sinks, status, stop_reason)
+    rf.write_summary(final)
     warnings = [w for w in (s.close(status, stop_reason) for s in sinks) if w]
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -344,14 +363,35 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
     return summary
 
 
-def _make_runner(setup: TrialSetup, plant: str | None, start: int, points: bool) -> Any:
+def _fail(rf: RunFolder, summary: dict, failure: OSError, sinks: Sequence[Any], status: str,
+          stop_reason: str | None) -> None:
+    """A run that ended on a plant or filesystem error: record "aborted" with the reason
+    where the folder still allows it, close the sinks, and raise (exit 5 / exit 4)."""
+    try:
+        rf.write_summary(summary)
+        written = ""
+    except OSError as exc:
+        written = f"; the summary could not be updated either ({exc})"
+    for s in sinks:
+        try:
+            s.close(status, stop_reason)
+        except Exception:  # noqa: BLE001 - the run's own error is the one to report
+            pass
+    if isinstance(failure, (ConnectionError, TimeoutError)):
+        raise failure
+    raise CampaignError(f"the run folder must stay writable during the run; {failure}{written} (the completed "
+                        f"trials are in {rf.path}: restore access and continue with hil campaign --resume)") from None
+
+
+def _make_runner(setup: TrialSetup, plant: str | None, start: int, points: bool, secret: bytes | None = None) -> Any:
     if plant is None:
         return EmulatorRunner(setup.emulator, setup.reference, setup.n_samples, controller=setup.feedback.K,
                               first_trial_index=start, record_points=points)
     from hil.net.client import UdpPlantRunner
 
     return UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,
-                          params=setup.emulator.params, first_trial_index=start, sensor=setup.emulator.sensor)
+                          params=setup.emulator.params, first_trial_index=start, sensor=setup.emulator.sensor,
+                          secret=secret)
 
 
 def _summary(rf: RunFolder, scenario: dict, setup: TrialSetup, ilc: NormOptimalILC, trials: list[dict],

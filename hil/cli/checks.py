@@ -219,7 +219,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
     return scenario
 
 
-def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
+def check_plant(address: str | None, scenario: dict[str, Any], secret: bytes | None = None) -> None:
     """Check ``--plant``: the address parses and a ``hil serve`` answers there with a matching sensor.
 
     Parameters
@@ -246,12 +246,14 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
         parse_address(address, "--plant")
     except ValueError as exc:
         raise BadInput(str(exc)) from None
-    from hil.net.client import PlantClient
+    from hil.net.client import PlantBusy, PlantClient
     from hil.plant.io import SensorModel
 
     try:
-        with PlantClient(address, timeout=1.0, retries=2) as client:
+        with PlantClient(address, timeout=1.0, retries=2, secret=secret) as client:
             info = client.connect()
+    except PlantBusy as exc:
+        raise PlantUnreachable(f"--plant {address} must be free: {exc}", EXIT_PLANT) from None
     except (ConnectionError, TimeoutError, OSError) as exc:
         raise PlantUnreachable(f"--plant must name a running plant server (hil serve); got --plant={address!r}, "
                                f"which does not answer ({exc})", EXIT_PLANT) from None

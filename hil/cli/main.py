@@ -21,6 +21,7 @@ from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteF
                              check_out_file, out_dir_callback)
 
 from hil.cli import checks
+from hil.cli.plant_options import plant_secret, secret_file_option
 
 __all__ = ["main"]
 
@@ -265,12 +266,13 @@ def _summary_table(summary: dict) -> str:
 @click.option("--rerun", "rerun_mode", default="off", show_default=True,
               help="Stream to Rerun: off | spawn | connect[=ADDR] | serve[=PORT] | save=PATH.rrd.")
 @click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator.")
+@secret_file_option
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 def campaign(scenario_file, trials, structure, differentiator, initial, learner, W_e, W_ff, W_dff, distance, duration,
-             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, figures,
-             as_json) -> None:
+             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, secret_file,
+             figures, as_json) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -307,7 +309,8 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
         scenario = checks.scenario_from(scenario_file, overrides)
         checks.check_campaign_out(out_dir)
         run_dir = out_dir
-    checks.check_plant(plant, scenario)  # reached before the run folder is created
+    secret = plant_secret(secret_file, plant)
+    checks.check_plant(plant, scenario, secret)  # reached before the run folder is created
     from hil.campaign.learn import run_campaign
 
     bar = {"obj": None}
@@ -326,7 +329,7 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
         summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
                                resume=resume_dir is not None, rerun=rerun_mode,
                                plant=plant, progress=progress, figures=figures,
-                               trials=trials if resume_dir is not None else None)
+                               trials=trials if resume_dir is not None else None, plant_secret=secret)
     finally:
         if bar["obj"] is not None:
             bar["obj"].__exit__(None, None, None)
@@ -568,14 +571,12 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
         bad("--duration", f"--duration must be at most 1e7 s (omit it to run until a signal); got {duration!r}")
     secret = None
     if secret_file is not None:
+        from hil.net.secret import SecretFileError, read_secret_file
+
         try:
-            secret = secret_file.read_bytes().rstrip(b"\r\n")
-        except OSError as exc:
-            bad("--secret-file", f"--secret-file must name a readable file; got {str(secret_file)!r} "
-                                 f"({exc.strerror or exc})")
-        if len(secret) < MIN_SECRET:
-            bad("--secret-file", f"--secret-file must hold a secret of at least {MIN_SECRET} bytes; got "
-                                 f"{len(secret)} bytes in {str(secret_file)!r}")
+            secret = read_secret_file(secret_file)
+        except SecretFileError as exc:
+            bad("--secret-file", str(exc))
     elif os.environ.get("HIL_SECRET"):
         secret = os.environ["HIL_SECRET"].encode()
         if len(secret) < MIN_SECRET:

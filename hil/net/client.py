@@ -5,7 +5,12 @@
   tick (send the COMMAND of tick i, receive the SENSOR packet of tick i + 1), hold a
   command for a controller period (lockstep: one HOLD, a SENSOR_BLOCK of its readings),
   clear faults, request statistics, release the session, close. With a ``secret`` it
-  speaks protocol version 2 (HMAC-SHA256 tags, needed for a server bound beyond loopback).
+  opens an authenticated session (protocol version 2, :mod:`hil.net.session`): it checks
+  that the server holds the secret (the CHALLENGE answers its fresh nonce), seals every
+  packet and accepts only answers sealed for its session, once each (anti-replay).
+  Everything received is validated (types, ranges, finiteness, lengths): a server that
+  sends nonsense ends the run with :class:`PlantProtocolError`, a plant owned by somebody
+  else with :class:`PlantBusy` (both :class:`ConnectionError`: exit 5 on the CLI).
 * :class:`UdpPlantRunner` implements sdff's :class:`~sdff.runner.PlantRunner` against a
   served plant: it runs the controller block :class:`hil.loop.controller.ControllerBlock`
   (the one the in-process runner runs) on the client side and assembles the trial with
@@ -25,6 +30,7 @@ Example
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import socket
 import time
@@ -36,6 +42,7 @@ from sdff._validation import check_int, check_integer_ratio, check_positive
 from sdff.runner import TrialResult, check_u_ff
 
 from hil.net import protocol as P
+from hil.net import session as S
 from hil.model.beam import BeamParameters
 from hil.model.conditions import CONTROL_TS
 from hil.loop.controller import ControllerBlock
@@ -43,11 +50,56 @@ from hil.loop.trial import EmulatorTrial, assemble_trial, to_trial_result
 from hil.plant.io import SensorModel
 from hil.plant.safety import Fault
 
-__all__ = ["PlantClient", "UdpPlantRunner", "PlantTripped"]
+__all__ = ["PlantClient", "UdpPlantRunner", "PlantBusy", "PlantProtocolError", "check_config"]
 
 
-class PlantTripped(RuntimeError):
-    """Raised by :meth:`PlantClient.require_ok` when the plant shows a latched trip."""
+class PlantBusy(ConnectionError):
+    """The served plant is owned by another session (its BUSY answer, one line)."""
+
+
+class PlantProtocolError(ConnectionError):
+    """The server sent something a plant server must not (a bad type, range, length, non-finite value)."""
+
+
+def _bad(address: str, what: str) -> PlantProtocolError:
+    return PlantProtocolError(f"the plant server at {address} sent an invalid answer: {what}")
+
+
+def check_config(cfg: Any, address: str) -> dict:
+    """Validate the ``config`` of a server's statistics; the checked dict.
+
+    Raises
+    ------
+    PlantProtocolError
+        Naming the field, the expectation and the value received.
+    """
+    if not isinstance(cfg, dict):
+        raise _bad(address, f"STATS config must be a JSON object; got {type(cfg).__name__}")
+
+    def num(key: str, lo: float, hi: float, d: dict = cfg, where: str = "config") -> float:
+        v = d.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo < v <= hi:
+            raise _bad(address, f"{where}.{key} must be a finite number in ({lo}, {hi}]; got {v!r}")
+        return float(v)
+
+    def count(key: str, hi: int) -> int:
+        v = cfg.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= hi:
+            raise _bad(address, f"config.{key} must be an integer in 1..{hi}; got {v!r}")
+        return v
+
+    num("tick_s", 1e-6, 1.0)
+    count("n_actuators", 64)
+    count("n_sensors", 64)
+    count("substeps", 10**6)
+    mh = cfg.get("max_hold_ticks")
+    if mh is not None and (isinstance(mh, bool) or not isinstance(mh, int) or not 1 <= mh <= P.MAX_HOLD):
+        raise _bad(address, f"config.max_hold_ticks must be null or an integer in 1..{P.MAX_HOLD}; got {mh!r}")
+    for key in ("actuator", "sensor"):
+        if not isinstance(cfg.get(key), dict):
+            raise _bad(address, f"config.{key} must be a JSON object; got {cfg.get(key)!r}")
+    num("force_constant", 0.0, 1e6, cfg["actuator"], "config.actuator")
+    return cfg
 
 
 class PlantClient:
@@ -81,7 +133,8 @@ class PlantClient:
         self.address = address
         self.timeout = check_positive("timeout", timeout)
         self.retries = check_int("retries", retries, minimum=0)
-        self.key = P.check_secret("secret", secret)
+        self.secret = P.check_secret("secret", secret)
+        self.ch: S.Channel | None = None  # the authenticated session (version 2)
         self._loopback = P.is_loopback(ip)
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.connect((ip, port))
@@ -123,9 +176,15 @@ class PlantClient:
                 raise ConnectionError(f"no plant server at {self.address}: connection refused "
                                       "(is `hil serve` running there?)") from None
             try:
-                return P.decode(data, self.key)
+                pkt = P.decode(data, self.ch)
             except P.ProtocolError:
                 self.ignored += 1
+                continue
+            if pkt.__class__ is P.SensorPacket and not _finite_packet(pkt):
+                raise _bad(self.address, f"SENSOR of tick {pkt.tick} must hold finite time, sensors and "
+                                         f"currents; got time={pkt.time!r}, sensors={pkt.sensors}, "
+                                         f"currents={pkt.currents}")
+            return pkt
 
     def _flush(self) -> None:
         """Drop whatever is queued (e.g. realtime SENSOR packets of a finished trial)."""
@@ -139,11 +198,13 @@ class PlantClient:
         finally:
             self.sock.setblocking(True)
 
-    def _retry(self, data: bytes, accept: Any) -> Any:
-        """Send ``data`` and return the first packet ``accept`` takes, sending again after
-        each ``timeout`` up to ``retries`` times; None if none came."""
+    def _retry(self, data: Any, accept: Any, nonce: int | None = None) -> Any:
+        """Send ``data`` (bytes, or a callable building them: sealed anew, with a fresh
+        counter, for every try) and return the first packet ``accept`` takes, sending
+        again after each ``timeout`` up to ``retries`` times; None if none came. A BUSY
+        answer to ``nonce`` raises :class:`PlantBusy`."""
         for _ in range(self.retries + 1):
-            self._send(data)
+            self._send(data() if callable(data) else data)
             deadline = time.perf_counter() + self.timeout
             while True:
                 pkt = self._recv(deadline)
@@ -151,15 +212,54 @@ class PlantClient:
                     break
                 if accept(pkt):
                     return pkt
+                if pkt.__class__ is P.BusyPacket and nonce is not None and pkt.nonce == nonce:
+                    if not (math.isfinite(pkt.owner_for_s) and math.isfinite(pkt.lease_left_s)):
+                        raise _bad(self.address, "BUSY must hold finite times")
+                    raise PlantBusy(f"the plant server at {self.address} is {pkt.message()}")
                 self.ignored += 1
         return None
 
-    def _request(self, data: bytes, accept: Any, what: str) -> Any:
-        pkt = self._retry(data, accept)
+    def handshake(self) -> None:
+        """Version 2: open an authenticated session (HELLO, a CHALLENGE that answers our
+        fresh nonce under the handshake key: the server holds the secret, now)."""
+        if self.secret is None or self.ch is not None:
+            return
+        k_hs = S.handshake_key(self.secret)
+        cn = S.fresh_nonce()
+        deadline_tries = self.retries + 1
+        for _ in range(deadline_tries):
+            self._send(P.pack_hello(cn))
+            deadline = time.perf_counter() + self.timeout
+            while (rem := deadline - time.perf_counter()) > 0:
+                self.sock.settimeout(rem)
+                try:
+                    data = self.sock.recv(65536)
+                except TimeoutError:
+                    break
+                except ConnectionRefusedError:
+                    raise ConnectionError(f"no plant server at {self.address}: connection refused "
+                                          "(is `hil serve` running there?)") from None
+                try:
+                    ch = P.decode_challenge(data, k_hs)
+                except P.ProtocolError:
+                    self.ignored += 1  # not the server we expect (or not a CHALLENGE)
+                    continue
+                if ch.cn != cn:
+                    self.ignored += 1  # an old CHALLENGE (replayed): not an answer to this HELLO
+                    continue
+                k_c2s, k_s2c = S.session_keys(self.secret, cn, ch.sn, ch.sid, ch.peer)
+                self.ch = S.Channel(ch.sid, k_c2s, k_s2c)
+                return
+        raise TimeoutError(f"no valid CHALLENGE from the plant server at {self.address} within "
+                           f"timeout={self.timeout} s ({deadline_tries} tries): it is not running, or does not "
+                           "hold this secret (or runs without one)")
+
+    def _request(self, data: Any, accept: Any, what: str, nonce: int | None = None) -> Any:
+        pkt = self._retry(data, accept, nonce)
         if pkt is not None:
             return pkt
         hint = ""
-        if not self._loopback and self.key is None:
+        if not self._loopback and self.secret is None:
             hint = ("; a server beyond loopback needs the shared secret (secret=...), and answers "
                     "STATS_REQUESTs without it only to its session's owner")
         raise TimeoutError(f"no answer to {what} from the plant server at {self.address} within "
@@ -167,19 +267,33 @@ class PlantClient:
 
     # ------------------------------------------------------------------ API
     def connect(self) -> dict:
-        """Fetch the server's statistics and configuration (``self.info``, ``self.mode``)."""
-        self.info = self.stats()
-        self.mode = self.info.get("mode")
-        return self.info
+        """Fetch the server's statistics and configuration (``self.info``, ``self.mode``).
+
+        A server without a secret shows its configuration only to the plant's owner: the
+        client then claims the plant with a RESET first (:class:`PlantBusy` if another
+        session holds it). The configuration is validated (:func:`check_config`).
+        """
+        self.handshake()
+        info = self.stats()
+        if info.get("public"):
+            self.reset(0)
+            info = self.stats()
+        mode = info.get("mode")
+        if mode not in ("realtime", "lockstep"):
+            raise _bad(self.address, f"STATS mode must be 'realtime' or 'lockstep'; got {mode!r}")
+        check_config(info.get("config"), self.address)
+        self.info, self.mode = info, mode
+        return info
 
     def stats(self) -> dict:
         """Request the server's statistics (a STATS_REQUEST, answered with JSON).
 
         SENSOR packets that arrive meanwhile are skipped.
         """
+        self.handshake()
         nonce = self._next_nonce()
-        rep = self._request(P.pack_stats_request(nonce, self.key),
-                            lambda p: isinstance(p, P.StatsReply) and p.nonce == nonce, "STATS_REQUEST")
+        rep = self._request(lambda: P.pack_stats_request(nonce, self.ch),
+                            lambda p: isinstance(p, P.StatsReply) and p.nonce == nonce, "STATS_REQUEST", nonce)
         return rep.stats
 
     def reset(self, trial_index: int = 0) -> P.SensorPacket:
@@ -193,11 +307,12 @@ class PlantClient:
         ti = check_int("trial_index", trial_index, minimum=0)
         if ti > 0xFFFFFFFF:
             raise ValueError(f"trial_index must fit in 32 bits (<= {0xFFFFFFFF}); got trial_index={trial_index!r}")
+        self.handshake()
         self._flush()
         nonce = self._next_nonce()
-        pkt = self._request(P.pack_reset(ti, nonce, key=self.key),
+        pkt = self._request(lambda: P.pack_reset(ti, nonce, ch=self.ch),
                             lambda p: isinstance(p, P.SensorPacket) and p.nonce == nonce and p.tick == 0,
-                            "RESET")
+                            "RESET", nonce)
         self.epoch, self.last = pkt.epoch, pkt
         self.mode = "lockstep" if pkt.status & P.Status.LOCKSTEP else "realtime"
         return pkt
@@ -211,8 +326,9 @@ class PlantClient:
         After a CLEAR the amplifier drives zero until the next command.
         """
         nonce = self._next_nonce()
-        pkt = self._request(P.pack_reset(0, nonce, options=P.RESET_CLEAR_FAULTS_ONLY, key=self.key),
-                            lambda p: isinstance(p, P.SensorPacket) and p.nonce == nonce, "RESET (clear faults)")
+        pkt = self._request(lambda: P.pack_reset(0, nonce, options=P.RESET_CLEAR_FAULTS_ONLY, ch=self.ch),
+                            lambda p: isinstance(p, P.SensorPacket) and p.nonce == nonce, "RESET (clear faults)",
+                            nonce)
         self.epoch, self.last = pkt.epoch, pkt
         return pkt
 
@@ -223,7 +339,7 @@ class PlantClient:
         c = [float(x) for x in currents]
         if len(c) != 3:
             raise ValueError(f"currents must hold 3 values (u1, u2, u3 in A); got {len(c)}")
-        self._send(P.pack_command(self.epoch, self.last.tick if tick is None else tick, c, self.key))
+        self._send(P.pack_command(self.epoch, self.last.tick if tick is None else tick, c, self.ch))
 
     def receive(self, timeout: float | None = None) -> P.SensorPacket | None:
         """The next SENSOR packet of this epoch after the current tick, or None on timeout."""
@@ -276,10 +392,15 @@ class PlantClient:
         i = self.last.tick
         epoch = self.epoch
         first = i + 1
-        pkt = self._retry(P.pack_hold(epoch, i, n, c, self.key),
+        ch = self.ch
+        pkt = self._retry(lambda: P.pack_hold(epoch, i, n, c, ch),
                           lambda p: p.__class__ is P.SensorBlock and p.epoch == epoch and p.first == first
                           and p.n == n)
         if pkt is not None:
+            rows = pkt.arrays()
+            if not (np.isfinite(rows["sensors"]).all() and np.isfinite(rows["currents"]).all()
+                    and np.isfinite(rows["time"]).all()):
+                raise _bad(self.address, f"SENSOR_BLOCK after tick {i} must hold finite readings")
             f = P.BLOCK_ROW_UNPACK(pkt.rows, (pkt.n - 1) * P.BLOCK_ROW_DTYPE.itemsize)
             self.last = P.SensorPacket(f[0], epoch, pkt.nonce, i + pkt.n, f[1], f[2:7], f[7:10])
             return pkt
@@ -300,28 +421,22 @@ class PlantClient:
         """
         if self.last is None:
             raise RuntimeError("exchange needs a trial; call reset() first")
-        data = P.pack_command(self.epoch, self.last.tick, currents, self.key)
+        epoch, tick = self.epoch, self.last.tick
         tries = self.retries + 1 if self.mode == "lockstep" else 1
         for _ in range(tries):
-            self._send(data)
+            self._send(P.pack_command(epoch, tick, currents, self.ch))
             pkt = self.receive()
             if pkt is not None:
                 return pkt
         raise TimeoutError(f"no SENSOR packet after tick {self.last.tick} from the plant server at "
                            f"{self.address} within timeout={self.timeout} s ({tries} tries)")
 
-    def require_ok(self) -> None:
-        """Raise :class:`PlantTripped` if the last SENSOR packet shows a latched trip."""
-        if self.last is not None and self.last.status & P.TRIP_MASK:
-            raise PlantTripped(f"plant tripped at tick {self.last.tick}: "
-                               f"{P.status_names(self.last.status & P.TRIP_MASK)}")
-
     def release(self) -> None:
         """End the session (a RELEASE packet, not answered): the server's amplifier drives
         zero and another client may start a session at once, without waiting for the lease."""
         if self.epoch is not None and not self._closed:
             try:
-                self._send(P.pack_release(self.epoch, self._next_nonce(), self.key))
+                self._send(P.pack_release(self.epoch, self._next_nonce(), self.ch))
             except ConnectionError:
                 pass
             self.epoch = None
@@ -339,6 +454,10 @@ class PlantClient:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def _finite_packet(p: P.SensorPacket) -> bool:
+    return math.isfinite(p.time) and all(map(math.isfinite, p.sensors)) and all(map(math.isfinite, p.currents))
 
 
 class UdpPlantRunner:

@@ -32,14 +32,16 @@ the core's, so a trip happens at the same tick as in process.
 
 Sessions
 --------
-A RESET from rest starts a session: its sender becomes the *owner* (the peer). While the
-session is live only the owner may RESET, CLEAR, COMMAND, HOLD or RELEASE; anything else
-from another address is refused and counted (``foreign_peer``). The session ends when
-the owner sends RELEASE, or is *expired* after ``lease`` seconds without a valid packet
-from the owner: then another sender may start a new session with a RESET (until then the
-former owner's packets resume it). On Linux the server opens, per session, a second
-socket on its port connected to the owner (``SO_REUSEPORT``): the kernel delivers the
-owner's datagrams there, so a flood on the shared port neither delays nor drops them.
+A RESET from rest makes its sender the *owner* (:class:`hil.net.session.Lease`). While
+the lease is live only the owner may RESET, CLEAR, COMMAND, HOLD or RELEASE; a RESET or
+STATS_REQUEST of anybody else is answered BUSY (owner since, lease ends in), anything
+else is refused and counted (``foreign_peer``). Only the owner's control traffic
+(COMMAND, HOLD, RESET, CLEAR) renews the lease; after ``lease`` seconds without it
+another sender may take over with a RESET. The socket is the server's alone (no
+``SO_REUSEPORT``: a second bind of the port fails). With a secret, a sender is a session
+(protocol version 2: a HELLO / CHALLENGE handshake with fresh nonces, per-session keys,
+counters under a sliding anti-replay window, bound to the sender's address; see
+:mod:`hil.net.session`), and nothing unauthenticated is answered.
 
 Safety, as an amplifier would do it
 -----------------------------------
@@ -55,15 +57,18 @@ Safety, as an amplifier would do it
   :class:`ServerConfig` ``cooling``: after a CLEAR the amplifier trips as soon as the
   history exceeds ``max_saturated_ticks`` ticks of saturation), holds zero current until
   a new command arrives, and is refused once ``lockout_trips`` trips happened within
-  ``lockout_window`` seconds of one trial (LOCKED_OUT: only a RESET from rest leaves it).
+  ``lockout_window`` seconds of one trial (LOCKED_OUT: only a RESET from rest leaves it);
+* the coils' I^2t account (:class:`hil.plant.safety.CoilHeat`) belongs to the machine: it
+  persists across RESET, sessions and takeovers and cools with wall-clock time.
 
 Robustness: every datagram is filtered by size and magic, then decoded and checked
 (:meth:`PlantServer.handle`); what is malformed, of a wrong version, unauthenticated, of a
 wrong type, non-finite, of another peer or epoch, duplicated, late or for a future tick is
-counted by cause and dropped. The tick loop reads at most ``drain_budget`` datagrams of
-the shared socket per tick; STATS are answered only to the owner, loopback senders and
-authenticated senders, at most ``stats_rate`` per second, and (realtime) only in the
-slack before a tick's deadline. Statistics (packets, drops, kernel receive-buffer drops,
+counted by cause and dropped. The tick loop reads at most ``drain_budget`` datagrams
+per tick; the full STATS go only to the owner and authenticated sessions (others get a
+small answer), at most ``stats_rate`` per second, and (realtime) only in the slack before
+a tick's deadline. All time rules (lease, watchdog, CLEAR rate, lockout window, the
+coil's cooling) read an injected clock, so tests run them on a clock they control. Statistics (packets, drops, kernel receive-buffer drops,
 tick jitter p50/p99/max, missed deadlines, faults) answer a STATS_REQUEST and are printed
 as one JSON object on stdout at exit (SIGINT / SIGTERM give a clean exit).
 """
@@ -72,7 +77,6 @@ from __future__ import annotations
 
 import json
 import math
-import select
 import signal
 import socket
 import sys
@@ -80,34 +84,25 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, TextIO
+from typing import Any, Callable, TextIO
 
-import numpy as np
 
 from sdff._validation import check_int, check_nonnegative, check_positive
 
 from hil.net import protocol as P
+from hil.net import session as S
+from hil.net.stats import DROP_CAUSES, ServerStats
 from hil.loop.emulator import BeamEmulator
 from hil.plant.core import PlantCore
-from hil.plant.safety import Fault, overcurrent_reason, watchdog_reason
+from hil.plant.safety import CoilHeat, Fault, heat_reason, watchdog_reason
 
 __all__ = ["ServerConfig", "PlantServer", "serve", "MODES", "DROP_CAUSES"]
 
+
 MODES: tuple[str, ...] = ("realtime", "lockstep")
 
-#: Drop counters, in the order the checks are made (see README.md (section "Hardware in the loop")).
-DROP_CAUSES: tuple[str, ...] = (
-    "malformed", "bad_version", "unauthenticated", "bad_auth", "unknown_type", "unexpected_type",
-    "non_finite", "no_session", "foreign_peer", "stale_epoch", "bad_hold", "duplicate", "late", "future",
-    "rate_limited", "locked_out", "stats_refused",
-)
-
-_RESYNC_NS = 100_000_000  # realtime: a tick later than 0.1 s re-anchors the clock
-_SESSION_BUDGET = 64      # datagrams of the owner's socket read per tick at most
-_STATS_SLACK_NS = 300_000  # realtime: a STATS reply (~0.15 ms) is built only this long before a deadline
-_STATS_WAIT_NS = 20_000_000  # ... or, should the slack never be that long, after waiting this long
+_MAX_SESSIONS = 8         # authenticated sessions kept (the owner's is never evicted)
 _MAX_PENDING_STATS = 4
-_RECV = 2048              # receive buffer: larger datagrams are truncated (and malformed)
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
 _CMSG = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
 _BIT = {"watchdog": P.Status.WATCHDOG, "stroke": P.Status.STROKE, "non_finite": P.Status.NON_FINITE,
@@ -143,13 +138,14 @@ class ServerConfig:
         percentiles are exact to the bin; beyond it they read as the range, the max is
         exact). Default 0.02.
     secret : bytes or str or None
-        Shared secret (>= 16 bytes): every packet must then be protocol version 2 (an
-        HMAC-SHA256 tag), and the answers are. None: version 1 (loopback only).
+        Shared secret (>= 16 bytes): every sender must then open an authenticated session
+        (protocol version 2), and the answers are sealed for it. None: version 1
+        (loopback only).
     insecure : bool
         Allow a non-loopback bind without a secret (version 1 on the network).
     lease : float
-        A session whose owner sent no valid packet for this long, s, may be taken over
-        by another sender's RESET. Default 2.0.
+        A session whose owner sent no control traffic (COMMAND, HOLD, RESET, CLEAR) for
+        this long, s, may be taken over by another sender's RESET. Default 2.0.
     clear_interval : float
         At most one CLEAR per this many seconds; CLEARs in between are refused and
         counted (``rate_limited``). Default 0.1.
@@ -157,11 +153,10 @@ class ServerConfig:
         This many trips within ``lockout_window`` seconds of one trial lock the machine out
         (LOCKED_OUT: CLEAR refused, only a RESET from rest starts again). Default 3 in 10 s.
     cooling : int
-        The saturation history: +``cooling`` per tick the amplifier drives clipped
-        current, -1 per other tick (floored at 0; integer arithmetic), i.e. it cools
-        ``cooling`` times slower than it heats. After a CLEAR the amplifier trips
-        OVERCURRENT at a clipped tick that would take the history above
-        ``cooling * max_saturated_ticks``. Default 10.
+        The coils' I^2t account (:class:`hil.plant.safety.CoilHeat`): +``cooling`` per tick
+        the amplifier drives clipped current, -1 per other tick and per tick length of
+        idle wall-clock time; a clipped tick above ``cooling * max_saturated_ticks`` trips
+        OVERCURRENT. The account survives RESET, sessions and takeovers. Default 10.
     drain_budget : int
         Realtime: at most this many datagrams of the shared socket are read per tick
         (the rest waits in the kernel, which drops what overflows). Default 16.
@@ -234,7 +229,8 @@ class PlantServer:
     signal handler) ends it within one tick (realtime) or 50 ms (lockstep).
     """
 
-    def __init__(self, emulator: BeamEmulator | PlantCore | None = None, config: ServerConfig | None = None) -> None:
+    def __init__(self, emulator: BeamEmulator | PlantCore | None = None, config: ServerConfig | None = None, *,
+                 clock: Callable[[], int] = time.perf_counter_ns) -> None:
         emu = BeamEmulator() if emulator is None else emulator
         if isinstance(emu, BeamEmulator):
             emu = emu.core
@@ -244,6 +240,9 @@ class PlantServer:
         self.config = ServerConfig() if config is None else config
         if not isinstance(self.config, ServerConfig):
             raise TypeError(f"config must be a ServerConfig; got {type(config).__name__}")
+        if not callable(clock):
+            raise TypeError(f"clock must be a callable returning nanoseconds; got clock={clock!r}")
+        self.clock = clock
         cfg = self.config
         self.lockstep = cfg.mode == "lockstep"
         self.tick_s = self.core.tick_s
@@ -255,94 +254,59 @@ class PlantServer:
                              f"got command_window={cfg.command_window!r}")
         self._window_ns = round(cfg.command_window * 1e9)
         self._spin_ns = round(cfg.spin * 1e9)
-        self._lease_ns = round(cfg.lease * 1e9)
         self._clear_ns = round(cfg.clear_interval * 1e9)
-        self.key: bytes | None = cfg.secret  # type: ignore[assignment]
-        self._sizes = P.request_sizes(P.VERSION) | P.request_sizes(P.VERSION_AUTH)
-        self._open_sockets(cfg)
+        self.secret: bytes | None = cfg.secret  # type: ignore[assignment]
+        self._k_hs = None if self.secret is None else S.handshake_key(self.secret)
+        self.sessions: dict[int, S.Channel] = {}  # authenticated sessions by id (version 2)
+        self._sizes = P.request_sizes(P.VERSION_AUTH if self.secret is not None else P.VERSION)
+        self._open_socket(cfg)
         self.n_act = self.core.n_actuators
         self._zeros = [0.0] * self.n_act
         self._mode_bit = P.Status.LOCKSTEP if self.lockstep else 0
         self._desc = self.core.describe()  # static: the machine's configuration
-        act = self.core.actuator
-        self._heat_max = cfg.cooling * act.max_saturated_ticks
-        # statistics
-        self.drops = dict.fromkeys(DROP_CAUSES, 0)
-        self.counts = dict.fromkeys(("received", "sent", "sensor_sent", "commands_applied", "holds_applied",
-                                     "commands_overridden", "resets", "duplicate_resets", "clears",
-                                     "foreign_resets", "foreign_clears", "foreign_commands", "releases",
-                                     "leases_expired", "takeovers", "lockouts", "heat_trips",
-                                     "stats_requests", "stats_replies", "retransmissions", "send_errors",
-                                     "recv_errors", "budget_exhausted_ticks", "session_socket_errors"), 0)
-        self.faults = dict.fromkeys(("watchdog", "stroke", "non_finite", "overcurrent"), 0)
-        self.ticks = 0
-        self.rt_ticks = 0
-        self.missed_deadlines = 0
-        self.commands_missing = 0
-        self.current_limited_ticks = 0
-        self.resyncs = 0
-        # tick lateness: a histogram of 1 us bins (+ overflow), so that a STATS_REQUEST costs
-        # microseconds, not a sort of every tick ever run
-        self._jit_bins = max(1, round(cfg.jitter_range * 1e6))
-        self._jit_hist = np.zeros(self._jit_bins + 1, dtype=np.int64)
-        self._jit_n = 0
-        self._jit_sum = 0
-        self._jit_max = 0
-        self._jit_max_since = 0
-        self._rt_mark = self._rt_counters()
-        self._t_start = time.perf_counter()
+        self.heat = CoilHeat(cfg.cooling, self.core.actuator.max_saturated_ticks, self._tick_ns, clock)
+        self.lease = S.Lease(round(cfg.lease * 1e9), clock)
+        self.stats_rec = ServerStats(cfg.jitter_range)
+        self.drops, self.counts, self.faults = self.stats_rec.drops, self.stats_rec.counts, self.stats_rec.faults
+        self._t_start = clock()
         self._stop = False
         self.stopped_by: str | None = None
         self._budget = cfg.drain_budget
-        self._stats_tokens = [10.0, 10.0]  # token buckets: the owner, everybody else
-        self._stats_t = [time.monotonic()] * 2
+        self._stats_bucket = [S.TokenBucket(cfg.stats_rate, 10.0, clock) for _ in range(2)]  # owner, others
         self._pending_stats: list[tuple[int, Any, int]] = []
-        # session / trial state
+        # trial state
         self.epoch = 0
         self.nonce = 0
         self.trial_index = 0
-        self.peer: Any = None
-        self._peer_ns = 0
-        self._expired = False
+        self.owner_ch: S.Channel | None = None
         self._last_clear_ns = -(10**18)
         self._restart = False
         self._new_trial(0)
 
-    # ------------------------------------------------------------------ sockets
-    def _open_sockets(self, cfg: ServerConfig) -> None:
+    @property
+    def peer(self) -> Any:
+        """The owner's address (None without an owner)."""
+        own = self.lease.owner
+        return None if own is None else own[0]
+
+    # ------------------------------------------------------------------ socket
+    def _open_socket(self, cfg: ServerConfig) -> None:
+        """Bind the server's socket, exclusively: no SO_REUSEPORT / SO_REUSEADDR, so a second
+        bind of the port (another process, another server) fails."""
         ip, family = P.resolve_host("host", cfg.host)
         self.family = family
-        self._reuseport = sys.platform.startswith("linux") and hasattr(socket, "SO_REUSEPORT")
-        port = cfg.port
-        if self._reuseport:
-            # check that the port is free with a plain socket first: with SO_REUSEPORT alone a
-            # second server of the same user could silently share the port
-            probe = socket.socket(family, socket.SOCK_DGRAM)
-            try:
-                probe.bind((ip, port))
-                port = probe.getsockname()[1]
-            except OSError as exc:
-                probe.close()
-                raise OSError(f"cannot bind UDP {P.format_address(ip, cfg.port)} (host={cfg.host!r}, "
-                              f"port={cfg.port!r}): {exc.strerror or exc}") from None
-            probe.close()
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
-            if self._reuseport:
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-            self.sock.bind((ip, port))
+            self.sock.bind((ip, cfg.port))
         except OSError as exc:
             self.sock.close()
-            raise OSError(f"cannot bind UDP {P.format_address(ip, port)} (host={cfg.host!r}, "
+            raise OSError(f"cannot bind UDP {P.format_address(ip, cfg.port)} (host={cfg.host!r}, "
                           f"port={cfg.port!r}): {exc.strerror or exc}") from None
         self.sock.setblocking(False)
         self._rxq = self._enable_rxq_ovfl(self.sock)
-        self._kdrops = [0, 0]  # kernel drop counters (SO_RXQ_OVFL) of the shared / owner's socket
+        self._kdrop = 0  # kernel drop counter (SO_RXQ_OVFL)
         self._bound = self.sock.getsockname()
         self.address = P.format_address(*self._bound[:2])
-        self.ssock: socket.socket | None = None  # the owner's connected socket
-        self._ssock_peer: Any = None
-        self._closed_session_drops = 0
 
     @staticmethod
     def _enable_rxq_ovfl(sock: socket.socket) -> bool:
@@ -355,34 +319,6 @@ class PlantServer:
             return False
         return True
 
-    def _open_session_socket(self, addr: Any) -> None:
-        """Linux: a socket on the server's port connected to the owner (its datagrams go there)."""
-        if self._ssock_peer == addr and self.ssock is not None:
-            return
-        self._close_session_socket()
-        if not self._reuseport:
-            return
-        s = socket.socket(self.family, socket.SOCK_DGRAM)
-        try:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-            s.bind(self._bound)
-            s.connect(addr)
-            s.setblocking(False)
-            self._enable_rxq_ovfl(s)
-        except OSError:
-            s.close()
-            self.counts["session_socket_errors"] += 1
-            return
-        self.ssock, self._ssock_peer = s, addr
-        self._kdrops[1] = 0
-
-    def _close_session_socket(self) -> None:
-        if self.ssock is not None:
-            self._closed_session_drops += self._kdrops[1]
-            self._kdrops[1] = 0
-            self.ssock.close()
-            self.ssock, self._ssock_peer = None, None
-
     # ------------------------------------------------------------------ helpers
     def _ns(self, i: int) -> int:
         """Integer nanoseconds of i ticks (exact tick counting, no float accumulation)."""
@@ -390,10 +326,7 @@ class PlantServer:
 
     def _send(self, data: bytes, addr: Any) -> None:
         try:
-            if self.ssock is not None and addr == self._ssock_peer:
-                self.ssock.send(data)
-            else:
-                self.sock.sendto(data, addr)
+            self.sock.sendto(data, addr)
             self.counts["sent"] += 1
         except OSError:
             self.counts["send_errors"] += 1
@@ -405,29 +338,23 @@ class PlantServer:
             self.stopped_by = reason
 
     def close(self) -> None:
-        """Close the sockets."""
-        self._close_session_socket()
+        """Close the socket."""
         self.sock.close()
 
     def _live(self, now_ns: int | None = None) -> bool:
-        """Whether a session is live (an owner that spoke within the lease)."""
-        if self.peer is None:
-            return False
-        now = time.perf_counter_ns() if now_ns is None else now_ns
-        return now - self._peer_ns <= self._lease_ns
+        """Whether a session is live (an owner whose control traffic came within the lease)."""
+        return self.lease.live(now_ns)
 
     def _check_lease(self, now_ns: int) -> None:
-        if self.peer is not None and not self._expired and now_ns - self._peer_ns > self._lease_ns:
-            self._expired = True
+        if self.lease.check(now_ns):
             self.counts["leases_expired"] += 1
 
     def _end_session(self) -> None:
         """RELEASE: no owner any more; the amplifier drives zero until the next trial."""
-        self.peer = None
-        self._expired = False
+        self.lease.release()
+        self.owner_ch = None
         self._held = list(self._zeros)
         self._cmd = None
-        self._close_session_socket()
 
     # ------------------------------------------------------------------ trial state
     def _new_trial(self, trial_index: int) -> None:
@@ -445,8 +372,6 @@ class PlantServer:
         self._was_latched = False
         self._trip_times: deque = deque(maxlen=self.config.lockout_trips)
         self.locked_out = False
-        self._cleared = False    # a CLEAR happened in this trial: the saturation history rules
-        self._heat = 0
         self.trip: dict | None = None
         self._last_answer = b""
         self._note_faults()
@@ -462,7 +387,7 @@ class PlantServer:
                     self.trip = {"cause": f.kind, "tick": f.tick, "time": f.tick * self.tick_s,
                                  "reason": f.reason, "epoch": self.epoch}
             if not self._was_latched:  # a trip event (not a second fault while latched)
-                t = time.monotonic()
+                t = self.clock() * 1e-9
                 self._trip_times.append(t)
                 n = self.config.lockout_trips
                 if (not self.locked_out and len(self._trip_times) == n
@@ -487,13 +412,13 @@ class PlantServer:
         i = self.core.tick_index
         measured, _ = self.core.reading()
         return P.pack_sensor(self._status(), self.epoch, self.nonce, i, i * self.tick_s,
-                             measured.tolist(), self._applied, self.key)
+                             measured.tolist(), self._applied, self.owner_ch)
 
     def _begin(self) -> None:
         """Send the SENSOR packet of tick i (the state at t_i, read when tick i - 1 ended)."""
         self.tick, self.open, self._cmd = self.core.tick_index, True, None
         self._last_answer = self._sensor_packet()
-        if self.peer is not None and not self._expired:
+        if self.peer is not None and not self.lease.expired:
             self._send(self._last_answer, self.peer)
             self.counts["sensor_sent"] += 1
 
@@ -513,34 +438,31 @@ class PlantServer:
             silence = (i - self.last_cmd_tick) * self.tick_s
             if self.peer is not None:  # no session: the idle machine expects nothing
                 flags |= P.Status.COMMAND_MISSING
-                self.commands_missing += 1
+                self.stats_rec.commands_missing += 1
                 if (silence > self.config.watchdog
                         and not any(f.kind == "watchdog" for f in core.faults)):
                     core.trip(Fault("watchdog", i, watchdog_reason(silence, self.config.watchdog, i,
                                                                    self.tick_s)))
         pre = core.fault
-        if pre is None and self._cleared:  # after a CLEAR the saturation history rules
-            applied, sat = core.actuator.drive(cmd)
-            if sat and self._heat + self.config.cooling > self._heat_max:
-                act = core.actuator
-                core.trip(Fault("overcurrent", i, overcurrent_reason(
-                    applied, act.current_limit, act.max_saturated_ticks, i, self.tick_s)))
-                self.counts["heat_trips"] += 1
-                pre = core.fault
+        heat = self.heat
+        heat.cool_wall(1)
+        if pre is None and heat.trips_now(core.actuator.drive(cmd)[1]):  # the coil's I2t account
+            core.trip(Fault("overcurrent", i, heat_reason(heat.value, heat.limit, i, self.tick_s)))
+            self.counts["heat_trips"] += 1
+            heat.trips += 1
+            pre = core.fault
         blk = core.tick(cmd)
         if blk.saturated:
             flags |= P.Status.CURRENT_LIMITED
-            self.current_limited_ticks += 1
+            self.stats_rec.current_limited_ticks += 1
         a = blk.applied[-1]
-        if pre is None and blk.saturated and a.any():
-            self._heat += self.config.cooling
-        elif self._heat:
-            self._heat -= 1
+        driven = pre is None and blk.saturated and a.any()
+        heat.add(int(driven), int(not driven))
         self._note_faults()
         self._applied = a.tolist()
         self._prev_flags = flags
         self.open = False
-        self.ticks += 1
+        self.stats_rec.ticks += 1
 
     def _hold(self, cmd: list[float], n: int) -> None:
         """Lockstep HOLD: ``n`` ticks of ``cmd`` in one :meth:`PlantCore.hold`; answer with a
@@ -549,7 +471,7 @@ class PlantServer:
         self.last_applied = self.last_cmd_tick = i
         self.counts["holds_applied"] += 1
         core = self.core
-        if self._cleared:  # the saturation history may trip inside the hold: tick by tick
+        if not self.heat.safe_for(n):  # the coil's I2t account may trip inside the hold: tick by tick
             rows = []
             for _ in range(n):
                 self.tick = core.tick_index
@@ -589,81 +511,124 @@ class PlantServer:
                     flags = 0
                     if sat and (first_raise is None or j <= first_raise):
                         flags = P.Status.CURRENT_LIMITED
-                        self.current_limited_ticks += 1
+                        self.stats_rec.current_limited_ticks += 1
                         if any(app[k]):
                             driven += 1
                     rows.append((bits | flags | base, (j + 1) * self.tick_s, meas[k], app[k]))
                     self._prev_flags = flags
-            heat = self._heat + driven * self.config.cooling
-            self._heat = max(0, heat - (n - driven))
-            self.ticks += n
+            self.heat.cool_wall(n)
+            self.heat.add(driven, n - driven)
+            self.stats_rec.ticks += n
             self._applied = app[-1]
             self._note_faults()
         self.tick, self.open, self._cmd = core.tick_index, True, None
-        self._last_answer = P.pack_sensor_block(self.epoch, self.nonce, i + 1, rows, self.key)
+        self._last_answer = P.pack_sensor_block(self.epoch, self.nonce, i + 1, rows, self.owner_ch)
         self._send(self._last_answer, self.peer)
         self.counts["sensor_sent"] += 1
 
     # ------------------------------------------------------------------ packets
     def handle(self, data: bytes, addr: Any) -> None:
-        """Filter, decode, check and act on one datagram; everything invalid is counted and dropped."""
+        """Filter, authenticate, decode, check and act on one datagram; everything invalid is
+        counted and dropped."""
         self.counts["received"] += 1
         if len(data) not in self._sizes or data[:4] != P.MAGIC:  # cheap first filter
-            self.drops["malformed"] += 1
+            self.drops["unauthenticated" if self.secret is not None and data[4:5] == b"\x01" else "malformed"] += 1
             return
         try:
-            pkt = P.decode(data, self.key)
+            if self.secret is None:
+                sid, ch, pkt = 0, None, P.decode(data)
+            elif len(data) == P.HANDSHAKE_SIZE and data[5] == P.HELLO:
+                self._on_hello(data, addr)
+                return
+            else:
+                sid, ch = self._channel(data, addr)
+                pkt = P.decode(data, ch)
         except P.ProtocolError as exc:
             self.drops[exc.cause] += 1
             return
-        if addr == self.peer:  # any valid packet of the owner renews its lease
-            self._peer_ns = time.perf_counter_ns()
-            self._expired = False
+        who = (addr, sid)
         cls = pkt.__class__
         if cls is P.CommandPacket:
-            self._on_command(pkt, addr, pkt.currents, 0)
+            self._on_command(pkt, who, pkt.currents, 0, False)
         elif cls is P.HoldPacket:
-            self._on_command(pkt, addr, pkt.currents, pkt.n)
+            self._on_command(pkt, who, pkt.currents, pkt.n, True)
         elif cls is P.ResetPacket:
             if pkt.options & P.RESET_CLEAR_FAULTS_ONLY:
-                self._on_clear(pkt, addr)
+                self._on_clear(pkt, who, ch)
             else:
-                self._on_reset(pkt, addr)
+                self._on_reset(pkt, who, ch)
         elif cls is P.StatsRequest:
-            self._on_stats(pkt, addr)
+            self._on_stats(pkt, who, ch)
         elif cls is P.ReleasePacket:
-            self._on_release(pkt, addr)
-        else:  # SENSOR / STATS_REPLY / SENSOR_BLOCK are server -> client only
+            self._on_release(pkt, who)
+        else:  # SENSOR / STATS_REPLY / SENSOR_BLOCK / BUSY are server -> client only
             self.drops["unexpected_type"] += 1
 
-    def _owner(self, addr: Any, what: str) -> bool:
-        """Whether ``addr`` owns the session; counts the drop otherwise."""
-        if self.peer is None:
+    def _channel(self, data: bytes, addr: Any) -> tuple[int, S.Channel]:
+        """The session a version-2 packet claims, if it is known and bound to ``addr``."""
+        if data[4] != P.VERSION_AUTH:
+            raise P.ProtocolError("unauthenticated" if data[4] == P.VERSION else "bad_version",
+                                  f"protocol version must be {P.VERSION_AUTH}; got {data[4]}")
+        sid = P.sealed_sid(data)
+        ch = self.sessions.get(sid)
+        if ch is None:
+            raise P.ProtocolError("unknown_session", f"no session {sid}")
+        if ch.peer != addr:  # a session is bound to its peer's address
+            raise P.ProtocolError("unknown_session", f"session {sid} belongs to another address")
+        return sid, ch
+
+    def _on_hello(self, data: bytes, addr: Any) -> None:
+        """Handshake: a fresh session (keys from both nonces, bound to ``addr``), answered CHALLENGE."""
+        cn = P.decode_hello(data)
+        sn = S.fresh_nonce()
+        sid = int.from_bytes(S.fresh_nonce()[:4], "little") or 1
+        peer = P.format_address(*addr[:2])
+        k_c2s, k_s2c = S.session_keys(self.secret, cn, sn, sid, peer)  # type: ignore[arg-type]
+        owner_sid = None if self.lease.owner is None else self.lease.owner[1]
+        while len(self.sessions) >= _MAX_SESSIONS:  # evict the oldest session that does not own the plant
+            old = next(k for k in self.sessions if k != owner_sid)
+            del self.sessions[old]
+        self.sessions[sid] = S.Channel(sid, k_s2c, k_c2s, addr)
+        self.counts["handshakes"] += 1
+        self._send(P.pack_challenge(sid, cn, sn, peer, self._k_hs), addr)  # type: ignore[arg-type]
+
+    def _owner(self, who: Any, what: str) -> bool:
+        """Whether ``who`` owns the session; counts the drop otherwise."""
+        if self.lease.owner is None:
             self.drops["no_session"] += 1
             return False
-        if addr != self.peer:
+        if who != self.lease.owner:
             self.drops["foreign_peer"] += 1
             self.counts[f"foreign_{what}"] += 1
             return False
         return True
 
-    def _on_command(self, pkt: Any, addr: Any, c: tuple, n: int) -> None:
+    def _busy(self, nonce: int, who: Any, ch: S.Channel | None) -> None:
+        """Tell a non-owner who holds the plant (rate-limited like STATS)."""
+        if not self._stats_bucket[1].take():
+            self.drops["rate_limited"] += 1
+            return
+        self.counts["busy_replies"] += 1
+        self._send(P.pack_busy(nonce, *self.lease.busy(), ch), who[0])
+
+    def _on_command(self, pkt: Any, who: Any, c: tuple, n: int, hold: bool) -> None:
         if not (math.isfinite(c[0]) and math.isfinite(c[1]) and math.isfinite(c[2])):
             self.drops["non_finite"] += 1
             return
-        if not self._owner(addr, "commands"):
+        if not self._owner(who, "commands"):
             return
         if pkt.epoch != self.epoch:
             self.drops["stale_epoch"] += 1
             return
-        if n and (not self.lockstep or n > P.MAX_HOLD):
+        if hold and (not self.lockstep or not 1 <= n <= P.MAX_HOLD):
             self.drops["bad_hold"] += 1
             return
+        self.lease.renew(who)  # the owner's control traffic
         t = pkt.tick
         if t == self.last_applied:
             self.drops["duplicate"] += 1
             if self.lockstep and self.open:  # the client may have lost our answer: resend it
-                self._send(self._last_answer, addr)
+                self._send(self._last_answer, who[0])
                 self.counts["retransmissions"] += 1
             return
         if t > self.tick:
@@ -676,7 +641,7 @@ class PlantServer:
             self.drops["duplicate"] += 1
             return
         if self.lockstep:
-            if n:
+            if hold:
                 self._hold(list(c), n)
             else:
                 self._end(list(c))
@@ -684,10 +649,11 @@ class PlantServer:
         else:
             self._cmd = list(c)
 
-    def _on_clear(self, pkt: P.ResetPacket, addr: Any) -> None:
-        if not self._owner(addr, "clears"):
+    def _on_clear(self, pkt: P.ResetPacket, who: Any, ch: S.Channel | None) -> None:
+        if not self._owner(who, "clears"):
             return
-        now = time.perf_counter_ns()
+        self.lease.renew(who)
+        now = self.clock()
         self.nonce = pkt.nonce
         if self.locked_out:
             self.drops["locked_out"] += 1
@@ -697,8 +663,7 @@ class PlantServer:
             self._last_clear_ns = now
             self.counts["clears"] += 1
             if self.core.fault is not None:
-                self.core.clear_faults()  # the core's run restarts; the server's history does not
-                self._cleared = True
+                self.core.clear_faults()  # the core's run restarts; the coil's heat does not
             self._seen_faults = 0
             self._was_latched = False
             self.trip = None
@@ -706,290 +671,140 @@ class PlantServer:
             self._cmd = None
             self.last_cmd_tick = self.tick - 1 if self.open else self.tick
         # answer the owner with the current SENSOR packet: new status (trips still set if refused)
-        self._send(self._sensor_packet(), addr)
+        self._send(self._sensor_packet(), who[0])
 
-    def _on_release(self, pkt: P.ReleasePacket, addr: Any) -> None:
-        if not self._owner(addr, "commands"):
+    def _on_release(self, pkt: P.ReleasePacket, who: Any) -> None:
+        if not self._owner(who, "commands"):
             return
         self.counts["releases"] += 1
         self._end_session()
 
-    def _on_reset(self, pkt: P.ResetPacket, addr: Any) -> None:
-        now = time.perf_counter_ns()
-        if self.peer is not None and addr != self.peer:
-            if self._live(now):
+    def _on_reset(self, pkt: P.ResetPacket, who: Any, ch: S.Channel | None) -> None:
+        lease = self.lease
+        if lease.owner is not None and who != lease.owner:
+            if lease.live():
                 self.drops["foreign_peer"] += 1
                 self.counts["foreign_resets"] += 1
+                self._busy(pkt.nonce, who, ch)
                 return
             self.counts["takeovers"] += 1
-        if (addr == self.peer and pkt.nonce == self.nonce and pkt.trial_index == self.trial_index
+        if (who == lease.owner and pkt.nonce == self.nonce and pkt.trial_index == self.trial_index
                 and self.epoch and self.tick == 0 and self.last_applied < 0):
             self.counts["duplicate_resets"] += 1  # a retried RESET: answer again, do not restart
+            lease.renew(who)
             if self._last_answer and not self._restart:
-                self._send(self._last_answer, addr)
+                self._send(self._last_answer, who[0])
             return
         self.counts["resets"] += 1
         self.epoch = (self.epoch + 1) & 0xFFFFFFFF
         self.nonce = pkt.nonce
-        if addr != self.peer:
-            self._open_session_socket(addr)
-        self.peer = addr
-        self._peer_ns = now
-        self._expired = False
-        self._rt_mark = self._rt_counters()
-        self._jit_max_since = 0
+        lease.acquire(who)
+        self.owner_ch = ch
+        self.stats_rec.new_mark()
         self._new_trial(pkt.trial_index)
         if self.lockstep:
             self._begin()
         else:
             self._restart = True
 
-    def _on_stats(self, pkt: P.StatsRequest, addr: Any) -> None:
+    def _on_stats(self, pkt: P.StatsRequest, who: Any, ch: S.Channel | None) -> None:
+        """Full statistics to the owner and to authenticated sessions; a small answer (or BUSY)
+        to anybody else: no amplification towards unknown senders."""
         self.counts["stats_requests"] += 1
-        if not (addr == self.peer or self.key is not None or P.is_loopback(addr[0])):
-            self.drops["stats_refused"] += 1  # no amplification towards unknown senders
+        owner = who == self.lease.owner
+        if not owner and ch is None and self.lease.live():
+            self._busy(pkt.nonce, who, ch)
             return
-        k = 0 if addr == self.peer else 1  # the owner has a bucket of its own
-        t = time.monotonic()
-        tokens = min(10.0, self._stats_tokens[k] + (t - self._stats_t[k]) * self.config.stats_rate)
-        self._stats_t[k] = t
-        if tokens < 1.0 or len(self._pending_stats) >= _MAX_PENDING_STATS:
-            self._stats_tokens[k] = tokens
+        if not self._stats_bucket[0 if owner else 1].take() or len(self._pending_stats) >= _MAX_PENDING_STATS:
             self.drops["rate_limited"] += 1
             return
-        self._stats_tokens[k] = tokens - 1.0
+        full = owner or ch is not None
         if self.lockstep:
-            self._reply_stats(pkt.nonce, addr)
+            self._reply_stats(pkt.nonce, who, full)
         else:  # realtime: built in the slack before a deadline, never inside a tick
-            self._pending_stats.append((pkt.nonce, addr, time.perf_counter_ns()))
+            self._pending_stats.append((pkt.nonce, who, full, self.clock()))
 
-    def _reply_stats(self, nonce: int, addr: Any) -> None:
+    def _reply_stats(self, nonce: int, who: Any, full: bool) -> None:
         self.counts["stats_replies"] += 1
-        self._send(P.pack_stats_reply(self._status(), self.epoch, nonce, self.stats(), self.key), addr)
+        body = self.stats() if full else self.public_stats()
+        ch = self.sessions.get(who[1]) if who[1] else None
+        self._send(P.pack_stats_reply(self._status(), self.epoch, nonce, body, ch), who[0])
+
+    def public_stats(self) -> dict:
+        """The small answer to a STATS_REQUEST of a non-owner (version 1): who may use the plant."""
+        return {"protocol_version": P.VERSION, "mode": self.config.mode, "owned": self.lease.owner is not None,
+                "public": True}
 
     # ------------------------------------------------------------------ loops
     def serve_forever(self) -> None:
-        """Run until :meth:`stop` (or ``config.duration``)."""
-        t_end = None if self.config.duration is None else time.perf_counter() + self.config.duration
+        """Run until :meth:`stop` (or ``config.duration``): :mod:`hil.net.scheduler`'s loop of the mode."""
+        from hil.net.scheduler import run_lockstep, run_realtime
+
+        t_end = None if self.config.duration is None else self.clock() + round(self.config.duration * 1e9)
         try:
-            if self.lockstep:
-                self._loop_lockstep(t_end)
-            else:
-                self._loop_realtime(t_end)
+            (run_lockstep if self.lockstep else run_realtime)(self, t_end)
         finally:
             if self.stopped_by is None:
                 self.stopped_by = "duration"
 
-    def _drain(self, sock: socket.socket, budget: int) -> int:
-        """Read and handle up to ``budget`` datagrams of ``sock``; returns how many."""
-        n = 0
-        session = sock is self.ssock
-        peer = self._ssock_peer
-        handle = self.handle
-        rxq = self._rxq
-        k = 1 if session else 0
-        while n < budget:
-            try:
-                if rxq:
-                    data, anc, _, addr = sock.recvmsg(_RECV, _CMSG)
-                    if anc:  # (SOL_SOCKET, SO_RXQ_OVFL, u32 drops so far)
-                        self._kdrops[k] = int.from_bytes(anc[0][2][:4], "little")
-                    if session:
-                        addr = peer
-                elif session:
-                    data, addr = sock.recv(_RECV), peer
-                else:
-                    data, addr = sock.recvfrom(_RECV)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                self.counts["recv_errors"] += 1  # e.g. an ICMP error reported late
-                break
-            n += 1
-            handle(data, addr)
-            if session and sock is not self.ssock:  # the session ended or moved
-                break
-        return n
+    def begin_tick(self) -> None:
+        """Realtime: tick i starts (lease check, the SENSOR packet of tick i to the owner)."""
+        self._check_lease(self.clock())
+        self._begin()
 
-    def _service(self, timeout_s: float) -> None:
-        """One select over the owner's socket and (budget left) the shared one, then drain."""
-        rlist = [self.ssock] if self.ssock is not None else []
-        if self._budget > 0:
-            rlist.append(self.sock)
-        if not rlist:
-            if timeout_s > 0:
-                time.sleep(timeout_s)
-            return
-        if timeout_s > 0:
-            r, _, _ = select.select(rlist, [], [], timeout_s)
-        else:
-            r = rlist
-        for s in r:
-            if s is self.sock:
-                self._budget -= self._drain(s, self._budget)
-            elif s is self.ssock:
-                self._drain(s, _SESSION_BUDGET)
+    def end_tick(self) -> None:
+        """Realtime: the command window of tick i closed; integrate the tick with its command."""
+        self._end(self._cmd)
+        self.stats_rec.rt_ticks += 1
 
-    def _loop_lockstep(self, t_end: float | None) -> None:
-        self._begin()  # tick 0 of the idle machine (nobody to send it to yet)
-        while not self._stop:
-            if t_end is not None and time.perf_counter() >= t_end:
-                return
-            self._budget = self.config.drain_budget * 4
-            try:
-                self._service(0.05)
-            except InterruptedError:  # pragma: no cover - PEP 475 retries
-                continue
-            self._check_lease(time.perf_counter_ns())
-
-    def _wait_until(self, t_ns: int) -> None:
-        """Service packets until the wall clock reaches t_ns (or a restart / stop)."""
-        clock = time.perf_counter_ns
-        spin = self._spin_ns
-        while not (self._stop or self._restart):
-            rem = t_ns - clock()
-            if rem <= 0:
-                return
-            if self._pending_stats and (rem > _STATS_SLACK_NS
-                                        or clock() - self._pending_stats[0][2] > _STATS_WAIT_NS):
-                nonce, addr, _ = self._pending_stats.pop(0)
-                self._reply_stats(nonce, addr)
-                continue
-            self._service((rem - spin) * 1e-9 if rem > spin else 0.0)
-
-    def _record_jitter(self, late_ns: int) -> None:
-        b = late_ns // 1000
-        self._jit_hist[min(b, self._jit_bins)] += 1
-        self._jit_n += 1
-        self._jit_sum += late_ns
-        self._jit_max = max(self._jit_max, late_ns)
-        self._jit_max_since = max(self._jit_max_since, late_ns)
-
-    def _loop_realtime(self, t_end: float | None) -> None:
-        _set_timer_slack()
-        clock = time.perf_counter_ns
-        t0 = clock()
-        stop_ns = None if t_end is None else t0 + int((t_end - time.perf_counter()) * 1e9)
-        budget = self.config.drain_budget
-        while not self._stop:
-            if self._restart:  # a RESET: tick 0 of the new trial starts now
-                self._restart = False
-                t0 = clock()
-            if self._budget <= 0:
-                self.counts["budget_exhausted_ticks"] += 1
-            self._budget = budget  # datagrams of the shared socket read during this tick
-            i = self.core.tick_index
-            dl = t0 + self._ns(i)
-            self._wait_until(dl)
-            if self._stop:
-                return
-            if self._restart:
-                continue
-            now = clock()
-            if stop_ns is not None and now >= stop_ns:
-                return
-            late = now - dl
-            if late > _RESYNC_NS:  # descheduled for long: re-anchor instead of a burst
-                self.resyncs += 1
-                t0 = now - self._ns(i)
-                dl = now
-                late = 0
-            self._record_jitter(late)
-            self._check_lease(now)
-            self._begin()
-            cdl = dl + self._window_ns
-            while self._cmd is None and not (self._restart or self._stop):
-                rem = cdl - clock()
-                if rem <= 0:
-                    break
-                self._service(rem * 1e-9)
-            if self._restart:
-                continue
-            self._end(self._cmd)
-            self.rt_ticks += 1
-            if clock() > dl + self._tick_ns:
-                self.missed_deadlines += 1
-                self._prev_flags |= P.Status.DEADLINE_MISSED
+    def answer_pending_stats(self) -> None:
+        """Realtime: build and send the oldest pending STATS reply (in the slack of a tick)."""
+        nonce, who, full, _ = self._pending_stats.pop(0)
+        self._reply_stats(nonce, who, full)
 
     # ------------------------------------------------------------------ statistics
-    def _rt_counters(self) -> tuple:
-        return (self._jit_hist.copy(), self._jit_n, self._jit_sum, self.rt_ticks, self.missed_deadlines,
-                self.commands_missing)
-
-    def _rt_stats(self, mark: tuple | None) -> dict:
-        """Realtime tick statistics since ``mark`` (a :meth:`_rt_counters` snapshot; None: all)."""
-        if mark is None:
-            hist, n, tot, t0, m0, c0 = self._jit_hist, self._jit_n, self._jit_sum, 0, 0, 0
-            jmax = self._jit_max
-        else:
-            h0, n0, s0, t0, m0, c0 = mark
-            hist, n, tot = self._jit_hist - h0, self._jit_n - n0, self._jit_sum - s0
-            jmax = self._jit_max_since
-        if n:
-            cum = np.cumsum(hist)
-
-            def pct(q: float) -> float:
-                b = int(np.searchsorted(cum, max(1, math.ceil(q * n))))
-                return min(b + 0.5, float(self._jit_bins))  # bin centre, us
-
-            jitter = {"p50_us": min(pct(0.5), jmax * 1e-3), "p99_us": min(pct(0.99), jmax * 1e-3),
-                      "max_us": jmax * 1e-3, "mean_us": tot / n * 1e-3, "n": int(n), "bin_us": 1.0}
-        else:
-            jitter = None
-        ticks = self.rt_ticks - t0
-        missed = self.missed_deadlines - m0
-        missing = self.commands_missing - c0
-        return {"ticks": ticks, "jitter": jitter, "missed_deadlines": missed,
-                "missed_deadline_fraction": missed / ticks if ticks else None,
-                "commands_missing": missing,
-                "command_missing_fraction": missing / ticks if ticks else None}
-
     def kernel_drops(self) -> dict | None:
-        """Datagrams the kernel dropped because a receive buffer was full (Linux
+        """Datagrams the kernel dropped because the receive buffer was full (Linux
         ``SO_RXQ_OVFL``: the count the kernel attaches to each datagram received, so drops
-        show once the next datagram is read): ``shared`` (the server's port), ``session``
-        (the owners' sockets) and ``total``; None where unavailable."""
-        if not self._rxq:
-            return None
-        shared, session = self._kdrops[0], self._closed_session_drops + self._kdrops[1]
-        return {"shared": shared, "session": session, "total": shared + session}
+        show once the next datagram is read) as ``{"total": n}``; None where unavailable."""
+        return {"total": self._kdrop} if self._rxq else None
 
     def stats(self) -> dict:
-        """Statistics and configuration as a JSON-friendly dict (see README.md (section "Hardware in the loop"))."""
+        """Statistics and configuration as a JSON-friendly dict (docs/served-plant.md)."""
         desc = self._desc
-        drops_total = sum(self.drops.values())
+        st = self.stats_rec
         cfg = self.config
-        now = time.perf_counter_ns()
+        now = self.clock()
         return {
-            "protocol_version": P.VERSION_AUTH if self.key is not None else P.VERSION,
+            "protocol_version": P.VERSION_AUTH if self.secret is not None else P.VERSION,
             "mode": cfg.mode,
             "address": self.address,
-            "uptime_s": time.perf_counter() - self._t_start,
+            "uptime_s": (now - self._t_start) * 1e-9,
             "stopped_by": self.stopped_by,
             "epoch": self.epoch,
             "trial_index": self.trial_index,
             "tick": self.tick,
             "last_command_tick": self.last_applied,
             "peer": None if self.peer is None else P.format_address(*self.peer[:2]),
-            "session": {"live": self._live(now), "expired": self._expired,
-                        "idle_s": None if self.peer is None else (now - self._peer_ns) * 1e-9,
-                        "own_socket": self.ssock is not None},
+            "session": {"live": self.lease.live(now), "expired": self.lease.expired,
+                        "idle_s": None if self.peer is None else (now - self.lease.renewed_ns) * 1e-9,
+                        "sessions": len(self.sessions)},
             "status": self._status(),
             "status_names": P.status_names(self._status()),
             "trip": self.trip,
             "locked_out": self.locked_out,
-            "saturation_history": {"value": self._heat, "limit": self._heat_max, "enforced": self._cleared},
-            "ticks": self.ticks,
+            "saturation_history": {"value": self.heat.value, "limit": self.heat.limit, "trips": self.heat.trips},
+            "ticks": st.ticks,
             "packets": dict(self.counts),
             "drops": dict(self.drops),
-            "drops_total": drops_total,
+            "drops_total": sum(self.drops.values()),
             "kernel_drops": self.kernel_drops(),
             "faults": dict(self.faults),
-            "current_limited_ticks": self.current_limited_ticks,
+            "current_limited_ticks": st.current_limited_ticks,
             "realtime": None if self.lockstep else {
-                **self._rt_stats(None),
-                "resyncs": self.resyncs,
-                "since_reset": self._rt_stats(self._rt_mark) if self.epoch else None,
+                **st.rt_stats(False),
+                "resyncs": st.resyncs,
+                "since_reset": st.rt_stats(True) if self.epoch else None,
             },
             "config": {
                 "tick_s": self.tick_s,
@@ -998,7 +813,7 @@ class PlantServer:
                 "command_window_s": cfg.command_window if not self.lockstep else None,
                 "spin_s": cfg.spin,
                 "max_hold_ticks": P.MAX_HOLD if self.lockstep else None,
-                "authenticated": self.key is not None,
+                "authenticated": self.secret is not None,
                 "lease_s": cfg.lease,
                 "clear_interval_s": cfg.clear_interval,
                 "lockout": {"trips": cfg.lockout_trips, "window_s": cfg.lockout_window},
@@ -1006,24 +821,12 @@ class PlantServer:
                 "drain_budget": cfg.drain_budget,
                 "stats_rate": cfg.stats_rate,
                 "n_actuators": self.n_act,
-                "n_sensors": 5,
+                "n_sensors": int(self.core.reading()[0].shape[0]),
                 "actuator": desc["actuator"],
                 "sensor": desc["sensor"],
                 "stroke_m": desc["stroke_m"],
             },
         }
-
-
-def _set_timer_slack(ns: int = 1000) -> None:
-    """Linux: shrink the timer slack (default 50 us) so that sleeps wake on time."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(29, ns, 0, 0, 0)  # PR_SET_TIMERSLACK
-    except (OSError, AttributeError):  # pragma: no cover
-        pass
 
 
 def serve(config: ServerConfig, emulator: BeamEmulator | None = None, *,

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 __all__ = ["hkdf", "handshake_key", "session_keys", "ReplayWindow", "Channel", "Lease", "NONCE_SIZE",
-           "REPLAY_WINDOW", "fresh_nonce"]
+           "REPLAY_WINDOW", "fresh_nonce", "TokenBucket"]
 
 #: Size of the handshake nonces, bytes.
 NONCE_SIZE: int = 16
@@ -191,3 +191,22 @@ class Lease:
         """``(owner for s, lease ends in s)`` for a BUSY answer."""
         now = self.clock() if now_ns is None else now_ns
         return (now - self.since_ns) * 1e-9, max(0.0, (self.renewed_ns + self.lease_ns - now) * 1e-9)
+
+
+class TokenBucket:
+    """A token bucket on an injected clock: ``rate`` tokens per second, at most ``burst``."""
+
+    def __init__(self, rate: float, burst: float, clock: Callable[[], int]) -> None:
+        self.rate, self.burst, self.clock = float(rate), float(burst), clock
+        self.tokens = float(burst)
+        self._t = clock()
+
+    def take(self) -> bool:
+        """Take one token if there is one; whether there was."""
+        now = self.clock()
+        self.tokens = min(self.burst, self.tokens + (now - self._t) * 1e-9 * self.rate)
+        self._t = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True

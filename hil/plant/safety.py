@@ -18,14 +18,14 @@ restarted (or, on the served plant, the fault is cleared).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from sdff._validation import check_positive
 
 __all__ = ["SafetyLimits", "Fault", "FAULT_KINDS", "stroke_reason", "non_finite_reason",
-           "overcurrent_reason", "watchdog_reason", "DEFAULT_STROKE"]
+           "overcurrent_reason", "watchdog_reason", "heat_reason", "CoilHeat", "DEFAULT_STROKE"]
 
 #: Default stroke limit, m: the +-1 mm stroke with a margin (the end stop is at 1.5 mm).
 DEFAULT_STROKE: float = 1.2e-3
@@ -104,3 +104,65 @@ def watchdog_reason(silence_s: float, limit_s: float, tick: int, tick_s: float) 
     """Reason text of a watchdog trip of the served plant."""
     return (f"watchdog: no valid command for {silence_s * 1e3:.2f} ms (limit {limit_s * 1e3:.2f} ms); "
             f"actuators off {_at(tick, tick_s)}")
+
+
+def heat_reason(heat: float, limit: float, tick: int, tick_s: float) -> str:
+    """Reason text of a trip of the amplifier's I^2t account (:class:`CoilHeat`)."""
+    return (f"amplifier I2t: coil heat {heat:.0f} above its limit {limit:.0f} (saturated ticks weigh "
+            f"the cooling factor, others cool by 1; the coil also cools with wall-clock time), {_at(tick, tick_s)}")
+
+
+class CoilHeat:
+    """The amplifier's I^2t account: heat that belongs to the coil, not to a trial or a session.
+
+    A tick on which the amplifier drives clipped (saturated) current adds ``cooling``; any
+    other tick removes 1 (floored at 0); wall-clock time that passes beyond the plant time
+    of the ticks (an idle machine between trials, a pause of a faster-than-real-time run)
+    removes 1 per tick length, so the coil cools as a real one would. A saturated tick
+    that finds the heat above ``cooling * max_saturated_ticks`` trips OVERCURRENT. From a
+    cold coil this rule trips one tick later than the plant core's consecutive-saturation
+    rule, so the core's trip comes first; the account persists across RESET, reconnect and
+    takeover, so the duty cycle of repeated saturating trials is limited to about
+    ``1 / (cooling + 1)``.
+
+    Parameters
+    ----------
+    cooling : int
+        Heating per saturated tick in units of the per-tick cooling (>= 1).
+    max_saturated_ticks : int
+        The actuator's consecutive-saturation limit (the heat limit is ``cooling`` times it).
+    tick_ns : int
+        The I/O tick, ns.
+    clock : callable
+        ``() -> int`` wall-clock nanoseconds (``time.perf_counter_ns``; a test's clock).
+    """
+
+    def __init__(self, cooling: int, max_saturated_ticks: int, tick_ns: int, clock: Any) -> None:
+        self.cooling = int(cooling)
+        self.limit = float(self.cooling * int(max_saturated_ticks))
+        self.tick_ns = int(tick_ns)
+        self.clock = clock
+        self.value = 0.0
+        self.trips = 0
+        self._last = clock()
+
+    def cool_wall(self, n_ticks: int) -> None:
+        """Before ``n_ticks`` ticks run: cool for the wall-clock time beyond their plant time
+        since the last call."""
+        now = self.clock()
+        excess = now - self._last - n_ticks * self.tick_ns
+        self._last = now
+        if excess > 0 and self.value:
+            self.value = max(0.0, self.value - excess / self.tick_ns)
+
+    def trips_now(self, saturated: bool) -> bool:
+        """Whether a tick that would drive saturated current trips (heat above the limit)."""
+        return saturated and self.value > self.limit
+
+    def add(self, n_saturated: int, n_other: int) -> None:
+        """Account ticks: ``n_saturated`` driven clipped, ``n_other`` not (in this order)."""
+        self.value = max(0.0, self.value + n_saturated * self.cooling - n_other)
+
+    def safe_for(self, n: int) -> bool:
+        """Whether ``n`` ticks cannot trip whatever they drive (a hold may skip the per-tick rule)."""
+        return self.value + self.cooling * (n - 1) <= self.limit
