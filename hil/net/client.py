@@ -269,15 +269,12 @@ class PlantClient:
     def connect(self) -> dict:
         """Fetch the server's statistics and configuration (``self.info``, ``self.mode``).
 
-        A server without a secret shows its configuration only to the plant's owner: the
-        client then claims the plant with a RESET first (:class:`PlantBusy` if another
-        session holds it). The configuration is validated (:func:`check_config`).
+        The request is padded (:data:`hil.net.protocol.STATS_PADDED`): a server answers
+        strangers with at most 3x what it received. :class:`PlantBusy` if another session
+        holds the plant; the configuration is validated (:func:`check_config`).
         """
         self.handshake()
         info = self.stats()
-        if info.get("public"):
-            self.reset(0)
-            info = self.stats()
         mode = info.get("mode")
         if mode not in ("realtime", "lockstep"):
             raise _bad(self.address, f"STATS mode must be 'realtime' or 'lockstep'; got {mode!r}")
@@ -292,7 +289,7 @@ class PlantClient:
         """
         self.handshake()
         nonce = self._next_nonce()
-        rep = self._request(lambda: P.pack_stats_request(nonce, self.ch),
+        rep = self._request(lambda: P.pack_stats_request(nonce, self.ch, padded=True),
                             lambda p: isinstance(p, P.StatsReply) and p.nonce == nonce, "STATS_REQUEST", nonce)
         return rep.stats
 

@@ -27,9 +27,10 @@ type   name              direction  size (version 1; version 2 adds 44 bytes)
                                     3 applied currents
 2      COMMAND           C -> S     48 bytes: epoch, tick, 3 currents
 3      RESET             C -> S     16 bytes: options, trial index, nonce
-4      STATS_REQUEST     C -> S     16 bytes: nonce
-5      STATS_REPLY       S -> C     16 bytes + UTF-8 JSON (the full statistics only to the
-                                    owner or an authenticated session; else a small one)
+4      STATS_REQUEST     C -> S     16 bytes: nonce; or padded with zeros to 1200 bytes
+5      STATS_REPLY       S -> C     16 bytes + UTF-8 JSON: the full statistics to the owner,
+                                    an authenticated session or a padded request (at most
+                                    3x its size: no amplification); else a small one
 6      HOLD              C -> S     48 bytes: n (1..16), epoch, tick, 3 currents held n
                                     ticks (lockstep: one packet per controller period)
 7      SENSOR_BLOCK      S -> C     32 + 80 n bytes: the n readings of a HOLD
@@ -65,6 +66,7 @@ __all__ = [
     "VERSION_AUTH",
     "TAG_SIZE",
     "MAX_HOLD",
+    "STATS_PADDED",
     "SENSOR",
     "COMMAND",
     "RESET",
@@ -130,6 +132,8 @@ TAG_SIZE: int = 32
 TRAILER_SIZE: int = 12 + TAG_SIZE
 #: Most ticks one HOLD packet may hold (its SENSOR_BLOCK answer stays below 1472 bytes).
 MAX_HOLD: int = 16
+#: Size of a padded STATS_REQUEST (version 1), bytes: answered with at most 3x as many.
+STATS_PADDED: int = 1200
 #: Shortest secret accepted, bytes.
 MIN_SECRET: int = 16
 
@@ -171,8 +175,9 @@ def request_sizes(version: int) -> frozenset[int]:
     """Datagram sizes a server can accept (controller -> server types, and SENSOR, whose
     arrival is counted as ``unexpected_type``): a cheap first filter before decoding."""
     if version == VERSION_AUTH:
-        return frozenset([HANDSHAKE_SIZE] + [s + TRAILER_SIZE for s in (_RESET.size, _COMMAND.size, _SENSOR.size)])
-    return frozenset((_RESET.size, _COMMAND.size, _SENSOR.size))
+        return frozenset([HANDSHAKE_SIZE] + [s + TRAILER_SIZE for s in (_RESET.size, _COMMAND.size, _SENSOR.size,
+                                                                        STATS_PADDED)])
+    return frozenset((_RESET.size, _COMMAND.size, _SENSOR.size, STATS_PADDED))
 
 
 class Status:
@@ -281,9 +286,10 @@ class ReleasePacket(NamedTuple):
 
 
 class StatsRequest(NamedTuple):
-    """STATS_REQUEST (type 4, client -> server)."""
+    """STATS_REQUEST (type 4, client -> server); ``padded``: sent as :data:`STATS_PADDED` bytes."""
 
     nonce: int
+    padded: bool = False
 
 
 class StatsReply(NamedTuple):
@@ -506,9 +512,10 @@ def pack_release(epoch: int = 0, nonce: int = 0, ch: Any = None) -> bytes:
     return seal(_RELEASE.pack(MAGIC, VERSION, RELEASE, 0, epoch, nonce), ch)
 
 
-def pack_stats_request(nonce: int = 0, ch: Any = None) -> bytes:
-    """Encode a STATS_REQUEST packet (16 bytes)."""
-    return seal(_STATS_REQUEST.pack(MAGIC, VERSION, STATS_REQUEST, 0, 0, nonce), ch)
+def pack_stats_request(nonce: int = 0, ch: Any = None, *, padded: bool = False) -> bytes:
+    """Encode a STATS_REQUEST packet (16 bytes, or :data:`STATS_PADDED` with ``padded``)."""
+    data = _STATS_REQUEST.pack(MAGIC, VERSION, STATS_REQUEST, 0, 0, nonce)
+    return seal(data.ljust(STATS_PADDED, b"\x00") if padded else data, ch)
 
 
 def pack_stats_reply(status: int, epoch: int, nonce: int, stats: dict, ch: Any = None) -> bytes:
@@ -597,6 +604,8 @@ def decode(data: bytes, ch: Any = None) -> Any:
                                 f"{_BLOCK_HEAD.size} + 80 n bytes with 1 <= n <= {MAX_HOLD}; got {n} bytes")
         return SensorBlock(status, epoch, nonce, first, count, bytes(data[_BLOCK_HEAD.size:]))
     size = SIZES.get(ptype)
+    if ptype == STATS_REQUEST and n == STATS_PADDED:
+        return StatsRequest(_STATS_REQUEST.unpack_from(data)[5], True)
     if size is None:
         raise ProtocolError("unknown_type", f"packet type must be one of {sorted(_TYPE_NAMES)}; got {ptype}")
     if n != size:

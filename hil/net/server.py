@@ -606,7 +606,7 @@ class PlantServer:
     def _busy(self, nonce: int, who: Any, ch: S.Channel | None) -> None:
         """Tell a non-owner who holds the plant (rate-limited like STATS)."""
         if not self._stats_bucket[1].take():
-            self.drops["rate_limited"] += 1
+            self.counts["busy_suppressed"] += 1  # (the request itself is counted once, by its cause)
             return
         self.counts["busy_replies"] += 1
         self._send(P.pack_busy(nonce, *self.lease.busy(), ch), who[0])
@@ -708,30 +708,32 @@ class PlantServer:
             self._restart = True
 
     def _on_stats(self, pkt: P.StatsRequest, who: Any, ch: S.Channel | None) -> None:
-        """Full statistics to the owner and to authenticated sessions; a small answer (or BUSY)
-        to anybody else: no amplification towards unknown senders."""
+        """Full statistics to the owner, authenticated sessions and padded requests (a reply
+        at most 3x the request: no amplification); a small answer (or BUSY) to the rest."""
         self.counts["stats_requests"] += 1
         owner = who == self.lease.owner
-        if not owner and ch is None and self.lease.live():
+        full = owner or ch is not None or pkt.padded
+        if not full and self.lease.live():
             self._busy(pkt.nonce, who, ch)
             return
         if not self._stats_bucket[0 if owner else 1].take() or len(self._pending_stats) >= _MAX_PENDING_STATS:
             self.drops["rate_limited"] += 1
             return
-        full = owner or ch is not None
         if self.lockstep:
             self._reply_stats(pkt.nonce, who, full)
         else:  # realtime: built in the slack before a deadline, never inside a tick
             self._pending_stats.append((pkt.nonce, who, full, self.clock()))
 
     def _reply_stats(self, nonce: int, who: Any, full: bool) -> None:
-        self.counts["stats_replies"] += 1
-        body = self.stats() if full else self.public_stats()
         ch = self.sessions.get(who[1]) if who[1] else None
-        self._send(P.pack_stats_reply(self._status(), self.epoch, nonce, body, ch), who[0])
+        reply = P.pack_stats_reply(self._status(), self.epoch, nonce, self.stats() if full else self.public_stats(), ch)
+        if full and ch is None and who != self.lease.owner and len(reply) > 3 * P.STATS_PADDED:
+            reply = P.pack_stats_reply(self._status(), self.epoch, nonce, self.public_stats(), ch)
+        self.counts["stats_replies"] += 1
+        self._send(reply, who[0])
 
     def public_stats(self) -> dict:
-        """The small answer to a STATS_REQUEST of a non-owner (version 1): who may use the plant."""
+        """The small answer to an unpadded STATS_REQUEST of a non-owner (version 1)."""
         return {"protocol_version": P.VERSION, "mode": self.config.mode, "owned": self.lease.owner is not None,
                 "public": True}
 
@@ -850,7 +852,7 @@ def serve(config: ServerConfig, emulator: BeamEmulator | None = None, *,
         server.stop(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    auth = ", authenticated (protocol v2)" if server.key is not None else ""
+    auth = ", authenticated (protocol v2)" if server.secret is not None else ""
     print(f"hil serve: listening on {server.address} ({config.mode}){auth}", file=err, flush=True)
     try:
         server.serve_forever()

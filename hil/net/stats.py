@@ -26,6 +26,7 @@ PACKET_COUNTS: tuple[str, ...] = (
     "received", "sent", "sensor_sent", "commands_applied", "holds_applied", "commands_overridden", "resets",
     "duplicate_resets", "clears", "foreign_resets", "foreign_clears", "foreign_commands", "releases",
     "leases_expired", "takeovers", "lockouts", "heat_trips", "stats_requests", "stats_replies", "busy_replies",
+    "busy_suppressed",
     "handshakes", "retransmissions", "send_errors", "recv_errors", "budget_exhausted_ticks")
 
 

@@ -32,32 +32,81 @@ def _target(address: str) -> tuple[str, int]:
 
 
 # ---------------------------------------------------------------------- protocol v2
-def test_v2_tags_verify_and_name_the_drop_cause():
-    key = SECRET
-    c = P.pack_command(3, 12, [0.25, -1e-9, 0.0], key)
-    assert len(c) == 48 + P.TAG_SIZE and c[4] == 2
-    assert P.decode(c, key) == P.CommandPacket(3, 12, (0.25, -1e-9, 0.0))
-    h = P.pack_hold(3, 16, 8, [1.0, 2.0, 3.0], key)
-    assert P.decode(h, key) == P.HoldPacket(8, 3, 16, (1.0, 2.0, 3.0))
-    assert P.decode(P.pack_release(4, 9, key), key) == P.ReleasePacket(4, 9)
+def _pair(sid: int = 7, peer: str = "udp://127.0.0.1:4000"):
+    """Both ends of one session: (client channel, server channel)."""
+    from hil.net import session as S
+
+    cn, sn = bytes(range(16)), bytes(range(16, 32))
+    c2s, s2c = S.session_keys(SECRET, cn, sn, sid, peer)
+    return S.Channel(sid, c2s, s2c), S.Channel(sid, s2c, c2s, peer)
+
+
+def test_v2_sessions_verify_refuse_replays_and_name_the_drop_cause():
+    client, server = _pair()
+    c = P.pack_command(3, 12, [0.25, -1e-9, 0.0], client)
+    assert len(c) == 48 + P.TRAILER_SIZE and c[4] == 2 and P.sealed_sid(c) == 7
+    assert P.decode(c, server) == P.CommandPacket(3, 12, (0.25, -1e-9, 0.0))
+    h = P.pack_hold(3, 16, 8, [1.0, 2.0, 3.0], client)
+    assert P.decode(h, server) == P.HoldPacket(8, 3, 16, (1.0, 2.0, 3.0))
+    assert P.decode(P.pack_release(4, 9, client), server) == P.ReleasePacket(4, 9)
     rows = [(P.Status.CURRENT_LIMITED, 0.5, [1, 2, 3, 4, 5], [0.1, 0.2, 0.3]), (0, 0.6, [0] * 5, [0] * 3)]
-    blk = P.decode(P.pack_sensor_block(2, 7, 100, rows, key), key)
+    blk = P.decode(P.pack_sensor_block(2, 7, 100, rows, server), client)
     assert blk.first == 100 and blk.status == 0 and len(blk.packets) == 2
     assert blk.packets[0] == P.SensorPacket(0x10, 2, 7, 100, 0.5, (1.0, 2.0, 3.0, 4.0, 5.0), (0.1, 0.2, 0.3))
+    other_session, _ = _pair(sid=8)
+    other_peer, _ = _pair(peer="udp://127.0.0.1:4001")  # the same sid, keys bound to another peer
+    fresh = P.pack_command(3, 13, [0, 0, 0], client)
     cases = [
-        (c[:-1] + bytes([c[-1] ^ 1]), key, "bad_auth"),            # altered tag
-        (c[:30] + b"\x00" + c[31:], key, "bad_auth"),              # altered body
-        (P.pack_command(3, 12, [0, 0, 0], b"another-secret-16b"), key, "bad_auth"),
-        (P.pack_command(3, 12, [0, 0, 0]), key, "unauthenticated"),  # v1 to a keyed end
-        (c, None, "bad_version"),                                  # v2 to an end without a key
-        (c[:20], key, "malformed"),
+        (c, server, "replay"),                                       # the same packet again
+        (fresh[:-1] + bytes([fresh[-1] ^ 1]), server, "bad_auth"),   # altered tag
+        (fresh[:30] + bytes([fresh[30] ^ 1]) + fresh[31:], server, "bad_auth"),  # altered body
+        (P.pack_command(3, 12, [0, 0, 0], other_peer), server, "bad_auth"),
+        (P.pack_command(3, 12, [0, 0, 0], other_session), server, "unknown_session"),
+        (P.pack_command(3, 12, [0, 0, 0], server), server, "bad_auth"),  # reflected: the other direction's key
+        (P.pack_command(3, 12, [0, 0, 0]), server, "unauthenticated"),  # v1 to a keyed end
+        (c, None, "bad_version"),                                     # v2 to an end without a key
+        (c[:20], server, "malformed"),
     ]
-    for data, k, cause in cases:
+    for data, ch, cause in cases:
         with pytest.raises(P.ProtocolError) as exc:
-            P.decode(data, k)
-        assert exc.value.cause == cause
+            P.decode(data, ch)
+        assert exc.value.cause == cause, cause
+    assert P.decode(fresh, server).tick == 13  # the refusals above did not consume its counter
     with pytest.raises(ValueError, match="secret must hold at least 16 bytes; got 5 bytes"):
         P.check_secret("secret", "short")
+
+
+def test_replay_window_accepts_each_counter_once_within_the_window():
+    from hypothesis import given, strategies as st
+
+    from hil.net.session import ReplayWindow
+
+    @given(st.lists(st.integers(0, 300), max_size=200))
+    def prop(counters):
+        w, seen = ReplayWindow(64), set()
+        for c in counters:
+            top = max(seen, default=0)
+            want = c > 0 and c not in seen and c > top - 64
+            assert w.accept(c) == want
+            if want:
+                seen.add(c)
+
+    prop()
+
+
+def test_handshake_answers_a_fresh_nonce_and_a_forged_server_is_refused():
+    """A CHALLENGE proves the secret (and is bound to the client's fresh nonce)."""
+    from hil.net import session as S
+
+    k_hs = S.handshake_key(SECRET)
+    cn, sn = S.fresh_nonce(), S.fresh_nonce()
+    ch = P.pack_challenge(5, cn, sn, "udp://127.0.0.1:9", k_hs)
+    assert len(ch) == len(P.pack_hello(cn)) == P.HANDSHAKE_SIZE  # no amplification
+    assert P.decode_challenge(ch, k_hs) == P.Challenge(5, cn, sn, "udp://127.0.0.1:9")
+    forged = P.pack_challenge(5, cn, sn, "udp://127.0.0.1:9", S.handshake_key(b"not-the-secret-at-all"))
+    with pytest.raises(P.ProtocolError, match="does not hold the secret"):
+        P.decode_challenge(forged, k_hs)
+    assert S.hkdf(SECRET, salt=cn, info=b"a") != S.hkdf(SECRET, salt=sn, info=b"a")  # fresh keys per session
 
 
 def test_non_loopback_bind_needs_a_secret_and_v2_works_end_to_end(tmp_path):
@@ -71,6 +120,7 @@ def test_non_loopback_bind_needs_a_secret_and_v2_works_end_to_end(tmp_path):
     res = CliRunner().invoke(main, ["serve", "--secret-file", str(tmp_path / "missing")])
     assert res.exit_code == 2 and "--secret-file" in res.output and "missing" in res.output
     (tmp_path / "short").write_bytes(b"abc\n")
+    (tmp_path / "short").chmod(0o600)
     res = CliRunner().invoke(main, ["serve", "--secret-file", str(tmp_path / "short")])
     assert res.exit_code == 2 and "at least 16 bytes; got 3 bytes" in res.output
     for args, needle in [(["--stroke", "nan"], "--stroke"), (["--duration", "1e300"], "--duration"),
@@ -81,6 +131,7 @@ def test_non_loopback_bind_needs_a_secret_and_v2_works_end_to_end(tmp_path):
         ServerConfig(host="0.0.0.0")
     ServerConfig(host="0.0.0.0", insecure=True)
     (tmp_path / "secret").write_bytes(SECRET + b"\n")
+    (tmp_path / "secret").chmod(0o600)
     with served(tmp_path, "--mode", "lockstep", "--secret-file", str(tmp_path / "secret")) as srv:
         with PlantClient(srv.address, timeout=0.3, retries=1) as plain:  # v1: refused, counted
             with pytest.raises(TimeoutError):
@@ -113,6 +164,7 @@ def test_hold_blocks_equal_per_tick_sensor_packets(tmp_path, args, command):
         with PlantClient(srv.address) as c:
             c.reset(7)
             per_tick = [c.exchange(command) for _ in range(8 * n_blocks)]
+            time.sleep(1.0)  # the coil's heat outlives the trial: it cools with wall-clock time (< 0.5 s here)
             c.reset(7)
             blocks = [p for _ in range(n_blocks) for p in c.hold(command, 8)]
             stats = c.stats()
@@ -145,8 +197,16 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
                 attacked.append(pkt)
             time.sleep(0.1)
             evil.settimeout(1.0)
-            evil.sendto(P.pack_stats_request(77), target)   # loopback: answered, even if not the owner
-            rep = P.decode(evil.recv(65536))
+            evil.sendto(P.pack_stats_request(76), target)   # a stranger's small request: BUSY, 32 bytes
+            busy = P.decode(evil.recv(65536))
+            while busy.nonce != 76:  # (the BUSY answers to its RESETs came first)
+                assert isinstance(busy, P.BusyPacket) and busy.nonce >= 1234
+                busy = P.decode(evil.recv(65536))
+            assert isinstance(busy, P.BusyPacket) and busy.nonce == 76 and 0 < busy.lease_left_s <= 0.5
+            evil.sendto(P.pack_stats_request(77, padded=True), target)   # padded: answered (<= 3x its size)
+            raw = evil.recv(65536)
+            assert len(raw) <= 3 * P.STATS_PADDED
+            rep = P.decode(raw)
             assert isinstance(rep, P.StatsReply) and rep.nonce == 77
             stats = rep.stats
             # a released session may be taken over at once; an expired one after the lease
@@ -177,7 +237,7 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
     pk = stats["packets"]
     # every hostile datagram is refused and counted, or (a busy machine) dropped by the kernel
     # before the server could read it, and counted there (SO_RXQ_OVFL)
-    kd = stats["kernel_drops"]["shared"]  # Linux (SO_RXQ_OVFL)
+    kd = stats["kernel_drops"]["total"]  # Linux (SO_RXQ_OVFL)
     assert stats["drops"]["foreign_peer"] + kd == 5 * n and stats["drops_total"] == stats["drops"]["foreign_peer"]
     assert pk["foreign_resets"] <= n and pk["foreign_clears"] <= n and pk["foreign_commands"] <= 3 * n
     assert pk["foreign_resets"] + pk["foreign_clears"] + pk["foreign_commands"] + kd == 5 * n
