@@ -708,12 +708,13 @@ class PlantServer:
             self._restart = True
 
     def _on_stats(self, pkt: P.StatsRequest, who: Any, ch: S.Channel | None) -> None:
-        """Full statistics to the owner, authenticated sessions and padded requests (a reply
-        at most 3x the request: no amplification); a small answer (or BUSY) to the rest."""
+        """Full statistics to the owner; BUSY to anybody else while the owner's lease is live;
+        with the plant free, full statistics to authenticated sessions and padded requests
+        (a reply at most 3x the request: no amplification), a small answer to the rest."""
         self.counts["stats_requests"] += 1
         owner = who == self.lease.owner
         full = owner or ch is not None or pkt.padded
-        if not full and self.lease.live():
+        if not owner and self.lease.live():
             self._busy(pkt.nonce, who, ch)
             return
         if not self._stats_bucket[0 if owner else 1].take() or len(self._pending_stats) >= _MAX_PENDING_STATS:

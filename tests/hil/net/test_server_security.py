@@ -203,12 +203,7 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
                 assert isinstance(busy, P.BusyPacket) and busy.nonce >= 1234
                 busy = P.decode(evil.recv(65536))
             assert isinstance(busy, P.BusyPacket) and busy.nonce == 76 and 0 < busy.lease_left_s <= 0.5
-            evil.sendto(P.pack_stats_request(77, padded=True), target)   # padded: answered (<= 3x its size)
-            raw = evil.recv(65536)
-            assert len(raw) <= 3 * P.STATS_PADDED
-            rep = P.decode(raw)
-            assert isinstance(rep, P.StatsReply) and rep.nonce == 77
-            stats = rep.stats
+            stats = c.stats()  # the owner's
             # a released session may be taken over at once; an expired one after the lease
             c.release()
             # the RELEASE (on the owner's socket) and this RESET (on the shared port) reach the
