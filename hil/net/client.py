@@ -61,6 +61,11 @@ class PlantProtocolError(ConnectionError):
     """The server sent something a plant server must not (a bad type, range, length, non-finite value)."""
 
 
+#: Largest |sensor reading| a client accepts, m: far beyond the stroke of any machine this
+#: protocol serves (mm strokes); a reading beyond it is a broken or hostile server.
+MAX_READING: float = 1.0
+
+
 def _bad(address: str, what: str) -> PlantProtocolError:
     return PlantProtocolError(f"the plant server at {address} sent an invalid answer: {what}")
 
@@ -99,6 +104,7 @@ def check_config(cfg: Any, address: str) -> dict:
         if not isinstance(cfg.get(key), dict):
             raise _bad(address, f"config.{key} must be a JSON object; got {cfg.get(key)!r}")
     num("force_constant", 0.0, 1e6, cfg["actuator"], "config.actuator")
+    num("current_limit", 0.0, 1e6, cfg["actuator"], "config.actuator")
     return cfg
 
 
@@ -135,6 +141,7 @@ class PlantClient:
         self.retries = check_int("retries", retries, minimum=0)
         self.secret = P.check_secret("secret", secret)
         self.ch: S.Channel | None = None  # the authenticated session (version 2)
+        self._i_max = math.inf  # the amplifier's current limit once known (connect)
         self._loopback = P.is_loopback(ip)
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.connect((ip, port))
@@ -180,10 +187,10 @@ class PlantClient:
             except P.ProtocolError:
                 self.ignored += 1
                 continue
-            if pkt.__class__ is P.SensorPacket and not _finite_packet(pkt):
-                raise _bad(self.address, f"SENSOR of tick {pkt.tick} must hold finite time, sensors and "
-                                         f"currents; got time={pkt.time!r}, sensors={pkt.sensors}, "
-                                         f"currents={pkt.currents}")
+            if pkt.__class__ is P.SensorPacket and not _sane_packet(pkt, self._i_max):
+                raise _bad(self.address, f"SENSOR of tick {pkt.tick} must hold finite readings within range "
+                                         f"(|sensor| <= {MAX_READING} m, |current| <= {self._i_max} A); got "
+                                         f"time={pkt.time!r}, sensors={pkt.sensors}, currents={pkt.currents}")
             return pkt
 
     def _flush(self) -> None:
@@ -279,6 +286,7 @@ class PlantClient:
         if mode not in ("realtime", "lockstep"):
             raise _bad(self.address, f"STATS mode must be 'realtime' or 'lockstep'; got {mode!r}")
         check_config(info.get("config"), self.address)
+        self._i_max = float(info["config"]["actuator"]["current_limit"])
         self.info, self.mode = info, mode
         return info
 
@@ -395,9 +403,10 @@ class PlantClient:
                           and p.n == n)
         if pkt is not None:
             rows = pkt.arrays()
-            if not (np.isfinite(rows["sensors"]).all() and np.isfinite(rows["currents"]).all()
-                    and np.isfinite(rows["time"]).all()):
-                raise _bad(self.address, f"SENSOR_BLOCK after tick {i} must hold finite readings")
+            if not (np.isfinite(rows["time"]).all() and (np.abs(rows["sensors"]) <= MAX_READING).all()
+                    and (np.abs(rows["currents"]) <= self._i_max).all()):
+                raise _bad(self.address, f"SENSOR_BLOCK after tick {i} must hold finite readings within range "
+                                         f"(|sensor| <= {MAX_READING} m, |current| <= {self._i_max} A)")
             f = P.BLOCK_ROW_UNPACK(pkt.rows, (pkt.n - 1) * P.BLOCK_ROW_DTYPE.itemsize)
             self.last = P.SensorPacket(f[0], epoch, pkt.nonce, i + pkt.n, f[1], f[2:7], f[7:10])
             return pkt
@@ -453,8 +462,10 @@ class PlantClient:
         self.close()
 
 
-def _finite_packet(p: P.SensorPacket) -> bool:
-    return math.isfinite(p.time) and all(map(math.isfinite, p.sensors)) and all(map(math.isfinite, p.currents))
+def _sane_packet(p: P.SensorPacket, i_max: float) -> bool:
+    """Finite time; every sensor within +-MAX_READING and every current within +-i_max (NaN fails both)."""
+    return (math.isfinite(p.time) and all(abs(x) <= MAX_READING for x in p.sensors)
+            and all(abs(x) <= i_max for x in p.currents))
 
 
 class UdpPlantRunner:

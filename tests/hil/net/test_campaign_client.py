@@ -1,0 +1,183 @@
+"""Issue 23: ``hil campaign --plant udp://...`` speaks the authenticated protocol, trusts nothing it
+receives, and ends every plant or filesystem failure with a one-line error and an updated summary."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from support import served
+
+from hil.cli.main import main
+from hil.net import protocol as P
+
+SECRET = b"0123456789abcdef-campaign-secret"
+
+
+def _secret(tmp_path, mode=0o600):
+    f = tmp_path / "secret"
+    f.write_bytes(SECRET + b"\n")
+    f.chmod(mode)
+    return f
+
+
+def _campaign(tmp_path, *args, env=None):
+    res = CliRunner().invoke(main, ["campaign", "--trials", "2", "--no-figures",
+                                    "--out", str(tmp_path / "run"), *args], env=env)
+    return res, res.output.strip().splitlines()
+
+
+def _summary(tmp_path):
+    return json.loads((tmp_path / "run" / "summary.json").read_text())
+
+
+# ---------------------------------------------------------------------- 1. the campaign speaks v2
+def test_a_campaign_runs_against_a_server_with_a_secret_and_equals_the_in_process_one(tmp_path):
+    """Before: `hil campaign --plant` had no option for a key and exited 5 against a server
+    with a secret. After: --secret-file (or HIL_SECRET_FILE) opens an authenticated session,
+    and the trials equal the in-process campaign's bit for bit."""
+    f = _secret(tmp_path)
+    local = CliRunner().invoke(main, ["campaign", "--trials", "2", "--no-figures",
+                                      "--out", str(tmp_path / "local")])
+    assert local.exit_code == 0, local.output
+    with served(tmp_path, "--mode", "lockstep", "--secret-file", str(f)) as srv:
+        res, _ = _campaign(tmp_path, "--plant", srv.address, env={"HIL_SECRET_FILE": str(f)})
+        no_key, lines = _campaign(tmp_path / "x", "--plant", srv.address)
+        srv.stop()
+    assert res.exit_code == 0, res.output
+    for j in range(2):
+        a = np.load(tmp_path / "local" / "trials" / f"trial_{j:03d}.npz")
+        b = np.load(tmp_path / "run" / "trials" / f"trial_{j:03d}.npz")
+        for key in ("e", "e_fine", "u_ff", "theta"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert no_key.exit_code == 5 and len(lines) == 1  # without the key: one line, no answer
+
+
+def test_a_secret_file_readable_by_others_is_refused_on_the_client_too(tmp_path):
+    f = _secret(tmp_path, 0o644)
+    res, lines = _campaign(tmp_path, "--plant", "udp://127.0.0.1:9", "--secret-file", str(f))
+    assert res.exit_code == 2 and "--secret-file" in lines[-1] and "group or others" in lines[-1]
+    assert not (tmp_path / "run").exists()
+
+
+# ---------------------------------------------------------------------- 5. a client that trusts nothing
+class FakeServer:
+    """A UDP 'plant server' that answers STATS with ``stats`` and RESET with a SENSOR of ``sensors``."""
+
+    def __init__(self, stats, sensors=(0.0,) * 5):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.address = P.format_address(*self.sock.getsockname())
+        self.stats, self.sensors, self.stop = stats, sensors, False
+        self.th = threading.Thread(target=self.run, daemon=True)
+        self.th.start()
+
+    def run(self):
+        while not self.stop:
+            try:
+                data, addr = self.sock.recvfrom(2048)
+                pkt = P.decode(data)
+            except (OSError, P.ProtocolError):
+                continue
+            if isinstance(pkt, P.StatsRequest):
+                self.sock.sendto(P.pack_stats_reply(P.Status.LOCKSTEP, 0, pkt.nonce, self.stats), addr)
+            elif isinstance(pkt, P.ResetPacket):
+                self.sock.sendto(P.pack_sensor(P.Status.LOCKSTEP, 1, pkt.nonce, 0, 0.0, self.sensors, [0.0] * 3),
+                                 addr)
+
+    def close(self):
+        self.stop = True
+        self.th.join(5)
+        self.sock.close()
+
+
+@pytest.fixture(scope="module")
+def true_config():
+    """The configuration a real lockstep server reports for the default scenario."""
+    from hil.net.server import PlantServer, ServerConfig
+
+    srv = PlantServer(None, ServerConfig(mode="lockstep", port=0))
+    try:
+        return srv.stats()
+    finally:
+        srv.close()
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda s: s.pop("config"), "config must be a JSON object"),
+    (lambda s: s["config"].update(tick_s=0), "config.tick_s must be a finite number"),
+    (lambda s: s["config"].update(tick_s="fast"), "config.tick_s must be a finite number"),
+    (lambda s: s["config"].update(n_actuators=2.5), "config.n_actuators must be an integer"),
+    (lambda s: s["config"].update(max_hold_ticks=1000), "config.max_hold_ticks must be null or an integer"),
+    (lambda s: s["config"]["actuator"].update(force_constant=1e300), "force_constant must be a finite number"),
+    (lambda s: s["config"]["actuator"].update(current_limit=float("nan")), "current_limit must be a finite"),
+    (lambda s: s.update(mode=None), "STATS mode must be"),
+])
+def test_a_server_with_a_bad_configuration_is_a_one_line_exit_5(tmp_path, true_config, edit, needle):
+    """Before: a STATS reply without `config`, with wrong types or tick_s = 0 ended in a
+    traceback (exit 1). After: one line naming the field, exit 5, before the run folder."""
+    stats = json.loads(json.dumps(true_config))
+    edit(stats)
+    fake = FakeServer(stats)
+    try:
+        res, lines = _campaign(tmp_path, "--plant", fake.address)
+    finally:
+        fake.close()
+    assert res.exit_code == 5 and len(lines) == 1 and needle in lines[0], res.output
+    assert "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("value", [float("nan"), 1e300, -float("inf")])
+def test_non_finite_readings_abort_the_run_with_the_reason_in_the_summary(tmp_path, true_config, value):
+    """Before: NaN / inf sensor values ended `hil campaign` in a traceback and left
+    summary.json at "running". After: exit 5, one line, the summary "aborted" with the reason."""
+    fake = FakeServer(true_config, sensors=(0.0, value, 0.0, 0.0, 0.0))
+    try:
+        res, lines = _campaign(tmp_path, "--plant", fake.address)
+    finally:
+        fake.close()
+    assert res.exit_code == 5 and len(lines) == 1 and "must hold finite readings" in lines[0], res.output
+    summ = _summary(tmp_path)
+    assert summ["status"] == "aborted" and "must hold finite readings" in summ["stop_reason"]
+
+
+# ---------------------------------------------------------------------- 6. the run folder fails mid-run
+def test_a_run_folder_that_becomes_unwritable_is_exit_4_with_the_path(tmp_path, monkeypatch):
+    """Before: a PermissionError traceback, exit 1, summary "running". After: exit 4 naming
+    the path, the summary "aborted" with the reason, and resume continues identically."""
+    from hil.campaign.runfolder import RunFolder
+
+    real = RunFolder.write_trial
+    calls = {"n": 0}
+
+    def failing(self, j, arrays):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            path = self.path / "trials" / f"trial_{j:03d}.npz"
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(self, j, arrays)
+
+    monkeypatch.setattr(RunFolder, "write_trial", failing)
+    res, lines = _campaign(tmp_path)
+    assert res.exit_code == 4, res.output
+    errors = [line for line in lines if line.startswith("Error")]
+    assert len(errors) == 1 and "trial_001.npz" in errors[0] and "Permission denied" in errors[0]
+    assert "Traceback" not in res.output
+    summ = _summary(tmp_path)
+    assert summ["status"] == "aborted" and "trial_001.npz" in summ["stop_reason"]
+    monkeypatch.setattr(RunFolder, "write_trial", real)
+    again = CliRunner().invoke(main, ["campaign", "--resume", str(tmp_path / "run"), "--no-figures"])
+    assert again.exit_code == 0, again.output
+    ref = CliRunner().invoke(main, ["campaign", "--trials", "2", "--no-figures",
+                                    "--out", str(tmp_path / "ref")])
+    assert ref.exit_code == 0
+    for j in range(2):
+        a = np.load(tmp_path / "ref" / "trials" / f"trial_{j:03d}.npz")
+        b = np.load(tmp_path / "run" / "trials" / f"trial_{j:03d}.npz")
+        np.testing.assert_array_equal(a["e"], b["e"])
