@@ -46,11 +46,14 @@ from hil.net import session as S
 from hil.model.beam import BeamParameters
 from hil.model.conditions import CONTROL_TS
 from hil.loop.controller import ControllerBlock
-from hil.loop.trial import EmulatorTrial, assemble_trial, to_trial_result
+from hil.loop.ports import PortRecord, register_transport
+from hil.loop.trial import EmulatorTrial, run_trial, to_trial_result
+from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel
-from hil.plant.safety import Fault
+from hil.plant.safety import FAULT_KINDS, Fault
 
-__all__ = ["PlantClient", "UdpPlantRunner", "PlantBusy", "PlantProtocolError", "check_config"]
+__all__ = ["PlantClient", "UdpPort", "UdpPlantRunner", "PlantBusy", "PlantProtocolError", "check_config",
+           "MAX_READING"]
 
 
 class PlantBusy(ConnectionError):
@@ -342,8 +345,8 @@ class PlantClient:
         if self.last is None:
             raise RuntimeError("send_command needs a trial; call reset() first")
         c = [float(x) for x in currents]
-        if len(c) != 3:
-            raise ValueError(f"currents must hold 3 values (u1, u2, u3 in A); got {len(c)}")
+        if len(c) != P.WIRE_CURRENTS:
+            raise ValueError(f"currents must hold {P.WIRE_CURRENTS} values (A, one per actuator); got {len(c)}")
         self._send(P.pack_command(self.epoch, self.last.tick if tick is None else tick, c, self.ch))
 
     def receive(self, timeout: float | None = None) -> P.SensorPacket | None:
@@ -387,8 +390,8 @@ class PlantClient:
         if n > P.MAX_HOLD:
             raise ValueError(f"n must be at most {P.MAX_HOLD} ticks per HOLD; got n={n}")
         c = [float(x) for x in currents]
-        if len(c) != 3:
-            raise ValueError(f"currents must hold 3 values (u1, u2, u3 in A); got {len(c)}")
+        if len(c) != P.WIRE_CURRENTS:
+            raise ValueError(f"currents must hold {P.WIRE_CURRENTS} values (A, one per actuator); got {len(c)}")
         return self._hold_period(c, n)
 
     def _hold_period(self, c: list, n: int) -> P.SensorBlock:
@@ -468,29 +471,189 @@ def _sane_packet(p: P.SensorPacket, i_max: float) -> bool:
             and all(abs(x) <= i_max for x in p.currents))
 
 
+def _server_fault(client: PlantClient, epoch: int, status: int, tick: int) -> Fault:
+    """The fault behind trip bits seen at ``tick``: the server's own trip record (validated)."""
+    trip = client.stats().get("trip")
+    if isinstance(trip, dict) and trip.get("epoch") == epoch:
+        cause, t, reason = trip.get("cause"), trip.get("tick"), trip.get("reason")
+        if (cause not in FAULT_KINDS or isinstance(t, bool) or not isinstance(t, int) or not 0 <= t <= tick
+                or not isinstance(reason, str)):
+            raise _bad(client.address, f"STATS trip must name a fault kind of {FAULT_KINDS}, a tick in 0..{tick} "
+                                       f"and a reason; got {trip!r}")
+        return Fault(cause, t, reason)
+    return Fault("unknown", tick, f"plant tripped: {P.status_names(status & P.TRIP_MASK)} at tick {tick}")
+
+
+@register_transport("udp")
+class UdpPort:
+    """A served plant (``hil serve``) as a plant port (:class:`hil.loop.ports.PlantPort`).
+
+    An adapter, not a loop: :func:`hil.loop.trial.run_trial` drives it like the in-process
+    core. :meth:`start` sends a RESET, :meth:`hold` one HOLD of ``n`` ticks (lockstep, one
+    SENSOR_BLOCK back) or ``n`` COMMANDs (per tick; always in real time); the readings are
+    kept for :meth:`record`. A reading with trip bits ends the hold with the server's fault
+    (its tick and reason, as in process); in real time a lost tick ends it with a
+    ``lost_packets`` fault. The true positions are not observable over the wire
+    (:attr:`PortRecord.raw` is None).
+
+    Parameters
+    ----------
+    address : str
+        ``"udp://HOST:PORT"``.
+    machine : Machine, optional
+        What the caller expects the server to serve (default the beam): channel counts,
+        tick and force constants are checked against the server's configuration.
+    timeout : float
+        Seconds to wait for each answer.
+    secret : bytes or str, optional
+        The server's shared secret (protocol version 2), see :class:`PlantClient`.
+    sensor : SensorModel, optional
+        The sensor model the caller expects; checked against the server's.
+    period_lockstep : bool or None
+        Lockstep: one HOLD per :meth:`hold` (``None``: whenever the server offers it;
+        ``True``: require it; ``False``: one COMMAND per tick).
+    """
+
+    def __init__(self, address: str, *, machine: Machine | None = None, timeout: float = 1.0,
+                 secret: bytes | str | None = None, sensor: SensorModel | None = None,
+                 period_lockstep: bool | None = None) -> None:
+        if period_lockstep not in (None, True, False):
+            raise TypeError(f"period_lockstep must be None, True or False; got period_lockstep={period_lockstep!r}")
+        if sensor is not None and not isinstance(sensor, SensorModel):
+            raise TypeError(f"sensor must be a SensorModel or None; got sensor={sensor!r}")
+        self.machine = load_machine(machine)
+        self.address = address
+        self.client = PlantClient(address, timeout=timeout, secret=secret)
+        try:
+            self.info = self.client.connect()
+            self._check_server(self.info["config"], sensor)
+            cfg = self.info["config"]
+            self.mode = self.info["mode"]
+            offered = self.mode == "lockstep" and cfg.get("max_hold_ticks") is not None
+            if period_lockstep and not offered:
+                raise ValueError(f"period_lockstep=True needs a lockstep server that holds several ticks per HOLD; "
+                                 f"the server at {address} runs mode={self.mode!r} with "
+                                 f"max_hold_ticks={cfg.get('max_hold_ticks')!r}")
+            self.period_lockstep = offered if period_lockstep is None else bool(period_lockstep)
+            self._max_hold = int(cfg.get("max_hold_ticks") or 1)
+        except BaseException:
+            self.client.close()
+            raise
+        self.tick = float(cfg["tick_s"])
+        self.epoch: int | None = None
+        self._meas = self._applied = np.zeros((0, 0))
+        self._i = 0
+
+    def _check_server(self, cfg: dict, sensor: SensorModel | None) -> None:
+        m = self.machine
+        for name, got, want in (("n_actuators", cfg["n_actuators"], m.n_actuators),
+                                ("n_sensors", cfg["n_sensors"], m.n_sensors)):
+            if got != want:
+                raise ValueError(f"the server at {self.address} must serve the machine {m.name!r} with {want} "
+                                 f"{name[2:]}; it reports {name}={got}")
+        if (m.n_actuators, m.n_sensors) != (P.WIRE_CURRENTS, P.WIRE_SENSORS):
+            raise ValueError(f"the UDP protocol carries {P.WIRE_SENSORS} sensors and {P.WIRE_CURRENTS} currents "
+                             f"per reading; machine {m.name!r} has {m.n_sensors} and {m.n_actuators}")
+        if not math.isclose(float(cfg["tick_s"]), m.tick, rel_tol=1e-12):
+            raise ValueError(f"the server's tick {cfg['tick_s']!r} s must be the machine's {m.tick!r} s")
+        kf = float(cfg["actuator"]["force_constant"])
+        if not np.allclose(m.force_constants, kf, rtol=1e-12, atol=0):
+            raise ValueError(f"the machine's force constants {m.force_constants} must equal the server's force "
+                             f"constant {kf!r} N/A")
+        if sensor is not None:
+            want, got = dataclasses.asdict(sensor), dict(cfg["sensor"])
+            if want != got:
+                raise ValueError(f"sensor must match the server's sensor model {got} (start hil serve with "
+                                 f"matching --quantization/--noise/--delay/--seed); got sensor={want}")
+
+    def start(self, trial_index: int, *, capacity: int) -> tuple[list[float], Fault | None]:
+        """RESET: trial ``trial_index`` from rest; the reading of tick 0 (and a fault, if any)."""
+        pkt = self.client.reset(trial_index)
+        self.epoch = pkt.epoch
+        m = self.machine
+        self._meas = np.full((capacity + 1, m.n_sensors), np.nan)
+        self._applied = np.full((capacity + 1, m.n_actuators), np.nan)
+        self._meas[0] = pkt.sensors
+        self._i = 0
+        fault = _server_fault(self.client, pkt.epoch, pkt.status, 0) if pkt.status & P.TRIP_MASK else None
+        return list(pkt.sensors), fault
+
+    def hold(self, currents: Any, n: int) -> tuple[list[float], Fault | None]:
+        """Hold ``currents`` for ``n`` ticks (HOLD blocks of at most the server's maximum, or COMMANDs)."""
+        c = currents.tolist() if isinstance(currents, np.ndarray) else [float(x) for x in currents]
+        fault = None
+        done = 0
+        while done < n and fault is None:
+            if self.period_lockstep:
+                m = min(self._max_hold, n - done)
+                fault = self._hold_block(c, m)
+            else:
+                m = 1
+                fault = self._exchange(c)
+            done += m
+        return self._meas[self._i].tolist(), fault
+
+    def _hold_block(self, c: list[float], m: int) -> Fault | None:
+        blk = self.client._hold_period(c, m)
+        rows, i = blk.arrays(), self._i
+        self._meas[i + 1:i + m + 1] = rows["sensors"]
+        self._applied[i:i + m] = rows["currents"]
+        self._i = i + m
+        if blk.status & P.TRIP_MASK:  # trip bits are latched: the last row has them if any row has
+            k = int(np.flatnonzero(rows["status"] & P.TRIP_MASK)[0])
+            return _server_fault(self.client, blk.epoch, int(rows["status"][k]), i + k + 1)
+        return None
+
+    def _exchange(self, c: list[float]) -> Fault | None:
+        i = self._i
+        pkt = self.client.exchange(c)
+        if pkt.tick != i + 1:  # realtime only: the client fell behind
+            return Fault("lost_packets", i + 1, f"lost SENSOR packets: expected tick {i + 1}, got tick {pkt.tick} "
+                         f"(realtime server at {self.address}; the client did not keep up)")
+        self._meas[i + 1] = pkt.sensors
+        self._applied[i] = pkt.currents
+        self._i = i + 1
+        if pkt.status & P.TRIP_MASK:
+            return _server_fault(self.client, pkt.epoch, pkt.status, i + 1)
+        return None
+
+    def record(self) -> PortRecord:
+        """The current trial's rows, ticks 0 .. capacity (NaN where not reached; ``raw`` None:
+        the true positions are not on the wire)."""
+        return PortRecord(self._meas, None, self._applied)
+
+    def describe(self) -> dict[str, Any]:
+        """The server's configuration (``substeps``, ``sensor``, ``actuator``)."""
+        cfg = self.info["config"]
+        return {"substeps": cfg["substeps"], "sensor": cfg["sensor"], "actuator": cfg["actuator"]}
+
+    def close(self) -> None:
+        """Release the session and close the socket."""
+        self.client.close()
+
+
 class UdpPlantRunner:
     """sdff :class:`~sdff.runner.PlantRunner` for a served plant (``hil serve``).
 
-    Runs the controller block (:class:`hil.loop.controller.ControllerBlock`) on the
-    client side: at every ``Ts / tick``-th tick (sample k) it reads that tick's SENSOR
-    packet and computes the currents, which are sent every tick until the next sample
-    (ZOH); the server's amplifier clips them. Use a lockstep server for
-    deterministic trials (equal to the in-process emulator to rounding); a realtime server
-    works too, as long as the client keeps up (a lost tick aborts the trial).
+    The one trial loop (:func:`hil.loop.trial.run_trial`) drives a :class:`UdpPort`: the
+    controller block runs on the client side, the server's amplifier clips the currents.
+    Use a lockstep server for deterministic trials (equal to the in-process emulator bit
+    for bit; the true positions are not observable over the wire: ``e_fine_true`` is NaN);
+    a realtime server works too, as long as the client keeps up (a lost tick aborts).
 
     Parameters
     ----------
     address : str
         ``"udp://HOST:PORT"`` of the server.
     reference : Reference
-        Two-axis reference ``(y, R_z)``.
+        The reference of the machine's axes.
     n_samples : int
         Controller samples per trial N.
     controller : control.StateSpace, optional
-        Discrete feedback, dt = Ts, ``(e_y, e_rz) -> (F_y, T_z)``.
-    params : BeamParameters, optional
-        The machine's nominal parameters (decoupling geometry, force constant); must
-        match the server's force constant.
+        Discrete feedback, dt = Ts, from the axes' errors to the decoupled inputs.
+    params : Machine or BeamParameters, optional
+        The machine (default the beam); its channel counts, tick and force constants must
+        be the server's.
     timeout : float
         Seconds to wait for each answer of the server.
     Ts : float
@@ -498,77 +661,52 @@ class UdpPlantRunner:
     first_trial_index : int
         Index of the next trial (seeds the server's sensor noise).
     sensor : SensorModel, optional
-        The sensor model the caller expects (e.g. a scenario's); checked against the
-        server's, which applies it. ``None`` accepts whatever the server runs.
+        The sensor model the caller expects; checked against the server's.
     secret : bytes or str, optional
         The server's shared secret (protocol version 2), see :class:`PlantClient`.
     period_lockstep : bool or None
-        Lockstep: send one HOLD per controller period (``Ts / tick`` ticks) and receive
-        its readings in one SENSOR_BLOCK, instead of one COMMAND per tick (the same
-        trial bit for bit, one round trip per period instead of one per tick). ``None`` (default): whenever the server
-        offers it; ``True``: require it (ValueError otherwise); ``False``: per tick.
-        Real time always runs per tick.
+        See :class:`UdpPort`.
 
     Raises
     ------
     ValueError, TypeError
         Bad arguments (named, with the expectation and the value received).
     TimeoutError, ConnectionError
-        No server answering at ``address``.
+        No server answering at ``address``, a busy plant or invalid answers.
     """
 
     def __init__(self, address: str, reference: Any, n_samples: int, *, controller: Any = None,
-                 params: BeamParameters | None = None, timeout: float = 1.0, Ts: float = CONTROL_TS,
+                 params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float = CONTROL_TS,
                  first_trial_index: int = 0, sensor: SensorModel | None = None,
                  secret: bytes | str | None = None, period_lockstep: bool | None = None) -> None:
-        self.params = BeamParameters() if params is None else params
-        if not isinstance(self.params, BeamParameters):
-            raise TypeError(f"params must be a BeamParameters or None; got params={params!r}")
+        if params is not None and not isinstance(params, (Machine, BeamParameters)):
+            raise TypeError(f"params must be a Machine, a BeamParameters or None; got params={params!r}")
+        machine = params if isinstance(params, Machine) else load_machine(None, params)
         self.n_samples = check_int("n_samples", n_samples, minimum=1)
         self.Ts = check_positive("Ts", Ts)
         self.trial_index = check_int("first_trial_index", first_trial_index, minimum=0)
         self.reference = reference
         self.controller = controller
-        if period_lockstep not in (None, True, False):
-            raise TypeError(f"period_lockstep must be None, True or False; got period_lockstep={period_lockstep!r}")
-        self.client = PlantClient(address, timeout=timeout, secret=secret)
+        self.port = UdpPort(address, machine=machine, timeout=timeout, secret=secret, sensor=sensor,
+                            period_lockstep=period_lockstep)
         try:
-            info = self.client.connect()
-            cfg = info["config"]
-            self.tick = float(cfg["tick_s"])
+            self.tick = self.port.tick
             self.fine = check_integer_ratio("Ts", self.Ts, "tick", self.tick)
-            kf = float(cfg["actuator"]["force_constant"])
-            if not np.isclose(kf, self.params.force_constant, rtol=1e-12):
-                raise ValueError(f"params.force_constant must equal the server's force constant {kf!r} N/A; "
-                                 f"got params.force_constant={self.params.force_constant!r}")
-            if sensor is not None:
-                if not isinstance(sensor, SensorModel):
-                    raise TypeError(f"sensor must be a SensorModel or None; got sensor={sensor!r}")
-                want, got = dataclasses.asdict(sensor), dict(cfg["sensor"])
-                if want != got:
-                    raise ValueError(f"sensor must match the server's sensor model {got} (start hil serve with "
-                                     f"matching --quantization/--noise/--delay/--seed); got sensor={want}")
-            if int(cfg["n_actuators"]) != 3:
-                raise ValueError(f"the server must drive 3 actuators; got n_actuators={cfg['n_actuators']!r}")
-            offered = (info.get("mode") == "lockstep" and (cfg.get("max_hold_ticks") or 0) >= self.fine)
-            if period_lockstep and not offered:
-                raise ValueError(f"period_lockstep=True needs a lockstep server that holds >= {self.fine} ticks "
-                                 f"per HOLD; the server at {address} runs mode={info.get('mode')!r} with "
-                                 f"max_hold_ticks={cfg.get('max_hold_ticks')!r}")
-            self.period_lockstep = offered if period_lockstep is None else bool(period_lockstep)
+            self.controller_block = ControllerBlock(controller, machine, Ts=self.Ts, tick=self.tick)
+            self._r, self._r_fine = self.controller_block.reference_samples(reference, self.n_samples)
         except BaseException:
-            self.client.close()
+            self.port.close()
             raise
+        self.params = machine.params
         self.address = address
-        self.server_info = info
-        self.controller_block = ControllerBlock(controller, self.params, Ts=self.Ts, tick=self.tick,
-                                                n_actuators=3)
-        self._r, self._r_fine = self.controller_block.reference_samples(reference, self.n_samples)
+        self.client = self.port.client
+        self.server_info = self.port.info
+        self.period_lockstep = self.port.period_lockstep
         self.last_trial: EmulatorTrial | None = None
 
     def close(self) -> None:
         """Close the connection to the server."""
-        self.client.close()
+        self.port.close()
 
     def __enter__(self) -> "UdpPlantRunner":
         return self
@@ -576,108 +714,22 @@ class UdpPlantRunner:
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
-    def _run_periods(self, pkt: P.SensorPacket, meas: np.ndarray, applied: np.ndarray) -> tuple:
-        """Lockstep, one HOLD per controller period: the same records as the per-tick loop
-        (reading of tick i into ``meas[i]``, its currents into ``applied[i - 1]``, stop at the
-        first reading that shows a trip). Returns ``(last packet, fault, tripped)``.
-
-        Per period only the block's bytes are kept (one slice copy) and the controller's
-        reading is unpacked from its last row; the records are read from all the blocks in
-        one vectorised pass at the end.
-        """
-        N, F = self.n_samples, self.fine
-        ctrl, client = self.controller_block, self.client
-        meas[0] = pkt.sensors
-        if pkt.status & P.TRIP_MASK:
-            return pkt, None, True
-        size = P.BLOCK_ROW_DTYPE.itemsize
-        buf = bytearray(N * F * size)  # the rows of ticks 1 .. N F, in order
-        unpack, off_last, span = P.BLOCK_ROW_UNPACK, (F - 1) * size, F * size
-        hold = client._hold_period
-        s: Any = pkt.sensors
-        trip_row = None  # the row, within the last block, of the first reading that shows a trip
-        k = 0
-        for k in range(N):
-            blk = hold(ctrl.sample(k, s).tolist(), F)
-            o = k * span
-            buf[o:o + span] = blk.rows
-            if blk.status & P.TRIP_MASK:  # trip bits are latched: the last row has them if any row has
-                st = np.frombuffer(blk.rows, dtype=P.BLOCK_ROW_DTYPE)["status"]
-                trip_row = int(np.flatnonzero(st & P.TRIP_MASK)[0])
-                break
-            s = unpack(blk.rows, off_last)[2:7]
-        rows = np.frombuffer(buf, dtype=P.BLOCK_ROW_DTYPE)
-        m = N * F if trip_row is None else k * F + trip_row + 1  # readings to record
-        hi = min(m + 1, len(meas))  # (the reading of the last tick has no row in meas)
-        meas[1:hi] = rows["sensors"][:hi - 1]
-        applied[:m] = rows["currents"][:m]
-        if trip_row is not None:
-            r = rows[m - 1]
-            last = P.SensorPacket(int(r["status"]), blk.epoch, blk.nonce, m, float(r["time"]),
-                                  tuple(r["sensors"].tolist()), tuple(r["currents"].tolist()))
-            return last, None, True
-        return client.last, None, bool(client.last.status & P.TRIP_MASK)
-
     def run_trial(self, u_ff: np.ndarray) -> TrialResult:
-        """Run one trial from rest on the served plant with ``u_ff`` (n_samples, 2) in (F_y, T_z).
+        """Run one trial from rest on the served plant with ``u_ff`` (n_samples, n_axes).
 
         Returns
         -------
         TrialResult
-            As :func:`hil.runner.to_trial_result`; ``aborted`` / ``abort_reason`` (the
+            As :func:`hil.loop.trial.to_trial_result`; ``aborted`` / ``abort_reason`` (the
             server's trip reason) when the plant tripped or a realtime tick was lost.
-            ``info`` adds ``plant`` (the address), ``epoch``, ``trial_index`` and
-            ``server_mode``.
+            ``info`` adds ``plant`` (the address), ``epoch``, ``trial_index``,
+            ``server_mode`` and ``period_lockstep``.
         """
-        N, F = self.n_samples, self.fine
-        uff = check_u_ff(u_ff, N, 2)
-        n_ticks = N * F
-        ctrl = self.controller_block
-        ctrl.start(self._r, uff)
-        client = self.client
+        uff = check_u_ff(u_ff, self.n_samples, self.port.machine.n_axes)
         ti = self.trial_index
-        pkt = client.reset(ti)
-        epoch = pkt.epoch
-        meas = np.full((n_ticks, 5), np.nan)
-        applied = np.full((n_ticks, 3), np.nan)
-        cur = [0.0, 0.0, 0.0]
-        fault: Fault | None = None
-        tripped = False
-        block = self.period_lockstep and client.mode == "lockstep"
-        if block:
-            pkt, fault, tripped = self._run_periods(pkt, meas, applied)
-        for i in range(0 if not block else n_ticks, n_ticks):
-            if pkt.tick != i:  # realtime only: the client fell behind
-                fault = Fault("lost_packets", i, f"lost SENSOR packets: expected tick {i}, got tick {pkt.tick} "
-                              f"(realtime server at {self.address}; the client did not keep up)")
-                break
-            s = pkt.sensors
-            meas[i] = s
-            if i:
-                applied[i - 1] = pkt.currents
-            if pkt.status & P.TRIP_MASK:
-                tripped = True
-                break
-            if i % F == 0:
-                cur = ctrl.sample(i // F, s).tolist()
-            pkt = client.exchange(cur)
-        else:
-            if not block:
-                applied[n_ticks - 1] = pkt.currents
-                tripped = bool(pkt.status & P.TRIP_MASK)  # a trip during the last tick counts
-        if tripped:
-            trip = client.stats().get("trip")
-            if trip is not None and trip.get("epoch") == epoch:
-                if trip["tick"] < n_ticks:
-                    fault = Fault(str(trip["cause"]), int(trip["tick"]), str(trip["reason"]))
-            else:
-                fault = Fault("unknown", pkt.tick,
-                              f"plant tripped: {P.status_names(pkt.status & P.TRIP_MASK)} at tick {pkt.tick}")
-        tr = assemble_trial(ctrl, self._r, self._r_fine, uff, meas, None, applied, fault)
-        cfg = self.server_info["config"]
-        tr.info = {"substeps": cfg["substeps"], "ticks_per_sample": F, "sensor": cfg["sensor"],
-                   "actuator": cfg["actuator"], "plant": self.address, "epoch": epoch,
-                   "trial_index": ti, "server_mode": client.mode, "period_lockstep": block}
+        tr = run_trial(self.port, self.controller_block, self._r, self._r_fine, uff, trial_index=ti)
+        tr.info.update(plant=self.address, epoch=self.port.epoch, server_mode=self.port.mode,
+                       period_lockstep=self.period_lockstep)
         self.trial_index += 1
         self.last_trial = tr
         return to_trial_result(tr)

@@ -66,6 +66,8 @@ __all__ = [
     "VERSION_AUTH",
     "TAG_SIZE",
     "MAX_HOLD",
+    "WIRE_SENSORS",
+    "WIRE_CURRENTS",
     "STATS_PADDED",
     "SENSOR",
     "COMMAND",
@@ -130,6 +132,9 @@ VERSION_AUTH: int = 2
 TAG_SIZE: int = 32
 #: Size of the version-2 trailer: session id (u32), counter (u64), tag.
 TRAILER_SIZE: int = 12 + TAG_SIZE
+#: Sensors and currents one reading carries on the wire (the layouts below).
+WIRE_SENSORS: int = 5
+WIRE_CURRENTS: int = 3
 #: Most ticks one HOLD packet may hold (its SENSOR_BLOCK answer stays below 1472 bytes).
 MAX_HOLD: int = 16
 #: Size of a padded STATS_REQUEST (version 1), bytes: answered with at most 3x as many.
