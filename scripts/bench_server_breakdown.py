@@ -50,7 +50,6 @@ def main() -> None:
     srv = PlantServer(config=ServerConfig(mode="lockstep", port=0))
     sent: list[bytes] = []
     srv._send = lambda data, addr: sent.append(data)  # no network: the answers are captured
-    srv._open_session_socket = lambda addr: None  # (the owner's own socket is not needed here)
     addr = ("127.0.0.1", 40000)
     core = BeamEmulator().core  # the same machine, driven directly (open-ended, as the server's)
     F, S = 8, args.samples

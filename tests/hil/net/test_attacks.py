@@ -339,3 +339,55 @@ def test_lease_rules_on_a_controlled_clock():
     assert lease.acquire("b")  # a takeover
     assert lease.busy() == (0.0, 2.0)
     np.testing.assert_allclose(lease.busy(clock() + round(0.5e9)), (0.5, 1.5))
+
+
+def test_watchdog_zeroes_the_actuators_when_the_client_goes_silent_on_a_controlled_clock():
+    """Realtime, 40 ms watchdog: the amplifier holds the last command (ZOH, flagged missing)
+    until the first tick whose silence exceeds 40 ms (41 ticks after the last command),
+    then drives zero; a RESET from rest clears the trip."""
+    srv, clock = make_server("realtime", watchdog=0.04)
+    srv.handle(P.pack_reset(0, 1), OWNER)
+    srv._restart = False
+    for _ in range(100):
+        _rt_tick(srv, clock, OWNER, [0.003, 0.003, 0.0])
+    last_cmd = srv.last_applied
+    for _ in range(80):
+        _rt_tick(srv, clock)
+    pk = [p for p in answers(srv, OWNER) if isinstance(p, P.SensorPacket)]
+    trip = srv.trip
+    assert trip["cause"] == "watchdog" and trip["tick"] - last_cmd == 41 and "watchdog" in trip["reason"]
+    assert all(p.currents == (0.003, 0.003, 0.0) for p in pk[1:101])
+    for p in pk[101:]:
+        if p.tick <= trip["tick"]:
+            assert p.currents == (0.003, 0.003, 0.0) and p.status & P.Status.COMMAND_MISSING
+            assert not p.status & P.Status.WATCHDOG
+        else:
+            assert p.status & P.Status.WATCHDOG and p.currents == (0.0, 0.0, 0.0)
+    srv.handle(P.pack_reset(0, 2), OWNER)
+    assert srv.trip is None and srv.core.fault is None
+
+
+def test_the_realtime_loop_paces_ticks_to_the_clock(monkeypatch):
+    """The scheduler on a controlled clock: one tick per 1/1024 s at its deadline, a tick that
+    overruns its deadline is counted and flagged, a long stall re-anchors instead of a burst."""
+    from hil.net import scheduler
+
+    srv, clock = make_server("realtime")
+    stall = {500: 0.2, 700: 0.0015}  # at these ticks time jumps (a descheduled process)
+
+    def no_packets(s, timeout_s):  # nothing arrives; the time of the wait passes
+        clock.advance(max(timeout_s, 1e-7))
+        jump = stall.pop(s.core.tick_index, None) if s.open else None
+        if jump:
+            clock.advance(jump)
+
+    monkeypatch.setattr(scheduler, "service", no_packets)
+    monkeypatch.setattr(scheduler, "_set_timer_slack", lambda: None)
+    t_end = clock() + 10**9
+    scheduler.run_realtime(srv, t_end)
+    st = srv.stats_rec
+    # the 0.2 s stall: tick 500 overruns, tick 501 re-anchors (no burst of 200 catch-up ticks); the
+    # 1.5 ms stall: ticks 700 and 701 overrun (a late tick runs late, none is skipped), 702 is in time
+    assert st.resyncs == 1 and st.missed_deadlines == 3
+    assert 819 <= st.rt_ticks <= 820  # (1 s - 0.2 s) * 1024, the re-anchored schedule starting within a tick
+    assert st.jit_n == st.rt_ticks and 1_000_000 < st.jit_max < 1_500_000

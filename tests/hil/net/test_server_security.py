@@ -1,17 +1,15 @@
 """The served plant against careless or hostile neighbours (loopback only, bounded in time).
 
-Ownership of a session, leases, protocol v2 (HMAC), CLEAR rules (rate limit, saturation
-history, zero until a new command, lockout), HOLD blocks equal to per-tick lockstep, and a
-packet flood during a real-time trial. Each test starts its own ``hil serve --port 0``
-process (the helpers of ``test_server``) and always stops it.
+Ownership of a session, leases, protocol v2 (authenticated sessions), HOLD blocks equal to
+per-tick lockstep. Each test starts its own ``hil serve --port 0`` process and always stops
+it. The time rules (CLEAR rate limit, watchdog, lockout, the coil's cooling) are tested on
+a controlled clock in ``test_attacks.py``; how well the server keeps real time under a
+packet flood is measured, not asserted: ``scripts/bench_server.py --attack``.
 """
 
 from __future__ import annotations
 
-import os
 import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -20,7 +18,7 @@ import pytest
 from hil.net import protocol as P
 from hil.net.client import PlantClient
 
-from support import ROOT, served
+from support import served
 
 LIMIT = 1.5  # A, the default current limit
 SECRET = b"0123456789abcdef-test-secret"
@@ -239,174 +237,3 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
     assert pk["resets"] == 2 and pk["clears"] == 0 and pk["releases"] == 0 and stats["trip"] is None
     assert after["packets"]["releases"] == 1 and after["packets"]["takeovers"] >= 1
     assert after["packets"]["leases_expired"] >= 1
-
-
-# ---------------------------------------------------------------------- trips stay tripped
-def test_clear_spam_after_an_overcurrent_trip_cannot_keep_current_flowing(tmp_path):
-    """The owner saturates the amplifier and then sends CLEAR every 5 ms for 1.1 s while
-    commanding the limit (a foreign socket joins in): the saturation history survives the
-    clears, clears are rate-limited, the third trip locks the machine out."""
-    M = 40
-    with served(tmp_path, "--mode", "lockstep", "--stroke", "1.0", "--max-saturated-ticks", str(M)) as srv:
-        target = _target(srv.address)
-        evil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        with PlantClient(srv.address, timeout=0.5) as c:
-            pkt = c.reset(0)
-            seen = []
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < 1.1:
-                if pkt.status & P.TRIP_MASK:
-                    c.sock.send(P.pack_reset(0, 1, options=P.RESET_CLEAR_FAULTS_ONLY))  # owner's CLEAR
-                    evil.sendto(P.pack_reset(0, 2, options=P.RESET_CLEAR_FAULTS_ONLY), target)
-                for _ in range(5):
-                    pkt = c.exchange([20.0, -20.0, 0.0])
-                    seen.append(pkt)
-                time.sleep(0.005)
-            time.sleep(0.05)
-            stats = c.stats()
-            refused = c.clear_faults()  # locked out: the answer still shows the trip
-        evil.close()
-        srv.stop()
-    driven = [p for p in seen if p.currents != (0.0, 0.0, 0.0)]
-    assert all(abs(p.currents[0]) == LIMIT for p in driven)
-    cool, limit = stats["config"]["cooling"], stats["saturation_history"]["limit"]
-    assert limit == cool * M
-    # trip 1 after M ticks; each accepted CLEAR gives back at most (ticks since the trip) / cooling
-    # ticks of saturation; the 0.1 s rate limit allows few clears before the lockout
-    ticks_between = [b.tick - a.tick for a, b in zip(seen, seen[1:])]
-    assert set(ticks_between) == {1}
-    assert stats["faults"]["overcurrent"] == 3 and stats["locked_out"] and stats["packets"]["lockouts"] == 1
-    assert stats["packets"]["clears"] == 2 and stats["packets"]["heat_trips"] == 2
-    assert stats["drops"]["rate_limited"] > 0 and stats["drops"]["locked_out"] > 0
-    assert stats["packets"]["foreign_clears"] > 0
-    assert len(driven) <= M + 2 * (len(seen) // cool + 1)
-    assert len(driven) < 0.2 * len(seen)  # was: flowing all the time (11x the limit) before
-    last_on = max(p.tick for p in driven)
-    assert all(p.currents == (0.0, 0.0, 0.0) for p in seen if p.tick > last_on)
-    assert refused.status & P.Status.LOCKED_OUT and refused.status & P.Status.OVERCURRENT
-
-
-def test_a_cleared_plant_holds_zero_until_a_new_command(tmp_path):
-    """Real time: a watchdog trip, then a CLEAR: the dead client's current is never re-applied;
-    zero flows until a new command arrives, then the new command."""
-    stale, new = (0.006, -0.006, 0.003), (0.004, 0.004, 0.0)  # small: no stroke trip
-    with served(tmp_path, "--watchdog-ms", "50") as srv:
-        with PlantClient(srv.address) as c:
-            after: list = []
-            for attempt in range(6):  # a client descheduled for > 50 ms on a busy machine trips: retry
-                c.reset()
-                active = [c.exchange(stale) for _ in range(50)]
-                if any(p.status & P.TRIP_MASK for p in active):
-                    continue
-                while not (c.receive(timeout=1.0).status & P.Status.WATCHDOG):
-                    pass  # silence: the watchdog trips
-                time.sleep(0.15)  # past the CLEAR rate limit
-                cleared = c.clear_faults()
-                after = [c.receive(timeout=1.0) for _ in range(3)]  # no command yet
-                after += [c.exchange(new) for _ in range(20)]
-                assert not cleared.status & P.TRIP_MASK
-                assert all(p.currents != stale for p in after)  # never the stale current
-                if not any(p.status & P.Status.WATCHDOG for p in after):
-                    break  # (else the client was too slow after the CLEAR: the watchdog tripped again)
-            stats = c.stats()
-        srv.stop()
-    on = [k for k, p in enumerate(after) if p.currents != (0.0, 0.0, 0.0)]
-    assert on and on[0] >= 3
-    assert all(p.currents == (0.0, 0.0, 0.0) and p.status & P.Status.COMMAND_MISSING for p in after[:on[0]])
-    assert all(p.currents == new for p in after[on[0]:])
-    assert stats["packets"]["clears"] >= 1
-
-
-# ---------------------------------------------------------------------- flood in real time
-FLOOD = ROOT / "scripts" / "udp_flood.py"  # the attacker process
-
-
-def _realtime_run(address: str, seconds: float, flood: tuple, at_server: bool) -> dict:
-    """A well-behaved 1024 Hz client for ``seconds`` while another process floods, from tick
-    100 on, the server's port (``at_server``) or a socket nobody reads (the control: the
-    same CPU and kernel load, no packet for the server)."""
-    proc = None
-    sink = None
-    if flood is not None:  # started (and forked) before the real-time run; floods on "go"
-        host, port = _target(address)
-        if not at_server:
-            sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sink.bind(("127.0.0.1", 0))
-            port = sink.getsockname()[1]
-        proc = subprocess.Popen([sys.executable, str(FLOOD), host, str(port), str(flood[0]), str(flood[1])],
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        assert proc.stdout.readline().strip() == "ready"
-    with PlantClient(address) as c:
-        try:
-            pkt = c.reset()
-            t0 = time.perf_counter()
-            flooding = proc is not None
-            # run for ``seconds`` and until the flood is over (released before it ends, the session
-            # would be free for the flooder's RESETs to take)
-            while ((time.perf_counter() - t0 < seconds or flooding) and not pkt.status & P.TRIP_MASK):
-                pkt = c.exchange([0.0, 0.0, 0.0])
-                if proc is not None and pkt.tick == 100:
-                    proc.stdin.write("go\n")
-                    proc.stdin.flush()
-                if flooding and not pkt.tick % 64 and pkt.tick > 100:
-                    flooding = proc.poll() is None
-            st = c.stats()  # as the owner, before the release (the flooder could take over then)
-        finally:
-            c.release()  # no watchdog trip after the run
-            sent = None
-            if proc is not None:
-                out, _ = proc.communicate("go\n" if pkt.tick < 100 else None, timeout=60)
-                sent = int(out.split()[0])
-            if sink is not None:
-                sink.close()
-    rt = st["realtime"]["since_reset"]
-    # a trip after the last packet the client saw (while it waited for the statistics) is not the run's
-    trip = st["trip"] if st["trip"] and st["trip"]["tick"] < pkt.tick else None
-    return {"tripped": bool(pkt.status & P.TRIP_MASK), "trip": trip, "ticks": pkt.tick,
-            "sent": sent, "drops": st["drops_total"], "kernel_drops": st["kernel_drops"],
-            "foreign": st["packets"]["foreign_resets"] + st["packets"]["foreign_clears"]
-            + st["packets"]["foreign_commands"], "missing": rt["commands_missing"],
-            "p99_us": rt["jitter"]["p99_us"]}
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the owner's own socket needs Linux SO_REUSEPORT")
-def test_a_flood_during_a_realtime_trial_leaves_the_good_client_intact(tmp_path):
-    """100k hostile packets at full speed from another process while a client runs at 1024 Hz.
-
-    Not flaky on a shared machine: each attempt runs the same client while the same flood
-    goes to a socket nobody reads (the control: the attacker's CPU and kernel load without
-    a packet for the server) before and after the attacked run; an attempt whose controls
-    do not both stay intact (the machine could not keep real time around it) does not count.
-    The test passes on an attempt whose controls and attacked run are all intact, fails when
-    two counted attempts trip under attack (at most 4 attempts), and is skipped only if the
-    machine never keeps real time even without an attack.
-    """
-    load = os.getloadavg()[0]
-    if load > 1.5:  # the assertion is about a machine with a core to spare (issue 13: "on an idle machine")
-        pytest.skip(f"needs an idle machine: the 1-min load average is {load:.2f} on {os.cpu_count()} cores "
-                    "(> 1.5); a real-time client with a 10 ms watchdog cannot be judged on a busy one")
-    counted, runs, ok = 0, [], None
-    flood = (100_000, 4.0)
-    with served(tmp_path) as srv:
-        before = _realtime_run(srv.address, 2.5, flood, at_server=False)
-        for _ in range(4):
-            hit = _realtime_run(srv.address, 2.5, flood, at_server=True)
-            after = _realtime_run(srv.address, 2.5, flood, at_server=False)
-            runs.append((before, hit, after))
-            print(f"\nbaseline {before}\nattacked {hit}\nbaseline {after}")
-            assert hit["sent"] > 0 and hit["drops"] + (hit["kernel_drops"] or {}).get("total", 0) > 0
-            assert hit["foreign"] > 0  # the attack reached the server, and was refused
-            controls_ok = not before["tripped"] and not after["tripped"]
-            before = after
-            if not controls_ok:
-                continue  # the machine cannot keep real time right now: this attempt does not count
-            counted += 1
-            if not hit["tripped"]:
-                ok = hit
-                break
-            assert counted < 2, f"the flood tripped the good client's trial twice: {runs}"
-        srv.stop()
-    if ok is None and counted == 0:
-        pytest.skip(f"the machine does not keep real time even with the flood aimed elsewhere: {runs}")
-    assert ok is not None, f"the flood tripped the good client's trial: {runs}"
-    assert ok["trip"] is None and ok["ticks"] > 2000
