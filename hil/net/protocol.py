@@ -571,6 +571,26 @@ def decode(data: bytes, ch: Any = None) -> Any:
         verify), ``"replay"`` (a counter seen before or older than the window) or
         ``"unknown_type"``.
     """
+    data, ptype = _open(data, ch)
+    if ptype == STATS_REPLY:
+        return _stats_reply(data)
+    if ptype == SENSOR_BLOCK:
+        return _sensor_block(data)
+    n = len(data)
+    size = SIZES.get(ptype)
+    if ptype == STATS_REQUEST and n == STATS_PADDED:
+        return StatsRequest(_STATS_REQUEST.unpack_from(data)[5], True)
+    if size is None:
+        raise ProtocolError("unknown_type", f"packet type must be one of {sorted(_TYPE_NAMES)}; got {ptype}")
+    if n != size:
+        raise ProtocolError("malformed", f"{_TYPE_NAMES[ptype]} packet must be {size} bytes; got {n}")
+    st, build = _FIXED[ptype]
+    return build(st.unpack(data))
+
+
+def _open(data: bytes, ch: Any) -> tuple[bytes, int]:
+    """Check magic and version (and, version 2, the session's trailer); the packet without
+    the trailer and its type."""
     n = len(data)
     if n < _PREFIX.size:
         raise ProtocolError("malformed", f"packet must be at least {_PREFIX.size} bytes; got {n}")
@@ -581,60 +601,50 @@ def decode(data: bytes, ch: Any = None) -> Any:
         if version != VERSION:
             raise ProtocolError("bad_version", f"protocol version must be {VERSION} (no secret configured); "
                                 f"got {version}")
-    else:
-        if version != VERSION_AUTH:
-            if version == VERSION:
-                raise ProtocolError("unauthenticated", f"protocol version must be {VERSION_AUTH} "
-                                    "(authenticated: a secret is configured); got 1")
-            raise ProtocolError("bad_version", f"protocol version must be {VERSION_AUTH}; got {version}")
-        data = _unseal(data, ch)
-        n = len(data)
-    if ptype == STATS_REPLY:
-        if n < _STATS_HEAD.size:
-            raise ProtocolError("malformed", f"STATS_REPLY must be at least {_STATS_HEAD.size} bytes; got {n}")
-        _, _, _, status, epoch, nonce = _STATS_HEAD.unpack_from(data)
-        try:
-            stats = json.loads(data[_STATS_HEAD.size:].decode("utf-8"))
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise ProtocolError("malformed", f"STATS_REPLY payload must be UTF-8 JSON; got {exc}") from None
-        if not isinstance(stats, dict):
-            raise ProtocolError("malformed", "STATS_REPLY payload must be a JSON object")
-        return StatsReply(status, epoch, nonce, stats)
-    if ptype == SENSOR_BLOCK:
-        if n < _BLOCK_HEAD.size:
-            raise ProtocolError("malformed", f"SENSOR_BLOCK must be at least {_BLOCK_HEAD.size} bytes; got {n}")
-        _, _, _, status, epoch, nonce, first, count = _BLOCK_HEAD.unpack_from(data)
-        if not 1 <= count <= MAX_HOLD or n != _BLOCK_HEAD.size + count * _BLOCK_ROW.size:
-            raise ProtocolError("malformed", f"SENSOR_BLOCK of n={count} readings must be "
-                                f"{_BLOCK_HEAD.size} + 80 n bytes with 1 <= n <= {MAX_HOLD}; got {n} bytes")
-        return SensorBlock(status, epoch, nonce, first, count, bytes(data[_BLOCK_HEAD.size:]))
-    size = SIZES.get(ptype)
-    if ptype == STATS_REQUEST and n == STATS_PADDED:
-        return StatsRequest(_STATS_REQUEST.unpack_from(data)[5], True)
-    if size is None:
-        raise ProtocolError("unknown_type", f"packet type must be one of {sorted(_TYPE_NAMES)}; got {ptype}")
-    if n != size:
-        raise ProtocolError("malformed", f"{_TYPE_NAMES[ptype]} packet must be {size} bytes; got {n}")
-    if ptype == COMMAND:
-        f = _COMMAND.unpack(data)
-        return CommandPacket(f[4], f[6], f[7:10])
-    if ptype == HOLD:
-        f = _COMMAND.unpack(data)
-        return HoldPacket(f[3], f[4], f[6], f[7:10])
-    if ptype == SENSOR:
-        f = _SENSOR.unpack(data)
-        return SensorPacket(f[3], f[4], f[5], f[6], f[7], f[8:13], f[13:16])
-    if ptype == RESET:
-        f = _RESET.unpack(data)
-        return ResetPacket(f[3], f[4], f[5])
-    if ptype == RELEASE:
-        f = _RELEASE.unpack(data)
-        return ReleasePacket(f[4], f[5])
-    if ptype == BUSY:
-        f = _BUSY.unpack(data)
-        return BusyPacket(f[4], f[5], f[6])
-    f = _STATS_REQUEST.unpack(data)
-    return StatsRequest(f[5])
+        return data, ptype
+    if version == VERSION:
+        raise ProtocolError("unauthenticated", f"protocol version must be {VERSION_AUTH} "
+                            "(authenticated: a secret is configured); got 1")
+    if version != VERSION_AUTH:
+        raise ProtocolError("bad_version", f"protocol version must be {VERSION_AUTH}; got {version}")
+    return _unseal(data, ch), ptype
+
+
+def _stats_reply(data: bytes) -> StatsReply:
+    n = len(data)
+    if n < _STATS_HEAD.size:
+        raise ProtocolError("malformed", f"STATS_REPLY must be at least {_STATS_HEAD.size} bytes; got {n}")
+    _, _, _, status, epoch, nonce = _STATS_HEAD.unpack_from(data)
+    try:
+        stats = json.loads(data[_STATS_HEAD.size:].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ProtocolError("malformed", f"STATS_REPLY payload must be UTF-8 JSON; got {exc}") from None
+    if not isinstance(stats, dict):
+        raise ProtocolError("malformed", "STATS_REPLY payload must be a JSON object")
+    return StatsReply(status, epoch, nonce, stats)
+
+
+def _sensor_block(data: bytes) -> SensorBlock:
+    n = len(data)
+    if n < _BLOCK_HEAD.size:
+        raise ProtocolError("malformed", f"SENSOR_BLOCK must be at least {_BLOCK_HEAD.size} bytes; got {n}")
+    _, _, _, status, epoch, nonce, first, count = _BLOCK_HEAD.unpack_from(data)
+    if not 1 <= count <= MAX_HOLD or n != _BLOCK_HEAD.size + count * _BLOCK_ROW.size:
+        raise ProtocolError("malformed", f"SENSOR_BLOCK of n={count} readings must be "
+                            f"{_BLOCK_HEAD.size} + 80 n bytes with 1 <= n <= {MAX_HOLD}; got {n} bytes")
+    return SensorBlock(status, epoch, nonce, first, count, bytes(data[_BLOCK_HEAD.size:]))
+
+
+#: Fixed-size types: their layout and the packet built from its unpacked fields.
+_FIXED: dict[int, tuple[struct.Struct, Any]] = {
+    COMMAND: (_COMMAND, lambda f: CommandPacket(f[4], f[6], f[7:10])),
+    HOLD: (_COMMAND, lambda f: HoldPacket(f[3], f[4], f[6], f[7:10])),
+    SENSOR: (_SENSOR, lambda f: SensorPacket(f[3], f[4], f[5], f[6], f[7], f[8:13], f[13:16])),
+    RESET: (_RESET, lambda f: ResetPacket(f[3], f[4], f[5])),
+    RELEASE: (_RELEASE, lambda f: ReleasePacket(f[4], f[5])),
+    BUSY: (_BUSY, lambda f: BusyPacket(f[4], f[5], f[6])),
+    STATS_REQUEST: (_STATS_REQUEST, lambda f: StatsRequest(f[5])),
+}
 
 
 # ---------------------------------------------------------------------- addresses
