@@ -182,14 +182,24 @@ def trial_summary(tr: EmulatorTrial) -> dict:
 
 def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None = None,
                       structure: str = "full", differentiator: str = "multirate",
-                      profile: str = "ideal") -> tuple[dict, EmulatorTrial, TrialSetup]:
-    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup)."""
+                      profile: str = "ideal", plant: str | None = None,
+                      plant_secret: bytes | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
+    """Run the default trial on the plant of realism ``profile`` (or on the served plant at
+    ``plant``, ``udp://HOST:PORT``, with its secret); returns (summary, trial, setup)."""
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
     setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
     theta = nominal_theta(setup.structure) if feedforward == "model" else np.zeros(setup.structure.n_theta)
     u_ff = setup.structure.feedforward(setup.Psi, theta)
-    tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    if plant is None:
+        tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    else:
+        from hil.net.client import UdpPlantRunner
+
+        with UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,
+                            params=setup.emulator.machine, sensor=setup.emulator.sensor, secret=plant_secret) as run:
+            run.run_trial(u_ff)
+            tr = run.last_trial
     summary = trial_summary(tr)
     summary["config"] = {
         "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,

@@ -103,9 +103,13 @@ def main() -> None:
 @click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator "
+                                             "(the default trial only).")
+@secret_file_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, distance, duration,
-          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, as_json) -> None:
+          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, plant, secret_file,
+          as_json) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
@@ -120,11 +124,27 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         from hil.campaign.setup import run_default_trial
 
-        summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
-                                           differentiator=differentiator,
-                                           sensor=_sensor(quantization, noise, delay, seed),
-                                           profile=profile or "ideal")
+        secret = plant_secret(secret_file, plant)
+        if plant is not None:
+            from hil.net.protocol import parse_address
+
+            try:
+                parse_address(plant, "--plant")
+            except ValueError as exc:
+                raise BadInput(str(exc)) from None
+        try:
+            summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
+                                               differentiator=differentiator,
+                                               sensor=_sensor(quantization, noise, delay, seed),
+                                               profile=profile or "ideal", plant=plant, plant_secret=secret)
+        except ValueError as exc:
+            if plant is None:
+                raise
+            raise BadInput(f"--plant {plant}: {exc}") from None
     else:
+        if plant is not None or secret_file is not None:
+            raise click.UsageError("--plant / --secret-file run the default trial; with --theta-from the trial runs "
+                                   "in process")
         from hil.campaign.reuse import run_with_theta
         from hil.campaign.runfolder import RunFolderCorrupt
         from hil.campaign.scenario import ScenarioError

@@ -181,3 +181,22 @@ def test_a_run_folder_that_becomes_unwritable_is_exit_4_with_the_path(tmp_path, 
         a = np.load(tmp_path / "ref" / "trials" / f"trial_{j:03d}.npz")
         b = np.load(tmp_path / "run" / "trials" / f"trial_{j:03d}.npz")
         np.testing.assert_array_equal(a["e"], b["e"])
+
+
+def test_hil_trial_runs_on_a_served_plant_with_a_secret(tmp_path):
+    """`hil trial --plant --secret-file`: the default trial through an authenticated session
+    equals the in-process one; a wrong secret is a one-line exit 5."""
+    f = _secret(tmp_path)
+    local = CliRunner().invoke(main, ["trial", "--json"])
+    assert local.exit_code == 0, local.output
+    with served(tmp_path, "--mode", "lockstep", "--secret-file", str(f)) as srv:
+        res = CliRunner().invoke(main, ["trial", "--json", "--plant", srv.address, "--secret-file", str(f)])
+        wrong = tmp_path / "wrong"
+        wrong.write_bytes(b"another-secret-of-16-bytes")
+        wrong.chmod(0o600)
+        bad = CliRunner().invoke(main, ["trial", "--plant", srv.address, "--secret-file", str(wrong)])
+        srv.stop()
+    assert res.exit_code == 0, res.output
+    a, b = json.loads(local.output), json.loads(res.output)
+    assert a["rms_ek"] == b["rms_ek"] and a["rms_et"] == b["rms_et"]
+    assert bad.exit_code == 5 and len(bad.output.strip().splitlines()) == 1 and "CHALLENGE" in bad.output
