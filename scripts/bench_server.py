@@ -185,6 +185,8 @@ def main() -> None:
     ap.add_argument("--attack-seconds", type=float, default=2.5, help="length of each attack run, s")
     ap.add_argument("--attack-packets", type=int, default=100_000, help="hostile datagrams per attacked run")
     ap.add_argument("--before", default=None, help="git revision whose server to attack too (before / after)")
+    ap.add_argument("--secret", action="store_true",
+                    help="lockstep through an authenticated session (protocol v2; a temporary secret file)")
     ap.add_argument("--skip-lockstep", action="store_true")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--json", action="store_true", help="print only the JSON object")
@@ -220,15 +222,26 @@ def main() -> None:
             local_t.append(time.perf_counter() - t0)
         udp_t: dict = {False: [], True: []}
         diff = {}
-        with served("--mode", "lockstep") as address:
+        secret, sargs = None, ()
+        if args.secret:
+            secret = os.urandom(32).hex().encode()
+            sfile = Path(tempfile.mkdtemp()) / "secret"
+            sfile.write_bytes(secret)
+            sfile.chmod(0o600)
+            sargs = ("--secret-file", str(sfile))
+        with served("--mode", "lockstep", *sargs) as address:
             for period in (False, True):
-                with UdpPlantRunner(address, setup.reference, N, controller=K, period_lockstep=period) as runner:
+                with UdpPlantRunner(address, setup.reference, N, controller=K, period_lockstep=period,
+                                    secret=secret) as runner:
                     res = runner.run_trial(u_ff)  # warm-up
                     for _ in range(args.repeats):
                         t0 = time.perf_counter()
                         res = runner.run_trial(u_ff)
                         udp_t[period].append(time.perf_counter() - t0)
                 diff[period] = float(np.max(np.abs(res.e_fine - local.e_fine)))
+        if args.secret:
+            sfile.unlink()
+            sfile.parent.rmdir()
         t_local = statistics.median(local_t)
         t_tick, t_period = statistics.median(udp_t[False]), statistics.median(udp_t[True])
         out["lockstep"] = {
@@ -246,6 +259,7 @@ def main() -> None:
             "max_abs_diff_e_fine_vs_in_process": {"per_tick": diff[False], "per_period": diff[True]},
             "wall_s": {"in_process": local_t, "per_tick": udp_t[False], "per_period": udp_t[True]},
             "repeats": args.repeats,
+            "protocol_version": 2 if args.secret else 1,
         }
 
     # ---------------------------------------------------------------- realtime
