@@ -21,7 +21,7 @@ from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteF
                              check_out_file, out_dir_callback)
 
 from hil.cli import checks
-from hil.cli.plant_options import plant_secret, secret_file_option
+from hil.cli.plant_options import plant_secret, secret_file_option, served_or_local
 
 __all__ = ["main"]
 
@@ -124,23 +124,11 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         from hil.campaign.setup import run_default_trial
 
-        secret = plant_secret(secret_file, plant)
-        if plant is not None:
-            from hil.net.protocol import parse_address
-
-            try:
-                parse_address(plant, "--plant")
-            except ValueError as exc:
-                raise BadInput(str(exc)) from None
-        try:
-            summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
-                                               differentiator=differentiator,
-                                               sensor=_sensor(quantization, noise, delay, seed),
-                                               profile=profile or "ideal", plant=plant, plant_secret=secret)
-        except ValueError as exc:
-            if plant is None:
-                raise
-            raise BadInput(f"--plant {plant}: {exc}") from None
+        summary, tr, _ = served_or_local(run_default_trial, plant, plant_secret(secret_file, plant),
+                                         feedforward=feedforward, structure=structure,
+                                         differentiator=differentiator,
+                                         sensor=_sensor(quantization, noise, delay, seed),
+                                         profile=profile or "ideal")
     else:
         if plant is not None or secret_file is not None:
             raise click.UsageError("--plant / --secret-file run the default trial; with --theta-from the trial runs "

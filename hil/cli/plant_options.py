@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 import click
 
-__all__ = ["secret_file_option", "plant_secret"]
+__all__ = ["secret_file_option", "plant_secret", "served_or_local"]
 
 
 def secret_file_option(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -24,7 +24,16 @@ def secret_file_option(f: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def plant_secret(secret_file: Path | None, plant: str | None) -> bytes | None:
-    """The secret of ``--secret-file`` (None without one); a bad file is exit 2 naming it."""
+    """Check ``--plant`` (an address) and read ``--secret-file`` (None without one); a bad
+    address or file is exit 2 naming it."""
+    if plant is not None:
+        from hil.net.protocol import parse_address
+        from sdff.cli.usererrors import BadInput
+
+        try:
+            parse_address(plant, "--plant")
+        except ValueError as exc:
+            raise BadInput(str(exc)) from None
     if secret_file is None:
         return None
     from hil.net.secret import SecretFileError, read_secret_file
@@ -35,3 +44,16 @@ def plant_secret(secret_file: Path | None, plant: str | None) -> bytes | None:
         return read_secret_file(secret_file)
     except SecretFileError as exc:
         raise click.BadParameter(str(exc), param_hint="'--secret-file'") from None
+
+
+def served_or_local(run: Callable[..., Any], plant: str | None, secret: bytes | None, **kwargs: Any) -> Any:
+    """``run(**kwargs)`` in process, or with ``plant=`` / ``plant_secret=`` on a served plant, where
+    a mismatch with the server (a ValueError) is exit 2 naming ``--plant``."""
+    if plant is None:
+        return run(**kwargs)
+    from sdff.cli.usererrors import BadInput
+
+    try:
+        return run(plant=plant, plant_secret=secret, **kwargs)
+    except ValueError as exc:
+        raise BadInput(f"--plant {plant}: {exc}") from None
