@@ -19,7 +19,7 @@ _EXPORTS = {
     "BeamEmulator": "loop.emulator",
     "PlantCore": "plant.core", "Block": "plant.core",
     "ActuatorModel": "plant.io", "SensorModel": "plant.io",
-    "Fault": "plant.safety", "SafetyLimits": "plant.safety",
+    "Fault": "plant.safety", "SafetyLimits": "plant.safety", "CoilHeat": "plant.safety",
     "Effects": "plant.effects", "profile_effects": "plant.effects",
     "ControllerBlock": "loop.controller", "EmulatorTrial": "loop.trial", "run_trial": "loop.trial",
     "EmulatorRunner": "loop.batch", "BatchedRunner": "loop.batch", "TrialJob": "loop.batch",
@@ -28,7 +28,7 @@ _EXPORTS = {
     "ScenarioError": "campaign.scenario", "resolve_scenario": "campaign.scenario",
     "TrialSetup": "campaign.setup", "run_default_trial": "campaign.setup",
     "final_theta": "campaign.reuse", "run_with_theta": "campaign.reuse",
-    "PlantClient": "net.client", "UdpPlantRunner": "net.client",
+    "PlantClient": "net.client", "UdpPlantRunner": "net.client", "UdpPort": "net.client",
     "PlantServer": "net.server", "ServerConfig": "net.server",
 }
 

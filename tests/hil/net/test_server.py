@@ -347,3 +347,30 @@ def test_malformed_and_hostile_packets_are_counted_and_dropped(tmp_path):
     assert stats["drops_total"] == sum(sent.values())
     assert stats["packets"]["retransmissions"] == sent["duplicate"]
     assert retrans == sent["duplicate"] + 1
+
+
+def test_open_port_udp_is_a_plant_port_driven_by_the_one_run_trial(tmp_path, paper):
+    """``open_port("udp://...")`` gives the UDP adapter (a PlantPort); the one run_trial drives it
+    and the in-process core alike, to the same arrays."""
+    from support import TRIAL_KEYS
+
+    from hil.loop import ControllerBlock, run_trial
+    from hil.loop.ports import PlantPort, open_port
+    from hil.net.client import UdpPort
+    from hil.plant import PlantCore
+
+    s, u_ff = paper
+    cb = ControllerBlock(s.feedback.K)
+    r, rf = cb.reference_samples(s.reference, 64)
+    local = run_trial(PlantCore(), cb, r, rf, u_ff[:64], trial_index=2)
+    with served(tmp_path, "--mode", "lockstep") as srv:
+        port = open_port(srv.address, timeout=1.0)
+        try:
+            assert isinstance(port, UdpPort) and isinstance(port, PlantPort)
+            assert port.machine.n_sensors == 5 and port.period_lockstep
+            got = run_trial(port, cb, r, rf, u_ff[:64], trial_index=2)
+        finally:
+            port.close()
+        srv.stop()
+    for key in TRIAL_KEYS:
+        np.testing.assert_array_equal(getattr(got, key), getattr(local, key), err_msg=key)
