@@ -53,10 +53,8 @@ Safety, as an amplifier would do it
 * realtime only: no valid command for longer than ``watchdog`` trips WATCHDOG;
 * a trip is latched: the actuators are driven at zero until the owner clears it: a
   RESET from rest (a new trial), or a CLEAR (``RESET_CLEAR_FAULTS_ONLY``), which is
-  rate-limited (one per ``clear_interval``), leaves the saturation history as it is (see
-  :class:`ServerConfig` ``cooling``: after a CLEAR the amplifier trips as soon as the
-  history exceeds ``max_saturated_ticks`` ticks of saturation), holds zero current until
-  a new command arrives, and is refused once ``lockout_trips`` trips happened within
+  rate-limited (one per ``clear_interval``), leaves the coil's heat as it is (below),
+  holds zero current until a new command arrives, and is refused once ``lockout_trips`` trips happened within
   ``lockout_window`` seconds of one trial (LOCKED_OUT: only a RESET from rest leaves it);
 * the coils' I^2t account (:class:`hil.plant.safety.CoilHeat`) belongs to the machine: it
   persists across RESET, sessions and takeovers and cools with wall-clock time.
@@ -423,7 +421,7 @@ class PlantServer:
             self.counts["sensor_sent"] += 1
 
     def _end(self, cmd: list[float] | None) -> None:
-        """Close tick i: watchdog, saturation history, then the plant core's tick."""
+        """Close tick i: watchdog, the coil's I2t account, then the plant core's tick."""
         i = self.tick
         flags = 0
         core = self.core
