@@ -164,6 +164,7 @@ class CampaignOutcome:
     physics_s: float = 0.0
     sinks_s: float = 0.0
     trials_run: int = 0
+    failure: OSError | None = None  # a served-plant or run-folder error that ended the run
 
     @property
     def timing(self) -> dict[str, Any]:
@@ -244,7 +245,7 @@ def learn(setup: Setup, stop: StopRule | None, sinks: Sequence[CampaignSink], *,
     stop = RmsGrowth(10.0, axis_names=setup.machine.axis_names) if stop is None else stop
     info = _campaign_info(setup, folder, len(done))
     obs = _SinkObserver(list(sinks), info.parameter_names, info.axes)
-    status, reason = "running", None
+    status, reason, failure = "running", None, None
     try:
         with _clean_stop():
             for s in obs.sinks:
@@ -259,7 +260,12 @@ def learn(setup: Setup, stop: StopRule | None, sinks: Sequence[CampaignSink], *,
         status = "interrupted"
         reason = (f"interrupted after {len(obs.trials)} completed trials; continue with "
                   f"hil campaign --resume {folder.path}")
-    return CampaignOutcome(status, reason, obs.trials, obs.physics_s, obs.sink_s, len(obs.trials) - len(done))
+    except (ConnectionError, TimeoutError) as exc:  # the served plant failed or misbehaved
+        failure, status, reason = exc, "aborted", f"served plant: {exc}"
+    except OSError as exc:  # the run folder became unwritable (exit 4 with the path)
+        failure, status, reason = exc, "aborted", f"run folder: {exc}"
+    return CampaignOutcome(status, reason, obs.trials, obs.physics_s, obs.sink_s, len(obs.trials) - len(done),
+                           failure)
 
 
 def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials: int | None
@@ -302,6 +308,7 @@ def run_campaign(
     figures: bool = True,
     sinks: Sequence[CampaignSink] = (),
     trials: int | None = None,
+    plant_secret: bytes | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) an ILC campaign and return its summary.
 
@@ -327,6 +334,16 @@ def run_campaign(
     trials : int, optional
         Resume only: extend the campaign to this many trials (the scenario's ``trials``
         is updated).
+    plant_secret : bytes, optional
+        The served plant's shared secret (:func:`hil.net.secret.read_secret_file`).
+
+    Raises
+    ------
+    ConnectionError, TimeoutError
+        The served plant failed (no answer, busy, invalid answers); the summary says
+        "aborted" with the reason first.
+    CampaignError
+        The run folder became unwritable during the run (the summary updated if it can be).
     """
     if resume:
         if run_dir is None:
@@ -343,7 +360,7 @@ def run_campaign(
         raise CampaignError(str(exc)) from None
     try:
         sc, done = _open_folder(rf, scenario, resume, trials)
-        setup = build(sc, plant=plant)
+        setup = build(sc, plant=plant, plant_secret=plant_secret)
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))
@@ -357,6 +374,8 @@ def _finish(rf: RunFolder, setup: Setup, out: CampaignOutcome, sinks: Sequence[C
     """The summary: on disk before the sinks close (a served Rerun stream lingers there), then with
     the sinks' warnings, then with the figures."""
     extra = {"stop_reason": out.stop_reason, "stream_warning": None, "timing": out.timing}
+    if out.failure is not None:
+        _fail(rf, _summary(rf, setup, out.trials, out.status, extra), out.failure, sinks, out.status, out.stop_reason)
     rf.write_summary(_summary(rf, setup, out.trials, out.status, extra))
     warnings = [w for w in (s.close(out.status, out.stop_reason) for s in sinks) if w]
     for w in warnings:
@@ -370,6 +389,26 @@ def _finish(rf: RunFolder, setup: Setup, out: CampaignOutcome, sinks: Sequence[C
         summary["figures"] = [str(p) for p in campaign_figures(rf.path)]
     rf.write_summary(summary)
     return summary
+
+
+def _fail(rf: RunFolder, summary: dict, failure: OSError, sinks: Sequence[Any], status: str,
+          stop_reason: str | None) -> None:
+    """A run that ended on a plant or filesystem error: record "aborted" with the reason
+    where the folder still allows it, close the sinks, and raise (exit 5 / exit 4)."""
+    try:
+        rf.write_summary(summary)
+        written = ""
+    except OSError as exc:
+        written = f"; the summary could not be updated either ({exc})"
+    for s in sinks:
+        try:
+            s.close(status, stop_reason)
+        except Exception:  # noqa: BLE001 - the run's own error is the one to report
+            pass
+    if isinstance(failure, (ConnectionError, TimeoutError)):
+        raise failure
+    raise CampaignError(f"the run folder must stay writable during the run; {failure}{written} (the completed "
+                        f"trials are in {rf.path}: restore access and continue with hil campaign --resume)") from None
 
 
 def _summary(rf: RunFolder, setup: Setup, trials: list[dict], status: str, extra: dict[str, Any]) -> dict[str, Any]:

@@ -17,7 +17,7 @@ multirate ZOH differentiator.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
@@ -191,6 +191,8 @@ class Setup:
         The learner's initial parameters (theta, or the signal f of a lifted learner).
     plant : str or None
         The port's address: ``None`` for the in-process plant core, ``udp://HOST:PORT`` for a served plant.
+    plant_secret : bytes or None
+        The served plant's shared secret (protocol v2 sessions), if it has one.
     """
 
     scenario: Scenario
@@ -199,6 +201,7 @@ class Setup:
     learner: Learner
     theta0: np.ndarray
     plant: str | None = None
+    plant_secret: bytes | None = field(default=None, repr=False)
 
     @property
     def controller(self) -> Any:
@@ -226,7 +229,8 @@ class Setup:
         from hil.net.client import UdpPlantRunner
 
         return UdpPlantRunner(self.plant, t.reference, t.n_samples, controller=self.controller,
-                              params=t.emulator.machine, first_trial_index=first_trial, sensor=t.emulator.sensor)
+                              params=t.emulator.machine, first_trial_index=first_trial, sensor=t.emulator.sensor,
+                              secret=self.plant_secret)
 
 
 def _trial_setup(sc: Scenario) -> TrialSetup:
@@ -239,7 +243,8 @@ def _trial_setup(sc: Scenario) -> TrialSetup:
                             machine=sc.machine)
 
 
-def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None) -> Setup:
+def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
+          plant_secret: bytes | None = None) -> Setup:
     """Build a campaign's set-up from its scenario (module docstring).
 
     The learner is built by its registered factory from the diagonal rigid-body model G_d in
@@ -252,6 +257,8 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None) -
         A scenario (a mapping is validated first, :func:`hil.campaign.scenario.parse_scenario`).
     plant : str, optional
         The port's address (``None``: the in-process plant core).
+    plant_secret : bytes, optional
+        The served plant's shared secret.
     """
     from hil.linear.control_design import machine_design_model
 
@@ -264,7 +271,8 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None) -
                               K=trial.feedback.K, W_e=w["W_e"], W_ff=w["W_ff"], W_dff=w["W_dff"],
                               names=trial.structure.names, theta0=theta0, on_violation="raise")
     learner, x0 = LEARNERS.create(sc.learner, problem)
-    return Setup(scenario=sc, machine=mach, trial=trial, learner=learner, theta0=x0, plant=plant)
+    return Setup(scenario=sc, machine=mach, trial=trial, learner=learner, theta0=x0, plant=plant,
+                 plant_secret=plant_secret)
 
 
 def trial_summary(tr: EmulatorTrial) -> dict:
@@ -287,14 +295,24 @@ def trial_summary(tr: EmulatorTrial) -> dict:
 
 def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None = None,
                       structure: str = "full", differentiator: str = "multirate",
-                      profile: str = "ideal") -> tuple[dict, EmulatorTrial, TrialSetup]:
-    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup)."""
+                      profile: str = "ideal", plant: str | None = None,
+                      plant_secret: bytes | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
+    """Run the default trial on the plant of realism ``profile`` (or on the served plant at
+    ``plant``, ``udp://HOST:PORT``, with its secret); returns (summary, trial, setup)."""
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
     setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
     theta = nominal_theta(setup.structure) if feedforward == "model" else np.zeros(setup.structure.n_theta)
     u_ff = setup.structure.feedforward(setup.Psi, theta)
-    tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    if plant is None:
+        tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    else:
+        from hil.net.client import UdpPlantRunner
+
+        with UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,
+                            params=setup.emulator.machine, sensor=setup.emulator.sensor, secret=plant_secret) as run:
+            run.run_trial(u_ff)
+            tr = run.last_trial
     summary = trial_summary(tr)
     summary["config"] = {
         "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,

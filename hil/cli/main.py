@@ -20,6 +20,7 @@ from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteF
 
 from hil.campaign.scenario import DEFAULT_SCENARIO as _DEFAULT
 from hil.cli import checks
+from hil.cli.plant_options import plant_secret, secret_file_option, served_or_local
 
 __all__ = ["main"]
 
@@ -92,9 +93,12 @@ def main() -> None:
 @click.option("--profile", type=checks.PROFILE_CHOICE, default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator "
+                                             "(the default trial only).")
+@secret_file_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, out_dir, profile,
-          as_json, **reference) -> None:
+          plant, secret_file, as_json, **reference) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
@@ -107,11 +111,15 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         from hil.campaign.setup import run_default_trial
 
-        summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
-                                           differentiator=differentiator,
-                                           sensor=_sensor(quantization, noise, delay, seed),
-                                           profile=profile or "ideal")
+        summary, tr, _ = served_or_local(run_default_trial, plant, plant_secret(secret_file, plant),
+                                         feedforward=feedforward, structure=structure,
+                                         differentiator=differentiator,
+                                         sensor=_sensor(quantization, noise, delay, seed),
+                                         profile=profile or "ideal")
     else:
+        if plant is not None or secret_file is not None:
+            raise click.UsageError("--plant / --secret-file run the default trial; with --theta-from the trial runs "
+                                   "in process")
         from hil.campaign.reuse import run_with_theta
         from hil.campaign.runfolder import RunFolderCorrupt
         from hil.campaign.scenario import ScenarioError
@@ -245,10 +253,11 @@ def _summary_table(summary: dict) -> str:
 @click.option("--rerun", "rerun_mode", default="off", show_default=True,
               help="Stream to Rerun: off | spawn | connect[=ADDR] | serve[=PORT] | save=PATH.rrd.")
 @click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator.")
+@secret_file_option
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, figures, as_json, **flags) -> None:
+def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file, figures, as_json, **flags) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -286,7 +295,8 @@ def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, figures, as_
         scenario = checks.scenario_from(scenario_file, overrides)
         checks.check_campaign_out(out_dir)
         run_dir = out_dir
-    checks.check_plant(plant, scenario)  # reached before the run folder is created
+    secret = plant_secret(secret_file, plant)
+    checks.check_plant(plant, scenario, secret)  # reached before the run folder is created
     from hil.campaign.learn import run_campaign
 
     from hil.cli.trial_progress import TrialProgress
@@ -296,7 +306,7 @@ def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, figures, as_
         summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
                                resume=resume_dir is not None, rerun=rerun_mode,
                                plant=plant, progress=progress, figures=figures,
-                               trials=trials if resume_dir is not None else None)
+                               trials=trials if resume_dir is not None else None, plant_secret=secret)
     finally:
         progress.close()
     table = _summary_table(summary)
@@ -564,14 +574,12 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
         bad("--duration", f"--duration must be at most 1e7 s (omit it to run until a signal); got {duration!r}")
     secret = None
     if secret_file is not None:
+        from hil.net.secret import SecretFileError, read_secret_file
+
         try:
-            secret = secret_file.read_bytes().rstrip(b"\r\n")
-        except OSError as exc:
-            bad("--secret-file", f"--secret-file must name a readable file; got {str(secret_file)!r} "
-                                 f"({exc.strerror or exc})")
-        if len(secret) < MIN_SECRET:
-            bad("--secret-file", f"--secret-file must hold a secret of at least {MIN_SECRET} bytes; got "
-                                 f"{len(secret)} bytes in {str(secret_file)!r}")
+            secret = read_secret_file(secret_file)
+        except SecretFileError as exc:
+            bad("--secret-file", str(exc))
     elif os.environ.get("HIL_SECRET"):
         secret = os.environ["HIL_SECRET"].encode()
         if len(secret) < MIN_SECRET:
