@@ -1,4 +1,4 @@
-"""Realism effects of the emulated machine and the named profiles that group them.
+"""Realism effects of the emulated machine, their sourced ranges, and the profiles that group them.
 
 The paper (Mae et al. 2025, sections 6.4-6.5) measured smaller gains on the real set-up
 than in its simulation (interaction compensation: about 10x on R_z instead of 100x; the
@@ -8,66 +8,37 @@ measurement noise, quantization of the sensors and actuators, and communication 
 :class:`Effects` holds those phenomena for the emulator; :class:`hil.plant.core.PlantCore`
 applies them, once, so every runner (in process, batched, served over UDP) gets them.
 
+Every effect has a range (low, nominal, high) with its source in :data:`RANGES` (the table
+of ``docs/realism.md``); :data:`NOMINAL` holds every effect at its nominal value.
+
 Profiles (:func:`profile_effects`):
 
 ``ideal``
-    Today's ideal twin: no effect on (the scenario's ``[sensor]`` table still sets the 1 um
-    quantisation). Bit-identical to the emulator before the profiles existed.
+    No effect on (the scenario's ``[sensor]`` table still sets the 1 um quantisation).
+    Bit-identical to the emulator before the profiles existed.
 ``experiment``
-    The effects a real version of this rig has, each with its value and source (the
-    table below; "assumption" marks an engineering assumption where the paper and the
-    parts it names give no number).
+    The effects of the paper's list at their nominal values: communication delay,
+    measurement noise (the D64-NQ's "~1 um" resolution as its noise, see below), the
+    quantisation of the sensors (the EtherCAT ADC, replacing the ``[sensor]`` table's
+    quantiser) and of the actuators (the DAC), and dynamics not in the simulation model
+    (current amplifier, coil-to-coil force-constant spread, parts that make the bending
+    modes asymmetric). Effects the paper does not name (the floor vibration, the
+    voice coils' force-stroke curve) are off; each has its own switch and source.
+``paper-sim``
+    The paper's simulation (its Fig. 9 model G_c "with the higher-order dynamics"): see
+    :data:`PAPER_SIM` for the build and where each value comes from.
 
-============== ======================================== ===============================================
-effect         value (``experiment``)                   source
-============== ======================================== ===============================================
-delay          1 tick measurement + 1 tick actuation    paper 6.1: 1024 Hz real-time controller on
-               (2 x 1/1024 s = 1.95 ms read-to-act)     EtherCAT; the inputs of cycle k are latched at
-                                                        its start, the outputs computed from them leave
-                                                        with the frame of cycle k+1 (one cycle each way)
-amplifier      first-order current loop, 2 kHz          assumption: a servo current amplifier driving a
-               bandwidth (tau = 80 us), exact per       low-inductance voice coil (AVM19-5 class) has a
-               physics step                             current-loop bandwidth of a few kHz
-dac            16 bit over +-1.5 A: 45.8 uA             assumption: 16-bit +-10 V analog output terminal
-                                                        for the +-I_max amplifier input (ADC: the sensors'
-                                                        1 um quantisation of the ``[sensor]`` table, paper)
-sensor_noise   white 1.0 um RMS per sensor and 1024 Hz  paper 6.1: the Philtec D64-NQ sensors' resolution
-               sample (PSD 2 sigma^2 / f_s =            "~1 um", read as their RMS noise per sample (the
-               1.95e-15 m^2/Hz, 44 nm/sqrt(Hz)) plus    resolution of an analog displacement sensor is its
-               first-order (Ornstein-Uhlenbeck) drift   noise-equivalent displacement; its wide-band noise
-               0.1 um RMS, corner 0.5 Hz; independent   aliases into the 1024 Hz samples); white spectrum
-               per sensor (on top of the ``[sensor]``   and the drift of a reflectance sensor (source
-               table's 1 um quantisation)               intensity, temperature): assumption
-floor          floor acceleration along y, white noise  the VC-A vibration criterion (50 um/s, the usual
-               through a 4th-order Butterworth band     class of a precision laboratory floor; VC-B is
-               pass 2-40 Hz, scaled to 50 um/s RMS      25 um/s); assumption: the rig stands on a lab
-               floor velocity (about 1.9 um RMS floor   table whose top reaches VC-A over the band (VC-A
-               displacement within 2-40 Hz; no          bounds each one-third-octave band, so this floor
-               one-third-octave band above 18 um/s)     is within VC-A in every band); applied as the
-                                                        inertial load -m a_floor(t) on every body (the
-                                                        machine frame carries the suspension, magnets
-                                                        and sensor heads)
-force_constant k_f(x) = k_f0 (1 - c x^2), c = 1e4 m^-2  assumption: the bell-shaped force-stroke curve of
-               (-1 % at the +-1 mm stroke, -6 % at      a voice coil (AVM19-5: 5 mm stroke); x is the
-               +-2.5 mm), x the coil's displacement     coil's displacement in its magnet, evaluated at
-               in its magnet                            every physics step
-mismatch       k_f per coil x (1.02, 0.985, 1.01)       assumption: a few % coil-to-coil spread of the
-                                                        force constant (datasheets give +-10 % tolerance)
-coupling       +4 g at x = +0.24 m (sensor target at    assumption: parts a real beam carries; the two
-               the tip) and +8 g at x = -0.12 m (cable  masses have no net first moment (the centre of
-               clamp), in the MJCF                      mass does not move) but make the bending modes
-                                                        asymmetric, so bending couples into R_z
-============== ======================================== ===============================================
-
-Considered and left out: a rotational (yaw, about z) floor component. Horizontal floor
-motion over the ~0.5 m footprint of the frame is coherent (floor wavelengths of metres at
-these frequencies), so the frame's yaw is of order (differential floor motion) / footprint,
-a fraction of 1.9 um / 0.5 m: well below 1 urad RMS, against the ~4 urad R_z error the DAC
-already leaves in the full structure (order-of-magnitude estimate; no source gives more).
+The sensor's resolution is its noise, not a quantiser: the Philtec D64 is an analog
+reflectance sensor (a fibre bundle, a photodiode and an analog voltage output), so its
+resolution is the noise-equivalent displacement of that output; the only quantiser in the
+measurement chain is the ADC that samples the voltage (``adc``). The two are never both
+set from the same "~1 um".
 
 Each effect is switched on or off on its own (:data:`EFFECT_NAMES`); a switch turns the
-profile's value of that effect on or off. Random effects are seeded per trial like the
-sensor noise: ``default_rng([seed, trial_index, effect_id])`` with :data:`EFFECT_IDS`.
+effect on at its nominal value (:data:`NOMINAL`) or off. A number overrides one value
+(:data:`OVERRIDES`: a field of :class:`Effects`, or ``coupling_masses``), which is how a
+sweep draws an effect from its range. Random effects are seeded per trial like the sensor
+noise: ``default_rng([seed, trial_index, effect_id])`` with :data:`EFFECT_IDS`.
 """
 
 from __future__ import annotations
@@ -81,16 +52,25 @@ import numpy as np
 
 from sdff._validation import check_int, check_nonnegative
 
-__all__ = ["Effects", "EFFECT_NAMES", "EFFECT_IDS", "PROFILES", "profile_effects", "EXPERIMENT",
-           "NoiseStream", "FloorStream", "model_with_masses"]
+__all__ = ["Effects", "EffectRange", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES",
+           "PROFILES", "NOMINAL", "EXPERIMENT", "profile_effects", "range_table", "NoiseStream", "FloorStream",
+           "model_with_masses"]
 
-#: Names of the effects, in the order of the module table.
-EFFECT_NAMES: tuple[str, ...] = ("delay", "amplifier", "dac", "sensor_noise", "floor", "force_constant",
+#: Names of the effects, in the order of :data:`RANGES`.
+EFFECT_NAMES: tuple[str, ...] = ("delay", "amplifier", "dac", "adc", "sensor_noise", "floor", "force_constant",
                                  "mismatch", "coupling")
+#: The effects the paper's list names (section 6.4: "dynamics not included in the simulation
+#: model, measurement noise, quantization of the sensors and actuators, and communication
+#: delay"): on in the ``experiment`` profile. The others are off there, each with its switch.
+PAPER_NAMED: frozenset[str] = frozenset({"delay", "amplifier", "dac", "adc", "sensor_noise", "mismatch",
+                                         "coupling"})
 #: Third entry of the seed of the random effects: ``default_rng([seed, trial_index, id])``.
 EFFECT_IDS: dict[str, int] = {"sensor_noise": 1, "floor": 2}
 #: Names of the realism profiles.
 PROFILES: tuple[str, ...] = ("ideal", "experiment")
+#: Positions of the two coupling masses of ``coupling_masses``, m: the sensor target at the
+#: +x tip and the cable clamp at x = -0.12 m.
+COUPLING_X: tuple[float, float] = (0.24, -0.12)
 
 
 @dataclass(frozen=True)
@@ -110,6 +90,10 @@ class Effects:
         the step's mean current.
     dac_resolution : float
         Quantisation of the current set-point, A (0 = none).
+    sensor_quantization : float or None
+        The quantisation step of the sensor readings, m: the ADC that samples the analog
+        sensors; it *replaces* the sensor model's step (the ``[sensor]`` table). None keeps
+        the sensor model's step.
     noise_white_std : float
         White Gaussian sensor noise, m RMS per sensor.
     noise_drift_std : float
@@ -132,6 +116,7 @@ class Effects:
     measurement_delay_ticks: int = 0
     amplifier_bandwidth_hz: float = 0.0
     dac_resolution: float = 0.0
+    sensor_quantization: float | None = None
     noise_white_std: float = 0.0
     noise_drift_std: float = 0.0
     noise_drift_corner_hz: float = 0.5
@@ -156,6 +141,8 @@ class Effects:
             raise ValueError(f"floor_band_hz must be (lo, hi) with 0 < lo < hi < 512 Hz; "
                              f"got floor_band_hz={self.floor_band_hz!r}")
         set_(self, "floor_band_hz", (lo, hi))
+        if self.sensor_quantization is not None:
+            set_(self, "sensor_quantization", check_nonnegative("sensor_quantization", self.sensor_quantization))
         g = tuple(float(v) for v in self.kf_gain)
         if len(g) != 3 or not all(0.5 <= v <= 1.5 for v in g):
             raise ValueError(f"kf_gain must be 3 factors in [0.5, 1.5]; got kf_gain={self.kf_gain!r}")
@@ -185,6 +172,7 @@ class Effects:
             "delay": bool(self.actuation_delay_ticks or self.measurement_delay_ticks),
             "amplifier": bool(self.amplifier_bandwidth_hz),
             "dac": bool(self.dac_resolution),
+            "adc": self.sensor_quantization is not None,
             "sensor_noise": self.noisy,
             "floor": bool(self.floor_velocity_rms),
             "force_constant": bool(self.kf_curvature),
@@ -203,18 +191,78 @@ class Effects:
         return np.asarray(self.kf_gain) * (1.0 - self.kf_curvature * np.asarray(x) ** 2)
 
 
-#: The ``experiment`` profile's values (module table).
-EXPERIMENT: Effects = Effects(
-    actuation_delay_ticks=1, measurement_delay_ticks=1, amplifier_bandwidth_hz=2000.0,
-    dac_resolution=3.0 / 2**16, noise_white_std=1.0e-6, noise_drift_std=0.1e-6, noise_drift_corner_hz=0.5,
-    floor_velocity_rms=50e-6, floor_band_hz=(2.0, 40.0), kf_curvature=1.0e4, kf_gain=(1.02, 0.985, 1.01),
-    added_masses=((0.004, 0.24), (0.008, -0.12)),
+@dataclass(frozen=True)
+class EffectRange:
+    """One value of an effect: its range and where the range comes from.
+
+    Parameters
+    ----------
+    effect : str
+        The effect (:data:`EFFECT_NAMES`).
+    key : str
+        The value's override key (:data:`OVERRIDES`): a field of :class:`Effects` or
+        ``coupling_masses``.
+    low, nominal, high : float or tuple of float
+        The range and the value of :data:`NOMINAL`, in ``unit``.
+    unit : str
+    source : str
+        Datasheet class, standard, or the paper's text; "assumption" where none gives a number.
+    """
+
+    effect: str
+    key: str
+    low: Any
+    nominal: Any
+    high: Any
+    unit: str
+    source: str
+
+
+_V16 = 3.0 / 2**16  # 16 bit over the amplifier's +-1.5 A input range
+#: The sourced range of every effect value; the table of ``docs/realism.md`` is this one.
+RANGES: tuple[EffectRange, ...] = (
+    EffectRange("delay", "actuation_delay_ticks", 0, 1, 2, "tick (1/1024 s)",
+                "paper 6.1: 1024 Hz Raspberry Pi controller on EtherCAT; the outputs computed in cycle k leave "
+                "with the frame of cycle k+1 (nominal), in the same frame (low), or one cycle late when the "
+                "computation overruns (high, assumption)"),
+    EffectRange("delay", "measurement_delay_ticks", 1, 1, 1, "tick (1/1024 s)",
+                "paper 6.1: EtherCAT inputs are latched at the start of the cycle that uses them (one cycle)"),
+    EffectRange("amplifier", "amplifier_bandwidth_hz", 1000.0, 2000.0, 5000.0, "Hz",
+                "datasheet class: current-loop bandwidth of servo current amplifiers for low-inductance voice "
+                "coils (AVM19-5 class), 1-5 kHz; first order (assumption)"),
+    EffectRange("dac", "dac_resolution", _V16, _V16, 3.0 / 2**12, "A",
+                "datasheet class: EtherCAT analog output terminals have 12 or 16 bit over +-10 V (for the "
+                "amplifier's +-1.5 A command); 16 bit nominal (assumption)"),
+    EffectRange("adc", "sensor_quantization", 0.03e-6, 0.1e-6, 0.3e-6, "m",
+                "datasheet class: a 16-bit +-10 V EtherCAT analog input (0.31 mV) over a fibre-optic sensor "
+                "slope of 1-10 mV/um; the D64-NQ's slope is not in the paper (assumption)"),
+    EffectRange("sensor_noise", "noise_white_std", 0.17e-6, 0.41e-6, 1.0e-6, "m RMS per 1024 Hz sample",
+                "paper 6.1: D64-NQ resolution ~1 um, an analog sensor's noise-equivalent displacement: read as "
+                "a +-3 sigma band (low, 0.17 um RMS) or as the RMS (high); nominal their geometric mean"),
+    EffectRange("sensor_noise", "noise_drift_std", 0.0, 0.1e-6, 0.3e-6, "m RMS, 0.5 Hz corner",
+                "assumption: slow drift of a reflectance sensor (source intensity, temperature)"),
+    EffectRange("floor", "floor_velocity_rms", 3.12e-6, 12.5e-6, 50e-6, "m/s RMS, 2-40 Hz",
+                "not named by the paper (off): vibration criteria VC-E / VC-C / VC-A (3.12 / 12.5 / 50 um/s) "
+                "of precision laboratory floors (Ungar and Gordon; IEST-RP-CC012)"),
+    EffectRange("force_constant", "kf_curvature", 0.0, 1.0e4, 4.0e4, "1/m^2",
+                "not named by the paper (off): a voice coil's force-stroke curve, k_f(x) = k_f0 (1 - c x^2), "
+                "-1 % (nominal) to -4 % (high) at the 1 mm stroke (assumption; AVM19-5 stroke 5 mm)"),
+    EffectRange("mismatch", "kf_gain", (0.9, 0.9, 0.9), (1.02, 0.985, 1.01), (1.1, 1.1, 1.1), "factor per coil",
+                "datasheet class: +-10 % force-constant tolerance of voice coils; the decoupling T_u uses the "
+                "nominal k_f (nominal: one draw inside the tolerance)"),
+    EffectRange("coupling", "coupling_masses", (0.0, 0.0), (0.004, 0.008), (0.008, 0.016), "kg at x = (+0.24, -0.12) m",
+                "assumption: a sensor target at the tip and a cable clamp, with no net first moment at nominal; "
+                "they make the bending modes asymmetric, so bending couples into R_z"),
 )
+
+#: Keys that override one value of an effect (the ``key`` of :data:`RANGES`).
+OVERRIDES: tuple[str, ...] = tuple(dict.fromkeys(r.key for r in RANGES))
 
 _FIELDS: dict[str, tuple[str, ...]] = {
     "delay": ("actuation_delay_ticks", "measurement_delay_ticks"),
     "amplifier": ("amplifier_bandwidth_hz",),
     "dac": ("dac_resolution",),
+    "adc": ("sensor_quantization",),
     "sensor_noise": ("noise_white_std", "noise_drift_std", "noise_drift_corner_hz"),
     "floor": ("floor_velocity_rms", "floor_band_hz"),
     "force_constant": ("kf_curvature",),
@@ -223,33 +271,78 @@ _FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-def profile_effects(profile: str = "ideal", switches: Mapping[str, bool] | None = None) -> Effects:
-    """The :class:`Effects` of a profile, with single effects switched on or off.
+def _masses(v: Any) -> tuple[tuple[float, float], ...]:
+    m = tuple(float(x) for x in v)
+    if len(m) != 2:
+        raise ValueError(f"coupling_masses must be 2 masses in kg (at x = {COUPLING_X} m); got coupling_masses={v!r}")
+    return tuple((mi, xi) for mi, xi in zip(m, COUPLING_X))
+
+
+def _field_values(key: str, value: Any) -> dict[str, Any]:
+    """The :class:`Effects` fields that override key ``key`` sets."""
+    if key == "coupling_masses":
+        return {"added_masses": _masses(value)}
+    return {key: tuple(value) if isinstance(value, (list, tuple)) else value}
+
+
+#: Every effect at its nominal value (:data:`RANGES`).
+NOMINAL: Effects = Effects(**{k: v for r in RANGES for k, v in _field_values(r.key, r.nominal).items()})
+#: The ``experiment`` profile: the effects of the paper's list (:data:`PAPER_NAMED`) at their
+#: nominal values, the others off.
+EXPERIMENT: Effects = dataclasses.replace(
+    NOMINAL, **{f: getattr(Effects(), f) for e in EFFECT_NAMES if e not in PAPER_NAMED for f in _FIELDS[e]})
+_PROFILE_EFFECTS: dict[str, Effects] = {"ideal": Effects(), "experiment": EXPERIMENT}
+
+
+def range_table() -> list[dict[str, Any]]:
+    """:data:`RANGES` as rows (effect, key, low, nominal, high, unit, named by the paper, source)."""
+    return [{**dataclasses.asdict(r), "named_by_paper": r.effect in PAPER_NAMED} for r in RANGES]
+
+
+def profile_effects(profile: str = "ideal", switches: Mapping[str, Any] | None = None) -> Effects:
+    """The :class:`Effects` of a profile, with single effects switched or single values set.
 
     Parameters
     ----------
-    profile : {"ideal", "experiment"}
-    switches : mapping of effect name to bool, optional
-        ``{"floor": False}`` turns the floor vibration off; ``{"delay": True}`` on an ideal
-        profile turns the experiment's delay on. Names: :data:`EFFECT_NAMES`.
+    profile : str
+        One of :data:`PROFILES`.
+    switches : mapping, optional
+        Effect name -> bool: ``{"floor": True}`` turns the floor vibration on at its nominal
+        value (:data:`NOMINAL`), ``{"delay": False}`` turns the delay off. Override key
+        (:data:`OVERRIDES`) -> value: ``{"amplifier_bandwidth_hz": 1500.0}`` sets that
+        value (turning its effect on), ``{"coupling_masses": [0.002, 0.01]}`` the two
+        coupling masses. Overrides apply after the switches.
 
     Returns
     -------
     Effects
+
+    Raises
+    ------
+    ValueError
+        Unknown profile, effect or key, a switch that is not a bool, or a value out of range.
     """
-    if profile not in PROFILES:
-        raise ValueError(f"profile must be one of {list(PROFILES)}; got profile={profile!r}")
-    base = EXPERIMENT if profile == "experiment" else Effects()
+    if profile not in _PROFILE_EFFECTS:
+        raise ValueError(f"profile must be one of {list(_PROFILE_EFFECTS)}; got profile={profile!r}")
     changes: dict[str, Any] = {}
+    values: dict[str, Any] = {}
     off = Effects()
     for name, on in (switches or {}).items():
+        if name in OVERRIDES:
+            if isinstance(on, (bool, np.bool_)) or not isinstance(on, (int, float, list, tuple)):
+                raise ValueError(f"effects.{name} must be a number (or a list of numbers); got {name}={on!r}")
+            values.update(_field_values(name, on))
+            continue
         if name not in _FIELDS:
-            raise ValueError(f"effect names must be in {list(EFFECT_NAMES)}; got {name!r}")
+            raise ValueError(f"effect names must be in {list(EFFECT_NAMES)} (or a value in {list(OVERRIDES)}); "
+                             f"got {name!r}")
         if not isinstance(on, (bool, np.bool_)):
             raise ValueError(f"effects.{name} must be true or false; got {name}={on!r}")
-        src = EXPERIMENT if on else off
+        src = NOMINAL if on else off
         for f in _FIELDS[name]:
             changes[f] = getattr(src, f)
+    changes.update(values)
+    base = _PROFILE_EFFECTS[profile]
     return dataclasses.replace(base, **changes) if changes else base
 
 
