@@ -139,7 +139,11 @@ PLANT_RANGES: dict[str, tuple[float, float, int]] = {
 }
 
 _PROFILES = ("ideal", "experiment")  # hil.plant.effects.PROFILES (not imported: keeps scenario light)
-_EFFECTS = ("delay", "amplifier", "dac", "sensor_noise", "floor", "force_constant", "mismatch", "coupling")
+_EFFECTS = ("delay", "amplifier", "dac", "adc", "sensor_noise", "floor", "force_constant", "mismatch", "coupling")
+#: hil.plant.effects.OVERRIDES: ``effects.KEY = number`` (or a list) sets one value of an effect.
+_EFFECT_VALUES = ("actuation_delay_ticks", "measurement_delay_ticks", "amplifier_bandwidth_hz", "dac_resolution",
+                  "sensor_quantization", "noise_white_std", "noise_drift_std", "floor_velocity_rms", "kf_curvature",
+                  "kf_gain", "coupling_masses")
 
 #: Keys whose values are registered choices (:mod:`sdff.registry`, campaign-capable only).
 _CHOICES = {key: tuple(_registered(key, campaign=True))
@@ -214,6 +218,14 @@ def _as_list(v: float | list[float]) -> list[float]:
     return list(v) if isinstance(v, list) else [v]
 
 
+def _effect_value(key: str, v: Any) -> None:
+    """``effects.KEY`` of :data:`_EFFECT_VALUES` must be a finite number or a list of them."""
+    items = v if isinstance(v, list) else [v]
+    if not items or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in items):
+        raise ScenarioError(f"effects.{key} must be a finite number or a list of finite numbers; "
+                            f"got effects.{key}={_r(v)}", f"effects.{key}")
+
+
 def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
     """Check every key and value of a full scenario; return a normalised copy."""
     out = copy.deepcopy(DEFAULT_SCENARIO)
@@ -227,10 +239,13 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
                 raise ScenarioError(f"{key} must be a table; got {key}={_r(val)}", key)
             for sub in val:
                 if key == "effects":
-                    if sub not in _EFFECTS:
+                    if sub not in _EFFECTS + _EFFECT_VALUES:
                         raise ScenarioError(f"unknown scenario key 'effects.{str(sub)[:80]}'; expected one of "
-                                            f"{sorted(f'effects.{s}' for s in _EFFECTS)}", f"effects.{str(sub)[:80]}")
-                    if not isinstance(val[sub], bool):
+                                            f"{sorted(f'effects.{s}' for s in _EFFECTS + _EFFECT_VALUES)}",
+                                            f"effects.{str(sub)[:80]}")
+                    if sub in _EFFECT_VALUES:
+                        _effect_value(sub, val[sub])
+                    elif not isinstance(val[sub], bool):
                         raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(val[sub])}",
                                             f"effects.{sub}")
                 elif sub not in (PLANT_RANGES if key == "plant" else default):
@@ -243,6 +258,13 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
     out["seed"] = _int("seed", out["seed"], lo=0, hi=2**32 - 1)
     if out["profile"] not in _PROFILES:
         raise ScenarioError(f"profile must be one of {list(_PROFILES)}; got profile={out['profile']!r}")
+    if any(k in _EFFECT_VALUES for k in out["effects"]):
+        from hil.plant.effects import profile_effects  # the values' ranges are the effects module's
+
+        try:
+            profile_effects(out["profile"], out["effects"])
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"effects: {exc}", "effects") from None
     for key, choices in _CHOICES.items():
         if out[key] not in choices:
             raise ScenarioError(f"{key} must be one of {list(choices)}; got {key}={_r(out[key])}", key)

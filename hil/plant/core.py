@@ -176,6 +176,8 @@ class PlantCore:
         self.effects = fx
         if fx.dac_resolution and not self.actuator.current_resolution:
             self.actuator = replace(self.actuator, current_resolution=fx.dac_resolution)
+        if fx.sensor_quantization is not None:  # the ADC is the sensors' one quantiser (effects module)
+            self.sensor = replace(self.sensor, resolution=fx.sensor_quantization)
         if fx.added_masses:  # a change of the physical model: into the MJCF
             xml = ((default_model_path().parent / "beam.xml").read_text() if params is None
                    else generate_mjcf(self.params))
