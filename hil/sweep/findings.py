@@ -1,0 +1,251 @@
+"""The paper's findings of sections 6.4 and 6.5 as distributions over a sweep's draws.
+
+A findings sweep (``docs/sweeps/experiment.toml``) runs, for every draw of the realism
+effects, the four campaigns of the grid structure x differentiator; each draw (``sample``)
+is the same machine and noise in every variant. Per draw, with "final" the mean RMS over
+the last ``last`` trials of a campaign (measured e(t) unless said otherwise):
+
+(a) R_z gain of interaction compensation (6.4): RMS e_Rz diagonal (57) / full (58), both with
+    the multirate ZOH differentiator (23). Paper: ~100 (simulation), ~10 (experiment).
+(b) y gain of the sampled-data differentiator (6.5): RMS e_y backward (6) / multirate (23),
+    both full. Paper: ~5 (simulation), "a little" (experiment).
+(c) error scales experiment / simulation per axis: the draw's RMS over the simulation
+    sweep's (``--simulation``), full + multirate (6.4; paper ~10 y, ~4 R_z) and full +
+    backward (6.5; paper ~10 y, ~20 R_z).
+(d) intersample: RMS e(t) / RMS e[k] of full + multirate per axis; the paper reports them
+    "approximately the same" (6.4).
+
+and the fraction of draws in which each qualitative finding holds: (a) > 1, (b) > 1,
+(d) within :data:`INTERSAMPLE_TOLERANCE` of 1 on both axes, and (c) > 1 on both axes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["PAPER", "INTERSAMPLE_TOLERANCE", "FindingsError", "Finding", "load_finals", "compute_findings",
+           "findings_table", "findings_figure"]
+
+#: The paper's numbers (sections 6.4-6.5); None where it gives no number.
+PAPER: dict[str, dict[str, float | None]] = {
+    "a_rz_gain": {"simulation": 100.0, "experiment": 10.0},
+    "b_y_gain": {"simulation": 5.0, "experiment": None},  # "improved a little"
+    "c_scale_y_6.4": {"simulation": 1.0, "experiment": 10.0},
+    "c_scale_rz_6.4": {"simulation": 1.0, "experiment": 4.0},
+    "c_scale_y_6.5": {"simulation": 1.0, "experiment": 10.0},
+    "c_scale_rz_6.5": {"simulation": 1.0, "experiment": 20.0},
+    "d_et_over_ek_y": {"simulation": 1.0, "experiment": 1.0},
+    "d_et_over_ek_rz": {"simulation": 1.0, "experiment": 1.0},
+}
+#: RMS e(t) / RMS e[k] counts as "approximately the same" within 1 +- this (decided with the
+#: held-out list of docs/realism.md, before the sweep ran).
+INTERSAMPLE_TOLERANCE: float = 0.25
+_VARIANTS = {"full_multirate": ("full", "multirate"), "diagonal_multirate": ("diagonal", "multirate"),
+             "full_backward": ("full", "backward")}
+
+
+class FindingsError(ValueError):
+    """A sweep folder cannot give the findings (missing table, variants or points)."""
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One quantity over the draws.
+
+    Attributes
+    ----------
+    name : str
+    values : numpy.ndarray
+        One value per draw (finite).
+    paper_simulation, paper_experiment : float or None
+    """
+
+    name: str
+    values: np.ndarray
+    paper_simulation: float | None
+    paper_experiment: float | None
+
+    def band(self) -> tuple[float, float, float]:
+        """Median, 5 % and 95 % quantiles."""
+        q = np.quantile(self.values, [0.5, 0.05, 0.95])
+        return float(q[0]), float(q[1]), float(q[2])
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-friendly median, band, draws, and whether the paper's experiment lies in the band."""
+        med, lo, hi = self.band()
+        pe = self.paper_experiment
+        return {"n": int(self.values.size), "median": med, "p05": lo, "p95": hi,
+                "paper_simulation": self.paper_simulation, "paper_experiment": pe,
+                "paper_in_band": None if pe is None else bool(lo <= pe <= hi)}
+
+
+def _final(trials: Sequence[Mapping[str, Any]], last: int) -> dict[str, dict[str, float]]:
+    good = [t for t in trials if not t.get("aborted")][-last:]
+    if len(good) < last:
+        raise FindingsError(f"a campaign has {len(good)} good trials, fewer than last={last}")
+    return {view: {a: float(np.mean([t[view][a] for t in good])) for a in ("y", "rz")}
+            for view in ("rms_et", "rms_et_true", "rms_ek")}
+
+
+def load_finals(sweep_dir: str | Path, last: int) -> dict[int, dict[str, dict[str, dict[str, float]]]]:
+    """Final RMS per draw and variant: ``{sample: {variant: {view: {axis: value}}}}``.
+
+    Parameters
+    ----------
+    sweep_dir : path
+        A sweep folder (``results.csv`` and ``points/``) whose grid has ``structure`` and
+        ``differentiator``.
+    last : int
+        Final RMS = mean over the last ``last`` non-aborted trials (>= 1).
+
+    Returns
+    -------
+    dict
+        Only draws whose three compared variants (:data:`_VARIANTS`) all completed.
+    """
+    from hil.sweep.table import ResultsTable
+
+    if isinstance(last, bool) or not isinstance(last, int) or last < 1:
+        raise FindingsError(f"last must be an integer >= 1; got last={last!r}")
+    root = Path(sweep_dir)
+    table = root / "results.csv"
+    if not table.is_file():
+        raise FindingsError(f"SWEEP_DIR must be a sweep folder with results.csv; got {str(root)!r}")
+    rows = ResultsTable.read(table)
+    if rows and not {"structure", "differentiator"} <= set(rows[0]):
+        raise FindingsError(f"the sweep in {str(root)!r} must vary structure and differentiator in its [grid]")
+    names = {v: k for k, v in _VARIANTS.items()}
+    out: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        key = names.get((r["structure"], r["differentiator"]))
+        if key is None or r["status"] != "completed":
+            continue
+        summary = json.loads((root / r["run_dir"] / "summary.json").read_text())
+        out.setdefault(int(r["sample"]), {})[key] = _final(summary["trials"], last)
+    return {s: v for s, v in sorted(out.items()) if len(v) == len(_VARIANTS)}
+
+
+def _ratio_findings(draws: list[dict[str, Any]], view: str) -> dict[str, np.ndarray]:
+    fm = [d["full_multirate"][view] for d in draws]
+    a = np.array([d["diagonal_multirate"][view]["rz"] for d in draws]) / np.array([f["rz"] for f in fm])
+    b = np.array([d["full_backward"][view]["y"] for d in draws]) / np.array([f["y"] for f in fm])
+    return {"a_rz_gain": a, "b_y_gain": b}
+
+
+def compute_findings(finals: Mapping[int, Any], simulation: Mapping[int, Any] | None = None, *,
+                     view: str = "rms_et") -> dict[str, Any]:
+    """The findings (module docstring) of a sweep, optionally against a simulation sweep.
+
+    Parameters
+    ----------
+    finals : mapping
+        :func:`load_finals` of the experiment sweep (>= 1 draw).
+    simulation : mapping, optional
+        :func:`load_finals` of the simulation sweep; its draws are averaged (a deterministic
+        simulation has one). Without it the scales (c) are left out.
+    view : {"rms_et", "rms_et_true"}
+        Measured (the paper's figures) or true e(t).
+
+    Returns
+    -------
+    dict
+        ``findings`` (name -> :class:`Finding`), ``holds`` (qualitative finding -> fraction
+        of draws), ``n_draws``, ``view``, and ``simulation`` (its own (a), (b) when given).
+    """
+    if view not in ("rms_et", "rms_et_true"):
+        raise FindingsError(f"view must be 'rms_et' or 'rms_et_true'; got view={view!r}")
+    draws = list(finals.values())
+    if not draws:
+        raise FindingsError("the sweep has no draw with all of diagonal+multirate, full+multirate and "
+                            "full+backward completed")
+    vals = _ratio_findings(draws, view)
+    for ax in ("y", "rz"):
+        vals[f"d_et_over_ek_{ax}"] = np.array([d["full_multirate"][view][ax] / d["full_multirate"]["rms_ek"][ax]
+                                               for d in draws])
+    sim_out = None
+    if simulation:
+        sim = list(simulation.values())
+        mean = {k: {a: float(np.mean([s[k][view][a] for s in sim])) for a in ("y", "rz")} for k in _VARIANTS}
+        for sec, k in (("6.4", "full_multirate"), ("6.5", "full_backward")):
+            for ax in ("y", "rz"):
+                vals[f"c_scale_{ax}_{sec}"] = np.array([d[k][view][ax] for d in draws]) / mean[k][ax]
+        sim_out = {k: float(np.median(v)) for k, v in _ratio_findings(sim, view).items()}
+        sim_out["final_rms"] = mean
+    for k, v in vals.items():
+        if not np.all(np.isfinite(v)):
+            raise FindingsError(f"finding {k} is not finite in every draw (a zero RMS?)")
+    findings = {k: Finding(k, v, PAPER[k]["simulation"], PAPER[k]["experiment"]) for k, v in vals.items()}
+    holds = {"full beats diagonal in R_z (a > 1)": float(np.mean(vals["a_rz_gain"] > 1)),
+             "multirate beats backward in y (b > 1)": float(np.mean(vals["b_y_gain"] > 1)),
+             f"e(t) ~ e[k] with multirate (|ratio - 1| <= {INTERSAMPLE_TOLERANCE:g}, both axes)": float(np.mean(
+                 (np.abs(vals["d_et_over_ek_y"] - 1) <= INTERSAMPLE_TOLERANCE)
+                 & (np.abs(vals["d_et_over_ek_rz"] - 1) <= INTERSAMPLE_TOLERANCE)))}
+    if simulation:
+        for sec in ("6.4", "6.5"):
+            holds[f"experiment errors above the simulation's ({sec}, both axes)"] = float(np.mean(
+                (vals[f"c_scale_y_{sec}"] > 1) & (vals[f"c_scale_rz_{sec}"] > 1)))
+    return {"findings": findings, "holds": holds, "n_draws": len(draws), "view": view, "simulation": sim_out}
+
+
+def _num(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
+def findings_table(result: Mapping[str, Any]) -> str:
+    """Plain-text table: each finding's median and 5-95 % band next to the paper's numbers."""
+    lines = [f"{result['n_draws']} draws, {'measured' if result['view'] == 'rms_et' else 'true'} e(t)",
+             f"{'quantity':18s}{'paper sim':>10s}{'paper exp':>10s}{'median':>10s}{'5 %':>10s}{'95 %':>10s}"
+             f"{'paper exp in band':>19s}"]
+    for k, f in result["findings"].items():
+        s = f.summary()
+        inb = "-" if s["paper_in_band"] is None else ("yes" if s["paper_in_band"] else "NO")
+        lines.append(f"{k:18s}{_num(s['paper_simulation']):>10s}{_num(s['paper_experiment']):>10s}"
+                     f"{_num(s['median']):>10s}{_num(s['p05']):>10s}{_num(s['p95']):>10s}{inb:>19s}")
+    if result.get("simulation"):
+        sim = result["simulation"]
+        lines.append(f"simulation sweep: (a) {sim['a_rz_gain']:.3g}, (b) {sim['b_y_gain']:.3g}")
+    lines.append("fraction of draws in which a qualitative finding holds:")
+    lines += [f"  {v:6.1%}  {k}" for k, v in result["holds"].items()]
+    return "\n".join(lines)
+
+
+def findings_figure(result: Mapping[str, Any], path: str | Path) -> Path:
+    """One panel per finding: the draws' histogram (log axis), the 5-95 % band, the paper's numbers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    items = list(result["findings"].values())
+    ncol = 4
+    nrow = math.ceil(len(items) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
+    for ax, f in zip(axes.flat, items):
+        med, lo, hi = f.band()
+        v = f.values
+        edges = np.geomspace(min(v.min(), lo) * 0.9, max(v.max(), hi) * 1.1, 30)
+        ax.hist(v, bins=edges, color="0.6")
+        ax.set_xscale("log")
+        ax.axvspan(lo, hi, color="tab:blue", alpha=0.15, label="5-95 %")
+        ax.axvline(med, color="tab:blue", lw=1.5, label="median")
+        for val, c, lab in ((f.paper_experiment, "tab:red", "paper exp."), (f.paper_simulation, "k", "paper sim.")):
+            if val is not None:
+                ax.axvline(val, color=c, ls="--", lw=1.2, label=lab)
+        ax.set_title(f.name, fontsize=9)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(items):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=6)
+    fig.suptitle(f"paper findings over {result['n_draws']} draws ({'measured' if result['view'] == 'rms_et' else 'true'}"
+                 " e(t))", fontsize=10)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
