@@ -19,8 +19,10 @@ and prints one table next to the paper's numbers (Mae et al. 2025, sections 6.4-
 single trials scatter). Both e(t) views are given: measured (what the 1024 Hz sensors
 report, as the paper's figures) and true (from the noise-free positions).
 
-An ablation then switches each effect of the experiment profile off in turn and shows
-what that does to (a), (b) and (c).
+An ablation then switches each effect of the experiment profile off in turn, and each
+effect (named by the paper or not) on alone on the ideal profile, and shows what that does
+to (a), (b) and (c). The findings as distributions over the effects' sourced ranges are
+``hil findings`` (docs/realism.md); this script is the nominal point and its ablation.
 
 Usage::
 
@@ -45,7 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's hil, not an installed one
 
 from hil.campaign.learn import run_campaign  # noqa: E402
-from hil.plant.effects import EFFECT_NAMES  # noqa: E402
+from hil.plant.effects import EFFECT_NAMES, EXPERIMENT  # noqa: E402
 from hil.campaign.scenario import resolve_scenario  # noqa: E402
 
 #: The paper's numbers (sections 6.4-6.5): simulation and experiment.
@@ -132,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         ideal = res["ideal"] if n_ab == args.trials else run_set("ideal", {}, n_ab, min(args.last, n_ab), root,
                                                                   "ablation_ideal", sd)
         ab = {}
-        for eff in EFFECT_NAMES:
+        for eff in [e for e, on in EXPERIMENT.enabled().items() if on]:
             log(f"ablation: experiment without {eff}")
             r = run_set("experiment", {eff: False}, n_ab, min(args.last, n_ab), root, f"without_{eff}", sd)
             ab[f"without {eff}"] = {v: ratios(ideal, r, v) for v in ("measured", "true")}

@@ -33,6 +33,7 @@ A scenario file is TOML with top-level keys and four tables::
     profile = "ideal"             # realism profile: "ideal" or "experiment" (a top-level key)
     [effects]                     # switch single effects of the profile on / off
     floor = false                 # names: hil.plant.effects.EFFECT_NAMES
+    amplifier_bandwidth_hz = 1500.0  # or set one value (hil.plant.effects.OVERRIDES; docs/realism.md)
     [plant]                       # the machine's physics; empty = the nominal machine
     coil_mass = [0.0115, 0.0140, 0.0120]   # kg, u1..u3, each in [0, 0.05]
     suspension_stiffness_y = 70.0          # N/m, [7, 700]
@@ -218,12 +219,30 @@ def _as_list(v: float | list[float]) -> list[float]:
     return list(v) if isinstance(v, list) else [v]
 
 
-def _effect_value(key: str, v: Any) -> None:
-    """``effects.KEY`` of :data:`_EFFECT_VALUES` must be a finite number or a list of them."""
+def _effect_entry(sub: Any, v: Any) -> None:
+    """``effects.SUB``: an effect switch (bool) or one value of :data:`_EFFECT_VALUES` (finite numbers)."""
+    if sub not in _EFFECTS + _EFFECT_VALUES:
+        raise ScenarioError(f"unknown scenario key 'effects.{str(sub)[:80]}'; expected one of "
+                            f"{sorted(f'effects.{s}' for s in _EFFECTS + _EFFECT_VALUES)}", f"effects.{str(sub)[:80]}")
+    if sub in _EFFECTS:
+        if not isinstance(v, bool):
+            raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(v)}", f"effects.{sub}")
+        return
     items = v if isinstance(v, list) else [v]
     if not items or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in items):
-        raise ScenarioError(f"effects.{key} must be a finite number or a list of finite numbers; "
-                            f"got effects.{key}={_r(v)}", f"effects.{key}")
+        raise ScenarioError(f"effects.{sub} must be a finite number or a list of finite numbers; "
+                            f"got effects.{sub}={_r(v)}", f"effects.{sub}")
+
+
+def _check_effect_values(profile: str, effects: dict[str, Any]) -> None:
+    """The values of ``effects`` against the effects module's own checks (ranges, lengths)."""
+    if any(k in _EFFECT_VALUES for k in effects):
+        from hil.plant.effects import profile_effects
+
+        try:
+            profile_effects(profile, effects)
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"effects: {exc}", "effects") from None
 
 
 def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
@@ -239,15 +258,7 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
                 raise ScenarioError(f"{key} must be a table; got {key}={_r(val)}", key)
             for sub in val:
                 if key == "effects":
-                    if sub not in _EFFECTS + _EFFECT_VALUES:
-                        raise ScenarioError(f"unknown scenario key 'effects.{str(sub)[:80]}'; expected one of "
-                                            f"{sorted(f'effects.{s}' for s in _EFFECTS + _EFFECT_VALUES)}",
-                                            f"effects.{str(sub)[:80]}")
-                    if sub in _EFFECT_VALUES:
-                        _effect_value(sub, val[sub])
-                    elif not isinstance(val[sub], bool):
-                        raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(val[sub])}",
-                                            f"effects.{sub}")
+                    _effect_entry(sub, val[sub])
                 elif sub not in (PLANT_RANGES if key == "plant" else default):
                     raise ScenarioError(f"unknown scenario key '{key}.{str(sub)[:80]}'; expected one of "
                                         f"{sorted(f'{key}.{s}' for s in (PLANT_RANGES if key == 'plant' else default))}", f"{key}.{str(sub)[:80]}")
@@ -258,13 +269,7 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
     out["seed"] = _int("seed", out["seed"], lo=0, hi=2**32 - 1)
     if out["profile"] not in _PROFILES:
         raise ScenarioError(f"profile must be one of {list(_PROFILES)}; got profile={out['profile']!r}")
-    if any(k in _EFFECT_VALUES for k in out["effects"]):
-        from hil.plant.effects import profile_effects  # the values' ranges are the effects module's
-
-        try:
-            profile_effects(out["profile"], out["effects"])
-        except (TypeError, ValueError) as exc:
-            raise ScenarioError(f"effects: {exc}", "effects") from None
+    _check_effect_values(out["profile"], out["effects"])
     for key, choices in _CHOICES.items():
         if out[key] not in choices:
             raise ScenarioError(f"{key} must be one of {list(choices)}; got {key}={_r(out[key])}", key)

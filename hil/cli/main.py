@@ -492,6 +492,27 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         sys.exit(3)
 
 
+@main.command(short_help="The paper's findings (6.4, 6.5) as distributions over findings sweeps.")
+@click.argument("sweep_dirs", metavar="SWEEP_DIR...", nargs=-1, required=True,
+                type=click.Path(file_okay=False, path_type=Path))
+@click.option("--simulation", "sim_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Sweep folder of the simulation (for the error scales experiment / simulation).")
+@click.option("--last", type=click.IntRange(min=1), default=3, show_default=True,
+              help="Final RMS = mean of the last N trials of a campaign.")
+@click.option("--figure", "figure", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the findings figure (PNG) here.")
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
+def findings(sweep_dirs, sim_dir, last, figure, as_json) -> None:
+    """Each finding's median and 5-95 % band next to the paper's numbers (hil.sweep.findings)."""
+    from hil.sweep.findings import FindingsError, report
+
+    try:
+        text, obj = report(sweep_dirs, simulation=sim_dir, last=last, figure=figure)
+    except FindingsError as exc:
+        raise BadInput(str(exc)) from None
+    emit_json(obj) if as_json else click.echo(text)
+
+
 def _check_bind(ctx, param, value):
     from hil.net.protocol import resolve_host
 

@@ -93,41 +93,52 @@ def _final(trials: Sequence[Mapping[str, Any]], last: int) -> dict[str, dict[str
             for view in ("rms_et", "rms_et_true", "rms_ek")}
 
 
-def load_finals(sweep_dir: str | Path, last: int) -> dict[int, dict[str, dict[str, dict[str, float]]]]:
+def _sweep_rows(root: Path) -> list[dict[str, str]]:
+    from hil.sweep.table import ResultsTable
+
+    table = root / "results.csv"
+    if not table.is_file():
+        raise FindingsError(f"SWEEP_DIR must be a sweep folder with results.csv; got {str(root)!r}")
+    return ResultsTable.read(table)
+
+
+def load_finals(sweep_dirs: str | Path | Sequence[str | Path], last: int) -> dict[int, dict[str, Any]]:
     """Final RMS per draw and variant: ``{sample: {variant: {view: {axis: value}}}}``.
 
     Parameters
     ----------
-    sweep_dir : path
-        A sweep folder (``results.csv`` and ``points/``) whose grid has ``structure`` and
-        ``differentiator``.
+    sweep_dirs : path or sequence of paths
+        Sweep folders (``results.csv`` and ``points/``) of the same draws (the same
+        ``[sweep] seed`` and ``[random]`` table): one sweep with a structure x differentiator
+        grid, or one sweep per variant. A point's variant is read from its ``scenario.json``.
     last : int
         Final RMS = mean over the last ``last`` non-aborted trials (>= 1).
 
     Returns
     -------
     dict
-        Only draws whose three compared variants (:data:`_VARIANTS`) all completed.
+        Only draws whose three compared variants (diagonal + multirate, full + multirate,
+        full + backward) all completed.
     """
-    from hil.sweep.table import ResultsTable
-
     if isinstance(last, bool) or not isinstance(last, int) or last < 1:
         raise FindingsError(f"last must be an integer >= 1; got last={last!r}")
-    root = Path(sweep_dir)
-    table = root / "results.csv"
-    if not table.is_file():
-        raise FindingsError(f"SWEEP_DIR must be a sweep folder with results.csv; got {str(root)!r}")
-    rows = ResultsTable.read(table)
-    if rows and not {"structure", "differentiator"} <= set(rows[0]):
-        raise FindingsError(f"the sweep in {str(root)!r} must vary structure and differentiator in its [grid]")
+    dirs = [sweep_dirs] if isinstance(sweep_dirs, (str, Path)) else list(sweep_dirs)
+    if not dirs:
+        raise FindingsError("give at least one SWEEP_DIR")
     names = {v: k for k, v in _VARIANTS.items()}
     out: dict[int, dict[str, Any]] = {}
-    for r in rows:
-        key = names.get((r["structure"], r["differentiator"]))
-        if key is None or r["status"] != "completed":
-            continue
-        summary = json.loads((root / r["run_dir"] / "summary.json").read_text())
-        out.setdefault(int(r["sample"]), {})[key] = _final(summary["trials"], last)
+    for d in dirs:
+        root = Path(d)
+        for r in _sweep_rows(root):
+            if r["status"] != "completed":
+                continue
+            run = root / r["run_dir"]
+            sc = json.loads((run / "scenario.json").read_text())
+            key = names.get((sc["structure"], sc["differentiator"]))
+            if key is None:
+                continue
+            summary = json.loads((run / "summary.json").read_text())
+            out.setdefault(int(r["sample"]), {})[key] = _final(summary["trials"], last)
     return {s: v for s, v in sorted(out.items()) if len(v) == len(_VARIANTS)}
 
 
@@ -249,3 +260,40 @@ def findings_figure(result: Mapping[str, Any], path: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def report(sweep_dirs: Sequence[str | Path], *, simulation: str | Path | None = None, last: int = 3,
+           figure: str | Path | None = None) -> tuple[str, dict[str, Any]]:
+    """The findings of sweeps as a text table and a JSON-friendly dict (``hil findings``).
+
+    Parameters
+    ----------
+    sweep_dirs : sequence of paths
+        The experiment sweeps (:func:`load_finals`).
+    simulation : path, optional
+        The simulation sweep (same variants); without it the scales (c) are left out.
+    last : int
+        Final RMS = mean of the last ``last`` trials.
+    figure : path, optional
+        Where to write the figure (:func:`findings_figure`, measured e(t)).
+
+    Returns
+    -------
+    (str, dict)
+        The tables (measured and true e(t)) and ``{"measured": ..., "true": ...}`` with each
+        finding's :meth:`Finding.summary` and the fractions of draws.
+    """
+    finals = load_finals(sweep_dirs, last)
+    sim = load_finals([simulation], last) if simulation is not None else None
+    if sim is not None and not sim:
+        raise FindingsError(f"the simulation sweep {str(simulation)!r} has no draw with all three variants completed")
+    texts, obj = [], {"last": last, "sweeps": [str(d) for d in sweep_dirs],
+                      "simulation": None if simulation is None else str(simulation)}
+    for label, view in (("measured", "rms_et"), ("true", "rms_et_true")):
+        res = compute_findings(finals, sim, view=view)
+        texts.append(findings_table(res))
+        obj[label] = {"n_draws": res["n_draws"], "holds": res["holds"], "simulation": res["simulation"],
+                      "findings": {k: f.summary() for k, f in res["findings"].items()}}
+        if figure is not None and view == "rms_et":
+            obj["figure"] = str(findings_figure(res, figure))
+    return "\n\n".join(texts), obj

@@ -9,7 +9,7 @@ from scipy.signal import csd, welch
 
 from hil.model.beam import IO_TICK, BeamParameters, decoupling_matrices
 from hil.plant import PlantCore, SensorModel
-from hil.plant.effects import EFFECT_NAMES, EXPERIMENT, Effects, NoiseStream, profile_effects
+from hil.plant.effects import EFFECT_NAMES, EXPERIMENT, NOMINAL, PAPER_NAMED, Effects, NoiseStream, profile_effects
 
 FS = 1.0 / IO_TICK
 EXACT = SensorModel(resolution=0.0)
@@ -93,7 +93,7 @@ def test_sensor_noise_has_the_stated_spectrum():
 
 
 def test_noise_and_floor_are_seeded_per_trial_and_effect():
-    fx = profile_effects("experiment")
+    fx = profile_effects("experiment", {"floor": True})
     a, b = PlantCore(sensor=SensorModel(seed=7), effects=fx), PlantCore(sensor=SensorModel(seed=7), effects=fx)
     a.start(3, capacity=64)
     b.start(3, capacity=64)
@@ -107,11 +107,12 @@ def test_noise_and_floor_are_seeded_per_trial_and_effect():
     np.testing.assert_allclose(a.tape.noise[0], white0 + drift0, rtol=1e-12)
 
 
-def test_experiment_sensor_noise_is_the_papers_resolution_as_rms_noise_per_sample():
-    """The experiment profile reads the paper's "~1 um" D64-NQ resolution as 1 um RMS white noise
-    per 1024 Hz sample (plus the 0.1 um drift); on top of the 1 um quantiser it acts as a dither."""
+def test_sensor_noise_is_the_stated_rms_per_sample_and_the_adc_its_one_quantiser():
+    """The sensor_noise effect gives white noise of the stated RMS per 1024 Hz sample (plus the
+    drift); in the experiment profile the ADC step replaces the [sensor] table's 1 um quantiser
+    (the D64-NQ's ~1 um is its noise, not also a quantiser)."""
     fx = profile_effects("ideal", {"sensor_noise": True})
-    assert fx.noise_white_std == EXPERIMENT.noise_white_std == 1.0e-6
+    assert fx.noise_white_std == NOMINAL.noise_white_std == EXPERIMENT.noise_white_std == 0.41e-6
     n = 16 * 1024
     rec = _run(PlantCore(sensor=EXACT, effects=fx), [([0.0, 0.0, 0.0], 1024)] * (n // 1024), capacity=n)
     noise = rec["measured"] - rec["raw"]
@@ -119,23 +120,21 @@ def test_experiment_sensor_noise_is_the_papers_resolution_as_rms_noise_per_sampl
     stated = np.hypot(fx.noise_white_std, fx.noise_drift_std)
     np.testing.assert_allclose(rms, stated, rtol=0.08)
     f, P = welch(noise, fs=FS, nperseg=2048, axis=0)
-    hf = (f >= 50) & (f <= 450)  # the white part: 2 sigma^2 / f_s = 1.95e-15 m^2/Hz
+    hf = (f >= 50) & (f <= 450)  # the white part: 2 sigma^2 / f_s
     assert np.mean(P[hf]) == pytest.approx(2 * fx.noise_white_std**2 / FS, rel=0.05)
-    assert np.mean(NoiseStream.psd(fx, f[hf], FS)) == pytest.approx(1.953125e-15, rel=0.01)
-    # with the scenario's 1 um quantisation the noise dithers it: (measured - raw) has
-    # the variance sigma^2 + q^2 / 12, and no reading sticks to its rest value
+    assert np.mean(NoiseStream.psd(fx, f[hf], FS)) == pytest.approx(2 * 0.41e-6**2 / FS, rel=0.01)
+    # the experiment profile: the sensor model's 1 um step is replaced by the ADC's 0.1 um
     q = 1e-6
-    rec_q = _run(PlantCore(sensor=SensorModel(resolution=q), effects=fx), [([0.0, 0.0, 0.0], 1024)] * (n // 1024),
-                 capacity=n)
-    err = rec_q["measured"] - rec_q["raw"]
-    np.testing.assert_allclose(np.sqrt(np.mean(err**2, axis=0)), np.hypot(stated, q / np.sqrt(12)), rtol=0.08)
-    assert np.mean(rec_q["measured"] == 0.0) < 0.5  # without the noise every reading at rest is 0
-    # switched off in the experiment profile: the readings are the quantised (delayed) positions
-    off = PlantCore(sensor=SensorModel(resolution=q), effects=profile_effects("experiment", {"sensor_noise": False}))
-    rec_off = _run(off, [([0.002, 0.001, 0.0], 64)])
-    assert off._noise_fx is None and off.tape.noise is None
+    core = PlantCore(sensor=SensorModel(resolution=q), effects=profile_effects("experiment", {"sensor_noise": False}))
+    assert core.sensor.resolution == EXPERIMENT.sensor_quantization == 0.1e-6
+    rec_off = _run(core, [([0.002, 0.001, 0.0], 64)])
+    assert core._noise_fx is None and core.tape.noise is None
     d = EXPERIMENT.measurement_delay_ticks
-    np.testing.assert_array_equal(rec_off["measured"][d:], np.round(rec_off["raw"][:-d] / q) * q)
+    step = EXPERIMENT.sensor_quantization
+    np.testing.assert_array_equal(rec_off["measured"][d:], np.round(rec_off["raw"][:-d] / step) * step)
+    # without the adc effect the [sensor] step stays
+    keep = PlantCore(sensor=SensorModel(resolution=q), effects=profile_effects("experiment", {"adc": False}))
+    assert keep.sensor.resolution == q
 
 
 # ---------------------------------------------------------------------- floor
@@ -163,13 +162,16 @@ def test_floor_vibration_moves_the_beam_as_a_base_excitation_in_its_band():
     assert np.sqrt(v2) == pytest.approx(10e-6, rel=0.3)  # the stated RMS floor velocity
 
 
-def test_experiment_floor_is_the_vc_a_level_within_vc_a_in_every_third_octave_band():
-    """50 um/s RMS floor velocity over the band (the VC-A criterion); no one-third-octave band
-    of the VC curves (4-80 Hz: 50 um/s from 8 Hz, 260 micro-g below) exceeds VC-A."""
-    from hil.plant.effects import FloorStream
+def test_floor_at_the_vc_a_end_of_its_range_is_within_vc_a_in_every_third_octave_band():
+    """The floor range's high end, 50 um/s RMS over the band (the VC-A criterion): no
+    one-third-octave band of the VC curves (4-80 Hz: 50 um/s from 8 Hz, 260 micro-g below)
+    exceeds VC-A. The floor is not named by the paper: off in the experiment profile."""
+    from hil.plant.effects import RANGES, FloorStream
 
-    fx = profile_effects("ideal", {"floor": True})
-    assert fx.floor_velocity_rms == EXPERIMENT.floor_velocity_rms == 50e-6
+    hi = next(r.high for r in RANGES if r.key == "floor_velocity_rms")
+    assert hi == 50e-6 and EXPERIMENT.floor_velocity_rms == 0.0
+    fx = profile_effects("ideal", {"floor_velocity_rms": hi})
+    assert fx.floor_velocity_rms == 50e-6
     stream = FloorStream(fx, np.random.default_rng(1), FS)
     f = np.linspace(0.05, FS / 2, 200_000)
     S_v = stream.psd(f) / (2 * np.pi * f) ** 2  # floor velocity PSD
@@ -199,7 +201,7 @@ def test_switching_the_floor_off_leaves_the_beam_at_rest_at_zero_command():
     rec = _run(off, cmds, capacity=n)
     assert off.tape.floor is None
     np.testing.assert_array_equal(rec["raw"], 0.0)
-    on = PlantCore(sensor=EXACT, effects=EXPERIMENT)
+    on = PlantCore(sensor=EXACT, effects=profile_effects("experiment", {"floor_velocity_rms": 50e-6}))
     y = _run(on, cmds, capacity=n)["raw"][1024:, 2]  # after the first second
     assert 0.5e-6 < np.std(y) < 40e-6
 
@@ -260,9 +262,14 @@ def test_coupling_masses_put_a_bending_mode_peak_into_the_y_to_rz_frf():
 def test_profiles_and_switches():
     assert profile_effects("ideal") == Effects()
     assert not any(Effects().enabled().values())
-    assert all(EXPERIMENT.enabled().values()) and tuple(EXPERIMENT.enabled()) == EFFECT_NAMES
-    off = profile_effects("experiment", {"floor": False})
-    assert not off.enabled()["floor"] and sum(off.enabled().values()) == len(EFFECT_NAMES) - 1
+    assert all(NOMINAL.enabled().values()) and tuple(NOMINAL.enabled()) == EFFECT_NAMES
+    # the experiment profile: exactly the effects the paper names
+    assert {k for k, v in EXPERIMENT.enabled().items() if v} == set(PAPER_NAMED)
+    assert not EXPERIMENT.enabled()["floor"] and not EXPERIMENT.enabled()["force_constant"]
+    off = profile_effects("experiment", {"delay": False})
+    assert not off.enabled()["delay"] and sum(off.enabled().values()) == len(PAPER_NAMED) - 1
+    fl = profile_effects("experiment", {"floor": True})
+    assert fl.floor_velocity_rms == NOMINAL.floor_velocity_rms == 12.5e-6
     on = profile_effects("ideal", {"delay": True})
     assert on.actuation_delay_ticks == 1 and on.measurement_delay_ticks == 1 and on.kf_curvature == 0
     with pytest.raises(ValueError, match="profile must be one of"):
@@ -292,3 +299,59 @@ def test_scenario_profile_and_effects_are_validated():
         validate_scenario({"effects": {"wind": True}})
     with pytest.raises(ScenarioError, match="effects.floor must be true or false"):
         validate_scenario({"effects": {"floor": 1}})
+
+
+# ---------------------------------------------------------------------- ranges and overrides
+def test_every_effect_has_a_sourced_range_around_its_nominal():
+    from hil.plant.effects import OVERRIDES, RANGES, range_table
+
+    assert {r.effect for r in RANGES} == set(EFFECT_NAMES)
+    for r in RANGES:
+        lo, nom, hi = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (r.low, r.nominal, r.high))
+        assert np.all(lo <= nom) and np.all(nom <= hi), r.key
+        assert len(r.source) > 20 and r.unit, r.key
+        # NOMINAL carries the nominal value, an override sets the value
+        assert profile_effects("ideal", {r.key: r.nominal}) == dataclasses_replace_nominal(r)
+    assert set(OVERRIDES) == {r.key for r in RANGES}
+    rows = range_table()
+    assert [x["named_by_paper"] for x in rows] == [r.effect in PAPER_NAMED for r in RANGES]
+    # effects the paper does not name say so in their source
+    assert all("not named by the paper" in r.source for r in RANGES if r.effect not in PAPER_NAMED)
+
+
+def dataclasses_replace_nominal(r):
+    """Effects() with the NOMINAL fields of range ``r``'s key only."""
+    import dataclasses
+
+    from hil.plant.effects import _field_values
+
+    return dataclasses.replace(Effects(), **{f: getattr(NOMINAL, f) for f in _field_values(r.key, r.nominal)})
+
+
+def test_overrides_set_one_value_and_are_checked():
+    fx = profile_effects("experiment", {"amplifier_bandwidth_hz": 1500.0, "coupling_masses": [0.002, 0.01],
+                                        "kf_gain": [0.95, 1.0, 1.05], "actuation_delay_ticks": 2})
+    assert fx.amplifier_bandwidth_hz == 1500.0 and fx.actuation_delay_ticks == 2
+    assert fx.added_masses == ((0.002, 0.24), (0.01, -0.12)) and fx.kf_gain == (0.95, 1.0, 1.05)
+    assert fx.noise_white_std == EXPERIMENT.noise_white_std  # the rest of the profile stays
+    # a value after a switch: the switch turns the effect off, the value then sets it
+    assert profile_effects("experiment", {"floor": False, "floor_velocity_rms": 3e-6}).floor_velocity_rms == 3e-6
+    with pytest.raises(ValueError, match="noise_white_std"):
+        profile_effects("ideal", {"noise_white_std": -1e-6})
+    with pytest.raises(ValueError, match="must be a number"):
+        profile_effects("ideal", {"dac_resolution": True})
+    with pytest.raises(ValueError, match="coupling_masses must be 2 masses"):
+        profile_effects("ideal", {"coupling_masses": [0.001]})
+
+
+def test_scenario_effect_values_are_validated_before_running():
+    from hil.campaign.scenario import ScenarioError, validate_scenario
+
+    sc = validate_scenario({"profile": "experiment", "effects": {"amplifier_bandwidth_hz": 1500.0, "floor": True}})
+    assert sc["effects"] == {"amplifier_bandwidth_hz": 1500.0, "floor": True}
+    with pytest.raises(ScenarioError, match=r"effects.noise_white_std must be a finite number.*got"):
+        validate_scenario({"effects": {"noise_white_std": "1um"}})
+    with pytest.raises(ScenarioError, match="kf_gain must be 3 factors"):
+        validate_scenario({"effects": {"kf_gain": [1.0, 1.0]}})
+    with pytest.raises(ScenarioError, match="effects.delay must be true or false"):
+        validate_scenario({"effects": {"delay": 2}})
