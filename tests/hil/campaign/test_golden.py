@@ -21,8 +21,16 @@ KEYS = ("t", "t_fine", "r", "r_fine", "y", "y_fine", "e", "e_fine", "e_fine_true
 
 GOLDEN = {
     "default20": ({}, 20, "3c5a320b5e985b9cc3f4903b1f11b140bd71e23313e1531b1412dda83d86bb15"),
+    # issue 22 changed the experiment profile's physics on purpose (docs/realism.md): the floor
+    # and the force-stroke curve are off (not named by the paper), the sensor noise is 0.41 um
+    # (was 1 um) and the ADC's 0.1 um step replaces the 1 um quantiser. Pin before: 96a7b21c...
     "experiment3": ({"trials": 3, "profile": "experiment"}, 3,
-                    "96a7b21ca8db2aa89379d217da7714d54f7d1308eca255dcf8f9c4e5d878d663"),
+                    "b9cec2e0e97fe3bf53c97bf3605a2b92221bcff0c00c4fba48afca2bf01ea432"),
+    # the old experiment profile through the new overrides: still the old pin, bit for bit
+    "experiment3_before_issue22": ({"trials": 3, "profile": "experiment",
+                                    "effects": {"adc": False, "noise_white_std": 1e-6, "floor_velocity_rms": 50e-6,
+                                                "kf_curvature": 1e4}}, 3,
+                                   "96a7b21ca8db2aa89379d217da7714d54f7d1308eca255dcf8f9c4e5d878d663"),
 }
 
 
