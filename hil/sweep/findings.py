@@ -232,6 +232,7 @@ def findings_figure(result: Mapping[str, Any], path: str | Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     items = list(result["findings"].values())
     ncol = 4
@@ -243,6 +244,7 @@ def findings_figure(result: Mapping[str, Any], path: str | Path) -> Path:
         edges = np.geomspace(min(v.min(), lo) * 0.9, max(v.max(), hi) * 1.1, 30)
         ax.hist(v, bins=edges, color="0.6")
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())  # decade labels only (no overlapping minor labels)
         ax.axvspan(lo, hi, color="tab:blue", alpha=0.15, label="5-95 %")
         ax.axvline(med, color="tab:blue", lw=1.5, label="median")
         for val, c, lab in ((f.paper_experiment, "tab:red", "paper exp."), (f.paper_simulation, "k", "paper sim.")):
