@@ -1,5 +1,6 @@
-"""The plant core with every effect of the experiment profile on: hold(n) equals n ticks bit
-for bit (with faults and the open-ended tape roll-over), and every runner gives the same trial."""
+"""The plant core with every effect on (hil.plant.effects.NOMINAL: the experiment profile's and
+the floor and force-stroke curve too): hold(n) equals n ticks bit for bit (with faults and the
+open-ended tape roll-over), and every runner gives the same trial."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from hypothesis import strategies as st
 
 from hil.loop import BatchedRunner, ControllerBlock, TrialJob, run_trial
 from hil.plant import ActuatorModel, PlantCore, SafetyLimits, SensorModel
-from hil.plant.effects import EXPERIMENT
+from hil.plant.effects import NOMINAL  # every effect on (the experiment profile leaves two off)
 
 from support import assert_same_trial, per_tick_trial
 
@@ -19,7 +20,7 @@ SENSOR = SensorModel(resolution=1e-6, seed=5)
 
 @pytest.fixture(scope="module")
 def cores():
-    return PlantCore(sensor=SENSOR, effects=EXPERIMENT), PlantCore(sensor=SENSOR, effects=EXPERIMENT)
+    return PlantCore(sensor=SENSOR, effects=NOMINAL), PlantCore(sensor=SENSOR, effects=NOMINAL)
 
 
 @settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -44,7 +45,7 @@ def test_hold_of_n_ticks_equals_n_single_ticks_with_every_effect(cores, seed, ho
 
 
 def test_a_stroke_trip_inside_a_hold_acts_from_its_tick_with_every_effect():
-    a, b = PlantCore(sensor=SENSOR, effects=EXPERIMENT), PlantCore(sensor=SENSOR, effects=EXPERIMENT)
+    a, b = PlantCore(sensor=SENSOR, effects=NOMINAL), PlantCore(sensor=SENSOR, effects=NOMINAL)
     a.start(0)
     b.start(0)
     push = [1.2, 1.2, 0.0]
@@ -60,15 +61,15 @@ def test_a_stroke_trip_inside_a_hold_acts_from_its_tick_with_every_effect():
     for key in ("raw", "measured", "applied"):
         np.testing.assert_array_equal(ra[key], rb[key], err_msg=key)
     assert np.all(ra["applied"][fa.tick:-1] == 0.0)
-    d = EXPERIMENT.actuation_delay_ticks
+    d = NOMINAL.actuation_delay_ticks
     np.testing.assert_array_equal(ra["applied"][:d], 0.0)  # the delay line starts empty
-    assert np.all(np.abs(ra["applied"][d:fa.tick, :2] - 1.2) <= EXPERIMENT.dac_resolution)
+    assert np.all(np.abs(ra["applied"][d:fa.tick, :2] - 1.2) <= NOMINAL.dac_resolution)
 
 
 def test_overcurrent_trips_at_the_same_tick_with_every_effect():
     act = ActuatorModel(force_constant=4.0, current_limit=1.5, max_saturated_ticks=43)
-    a = PlantCore(sensor=SENSOR, actuator=act, safety=SafetyLimits(stroke=1.0), effects=EXPERIMENT)
-    b = PlantCore(sensor=SENSOR, actuator=act, safety=SafetyLimits(stroke=1.0), effects=EXPERIMENT)
+    a = PlantCore(sensor=SENSOR, actuator=act, safety=SafetyLimits(stroke=1.0), effects=NOMINAL)
+    b = PlantCore(sensor=SENSOR, actuator=act, safety=SafetyLimits(stroke=1.0), effects=NOMINAL)
     a.start(0)
     b.start(0)
     big = [3.0, -3.0, 0.0]
@@ -81,7 +82,7 @@ def test_overcurrent_trips_at_the_same_tick_with_every_effect():
 
 
 def test_an_open_ended_trial_keeps_the_noise_and_floor_streams_across_the_roll_over():
-    a, b = PlantCore(sensor=SENSOR, effects=EXPERIMENT), PlantCore(sensor=SENSOR, effects=EXPERIMENT)
+    a, b = PlantCore(sensor=SENSOR, effects=NOMINAL), PlantCore(sensor=SENSOR, effects=NOMINAL)
     n_ticks = 4096 + 800  # past one roll-over of the open-ended tape
     a.start(2, capacity=n_ticks)
     b.start(2)
@@ -100,7 +101,7 @@ def test_in_process_per_tick_and_batched_trials_are_identical_with_every_effect(
 
     s = TrialSetup.build(duration=1.5)
     u = s.structure.feedforward(s.Psi, nominal_theta(s.structure))
-    cores = [PlantCore(sensor=SENSOR, effects=EXPERIMENT) for _ in range(3)]
+    cores = [PlantCore(sensor=SENSOR, effects=NOMINAL) for _ in range(3)]
     ctrls = [ControllerBlock(s.feedback.K) for _ in range(3)]
     r, rf = ctrls[0].reference_samples(s.reference, s.n_samples)
     a = run_trial(cores[0], ctrls[0], r, rf, u, trial_index=4)
