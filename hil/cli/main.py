@@ -15,11 +15,10 @@ from pathlib import Path
 
 import click
 
-from sdff.registry import describe as _describe
-from sdff.registry import names as _names
 from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteFloat, RunFolderProblem,
-                             check_out_file, out_dir_callback)
+                                check_out_file, out_dir_callback, registry_option)
 
+from hil.campaign.scenario import DEFAULT_SCENARIO as _DEFAULT
 from hil.cli import checks
 
 __all__ = ["main"]
@@ -42,7 +41,8 @@ def _sensor(quantization: float, noise: float, delay: int, seed: int):
 
 
 sensor_options = [
-    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=1e-6, show_default=True,
+    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=_DEFAULT["sensor"]["quantization"],
+                 show_default=True,
                  help="Sensor quantization step in m (0 = off)."),
     click.option("--noise", type=FiniteFloat(0, 1e-4), default=0.0, show_default=True,
                  help="Sensor noise standard deviation in m."),
@@ -80,40 +80,28 @@ def main() -> None:
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
-@click.option("--structure", type=click.Choice(_names("structure")), default="full", show_default=True,
-              help=_describe("structure"))
-@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default="multirate",
-              show_default=True, help=_describe("differentiator", campaign=True))
+@registry_option("--structure", "structure", _DEFAULT["structure"])
+@registry_option("--differentiator", "differentiator", _DEFAULT["differentiator"])
 @with_sensor_options
 @click.option("--theta-from", "theta_from", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Use the final theta (or f) a campaign learned, from its run folder, on the reference "
                    "given by the options below; the trial's run folder records where it came from.")
-@click.option("--distance", type=float, default=None, help="With --theta-from: y move in m.")
-@click.option("--duration", type=float, default=None, help="With --theta-from: trial length in s.")
-@click.option("--order", type=click.IntRange(1, 4), default=None, help="With --theta-from: profile order 1..4.")
-@click.option("--rz-distance", type=float, default=None, help="With --theta-from: an R_z move in rad.")
-@click.option("--v-max", type=float, default=None, help="With --theta-from: velocity bound in m/s.")
-@click.option("--a-max", type=float, default=None, help="With --theta-from: acceleration bound in m/s^2.")
-@click.option("--j-max", type=float, default=None, help="With --theta-from: jerk bound in m/s^3.")
-@click.option("--s-max", type=float, default=None, help="With --theta-from: snap bound in m/s^4.")
-@click.option("--t-start", type=float, default=None, help="With --theta-from: start of the move in s.")
+@checks.reference_options
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="With --theta-from: run folder of the trial [runs/<time>_<random>_trial].")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, distance, duration,
-          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, as_json) -> None:
+def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, out_dir, profile,
+          as_json, **reference) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
     feedforward. With --theta-from RUN_DIR: the feedforward a campaign learned, on the
     reference of that campaign changed by the reference options.
     """
-    ref_opts = {"distance": distance, "duration": duration, "order": order, "rz_distance": rz_distance,
-                "v_max": v_max, "a_max": a_max, "j_max": j_max, "s_max": s_max, "t_start": t_start}
-    ref_opts = {k: v for k, v in ref_opts.items() if v is not None}
+    ref_opts = checks.reference_overrides(reference)
     if theta_from is None:
         if ref_opts or out_dir is not None:
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
@@ -164,7 +152,7 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
               help="Multisine period in s (frequency resolution 1/period).")
 @click.option("--periods", type=click.IntRange(2, 20), default=3, show_default=True,
               help="Periods per experiment; the first is discarded as transient.")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects (the FRF gets those that belong in it).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def validate(out_dir, period_s, periods, profile, as_json) -> None:
@@ -212,14 +200,25 @@ def _fmt(v) -> str:
 
 
 def _summary_table(summary: dict) -> str:
+    """The RMS table (one header line, units in it) and the learned parameters (only when some are non-zero).
+
+    An aborted trial's RMS covers only the samples before the abort: it is marked ``*`` and
+    the abort reason follows the table.
+    """
+    cols = ("e[k] y [m]", "e(t) y [m]", "e[k] rz [rad]", "e(t) rz [rad]")
     lines = ["RMS tracking error per trial (trials numbered from 0)",
-             f"{'trial':>5} {'e[k] y [m]':>10} {'e(t) y [m]':>10} {'e[k] rz':>10} {'e(t) rz':>10}  aborted",
-             f"{'':>5} {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}"]
+             f"{'trial':>5} " + " ".join(f"{c:>13}" for c in cols)]
+    notes = []
     for t in summary["trials"]:
-        lines.append(f"{t['trial']:5d} {_fmt(t['rms_ek']['y']):>10} {_fmt(t['rms_et']['y']):>10} "
-                     f"{_fmt(t['rms_ek']['rz']):>10} {_fmt(t['rms_et']['rz']):>10}  {'yes' if t['aborted'] else ''}")
-    if summary["trials"]:
-        last = summary["trials"][-1]["theta"]
+        mark = "*" if t["aborted"] else " "
+        vals = (t["rms_ek"]["y"], t["rms_et"]["y"], t["rms_ek"]["rz"], t["rms_et"]["rz"])
+        lines.append(f"{t['trial']:5d} " + " ".join(f"{_fmt(v) + mark:>13}" for v in vals))
+        if t["aborted"]:
+            notes.append(f"  * trial {t['trial']} aborted ({t.get('abort_reason') or 'no reason recorded'}): "
+                         "RMS of the samples before the abort")
+    lines += notes
+    last = summary["trials"][-1]["theta"] if summary["trials"] else {}
+    if any(v != 0.0 for v in last.values()):
         units = summary.get("units", {})
         lines.append("")
         lines.append(f"{'parameter':>10} {'value':>12}  unit   (used in the last trial)")
@@ -237,26 +236,7 @@ def _summary_table(summary: dict) -> str:
 @main.command(short_help="Run N ILC trials on the emulator into a run folder.")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TOML scenario file (flags override it).")
-@click.option("--trials", type=int, default=None, help="Number of ILC trials [20].")
-@click.option("--structure", type=click.Choice(_names("structure")), default=None,
-              help=_describe("structure") + " [full]")
-@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default=None,
-              help=_describe("differentiator", campaign=True) + " [multirate]")
-@click.option("--initial", type=click.Choice(_names("initial")), default=None,
-              help=_describe("initial") + " [zero]")
-@click.option("--learner", type=click.Choice(_names("learner", campaign=True)), default=None,
-              help=_describe("learner", campaign=True) + " [basis]")
-@click.option("--W-e", "W_e", type=float, default=None, help="Error weight W_e > 0 [1].")
-@click.option("--W-ff", "W_ff", type=float, default=None, help="Feedforward weight W_ff >= 0 [0].")
-@click.option("--W-dff", "W_dff", type=float, default=None, help="Change weight W_dff >= 0 [0].")
-@click.option("--distance", type=float, default=None, help="y move in m [1e-3].")
-@click.option("--duration", type=float, default=None, help="Trial length in s [2].")
-@click.option("--quantization", type=float, default=None, help="Sensor quantization in m, 0 = off [1e-6].")
-@click.option("--noise", type=float, default=None, help="Sensor noise std in m [0].")
-@click.option("--delay", "delay_ticks", type=int, default=None, help="Sensor delay in 1024 Hz ticks [0].")
-@click.option("--seed", type=int, default=None, help="Noise seed [0].")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None, show_default=False,
-              help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects [ideal].")
+@checks.scenario_options
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Run folder [runs/<time>_<structure>_<differentiator>].")
 @click.option("--resume", "resume_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
@@ -268,9 +248,7 @@ def _summary_table(summary: dict) -> str:
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def campaign(scenario_file, trials, structure, differentiator, initial, learner, W_e, W_ff, W_dff, distance, duration,
-             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, figures,
-             as_json) -> None:
+def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, figures, as_json, **flags) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -285,18 +263,19 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
     # shell that started us ignored SIGINT (a background job of a script does)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if rerun_mode != "off":
-        from hil.sinks.rerun import parse_rerun_mode
+        from hil.sinks.rerun import has_display, parse_rerun_mode
 
         try:
-            parse_rerun_mode(rerun_mode)
+            mode, _ = parse_rerun_mode(rerun_mode)
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--rerun") from None
+        if mode == "spawn" and not has_display():
+            raise click.BadParameter("spawn needs a display for the native viewer (DISPLAY and WAYLAND_DISPLAY are "
+                                     "unset here); use --rerun serve (Rerun's web viewer, prints the address to open) "
+                                     "or --rerun save=PATH.rrd", param_hint="--rerun")
         checks.check_rerun_save(rerun_mode)
-    overrides = {"trials": trials, "structure": structure, "differentiator": differentiator,
-                 "initial": initial, "learner": learner, "seed": seed, "weights.W_e": W_e, "weights.W_ff": W_ff,
-                 "weights.W_dff": W_dff, "reference.distance": distance, "reference.duration": duration,
-                 "sensor.quantization": quantization, "sensor.noise": noise, "sensor.delay_ticks": delay_ticks,
-                 "profile": profile}
+    overrides = checks.scenario_overrides(flags)
+    trials = overrides["trials"]
     if resume_dir is not None:
         if scenario_file is not None or out_dir is not None or any(
                 v is not None for k, v in overrides.items() if k != "trials"):
@@ -310,26 +289,16 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
     checks.check_plant(plant, scenario)  # reached before the run folder is created
     from hil.campaign.learn import run_campaign
 
-    bar = {"obj": None}
+    from hil.cli.trial_progress import TrialProgress
 
-    def progress(j, n, t):
-        if bar["obj"] is None:
-            bar["obj"] = click.progressbar(length=n, label="ILC trials", file=sys.stderr,
-                                           show_pos=True, item_show_func=lambda s: s)
-            bar["obj"].__enter__()
-            bar["obj"].update(j)
-        msg = (f"trial {j}: RMS e[k] y {_fmt(t['rms_ek']['y'])} m, rz {_fmt(t['rms_ek']['rz'])} rad | "
-               f"e(t) y {_fmt(t['rms_et']['y'])} m, rz {_fmt(t['rms_et']['rz'])} rad")
-        bar["obj"].update(1, msg)
-
+    progress = TrialProgress()
     try:
         summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
                                resume=resume_dir is not None, rerun=rerun_mode,
                                plant=plant, progress=progress, figures=figures,
                                trials=trials if resume_dir is not None else None)
     finally:
-        if bar["obj"] is not None:
-            bar["obj"].__exit__(None, None, None)
+        progress.close()
     table = _summary_table(summary)
     if as_json:
         click.echo(table, err=True)
@@ -337,11 +306,35 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
                     "trials": [{k: t[k] for k in ("rms_ek", "rms_et", "theta", "aborted")} for t in summary["trials"]]})
     else:
         click.echo(table)
-    if rerun_mode.startswith("save="):
-        click.echo(f"open the recording with: rerun {rerun_mode[5:]}   (rerun is in .venv/bin)", err=True)
+    _closing_lines(summary, rerun_mode)
     codes = {"completed": 0, "aborted": EXIT_ABORT, "diverged": EXIT_ABORT, "interrupted": EXIT_INTERRUPTED}
     if codes.get(summary["status"], 1):
         sys.exit(codes.get(summary["status"], 1))
+
+
+def rerun_hint(path: str | Path) -> str:
+    """How to open a saved recording here: the native viewer on a desktop, else the web viewer."""
+    from hil.sinks.rerun import has_display
+
+    if has_display():
+        return f"open the recording: .venv/bin/rerun {path}"
+    return (f"open the recording (no display here): .venv/bin/rerun --serve-web {path}, then browse "
+            f"http://127.0.0.1:9090 (from another machine: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST)")
+
+
+def _closing_lines(summary: dict, rerun_mode: str) -> None:
+    """What ran, where its figures are and how to open its recording (stderr, once)."""
+    from sdff.registry import DIFFERENTIATORS, STRUCTURES
+
+    sc = summary.get("scenario", {})
+    st, df = STRUCTURES.get(sc.get("structure")), DIFFERENTIATORS.get(sc.get("differentiator"))
+    click.echo(f"ran: {sc.get('structure')} structure{f' {st.equation}' if st and st.equation else ''}, "
+               f"{sc.get('differentiator')} differentiator{f' {df.equation}' if df and df.equation else ''}", err=True)
+    if summary.get("figures"):
+        names = ", ".join(Path(p).name for p in summary["figures"])
+        click.echo(f"figures: {Path(summary['figures'][0]).parent}/ {names}", err=True)
+    if rerun_mode.startswith("save="):
+        click.echo(rerun_hint(rerun_mode[5:]), err=True)
 
 
 @main.command(short_help="Run the default 20-trial campaign with a Rerun recording.")
@@ -372,18 +365,12 @@ def demo(ctx, out_dir) -> None:
     rrd = Path(run) / "campaign.rrd"
     if resume:
         n = len(RunFolder(run).completed_trials())
-        click.echo(f"{run} already holds the demo campaign ({n} of {default['trials']} trials done): "
-                   + ("continuing it" if n < default["trials"] else "showing it again"), err=True)
+        click.echo(f"{run} already holds the demo campaign ({n} of {default.trials} trials done): "
+                   + ("continuing it" if n < default.trials else "showing it again"), err=True)
     else:
         click.echo(f"running the default campaign (20 ILC trials on the MuJoCo emulator) into {run}", err=True)
-    ctx.invoke(campaign, scenario_file=None, trials=None, structure=None, differentiator=None, initial=None,
-               learner=None,
-               W_e=None, W_ff=None, W_dff=None, distance=None, duration=None, quantization=None, noise=None,
-               delay_ticks=None, seed=None, profile=None, out_dir=None if resume else Path(run),
-               resume_dir=Path(run) if resume else None, rerun_mode=f"save={rrd}",
-               plant=None, figures=True, as_json=False)
-    click.echo(f"figures: {Path(run) / 'figures'}/errors.png, rms.png, parameters.png")
-    click.echo(f"watch it in the Rerun viewer: .venv/bin/rerun {rrd}   (or stream live: hil campaign --rerun spawn)")
+    ctx.invoke(campaign, out_dir=None if resume else Path(run), resume_dir=Path(run) if resume else None,
+               rerun_mode=f"save={rrd}")
 
 
 @main.command(short_help="Put several campaign runs side by side (table and figures).")
@@ -395,11 +382,12 @@ def demo(ctx, out_dir) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def compare(run_dirs, out_file, force, as_json) -> None:
     """Put several runs side by side: final RMS e[k] and e(t) per axis in one table, and
-    three figures as the paper's comparisons: RMS per trial (Figs. 12/18), the errors of
-    the last completed trial (Figs. 11/17) and the parameters per trial (Figs. 13/19).
+    three figures as the paper's comparisons: RMS per trial (cf. Figs. 12, 15, 18, 21), the
+    errors of each run's last completed trial (cf. Figs. 11, 14, 17, 20) and the parameters per
+    trial (cf. Figs. 13, 16, 19, 22).
 
-    Each run gets a unique label (structure/differentiator, plus the run folder's name when
-    two runs share it). Existing figures are not replaced without --force (exit 2).
+    Each run gets a unique label (structure/differentiator and the scenario fields that differ
+    between the runs, plus the run folder's name when two runs still share it). Existing figures are not replaced without --force (exit 2).
     Trials are numbered from 0.
     """
     from hil.campaign.figures import compare_figures, compare_labels, compare_paths
@@ -415,22 +403,24 @@ def compare(run_dirs, out_file, force, as_json) -> None:
         last = good[-1] if good else None
         rows.append({"run_dir": str(rd), "structure": sc["structure"], "differentiator": sc["differentiator"],
                      "quantization": sc["sensor"]["quantization"], "trials": len(s["trials"]), "status": s["status"],
-                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None})
+                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None,
+                     "scenario": sc})
     labels = compare_labels(rows)
     for r, lab in zip(rows, labels):
         r["label"] = lab
+        del r["scenario"]
     figs = compare_figures(run_dirs, labels, out)
     if as_json:
         emit_json({"runs": rows, "figure": str(figs["rms"]), "figures": {k: str(v) for k, v in figs.items()}})
         return
     w = max(len(lab) for lab in labels)
-    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: {'e[k] y [m]':>10} {'e(t) y [m]':>10} "
-               f"{'e[k] rz':>10} {'e(t) rz':>10}")
+    cols = ("e[k] y [m]", "e(t) y [m]", "e[k] rz [rad]", "e(t) rz [rad]")
+    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: " + " ".join(f"{c:>13}" for c in cols))
     for r in rows:
         ek, et = r["final_rms_ek"] or {}, r["final_rms_et"] or {}
-        click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             {_fmt(ek.get('y')):>10} "
-                   f"{_fmt(et.get('y')):>10} {_fmt(ek.get('rz')):>10} {_fmt(et.get('rz')):>10}")
-    click.echo(f"{'':{w}s} {'':>6} {'':>11}             {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}")
+        vals = (ek.get("y"), et.get("y"), ek.get("rz"), et.get("rz"))
+        click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             "
+                   + " ".join(f"{_fmt(v):>13}" for v in vals))
     for r in rows:
         click.echo(f"{r['label']}: {r['run_dir']}")
     click.echo("wrote " + ", ".join(str(p) for p in figs.values()), err=True)
@@ -469,8 +459,12 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         raise click.UsageError("--resume needs --out SWEEP_DIR (the sweep folder to continue)")
     if retry_failed and not resume:
         raise click.UsageError("--retry-failed needs --resume")
+    checks.check_scheduler(scheduler)  # before the sweep folder is written
     try:
         spec = load_spec(spec_file)
+        if progress or not as_json:
+            click.echo(f"sweep {spec.name}: {len(spec)} points ({spec.n_variants} grid variants x {spec.samples} "
+                       "samples)", err=True)
         summary = run_sweep(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume,
                             retry_failed=retry_failed, figure=figure, progress=progress,
                             spec_text=spec_file.read_text())
@@ -558,7 +552,7 @@ def _check_bind(ctx, param, value):
               help="Amplifier current limit in A [the beam parameters', 1.5].")
 @click.option("--max-saturated-ticks", type=click.IntRange(min=1), default=102, show_default=True,
               help="Clipped for more than this many consecutive ticks trips OVERCURRENT.")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects.")
 def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command_window_ms, spin_us, duration,
           quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile) -> None:
@@ -620,6 +614,7 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
                               duration=duration, secret=secret, insecure=insecure, lease=lease_s)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
+    checks.check_udp_port_free(ip, port)
     p = BeamParameters()
     emu = BeamEmulator(sensor=_sensor(quantization, noise, delay, seed), safety=SafetyLimits(stroke=stroke),
                        actuator=ActuatorModel(force_constant=p.force_constant,

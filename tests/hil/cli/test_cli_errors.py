@@ -50,6 +50,13 @@ def finished_run(tmp_path_factory) -> Path:
     return run
 
 
+def free_tcp_port() -> int:
+    """A TCP port on loopback that nothing listens on (bound, then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -178,8 +185,19 @@ CASES = {
                                "0 or between 1e-20 and 1e+20"),
     "campaign --trials 0": (lambda t, r: (H, ["campaign", "--trials", "0", "--out", str(t / "o")], t / "o"), 2,
                             "--trials"),
+    "campaign --machine empty": (lambda t, r: (H, ["campaign", "--machine", " ", "--out", str(t / "o")], t / "o"), 2,
+                                 "--machine: machine must be a machine folder with a machine.toml"),
     "campaign --rerun save=FOLDER": (lambda t, r: (H, ["campaign", "--rerun", f"save={t}", "--out", str(t / "o")],
                                                    t / "o"), 2, "--rerun"),
+    "campaign --rerun connect=bad:addr": (lambda t, r: (H, ["campaign", "--rerun", "connect=bad:addr", "--out",
+                                                            str(t / "o")], t / "o"), 2, "rerun+http://HOST:PORT/proxy"),
+    "campaign --trials 1000000": (lambda t, r: (H, ["campaign", "--trials", "1000000", "--out", str(t / "o")], t / "o"),
+                                  2, "--trials"),
+    "sweep --scheduler notaurl": (lambda t, r: (H, ["sweep", str(_file(t, "s.toml")), "--scheduler", "notaurl",
+                                                    "--out", str(t / "o")], t / "s.toml"), 2, "tcp://HOST:PORT"),
+    "sweep --scheduler nothing listening": (lambda t, r: (H, ["sweep", str(_file(t, "s.toml")), "--scheduler",
+                                                              f"tcp://127.0.0.1:{free_tcp_port()}", "--out",
+                                                              str(t / "o")], t / "s.toml"), 5, "accept connections"),
     # --plant
     "campaign --plant bad scheme": (lambda t, r: (H, ["campaign", "--plant", "tcp://127.0.0.1:5555", "--out",
                                                       str(t / "o")], t / "o"), 2, "udp://"),
@@ -308,11 +326,11 @@ def test_bad_input_end_to_end_no_traceback(name, tmp_path, finished_run):
 
 
 def test_the_exit_codes_are_the_documented_ones():
-    """The README's table lists exactly the codes of sdff.cli.usererrors."""
+    """The docs' table (docs/guide/usage.md) lists exactly the codes of sdff.cli.usererrors."""
     from sdff.cli.usererrors import EXIT_CODES
 
-    readme = (ROOT / "README.md").read_text()
-    table = readme.split("### Exit codes", 1)[1].split("\n\n", 2)[1]
+    readme = (ROOT / "docs" / "guide" / "usage.md").read_text()
+    table = readme.split("## Exit codes", 1)[1].split("\n\n", 2)[1]
     listed = {int(line.split("|")[1].strip().strip("`")) for line in table.splitlines()[2:] if line.startswith("|")}
     assert listed == set(EXIT_CODES) == {0, 1, 2, 3, 4, 5, 130}
     assert (EXIT_USAGE, EXIT_RUN_FOLDER, EXIT_PLANT) == (2, 4, 5)
@@ -394,3 +412,68 @@ def test_plant_with_another_sensor_model_is_refused_before_the_run_folder(tmp_pa
     finally:
         srv.terminate()
         srv.communicate(timeout=30)
+
+
+def test_spawn_without_a_display_is_refused_with_the_modes_that_work(tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(H, ["campaign", "--rerun", "spawn", "--out", str(tmp_path / "o")])
+    _check(res.stderr, res.exit_code, 2, "spawn needs a display")
+    assert "--rerun serve" in res.stderr and not (tmp_path / "o").exists() and not (tmp_path / "runs").exists()
+
+
+def test_the_trials_limit_is_in_the_help():
+    assert "at most 10000" in CliRunner().invoke(H, ["campaign", "--help"]).stdout
+
+
+def test_serve_on_a_port_in_use_is_bad_input_before_anything_starts():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        res = CliRunner().invoke(H, ["serve", "--port", str(port), "--duration", "1"])
+    _check(res.stderr, res.exit_code, 2, f"got --port {port}, which is in use")
+
+
+@pytest.mark.parametrize("grid, needle", [
+    ("seed = { range = [0, 10_000_000] }", "at most 100000 values (MAX_POINTS); got 10000000"),
+    ("seed = { range = [0, 5000] }\nsensor.noise = { linspace = [0.0, 1e-7, 2000] }",
+     "at most 100000 points (MAX_POINTS); got 10000000 = 5000 (seed) x 2000 (sensor.noise)"),
+])
+def test_a_huge_sweep_is_counted_and_refused_at_once(grid, needle, tmp_path, monkeypatch):
+    from hil.sweep.spec import SweepSpec
+
+    def never(self):
+        raise AssertionError("the points of a refused sweep must not be made")
+
+    monkeypatch.setattr(SweepSpec, "points", never)  # counted, not enumerated
+    spec = _file(tmp_path, "big.toml", f'[sweep]\nname = "big"\n[grid]\n{grid}\n'.encode())
+    res = CliRunner().invoke(H, ["sweep", str(spec), "--out", str(tmp_path / "o")])
+    _check(res.stderr, res.exit_code, 2, needle)
+    assert not (tmp_path / "o").exists()
+
+
+def test_campaign_options_are_generated_from_the_scenario_table():
+    """Every flagged scenario key is an option of hil campaign (and nothing else sets the scenario),
+    its help shows the table's default, and a flag's bad value is reported with the flag's name."""
+    from hil.campaign.scenario import DEFAULT_SCENARIO, KEYS
+
+    cmd = hil.cli.main.main.commands["campaign"]
+    opts = {o.name: o for o in cmd.params}
+    for k in KEYS:
+        if k.flag is None:
+            continue
+        assert k.flag in opts[k.name].opts and opts[k.name].default is None, k.key
+    help_text = CliRunner().invoke(hil.cli.main.main, ["campaign", "--help"]).output
+    assert "[flexible_beam]" in help_text and "[1e-06]" in help_text and "multirate: Multirate ZOH" in help_text
+    assert DEFAULT_SCENARIO["sensor"]["quantization"] == 1e-6 and DEFAULT_SCENARIO["machine"] == "flexible_beam"
+    res = CliRunner().invoke(hil.cli.main.main, ["campaign", "--delay", "5000"])
+    assert res.exit_code == EXIT_USAGE and res.stderr.startswith("Error: --delay: sensor.delay_ticks must be an "
+                                                                 "integer in [0, 1024]; got sensor.delay_ticks=5000")
+
+
+def test_hil_help_imports_neither_the_engine_nor_the_learners():
+    code = ("import sys, hil.cli.main; print(sorted(m for m in ('mujoco', 'control', 'rerun', 'numpy', 'sdff.ilc', "
+            "'sdff.differentiators') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr
