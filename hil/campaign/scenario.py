@@ -33,6 +33,7 @@ A scenario file is TOML with top-level keys and four tables::
     profile = "ideal"             # realism profile: "ideal" or "experiment" (a top-level key)
     [effects]                     # switch single effects of the profile on / off
     floor = false                 # names: hil.plant.effects.EFFECT_NAMES
+    amplifier_bandwidth_hz = 1500.0  # or set one value (hil.plant.effects.OVERRIDES; docs/realism.md)
     [plant]                       # the machine's physics; empty = the nominal machine
     coil_mass = [0.0115, 0.0140, 0.0120]   # kg, u1..u3, each in [0, 0.05]
     suspension_stiffness_y = 70.0          # N/m, [7, 700]
@@ -384,7 +385,7 @@ class Scenario:
     reference: ReferenceSpec
     sensor: SensorSpec
     profile: str
-    effects: tuple[tuple[str, bool], ...] = ()
+    effects: tuple[tuple[str, Any], ...] = ()
     plant: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
     machine: str = DEFAULT_MACHINE
 
@@ -415,8 +416,8 @@ class Scenario:
         return parse_scenario(merge_overrides(self.to_dict(), overrides))
 
     @property
-    def effects_dict(self) -> dict[str, bool]:
-        """The effect switches as a dict (for :func:`hil.plant.effects.profile_effects`)."""
+    def effects_dict(self) -> dict[str, Any]:
+        """The effect switches and values as a dict (for :func:`hil.plant.effects.profile_effects`)."""
         return dict(self.effects)
 
     @property
@@ -453,7 +454,7 @@ def _unknown(key: str, expected: list[str]) -> ScenarioError:
 
 def _flatten(sc: Mapping[str, Any]) -> dict[str, Any]:
     """Top-level keys and table entries -> dotted keys; unknown names and bad tables refused."""
-    from hil.plant.effects import EFFECT_NAMES
+    from hil.plant.effects import EFFECT_NAMES, OVERRIDES
 
     flat: dict[str, Any] = {}
     for key, val in sc.items():
@@ -464,16 +465,39 @@ def _flatten(sc: Mapping[str, Any]) -> dict[str, Any]:
             continue
         if not isinstance(val, Mapping):
             raise ScenarioError(f"{key} must be a table; got {key}={_r(val)}", key)
-        known = (EFFECT_NAMES if key == "effects" else PLANT_RANGES if key == "plant"
+        known = (EFFECT_NAMES + OVERRIDES if key == "effects" else PLANT_RANGES if key == "plant"
                  else [k.split(".", 1)[1] for k in _BY_KEY if k.startswith(f"{key}.")])
         for sub, v in val.items():
             dotted = f"{key}.{str(sub)[:80]}"
             if sub not in known:
                 raise _unknown(dotted, sorted(f"{key}.{s}" for s in known))
-            if key == "effects" and not isinstance(v, bool):
-                raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(v)}", dotted)
+            if key == "effects":
+                v = _effect_entry(dotted, v, switch=sub in EFFECT_NAMES)
             flat[f"{key}.{sub}"] = v
     return flat
+
+
+def _effect_entry(dotted: str, v: Any, *, switch: bool) -> Any:
+    """``effects.NAME`` is a switch (bool); ``effects.KEY`` of hil.plant.effects.OVERRIDES finite numbers."""
+    if switch:
+        if not isinstance(v, bool):
+            raise ScenarioError(f"{dotted} must be true or false; got {dotted}={_r(v)}", dotted)
+        return v
+    items = list(v) if isinstance(v, (list, tuple)) else [v]
+    if not items or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in items):
+        raise ScenarioError(f"{dotted} must be a finite number or a list of finite numbers; got {dotted}={_r(v)}",
+                            dotted)
+    return tuple(items) if isinstance(v, (list, tuple)) else v
+
+
+def _check_effect_values(profile: str, effects: Mapping[str, Any]) -> None:
+    """The effects' values against the effects module's own checks (ranges, lengths)."""
+    from hil.plant.effects import profile_effects
+
+    try:
+        profile_effects(profile, effects)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"effects: {exc}", "effects") from None
 
 
 def _plant(flat: Mapping[str, Any]) -> tuple[tuple[str, float | tuple[float, ...]], ...]:
@@ -565,6 +589,7 @@ def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
                   effects=tuple((k[len("effects."):], b) for k, b in flat.items() if k.startswith("effects.")),
                   plant=_plant(flat), machine=v["machine"])
     _check_machine_plant(sc.machine, sc.plant)
+    _check_effect_values(sc.profile, sc.effects_dict)
     _check_motion_fits(ref)
     return sc
 
