@@ -23,12 +23,15 @@ import warnings
 from abc import ABC, abstractmethod
 from math import comb, factorial
 
-import control
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy.signal import lfilter
 
 from sdff._validation import check_int, check_positive
 from sdff.sampling import multirate_sample, zoh_integrator
+
+if TYPE_CHECKING:  # python-control and scipy.signal are imported where used (start-up time)
+    import control
 
 __all__ = [
     "Differentiator",
@@ -118,6 +121,8 @@ class BackwardDifferentiator(Differentiator):
         p, _ = self.coefficients(order, self.Ts)
         den = np.zeros(len(p))
         den[0] = 1.0
+        import control
+
         return control.tf(p, den, self.Ts)
 
     def _apply(self, trajectory, order: int, n_samples: int) -> np.ndarray:
@@ -171,6 +176,8 @@ class SingleRateZOHDifferentiator(Differentiator):
         order = check_int("order", order, minimum=1)
         num = np.poly1d([1.0, -1.0]) ** order * factorial(order)
         den = np.poly1d(eulerian_polynomial(order)[::-1]) * np.poly1d([1.0, 0.0]) * self.Ts**order
+        import control
+
         return control.tf(num.coeffs, den.coeffs, self.Ts)
 
     def poles(self, order: int) -> np.ndarray:
@@ -180,6 +187,8 @@ class SingleRateZOHDifferentiator(Differentiator):
         return np.concatenate([[0.0], np.sort(np.real_if_close(roots))])
 
     def _apply(self, trajectory, order: int, n_samples: int) -> np.ndarray:
+        from scipy.signal import lfilter
+
         n = order
         roots = self.poles(n)[1:]
         unstable = roots[np.abs(roots) > 1 + 1e-9]

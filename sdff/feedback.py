@@ -34,14 +34,18 @@ Conventions
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import warnings
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
-import control
 import numpy as np
 
 from sdff._validation import check_positive
+
+if TYPE_CHECKING:  # python-control is imported where used (start-up time)
+    import control
 
 __all__ = [
     "FeedbackWarning",
@@ -80,6 +84,8 @@ def _frd(sys: Any, f_hz: np.ndarray) -> np.ndarray:
     solve (python-control evaluates point by point: 100x slower on the 3000-point grids
     of the design checks; the result is the same to rounding).
     """
+    import control
+
     ss = control.ss(sys)
     z = np.exp(1j * 2 * np.pi * f_hz * ss.dt) if ss.isdtime() else 1j * 2 * np.pi * f_hz
     A, B, C, D = (np.asarray(M, dtype=float) for M in (ss.A, ss.B, ss.C, ss.D))
@@ -139,6 +145,8 @@ def pd_notch_siso(
     control.StateSpace
         Discrete-time controller, dt = Ts.
     """
+    import control
+
     kp = check_positive("kp", kp)
     Ts = check_positive("Ts", Ts)
     f_nyq = 0.5 / Ts
@@ -232,6 +240,8 @@ def check_feedback(controller: control.StateSpace, plant: Any, Ts: float | None 
     -------
     FeedbackCheck
     """
+    import control
+
     Tk = _dt_of(controller, "controller")
     Ts = Tk if Ts is None else check_positive("Ts", Ts)
     if abs(Ts - Tk) > 1e-12 * Ts:
@@ -412,6 +422,8 @@ def design_pd_notch(
     -------
     FeedbackDesign
     """
+    import control
+
     Ts = _dt_of(model, "model")
     G = control.ss(model)
     if G.ninputs != G.noutputs:

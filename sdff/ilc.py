@@ -48,14 +48,16 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
-import control
 import numpy as np
 
 from sdff._validation import check_finite_array, check_int, check_positive
 from sdff.lti import lti_response
 from sdff.runner import PlantRunner, TrialResult
+
+if TYPE_CHECKING:  # python-control is imported where used (start-up time)
+    import control
 
 __all__ = [
     "ConvergenceError",
@@ -87,6 +89,8 @@ class ConvergenceWarning(UserWarning):
 
 
 def _discrete_ss(sys: Any, name: str) -> control.StateSpace:
+    import control
+
     if isinstance(sys, control.TransferFunction):
         sys = control.tf2ss(sys)
     if not isinstance(sys, control.StateSpace):
@@ -123,6 +127,8 @@ def process_sensitivity(G_d: Any, K: Any) -> control.StateSpace:
             f"K must map n_y={G.noutputs} errors to n_u={G.ninputs} inputs; got {Kd.ninputs} inputs "
             f"and {Kd.noutputs} outputs"
         )
+    import control
+
     return control.feedback(G, Kd, sign=-1)
 
 

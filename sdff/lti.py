@@ -60,7 +60,6 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import eigvals
-from scipy.signal import lfilter, sosfilt, zpk2sos
 
 from sdff._validation import check_finite_array
 
@@ -529,6 +528,8 @@ def _siso_cascade(A: np.ndarray, B: np.ndarray, C: np.ndarray, lam: np.ndarray) 
     pp = _pair_conjugates(lam)
     if zz is None or pp is None:
         return None
+    from scipy.signal import sosfilt, zpk2sos  # imported where used (start-up time)
+
     sos = zpk2sos(zz, pp, h[d - 1])
     imp = np.zeros(n_chk + d)
     imp[0] = 1.0
@@ -582,6 +583,8 @@ def _cascades_tiled(X: np.ndarray, Y: np.ndarray, tasks: list) -> None:
     tile to tile (``zi``/``zf`` of :func:`scipy.signal.sosfilt`), so a tile's inputs and
     outputs stay in cache and the basis is read once.
     """
+    from scipy.signal import sosfilt
+
     N = X.shape[0]
     states = [np.zeros((sos.shape[0], cols.size, 2)) for _, _, (sos, _), cols in tasks]
     for k0 in range(0, N, _TILE):
@@ -618,6 +621,8 @@ def _modal_run(md: dict, U: np.ndarray, x0: np.ndarray | None,
     so that the modal state is :math:`\\xi[k] = s[k] - \\bar\\lambda s[k-1]` for
     k = 0..N with :math:`s` the all-pole-filtered extended signals.
     """
+    from scipy.signal import lfilter
+
     V, ViB, CV = md["V"], md["ViB"], md["CV"]
     n_in, nc, N = U.shape
     n_out = CV.shape[0]

@@ -7,14 +7,18 @@ flexible-beam example resembling the setup of section 6 (Fig. 8-9).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from dataclasses import dataclass
 from typing import Sequence
 
-import control
 import numpy as np
 import scipy.linalg
 
 from sdff._validation import check_finite_array, check_nonnegative, check_positive
+
+if TYPE_CHECKING:  # python-control is imported where used (start-up time)
+    import control
 
 __all__ = [
     "modal_model",
@@ -55,6 +59,8 @@ def modal_model(
         Realisation with state ``[q_1, dq_1, q_2, dq_2, ...]`` (modal displacement and
         velocity per mode), ``D = 0``.
     """
+    import control
+
     om = check_finite_array("omegas", omegas, ndim=1)
     ze = check_finite_array("zetas", zetas, ndim=1)
     n = om.size
@@ -110,6 +116,8 @@ def g2(m: float = 4e-4, b: float = 8e-2, k: float = 4.0) -> control.TransferFunc
         Continuous-time SISO transfer function. Its ideal feedforward parameters for the
         basis ``[1, xi, xi^2]`` of eq. (27) are ``theta = [k, b, m]`` (eq. 28).
     """
+    import control
+
     m = check_positive("m", m)
     b = check_nonnegative("b", b)
     k = check_nonnegative("k", k)
@@ -135,6 +143,8 @@ def g4(m1: float = 2e-4, m2: float = 2e-4, k: float = 20.0) -> control.TransferF
         Continuous-time SISO transfer function. Its ideal feedforward parameters for the
         basis ``[xi^2, xi^4]`` of eq. (30) are ``theta = [m1 + m2, m1 m2 / k]`` (eq. 31).
     """
+    import control
+
     m1 = check_positive("m1", m1)
     m2 = check_positive("m2", m2)
     k = check_positive("k", k)
@@ -368,6 +378,8 @@ def rigid_body_model(
     control.StateSpace
         State ``[q_1, dq_1, q_2, dq_2, ...]``, continuous or discrete (ZOH).
     """
+    import control
+
     ms = check_finite_array("masses", masses, ndim=1)
     n = ms.size
     if n == 0:

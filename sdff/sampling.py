@@ -7,13 +7,17 @@ exact zero-order-hold discretisation of the n-th order integrator (7), (16).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from math import factorial
 
-import control
 import numpy as np
 from scipy.linalg import expm
 
 from sdff._validation import check_int, check_positive
+
+if TYPE_CHECKING:  # python-control is imported where used (start-up time)
+    import control
 
 __all__ = [
     "sample",
@@ -124,6 +128,8 @@ def lifted_system(sys_d: control.StateSpace, n: int) -> control.StateSpace:
         ``C_d A_d^j`` and ``D`` is block lower-triangular Toeplitz in the Markov
         parameters.
     """
+    import control
+
     n = check_int("n", n, minimum=1)
     if not isinstance(sys_d, control.StateSpace):
         sys_d = control.ss(sys_d)
@@ -157,6 +163,8 @@ def integrator_cc(n: int) -> control.StateSpace:
     The state is ``[y, y', ..., y^(n-1)]``: ``A`` has ones on the superdiagonal,
     ``b = e_n`` and ``c = e_1``.
     """
+    import control
+
     n = check_int("n", n, minimum=1)
     A = np.diag(np.ones(n - 1), 1)
     B = np.zeros((n, 1))

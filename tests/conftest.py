@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
+
 import pytest
 
 from support import ROOT
+
+# the design cache of the tests (and of the processes they start) is theirs, never the user's
+_CACHE = tempfile.mkdtemp(prefix="hil-test-design-cache-")
+os.environ["HIL_CACHE_DIR"] = _CACHE
+atexit.register(shutil.rmtree, _CACHE, True)
 
 
 @pytest.fixture(scope="session")

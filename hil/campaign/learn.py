@@ -30,12 +30,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from sdff.ilc import NormOptimalILC
+from sdff.lti import lti_response
 from sdff.learning import RmsGrowth, learn
 from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
 from hil.model.beam import BeamParameters
-from hil.linear.control_design import nominal_rigid_body_model
 from hil.model.conditions import AXES, AXIS_UNITS, INPUT_UNITS, INPUTS
 from hil.plant.io import SensorModel
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
@@ -80,22 +80,21 @@ def build_campaign(scenario: dict[str, Any]) -> tuple[TrialSetup, Any, np.ndarra
     setup = TrialSetup.build(structure=scenario["structure"], differentiator=scenario["differentiator"],
                              sensor=sensor, params=params, bounds=ref, duration=duration, t_start=t_start, order=order,
                              rz_distance=rz_distance, profile=scenario.get("profile", "ideal"),
-                             effects=scenario.get("effects"))
+                             effects=scenario.get("effects"), design_cache=True)
     w = scenario["weights"]
-    G_d = nominal_rigid_body_model(setup.emulator.params, setup.emulator.Ts)
+    SG = setup.design.learning_model  # S G_d of the nominal rigid-body model G_d and K (cached)
     if scenario["initial"] == "model":
         theta0 = nominal_theta(setup.structure, setup.emulator.params)
     else:
         theta0 = np.zeros(setup.structure.n_theta)
     if scenario.get("learner", "basis") == "lifted":
-        from sdff.ilc import process_sensitivity
         from sdff.lifted_ilc import LiftedILC
 
-        ilc = LiftedILC(process_sensitivity(G_d, setup.feedback.K), setup.n_samples, W_e=w["W_e"],
+        ilc = LiftedILC(SG.to_control(), setup.n_samples, W_e=w["W_e"],
                         W_ff=w["W_ff"], W_dff=w["W_dff"], on_violation="raise")
         return setup, ilc, setup.structure.feedforward(setup.Psi, theta0)
-    ilc = NormOptimalILC.from_loop(setup.Psi, G_d, setup.feedback.K, W_e=w["W_e"], W_ff=w["W_ff"],
-                                   W_dff=w["W_dff"], names=setup.structure.names, on_violation="raise")
+    ilc = NormOptimalILC(setup.Psi, None, response=lti_response(*SG, setup.Psi, method="auto"), W_e=w["W_e"],
+                         W_ff=w["W_ff"], W_dff=w["W_dff"], names=setup.structure.names, on_violation="raise")
     return setup, ilc, theta0
 
 

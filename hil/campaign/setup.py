@@ -99,18 +99,21 @@ class TrialSetup:
     structure: FeedforwardStructure
     differentiator: Any
     Psi: np.ndarray
+    design: Any = None  # hil.linear.design_cache.CampaignDesign when built with design_cache=True
 
     @classmethod
     def build(cls, *, structure: str = "full", differentiator: str = "multirate",
               sensor: SensorModel | None = None, params: BeamParameters | None = None,
               bounds: dict | None = None, duration: float = TRIAL_DURATION,
               t_start: float = MOTION_START, order: int = 4, rz_distance: float = 0.0,
-              profile: str = "ideal", effects: dict[str, bool] | None = None) -> "TrialSetup":
+              profile: str = "ideal", effects: dict[str, bool] | None = None,
+              design_cache: bool = False) -> "TrialSetup":
         """Assemble the default set-up (see module docstring).
 
         ``profile`` (``"ideal"`` or ``"experiment"``) and ``effects`` (switches of single
         effects, e.g. ``{"floor": False}``) select the plant's realism effects
-        (:func:`hil.plant.effects.profile_effects`).
+        (:func:`hil.plant.effects.profile_effects`). ``design_cache``: take the feedback (and the
+        learning model, ``design``) from :func:`hil.linear.design_cache.campaign_design`.
         """
         from hil.plant.effects import profile_effects
 
@@ -120,11 +123,18 @@ class TrialSetup:
         N = int(round(duration / emu.Ts))
         if ref.t_end > N * emu.Ts:
             raise ValueError(f"duration must cover the motion (ends at {ref.t_end:.3f} s); got duration={duration}")
-        fb = design_feedback(params, emu.Ts)
+        design = None
+        if design_cache:
+            from hil.linear.design_cache import campaign_design
+
+            design = campaign_design(params, emu.Ts)
+            fb = design.feedback
+        else:
+            fb = design_feedback(params, emu.Ts)
         st = make_structure(structure)
         diff = make_differentiator(differentiator, emu.Ts)
         return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
-                   differentiator=diff, Psi=st.basis(ref, diff, N))
+                   differentiator=diff, Psi=st.basis(ref, diff, N), design=design)
 
 
 def trial_summary(tr: EmulatorTrial) -> dict:

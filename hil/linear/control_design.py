@@ -9,9 +9,10 @@ first flexible mode, and checked for a 6 dB modulus margin. The helper itself is
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from typing import Any
 
-import control
 import numpy as np
 
 from sdff._validation import check_positive
@@ -19,6 +20,9 @@ from sdff.feedback import FeedbackDesign, design_pd_notch
 from sdff.plants import rigid_body_model as sdff_rigid_body_model
 
 from hil.model.beam import BeamParameters
+
+if TYPE_CHECKING:  # python-control is imported where used (start-up time)
+    import control
 
 __all__ = ["nominal_mass_inertia", "nominal_rigid_body_model", "first_flexible_hz", "design_feedback"]
 
