@@ -17,8 +17,9 @@ and the distance is ``U * w_n * ... * w_1``. The widths are planned greedily fro
 the highest order down, each as long as the bounds allow, which is Lambrechts'
 algorithm written for any order.
 
-The resulting piecewise polynomial is held as a :class:`scipy.interpolate.PPoly` in
-local coordinates, so every derivative is exact (no numerical differentiation).
+The resulting piecewise polynomial is held in local coordinates (the representation and
+the arithmetic of :class:`scipy.interpolate.PPoly`, in numpy: :class:`PiecewisePolynomial`),
+so every derivative is exact (no numerical differentiation).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from fractions import Fraction
 from itertools import combinations
-from math import factorial
+from math import factorial, prod
 from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
@@ -37,6 +38,7 @@ __all__ = [
     "as_reference",
     "Trajectory",
     "PointToPoint",
+    "PiecewisePolynomial",
     "ZeroTrajectory",
     "Reference",
     "plan_point_to_point",
@@ -80,6 +82,54 @@ class ZeroTrajectory:
     def duration(self) -> float:
         """Duration of the motion (0)."""
         return 0.0
+
+
+class PiecewisePolynomial:
+    r"""A piecewise polynomial in the local power basis, evaluated as :class:`scipy.interpolate.PPoly` does.
+
+    :math:`p(t) = \sum_{m=0}^{K-1} c_{m,i}\,(t - x_i)^{K-1-m}` on :math:`[x_i, x_{i+1})` (the
+    last interval closed, extrapolated beyond the ends with the end polynomials), summed in
+    ascending powers as PPoly's compiled ``evaluate`` sums them, so both give the same bits;
+    numpy only (importing scipy.interpolate costs more than a campaign's set-up).
+
+    Parameters
+    ----------
+    c : ndarray, shape (K, n_intervals)
+        Coefficients, highest power first.
+    x : ndarray, shape (n_intervals + 1,)
+        Strictly increasing breakpoints.
+    """
+
+    def __init__(self, c: np.ndarray, x: np.ndarray) -> None:
+        self.c = np.ascontiguousarray(c, dtype=float)
+        self.x = np.ascontiguousarray(x, dtype=float)
+        if self.c.ndim != 2 or self.x.shape != (self.c.shape[1] + 1,):
+            raise ValueError(f"c must have shape (K, n) and x shape (n + 1,); got {self.c.shape} and {self.x.shape}")
+
+    def derivative(self, nu: int = 1) -> "PiecewisePolynomial":
+        """The ``nu``-th derivative (coefficients times rising factorials, as PPoly.derivative)."""
+        nu = check_int("nu", nu, minimum=0)
+        c2 = self.c[:-nu].copy() if nu else self.c.copy()
+        if c2.shape[0] == 0:
+            c2 = np.zeros((1, self.c.shape[1]))
+        factor = np.array([float(prod(range(a, a + nu))) for a in range(c2.shape[0], 0, -1)])
+        c2 *= factor[:, None]
+        return PiecewisePolynomial(c2, self.x)
+
+    def __call__(self, t: np.ndarray | float) -> np.ndarray:
+        """Values at ``t`` (any shape)."""
+        tt = np.asarray(t, dtype=float)
+        flat = tt.ravel()
+        i = np.clip(np.searchsorted(self.x, flat, side="right") - 1, 0, self.x.size - 2)
+        s = flat - self.x[i]
+        K = self.c.shape[0]
+        res = np.zeros_like(s)
+        z = np.ones_like(s)
+        for kp in range(K):
+            res = res + self.c[K - kp - 1, i] * z
+            if kp < K - 1:
+                z = z * s
+        return res.reshape(tt.shape)
 
 
 class PointToPoint:
@@ -158,9 +208,7 @@ class PointToPoint:
                 xi = sum((c_ * dt**p_ for c_, dt in on), Fraction(0))
                 coeffs[n - i, j] = float(xi / (factorial(p_) * factorial(i)))
             coeffs[0, j] = lev / factorial(n)
-        from scipy.interpolate import PPoly  # scipy is imported when a profile is built
-
-        self._pp = PPoly(coeffs, knots + self.t_start, extrapolate=True)
+        self._pp = PiecewisePolynomial(coeffs, knots + self.t_start)
         self._pp_derivs = [self._pp] + [self._pp.derivative(m) for m in range(1, n + 1)]
         self.t_end = self.t_start + duration
 
