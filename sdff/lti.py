@@ -59,7 +59,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.linalg import eigvals
 
 from sdff._validation import check_finite_array
 
@@ -518,6 +517,8 @@ def _siso_cascade(A: np.ndarray, B: np.ndarray, C: np.ndarray, lam: np.ndarray) 
     E = np.zeros_like(M)
     E[:nx, :nx] = np.eye(nx)
     with np.errstate(divide="ignore", invalid="ignore"):
+        from scipy.linalg import eigvals  # imported where used (start-up time)
+
         zz = eigvals(M, E)
     big = 1e8 * max(1.0, float(np.max(np.abs(lam))))
     zz = zz[np.isfinite(zz) & (np.abs(zz) < big)]

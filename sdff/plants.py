@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import scipy.linalg
 
 from sdff._validation import check_finite_array, check_nonnegative, check_positive
 
@@ -473,6 +472,8 @@ def beam_model(Ts: float = 1.0 / 128.0, params: ModalBeamParameters | None = Non
             "the suspension stiffness matrix [[k_y, k_yrz], [k_yrz, k_rz]] must be positive "
             f"semi-definite; got k_y={k_y}, k_rz={k_r}, k_yrz={k_c}"
         )
+    import scipy.linalg  # imported where used (start-up time)
+
     lam, phi = scipy.linalg.eigh(K, M)  # phi^T M phi = I
     w_r = np.sqrt(np.clip(lam, 0.0, None))
     C = M @ phi @ np.diag(2.0 * zr * w_r) @ phi.T @ M

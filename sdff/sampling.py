@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING
 from math import factorial
 
 import numpy as np
-from scipy.linalg import expm
 
 from sdff._validation import check_int, check_positive
 
@@ -183,6 +182,8 @@ def zoh_discretize(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, 
     M = np.zeros((nx + p, nx + p))
     M[:nx, :nx] = A * h
     M[:nx, nx:] = B * h
+    from scipy.linalg import expm  # imported where used (start-up time)
+
     E = expm(M)
     return E[:nx, :nx], E[:nx, nx:]
 

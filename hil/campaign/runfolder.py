@@ -18,10 +18,21 @@ crash never leaves a half-written file; the temporaries of a killed write are re
 the next time the folder is locked. Files are created like :func:`open` creates them
 (mode ``0o666`` minus the umask: 0644 under the usual umask 022), folders 0755.
 
-The trial files are the source of truth. ``trials.jsonl`` is appended with one
-``write`` + ``fsync`` per trial; a line torn by a crash is ignored when read and cut off
-when the folder is next locked. ``summary.json`` is written whole at the start and the
-end (or interruption) of a campaign, never per trial.
+The trial files are the source of truth. ``trials.jsonl`` holds one line per trial; a line
+torn by a crash is ignored when read and cut off when the folder is next locked.
+``summary.json`` is written whole at the start and the end (or interruption) of a
+campaign, never per trial.
+
+A campaign writes each trial as one *group* (:meth:`RunFolder.write_trial_group`): the
+trial file (temporary, then renamed: never half there) and its ``trials.jsonl`` line are
+written, then synced once -- one ``fsync`` of the trial file, of ``trials/`` and of
+``trials.jsonl`` -- by a background thread while the next trial runs. The next group
+waits for that sync before it writes, and :meth:`RunFolder.sync_pending` (called by
+:meth:`RunFolder.write_summary` and :meth:`RunFolder.unlock`) waits for the last one. So a
+process killed at any moment (``kill -9``) loses at most the trial in progress: what was
+written is in the kernel, whatever the sync was doing; a machine that loses power loses
+at most the trial in progress and the group whose sync was under way (its trial file
+then fails :meth:`RunFolder.verify`, which names it: delete it and resume).
 
 A campaign holds :meth:`RunFolder.lock` (``fcntl.flock`` on ``run.lock``) for its whole
 life; the kernel drops the lock when the process ends, however it ends, so a lock left
@@ -45,6 +56,7 @@ import re
 import secrets
 import socket
 import sys
+import threading
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -216,6 +228,40 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     _fsync_dir(path.parent)
 
 
+def _close_all(fds: list[int]) -> None:
+    for fd in fds:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+def _write_renamed(path: Path, data: bytes) -> int:
+    """Write ``data`` to a temporary beside ``path`` and rename it over ``path`` (no sync); return its open descriptor."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            fd = os.open(tmp, flags, 0o666)
+            break
+        except FileExistsError:
+            continue
+    else:  # pragma: no cover - 100 collisions of 32 random bits
+        raise FileExistsError(f"could not create a temporary file for {str(path)!r} in 100 attempts")
+    try:
+        _write_all(fd, data)
+        os.replace(tmp, path)
+    except BaseException:
+        os.close(fd)
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return fd
+
+
 def atomic_write_json(path: str | Path, obj: Any) -> None:
     """Atomically write ``obj`` as indented JSON (NaN/inf are refused)."""
     atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
@@ -297,6 +343,8 @@ class RunFolder:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._lock_fd: int | None = None
+        self._sync: threading.Thread | None = None  # the last group's sync (write_trial_group)
+        self._sync_error: BaseException | None = None
 
     def __repr__(self) -> str:
         return f"RunFolder({str(self.path)!r}{', locked' if self.locked else ''})"
@@ -418,7 +466,11 @@ class RunFolder:
         return self
 
     def unlock(self) -> None:
-        """Release the lock (no-op when not held); the holder record is cleared."""
+        """Wait for the last group's sync, then release the lock (no-op when not held); the holder record is cleared."""
+        try:
+            self.sync_pending()
+        except OSError:
+            pass  # reported by the sync_pending of the campaign's last summary already
         fd, self._lock_fd = self._lock_fd, None
         if fd is None:
             return
@@ -678,6 +730,72 @@ class RunFolder:
         atomic_write_bytes(path, buf.getvalue())
         return path
 
+    def write_trial_group(self, j: int, arrays: dict[str, Any], record: dict[str, Any],
+                          *, background: bool = True) -> Path:
+        """Write trial ``j``'s file and its ``trials.jsonl`` line, then sync them once (see the module docstring).
+
+        Waits for the previous group's sync first (:meth:`sync_pending`), so at most one
+        group is ever not yet on disk. The trial file is written to a temporary and renamed
+        (atomic), then the record line is appended; then one ``fsync`` each of the trial
+        file, of ``trials/`` and of ``trials.jsonl`` -- in a background thread, or before
+        returning with ``background=False``.
+
+        Parameters
+        ----------
+        j : int
+            Trial index.
+        arrays : dict
+            The trial's arrays (as for :meth:`write_trial`).
+        record : dict
+            Its JSON-serialisable summary line (as for :meth:`append_record`).
+        background : bool
+            Sync in a background thread (the caller goes on with the next trial).
+
+        Returns
+        -------
+        Path
+            The trial file.
+        """
+        self.sync_pending()
+        line = (json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n").encode()
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+        path = self.trial_path(j)
+        fds = [_write_renamed(path, buf.getvalue())]
+        try:
+            fds.append(os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY))
+            fds.append(self._append_line(line))
+        except BaseException:
+            _close_all(fds)
+            raise
+        if background:
+            self._sync = threading.Thread(target=self._sync_group, args=(fds,), name=f"runfolder-sync-{j}",
+                                          daemon=True)
+            self._sync.start()
+        else:
+            self._sync_group(fds)
+            self.sync_pending()
+        return path
+
+    def _sync_group(self, fds: list[int]) -> None:
+        try:
+            for fd in fds:
+                os.fsync(fd)
+        except OSError as exc:
+            self._sync_error = exc
+        finally:
+            _close_all(fds)
+
+    def sync_pending(self) -> None:
+        """Wait for the last group's sync (:meth:`write_trial_group`); raise its :class:`OSError`, if any."""
+        t, self._sync = self._sync, None
+        if t is not None:
+            t.join()
+        err, self._sync_error = self._sync_error, None
+        if err is not None:
+            raise OSError(err.errno, f"syncing the last trial of run folder {str(self.path)!r} to disk failed: "
+                                     f"{err.strerror}") from err
+
     def read_trial(self, j: int) -> dict[str, np.ndarray]:
         """All arrays of trial ``j`` (:class:`FileNotFoundError` if absent, :class:`RunFolderCorrupt` if unreadable)."""
         p = self.trial_path(j)
@@ -702,7 +820,8 @@ class RunFolder:
         return done
 
     def write_summary(self, summary: dict[str, Any]) -> None:
-        """Atomically write ``summary.json`` (at a campaign's start and end; per trial use :meth:`append_record`)."""
+        """Atomically write ``summary.json`` (at a campaign's start and end), after the last group's sync."""
+        self.sync_pending()
         atomic_write_json(self.summary_path, summary)
 
     def read_summary(self) -> dict[str, Any]:
@@ -734,6 +853,14 @@ class RunFolder:
         if not isinstance(record, dict):
             raise TypeError(f"record must be a dict; got {type(record).__name__}")
         line = (json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n").encode()
+        fd = self._append_line(line)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+    def _append_line(self, line: bytes) -> int:
+        """Append ``line`` to ``trials.jsonl`` (a torn last line cut off first); return the open descriptor."""
         self.path.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.records_path, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_CLOEXEC, 0o666)
         try:
@@ -741,9 +868,10 @@ class RunFolder:
             if size and os.pread(fd, 1, size - 1) != b"\n":
                 os.ftruncate(fd, self._records_end(fd, size))
             _write_all(fd, line)
-            os.fsync(fd)
-        finally:
+        except BaseException:
             os.close(fd)
+            raise
+        return fd
 
     def reset_records(self, records: Iterable[dict[str, Any]] = ()) -> None:
         """Atomically replace ``trials.jsonl`` with ``records`` (e.g. rebuilt from the trial files on resume)."""

@@ -1,7 +1,9 @@
 """The run-folder sink: every trial's arrays and its summary record go to the run folder.
 
-Per trial: ``trials/trial_NNN.npz`` (atomic) and one line of ``trials.jsonl`` (append,
-O(1)); ``summary.json`` is written by the campaign at its start and end only.
+Per trial, one group (:meth:`hil.campaign.runfolder.RunFolder.write_trial_group`):
+``trials/trial_NNN.npz`` (atomic) and one line of ``trials.jsonl`` (append, O(1)), synced
+once in the background while the next trial runs; ``summary.json`` is written by the
+campaign at its start and end only.
 """
 
 from __future__ import annotations
@@ -24,8 +26,7 @@ class RunFolderSink:
     def trial(self, record: TrialRecord) -> None:
         if record.replayed:
             return
-        self.folder.write_trial(record.index, record.arrays)
-        self.folder.append_record(record.summary)
+        self.folder.write_trial_group(record.index, record.arrays, record.summary)
 
     def close(self, status: str, reason: str | None) -> str | None:
         return None
