@@ -21,6 +21,7 @@ from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteF
                              check_out_file, out_dir_callback)
 
 from hil.cli import checks
+from hil.cli.cache import cache as _cache_command
 
 __all__ = ["main"]
 
@@ -609,6 +610,9 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
         run_server(config, emu)
     except OSError as exc:
         raise click.ClickException(str(exc)) from None
+
+
+main.add_command(_cache_command, name="cache")  # the body lives in hil/cli/cache.py
 
 
 if __name__ == "__main__":  # pragma: no cover
