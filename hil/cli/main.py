@@ -452,8 +452,12 @@ SERVE_MAX_DURATION = 30 * 86400.0
 @click.option("--retry-failed", is_flag=True, help="With --resume: run the failed points again too.")
 @click.option("--figure/--no-figure", default=True, show_default=True, help="Write sweep.png at the end.")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr.")
+@click.option("--transfer", type=click.Choice(["auto", "dask", "shared"]), default="auto", show_default=True,
+              help="dask: workers send each finished point back (no shared --out needed); shared: workers write "
+                   "--out themselves; auto: dask with --scheduler, shared otherwise.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, progress, as_json) -> None:
+def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, progress, transfer,
+          as_json) -> None:
     """Run one ILC campaign per point of SPEC.toml on a Dask cluster (format: README, "Sweeps").
 
     Exit status: 0 every point done, 3 some points failed (their reasons are in
@@ -474,7 +478,7 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         spec = load_spec(spec_file)
         summary = run_sweep(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume,
                             retry_failed=retry_failed, figure=figure, progress=progress,
-                            spec_text=spec_file.read_text())
+                            spec_text=spec_file.read_text(), transfer=transfer)
     except SweepSpecError as exc:  # the SPEC itself: bad input
         raise BadInput(str(exc)) from None
     except SweepError as exc:  # the sweep folder (exists, locked, another SPEC)

@@ -16,8 +16,13 @@ arrives, with a progress bar on stderr.
   queued points return at once), results that arrive within ``grace_s`` are recorded,
   the rest are cancelled, the client and the LocalCluster are closed; the sweep folder is
   resumable (``resume=True`` runs only the points without a row).
-* Workers of an existing cluster must import this package (the same version) and write
-  the sweep folder at the same path: on several machines, a shared file system.
+* Workers of an existing cluster must import this package (the same version). By default
+  (``transfer="auto"``: ``"dask"`` with ``scheduler``, ``"shared"`` with a LocalCluster)
+  they need no access to the sweep folder: each runs its points in a scratch folder and
+  sends every finished point's files back through Dask, compressed; this process writes
+  them into the point's folder, synced, before the point's row
+  (:mod:`hil.sweep.shipping`). With ``transfer="shared"`` the workers write the point
+  folders themselves, at the same path: on several machines, a shared file system.
 """
 
 from __future__ import annotations
@@ -81,6 +86,7 @@ class _Session:
         self.cols = list(spec.iter_columns(points))
         self.progress = progress
         self.done = self.failed = 0
+        self.ship = False  # the workers send the point folders back (hil.sweep.shipping)
         self.by_status: dict[str, int] = {}
 
     def record(self, p: Point, res: dict[str, Any]) -> None:
@@ -114,7 +120,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
               workers: int | None = None, scheduler: str | None = None, resume: bool = False,
               retry_failed: bool = False, progress: bool = True, figure: bool = True,
               spec_text: str | None = None, grace_s: float = 10.0,
-              connect_timeout_s: float = 60.0) -> dict[str, Any]:
+              connect_timeout_s: float = 60.0, transfer: str = "auto") -> dict[str, Any]:
     """Run (or resume) a sweep and return its session summary.
 
     Parameters
@@ -144,6 +150,8 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         On interruption: how long to wait for running campaigns to end their trial.
     connect_timeout_s : float
         How long to wait for the scheduler and its first worker.
+    transfer : {"auto", "dask", "shared"}
+        How the point folders reach the sweep folder (module docstring).
 
     Returns
     -------
@@ -160,6 +168,9 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         raise SweepError(f"scheduler must be an address like tcp://HOST:PORT; got scheduler={scheduler!r}")
     if retry_failed and not resume:
         raise SweepError("retry_failed needs resume=True (a new sweep has no failed points)")
+    if transfer not in ("auto", "dask", "shared"):
+        raise SweepError(f"transfer must be 'auto', 'dask' or 'shared'; got transfer={transfer!r}")
+    ship = transfer == "dask" or (transfer == "auto" and scheduler is not None)
     points = spec.points()
     if resume:
         if out is None:
@@ -190,6 +201,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         todo = [p for p in points if p.index not in done]
         bar = SweepProgress(len(points), len(done), enabled=progress)
         session = _Session(spec, folder, table, points, bar)
+        session.ship = ship
         if todo:
             status, timing = _run(session, todo, workers, scheduler, grace_s, connect_timeout_s)
         else:  # nothing to run: no cluster
@@ -270,7 +282,8 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
         s.progress.start()
         for p in todo:
             fut = client.submit(run_point, p.index, str(s.folder.point_dir(p.index).resolve()), p.scenario,
-                                stop.name, key=f"hil-sweep-{token}-p{p.index:05d}", pure=False)
+                                stop.name, ship=s.ship, seed_files=_seed_files(s, p),
+                                key=f"hil-sweep-{token}-p{p.index:05d}", pure=False)
             futures[fut] = p
         ac = as_completed(list(futures))
         threads = sum(client.nthreads().values())
@@ -313,9 +326,27 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
     return status, timing
 
 
+def _seed_files(s: _Session, p: Point) -> dict[str, bytes] | None:
+    """What the client has of a point it ships (a partial folder of an earlier session), or None."""
+    if not s.ship:
+        return None
+    from hil.sweep.shipping import pack_folder
+
+    return pack_folder(s.folder.point_dir(p.index)) or None
+
+
 def _collect(s: _Session, p: Point, fut: Any) -> None:
     try:
         res = fut.result()
     except Exception as exc:  # noqa: BLE001 - KilledWorker, a lost connection, ...
         res = _failure(p, exc)
+    files = res.pop("folder", None)
+    if files:  # shipped back: on disk (synced) before the row, also for an interrupted point (resumable)
+        from hil.sweep.shipping import write_point_files
+
+        try:
+            write_point_files(files, s.folder.point_dir(p.index))
+        except Exception as exc:  # noqa: BLE001 - a point whose files cannot be written is a failed point
+            res = {**res, "status": "failed", "reason": f"writing the point's files failed: "
+                                                        f"{type(exc).__name__}: {exc}"}
     s.record(p, res)

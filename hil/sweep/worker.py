@@ -8,9 +8,14 @@ worker died, or the sweep is resumed) the campaign is *resumed* from its last co
 trial, so a worker killed mid-campaign loses at most the trial in progress. Any exception
 becomes a ``failed`` row with its reason; nothing is raised to the scheduler.
 
-Per worker process, the feedback design of a plant (the costliest part of the set-up, a
-pure function of the beam parameters and Ts) is cached (:func:`install_setup_cache`), so
-points that share a plant share it.
+Per worker process, the design of a plant (feedback and learning model, the costliest
+part of the set-up, a pure function of the beam parameters and Ts) is cached in memory and
+on disk (:mod:`hil.linear.design_cache`), so points that share a plant share it and a
+worker whose design is cached never imports python-control; :class:`WarmUp` loads the
+nominal machine's design when the worker starts. No point draws figures.
+
+Without a shared file system (``ship=True``) the campaign runs in a scratch folder of the
+worker and its files go back to the client in the result (:mod:`hil.sweep.shipping`).
 
 The stop flag: the sweep client sets a :class:`distributed.Event`; a campaign checks it
 after a trial, at most once a second (:class:`StopSink`), and ends as ``interrupted``
@@ -21,7 +26,9 @@ from __future__ import annotations
 
 import functools
 import os
+import shutil
 import socket
+import tempfile
 import threading
 import time
 from collections import OrderedDict
@@ -86,10 +93,13 @@ class WarmUp(WorkerPlugin):
     idempotent = True
 
     def setup(self, worker: Any = None) -> None:
-        """Import :mod:`hil.campaign.learn` and install :func:`install_setup_cache`."""
-        import hil.campaign.learn  # noqa: F401  (numpy, scipy, control, mujoco, the emulator)
+        """Import :mod:`hil.campaign.learn` and load the nominal machine's design (:mod:`hil.linear.design_cache`)."""
+        import hil.campaign.learn  # noqa: F401  (numpy, mujoco, the emulator)
+        from hil.linear.design_cache import campaign_design
+        from hil.model.conditions import CONTROL_TS
 
         install_setup_cache()
+        campaign_design(None, CONTROL_TS)
 
     def teardown(self, worker: Any = None) -> None:
         """Nothing to release."""
@@ -175,7 +185,8 @@ def _run_with_lock_wait(fn: Any, wait_s: float) -> Any:
 
 
 def run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: str | None = None,
-              lock_wait_s: float = LOCK_WAIT_S) -> dict[str, Any]:
+              lock_wait_s: float = LOCK_WAIT_S, *, ship: bool = False,
+              seed_files: dict[str, bytes] | None = None) -> dict[str, Any]:
     """Run (or resume) the campaign of one point; return its result (never raises).
 
     Parameters
@@ -190,14 +201,40 @@ def run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: st
         Name of the sweep's stop :class:`distributed.Event`.
     lock_wait_s : float
         How long to wait for a run folder locked by an earlier task of this point.
+    ship : bool
+        No shared file system: run in a scratch folder of this worker (``run_dir`` only
+        names the point) and return its files as ``folder`` (:func:`hil.sweep.shipping.pack_folder`).
+    seed_files : dict, optional
+        With ``ship``: the files the client already has for this point (a partial
+        folder), to resume from.
 
     Returns
     -------
     dict
         ``point, status, reason, trials_run, resumed_from, metrics, theta, wall_s,
-        physics_s, worker``; ``status`` is the campaign's (``completed``, ``aborted``,
-        ``diverged``, ``interrupted``) or ``failed`` (an exception: ``reason`` names it).
+        physics_s, worker`` (and ``folder`` with ``ship``); ``status`` is the campaign's
+        (``completed``, ``aborted``, ``diverged``, ``interrupted``) or ``failed`` (an
+        exception: ``reason`` names it).
     """
+    if not ship:
+        return _run_point(index, run_dir, scenario, stop_event, lock_wait_s)
+    from hil.sweep.shipping import pack_folder, unpack_folder
+
+    scratch = Path(tempfile.mkdtemp(prefix=f"hil-point-{index:05d}-"))
+    try:
+        local = scratch / "run"
+        if seed_files:
+            unpack_folder(seed_files, local)
+        res = _run_point(index, str(local), scenario, stop_event, lock_wait_s)
+        if res["status"] != "failed" or local.is_dir():
+            res["folder"] = pack_folder(local)
+        return res
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: str | None,
+               lock_wait_s: float) -> dict[str, Any]:
     t0 = time.perf_counter()
     worker = f"{socket.gethostname()}:{os.getpid()}"
     base = {"point": index, "worker": worker, "metrics": {}, "theta": {}, "trials_run": 0, "resumed_from": None,
