@@ -3,6 +3,15 @@
 the emulator, and the campaign's wall time with and without Rerun streaming.
 
 Usage: ``python scripts/bench_campaign.py [--trials 20] [--repeats 3] [--out runs/bench] [--json]``
+or ``python scripts/bench_campaign.py --startup [--repeats 5] [--before /work/main] [--json]``
+
+``--startup``: the default 20-trial campaign from the shell (``python -m hil.cli campaign``),
+wall time over its own physics time (``summary.json`` ``timing.physics_s``), and the
+run-folder writes (every ``RunFolder`` write method, timed in the campaign's process) as a
+fraction of an in-process campaign's wall time; variants run interleaved, ``--repeats``
+rounds, medians reported with the 1-min load. Variants: this tree with the design cached,
+with figures, with the cache off (``HIL_CACHE_DIR=off``: what a cache miss costs), and,
+with ``--before CHECKOUT``, another checkout (e.g. main before this work) run the same way.
 
 * matrix: final-trial RMS e[k] and e(t) per axis for {diagonal, full} x {multirate} and
   {full} x {backward, multirate}, each with 1 um sensor quantization and without;
@@ -16,8 +25,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -26,13 +38,114 @@ from hil.campaign.figures import compare_figure
 from hil.campaign.scenario import resolve_scenario
 
 
+# a campaign in a child process: wall of the whole process (imports included) is measured by
+# the parent; the child times run_campaign and every RunFolder write method it calls
+_CHILD = """
+import json, sys, time
+t_start = time.perf_counter()
+from hil.campaign import runfolder
+spent = [0.0]
+def timed(f):
+    def g(*a, **k):
+        t0 = time.perf_counter()
+        try:
+            return f(*a, **k)
+        finally:
+            spent[0] += time.perf_counter() - t0
+    return g
+for name in ("create", "write_trial", "write_trial_group", "append_record", "write_summary", "reset_records",
+             "write_manifest", "write_scenario"):
+    if hasattr(runfolder.RunFolder, name):
+        setattr(runfolder.RunFolder, name, timed(getattr(runfolder.RunFolder, name)))
+from hil.campaign.learn import run_campaign
+from hil.campaign.scenario import resolve_scenario
+t0 = time.perf_counter()
+s = run_campaign(resolve_scenario(None, {"trials": int(sys.argv[2])}), sys.argv[1], figures=False)
+wall = time.perf_counter() - t0
+print(json.dumps({"wall_s": wall, "writes_s": spent[0], "physics_s": s["timing"]["physics_s"]}))
+"""
+
+
+def _load1() -> float:
+    return round(os.getloadavg()[0], 2)
+
+
+def _shell_run(tree: Path, out: Path, trials: int, figures: bool, cache: str | None) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    if cache is not None:
+        env["HIL_CACHE_DIR"] = cache
+    cmd = [sys.executable, "-m", "hil.cli", "campaign", "--trials", str(trials), "--out", str(out),
+           "--figures" if figures else "--no-figures"]
+    load = _load1()
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, cwd=tree, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    physics = json.loads((out / "summary.json").read_text())["timing"]["physics_s"]
+    return {"wall_s": wall, "physics_s": physics, "ratio": wall / physics, "load1": load}
+
+
+def _in_process(tree: Path, out: Path, trials: int, cache: str | None) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    if cache is not None:
+        env["HIL_CACHE_DIR"] = cache
+    load = _load1()
+    r = json.loads(subprocess.run([sys.executable, "-c", _CHILD, str(out), str(trials)], env=env, cwd=tree,
+                                  check=True, capture_output=True, text=True).stdout)
+    return {**r, "writes_fraction": r["writes_s"] / r["wall_s"], "load1": load}
+
+
+def startup(args: argparse.Namespace) -> None:
+    """The ``--startup`` benchmark (module docstring)."""
+    here = Path(__file__).resolve().parents[1]
+    cache = str((args.out / "design_cache").resolve())
+    variants = {"cached_no_figures": (here, False, cache), "cached_figures": (here, True, cache),
+                "cache_off_no_figures": (here, False, "off")}
+    if args.before is not None:
+        variants["before_no_figures"] = (args.before.resolve(), False, None)
+        variants["before_figures"] = (args.before.resolve(), True, None)
+    _shell_run(here, args.out / "warm", args.trials, False, cache)  # fills the cache
+    shell: dict[str, list] = {k: [] for k in variants}
+    inproc: dict[str, list] = {k: [] for k in ("after", "before") if k == "after" or args.before is not None}
+    for rep in range(args.repeats):
+        for name, (tree, figures, c) in variants.items():
+            shell[name].append(_shell_run(tree, args.out / f"{name}_{rep}", args.trials, figures, c))
+        for name in inproc:
+            tree, c = (here, cache) if name == "after" else (args.before.resolve(), None)
+            inproc[name].append(_in_process(tree, args.out / f"inproc_{name}_{rep}", args.trials, c))
+    med = statistics.median
+    res = {"trials": args.trials, "repeats": args.repeats,
+           "shell": {k: {"wall_s": med(r["wall_s"] for r in v), "physics_s": med(r["physics_s"] for r in v),
+                         "wall_over_physics": med(r["ratio"] for r in v), "load1": [r["load1"] for r in v]}
+                     for k, v in shell.items()},
+           "in_process_writes": {k: {"wall_s": med(r["wall_s"] for r in v), "writes_s": med(r["writes_s"] for r in v),
+                                     "writes_fraction": med(r["writes_fraction"] for r in v),
+                                     "load1": [r["load1"] for r in v]} for k, v in inproc.items()}}
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return
+    print(f"default {args.trials}-trial campaign from the shell, medians of {args.repeats} interleaved rounds:")
+    for k, v in res["shell"].items():
+        print(f"  {k:22s} wall {v['wall_s']:.2f} s, physics {v['physics_s']:.2f} s, wall/physics "
+              f"{v['wall_over_physics']:.2f}x; 1-min load {v['load1']}")
+    for k, v in res["in_process_writes"].items():
+        print(f"  run-folder writes, in process ({k}): {v['writes_s'] * 1e3:.1f} ms of {v['wall_s']:.2f} s "
+              f"= {v['writes_fraction']:.1%}; 1-min load {v['load1']}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", type=Path, default=Path("runs/bench"))
+    ap.add_argument("--startup", action="store_true", help="the start-up and run-folder-write benchmark only")
+    ap.add_argument("--before", type=Path, default=None, help="with --startup: a checkout to compare against")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    if args.startup:
+        if args.out.exists():
+            shutil.rmtree(args.out)
+        startup(args)
+        return
     if args.out.exists():
         shutil.rmtree(args.out)
     configs = [("diagonal", "multirate"), ("full", "multirate"), ("full", "backward")]

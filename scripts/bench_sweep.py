@@ -16,7 +16,7 @@ All in one run, on the default campaign (the paper's section 6.2: 20 trials of 2
   submission to the last row; the physics time of every campaign from its row.
 
 Reported: ``overhead = points wall / sum(physics) - 1`` of the 1-worker sweep (the target
-is <= 15 %: set-up, run-folder writes, Dask, the table), the throughput ratio 2 workers / 1
+is <= 10 %: set-up, run-folder writes, Dask, the table), the throughput ratio 2 workers / 1
 worker (target >= 1.8 on 2 idle cores), the load average around every phase (the machine
 may be shared), and the extrapolated wall time of 1000 default campaigns here (2 workers)
 and on a 64-core machine (64 workers, at the 1-worker rate per core times the measured
@@ -42,9 +42,9 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def _sweep(spec, out: Path, workers: int) -> dict:
+def _sweep(spec, out: Path, workers: int, transfer: str = "shared") -> dict:
     load0 = _load()
-    s = run_sweep(spec, out, workers=workers, progress=False, figure=False)
+    s = run_sweep(spec, out, workers=workers, progress=False, figure=False, transfer=transfer)
     rows = ResultsTable.read(out / "results.csv")
     assert s["failed"] == 0 and len(rows) == len(spec), s
     physics = [float(r["physics_s"]) for r in rows]
@@ -98,6 +98,8 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=8, help="campaigns per phase")
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--out", type=Path, default=Path("runs/bench_sweep"))
+    ap.add_argument("--transfer", choices=["shared", "dask"], default="shared",
+                    help="how the sweeps' points reach the sweep folder (hil sweep --transfer)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.points < 2 or args.trials < 1:
@@ -116,8 +118,9 @@ def main() -> None:
         physics.append(s["timing"]["physics_s"])
     res["in_process"] = {"wall_s_median": statistics.median(walls), "physics_s_median": statistics.median(physics),
                          "overhead": sum(walls) / sum(physics) - 1, "loadavg_before": load0, "loadavg_after": _load()}
-    one = res["sweep_1_worker"] = _sweep(spec, args.out / "sweep1", 1)
-    two = res["sweep_2_workers"] = _sweep(spec, args.out / "sweep2", 2)
+    res["transfer"] = args.transfer
+    one = res["sweep_1_worker"] = _sweep(spec, args.out / "sweep1", 1, args.transfer)
+    two = res["sweep_2_workers"] = _sweep(spec, args.out / "sweep2", 2, args.transfer)
     c1 = _plain_processes(args.out / "control1", args.points, args.trials, 1)
     c2 = _plain_processes(args.out / "control2", args.points, args.trials, 2)
     res["control_plain_processes"] = {
@@ -130,6 +133,7 @@ def main() -> None:
     eff = min(1.0, res["throughput_2_over_1"] / 2)
     res["extrapolated_1000_s"] = {
         "this_machine_2_workers": two["cluster_start_s"] + 1000 / two["campaigns_per_s"],
+        "this_machine_plain_2_processes": 1000 * c2["wall_s"] / args.points,
         "64_cores": one["cluster_start_s"] + 1000 / (64 * one["campaigns_per_s"] * eff),
         "64_cores_ideal": one["cluster_start_s"] + 1000 / (64 * one["campaigns_per_s"]),
         "assumptions": "64 workers of this machine's per-core speed at the measured 2-worker parallel efficiency "
@@ -145,7 +149,7 @@ def main() -> None:
         print(f"sweep {r['workers']} w  : cluster start {r['cluster_start_s']:.1f} s, {args.points} campaigns in "
               f"{r['points_wall_s']:.2f} s ({r['campaigns_per_s']:.3f}/s), physics median {r['physics_s_median']:.3f} s;"
               f" load {r['loadavg_before']} -> {r['loadavg_after']}")
-    print(f"overhead of the sweep (1 worker) over the physics: {res['overhead_1_worker']:+.1%} (target <= 15 %): "
+    print(f"overhead of the sweep (1 worker) over the physics: {res['overhead_1_worker']:+.1%} (target <= 10 %): "
           f"in the campaign {one['in_campaign_overhead']:+.1%}, dispatch {one['dispatch_overhead']:+.1%}")
     print(f"throughput 2 workers / 1 worker: {res['throughput_2_over_1']:.2f}x (target >= 1.8x on 2 idle cores)")
     c = res["control_plain_processes"]
@@ -153,8 +157,9 @@ def main() -> None:
           f"{c['two']['physics_s_median']:.3f} s with a second one beside it ({c['physics_slowdown_in_parallel']:.2f}x; "
           f"campaign wall {c['campaign_slowdown_in_parallel']:.2f}x)")
     e = res["extrapolated_1000_s"]
-    print(f"1000 default campaigns: {e['this_machine_2_workers'] / 60:.1f} min here (2 workers), "
-          f"{e['64_cores'] / 60:.1f} min on 64 cores ({e['64_cores_ideal'] / 60:.1f} min ideal)")
+    print(f"1000 default campaigns here: {e['this_machine_2_workers'] / 60:.1f} min with the sweep (2 workers, "
+          f"transfer {args.transfer}), {e['this_machine_plain_2_processes'] / 60:.1f} min in 2 plain processes "
+          f"(the control); {e['64_cores'] / 60:.1f} min on 64 cores ({e['64_cores_ideal'] / 60:.1f} min ideal)")
 
 
 if __name__ == "__main__":
