@@ -7,7 +7,11 @@ ratios, not the seconds, are the result):
 * ``overhead``: the default paper-like trial (2 s, PD + notch feedback, rigid-body
   feedforward, 1 um quantisation) in process (:class:`hil.loop.EmulatorRunner`) against
   one raw ``mujoco.mj_step(model, data, nstep)`` call for the same number of physics
-  steps on the same model, alternating; overhead = loop / raw - 1 (pinned to one core).
+  steps on the same model, alternating; overhead = loop / raw - 1 (pinned to one core);
+  and against the loop a user would write (``user_loop``: the same MJCF model, 1024 Hz
+  ticks of ``substeps`` physics steps each, a numpy state-space controller with the same
+  K at 128 Hz held over 8 ticks, the sensor readings stored at every tick), alternating
+  too; ratio = loop / user loop.
 * ``batched``: ``--batch`` such trials (different noise seeds) one after the other in
   process against the same trials through :class:`hil.loop.BatchedRunner` with
   ``--workers`` threads, alternating; speed-up = sequential / batched wall time. The
@@ -37,6 +41,25 @@ def _setup(noise: float = 0.0):
     return setup, u_ff
 
 
+def _user_loop(model, K, r: np.ndarray, u_ff: np.ndarray, fine: int, substeps: int, Tu: np.ndarray,
+               Ty: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+    """The loop a user would write around MuJoCo: 128 Hz numpy controller, ZOH over ``fine`` 1024 Hz ticks."""
+    d = mujoco.MjData(model)
+    Ak, Bk, Ck, Dk = (np.asarray(M, float) for M in K)
+    x = np.zeros(Ak.shape[0])
+    N = r.shape[0]
+    out = np.empty((N * fine, sensors.size))
+    for k in range(N):
+        e = r[k] - Ty @ d.sensordata[sensors[:2]]
+        u = Ck @ x + Dk @ e + u_ff[k]
+        x = Ak @ x + Bk @ e
+        d.ctrl[:2] = Tu @ u
+        for i in range(fine):
+            mujoco.mj_step(model, d, substeps)
+            out[k * fine + i] = d.sensordata[sensors]
+    return out
+
+
 def bench_overhead(repeats: int) -> dict:
     from hil.loop import EmulatorRunner
 
@@ -44,12 +67,21 @@ def bench_overhead(repeats: int) -> dict:
     runner = EmulatorRunner(setup.emulator, setup.reference, setup.n_samples, controller=setup.feedback.K)
     core = runner.core
     n_steps = setup.n_samples * runner.fine * core.substeps
-    loop, raw = [], []
+    from hil.loop.controller import controller_matrices
+    from hil.model.beam import decoupling_matrices
+
+    Tu, Ty = decoupling_matrices(setup.emulator.params)
+    K = controller_matrices(setup.feedback.K, runner.Ts)
+    r = setup.reference(np.arange(setup.n_samples) * runner.Ts)
+    loop, raw, user = [], [], []
     runner.run_emulator_trial(u_ff)  # warm-up
     for _ in range(repeats):
         t0 = time.perf_counter()
         runner.run_emulator_trial(u_ff)
         loop.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        _user_loop(core.model, K, r, u_ff, runner.fine, core.substeps, Tu, Ty, core.sensor_index)
+        user.append(time.perf_counter() - t0)
         core.start(0)
         core.data.ctrl[:] = 0.01
         t0 = time.perf_counter()
@@ -62,6 +94,8 @@ def bench_overhead(repeats: int) -> dict:
         "loop_wall_s_median": statistics.median(loop), "raw_mj_step_wall_s_median": statistics.median(raw),
         "loop_overhead_median": statistics.median(ratios),
         "loop_overhead_of_medians": statistics.median(loop) / statistics.median(raw) - 1.0,
+        "user_loop_wall_s_median": statistics.median(user),
+        "loop_over_user_loop_median": statistics.median(a / b for a, b in zip(loop, user)),
         "real_time_factor": sim / statistics.median(loop),
         "us_per_physics_step_raw": 1e6 * statistics.median(raw) / n_steps, "repeats": repeats,
     }
@@ -124,6 +158,8 @@ def main() -> None:
         print(f"in-process trial: {o['real_time_factor']:.1f}x real time; loop overhead over raw mj_step "
               f"{100 * o['loop_overhead_median']:.1f} % (median of {o['repeats']} interleaved pairs; "
               f"{o['us_per_physics_step_raw']:.2f} us per raw physics step)")
+        print(f"in-process trial / the loop a user would write (same model, numpy controller at 128 Hz, ZOH): "
+              f"{o['loop_over_user_loop_median']:.2f}x (median of {o['repeats']} interleaved pairs)")
     if "batched" in res:
         b = res["batched"]
         print(f"batched runner: {b['speedup_median']:.2f}x the trials per second of in-process "
