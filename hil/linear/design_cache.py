@@ -2,10 +2,11 @@
 
 A campaign needs two linear objects before its first trial (:mod:`hil.campaign.learn`):
 
-* the discrete PD + notch feedback ``K`` (:func:`hil.linear.control_design.design_feedback`,
-  designed on the diagonal rigid-body model G_d, section 6.2), and
+* the discrete PD + notch feedback ``K`` (:func:`hil.linear.control_design.machine_feedback`,
+  designed on the machine's diagonal rigid-body model G_d, section 6.2), and
 * the learning model, the process sensitivity :math:`S G_d = (I + G_d K)^{-1} G_d`
-  (:func:`sdff.ilc.process_sensitivity`) that eqs. (45)-(46) are built on.
+  (:func:`sdff.ilc.process_sensitivity` of :func:`hil.linear.control_design.machine_design_model`)
+  that eqs. (45)-(46) are built on.
 
 Both are computed with python-control (its import alone pulls scipy.signal and, through
 ``control.timeplot``, matplotlib). The trial loop and the learner only need their
@@ -15,11 +16,13 @@ cached never imports python-control.
 
 Key
     SHA-256 of the canonical JSON of everything the design depends on: the machine
-    description (every field of :class:`hil.model.beam.BeamParameters`), the design
-    parameters (Ts, the design function's defaults: 5 Hz bandwidth, notch at the first
-    flexible mode), the versions of sdff-hil, python-control, numpy and scipy, a hash of
-    the source files that compute the design, and :data:`CACHE_FORMAT`. Any change gives
-    another key, hence another entry.
+    description (every field of :class:`hil.model.machine.Machine`: its ``machine.toml``
+    tables, the MJCF, the builder's parameters such as the beam's
+    :class:`hil.model.beam.BeamParameters`) and the Python files of its folder (a design
+    hook), the design parameters (Ts; the bandwidth, notch and margin are in the
+    machine's ``[feedback]`` table), the versions of sdff-hil, python-control, numpy and
+    scipy, a hash of the source files that compute the design, and :data:`CACHE_FORMAT`.
+    Any change gives another key, hence another entry.
 Entry
     ``<key>.npz`` (numpy, no pickle) with the matrices and ``meta`` (JSON bytes: the key
     document, the feedback report, created, the SHA-256 of every stored array). It is
@@ -67,7 +70,8 @@ CACHE_ENV: str = "HIL_CACHE_DIR"
 
 #: The source files whose code computes the design (their bytes are part of the key).
 _SOURCES: tuple[str, ...] = ("sdff/feedback.py", "sdff/plants.py", "sdff/ilc.py", "hil/linear/control_design.py",
-                             "hil/linear/euler_bernoulli.py", "hil/linear/design_cache.py", "hil/model/beam.py")
+                             "hil/linear/euler_bernoulli.py", "hil/linear/design_cache.py", "hil/model/beam.py",
+                             "hil/model/machine.py")
 _MATS = ("A", "B", "C", "D")
 _memory: dict[str, "CampaignDesign"] = {}
 _memory_lock = threading.Lock()
@@ -194,14 +198,44 @@ def _static_key_parts() -> dict[str, Any]:
     return dict(_static_doc)
 
 
-def _key_document(params: BeamParameters | None, Ts: float) -> dict[str, Any]:
-    p = BeamParameters() if params is None else params
-    if not isinstance(p, BeamParameters):
-        raise TypeError(f"params must be BeamParameters or None; got {type(params).__name__}")
-    machine = json.loads(json.dumps(dataclasses.asdict(p), allow_nan=False))
+def _jsonable(obj: Any) -> Any:
+    """A JSON image of a machine description (dataclasses, mappings, sequences, paths, arrays)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict) or hasattr(obj, "items"):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return f"{type(obj).__name__}:{obj}"  # e.g. a Path
+
+
+def _as_machine(machine: Any) -> Any:
+    """A :class:`hil.model.machine.Machine` from a Machine, BeamParameters (the beam built with them) or None."""
+    from hil.model.machine import Machine, load_machine
+
+    if isinstance(machine, Machine):
+        return machine
+    if machine is None or isinstance(machine, BeamParameters):
+        return load_machine(None, machine)
+    raise TypeError(f"machine must be a hil.model.machine.Machine, BeamParameters or None; got "
+                    f"{type(machine).__name__}")
+
+
+def _key_document(machine: Any, Ts: float) -> dict[str, Any]:
+    hooks = {}
+    if machine.folder is not None and Path(machine.folder).is_dir():
+        hooks = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(Path(machine.folder).glob("*.py"))}
+    desc = json.loads(json.dumps(_jsonable(machine), allow_nan=False))
     return {"format": CACHE_FORMAT, "what": "campaign design: PD + notch feedback and S G_d",
-            "machine": machine, "design": {"Ts": float(Ts), "bandwidth_hz": 5.0, "notch_hz": "first_flexible",
-                                           "learning_model": "process_sensitivity(nominal_rigid_body_model, K)"},
+            "machine": desc, "machine_python_files": hooks,
+            "design": {"Ts": float(Ts), "feedback": "machine_feedback(machine, Ts)",
+                       "learning_model": "process_sensitivity(machine_design_model(machine, Ts), K)"},
             **_static_key_parts()}
 
 
@@ -209,8 +243,11 @@ def _canonical(obj: Any) -> bytes:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
-def design_key(params: BeamParameters | None, Ts: float) -> str:
-    """The cache key of the design of machine ``params`` (None: the nominal machine) at ``Ts``.
+def design_key(machine: Any, Ts: float) -> str:
+    """The cache key of the design of ``machine`` at ``Ts``.
+
+    ``machine`` is a :class:`hil.model.machine.Machine`, or BeamParameters / None for the
+    beam built with them (None: the nominal beam).
 
     Returns
     -------
@@ -218,7 +255,7 @@ def design_key(params: BeamParameters | None, Ts: float) -> str:
         64 hex digits: SHA-256 of the key document (module docstring).
     """
     Ts = check_positive("Ts", Ts)
-    return hashlib.sha256(_canonical(_key_document(params, Ts))).hexdigest()
+    return hashlib.sha256(_canonical(_key_document(_as_machine(machine), Ts))).hexdigest()
 
 
 # --------------------------------------------------------------------------- entries
@@ -305,23 +342,24 @@ def _write_entry(path: Path, data: bytes) -> None:
             tmp.unlink()
 
 
-def _design_now(params: BeamParameters | None, Ts: float) -> tuple[Any, DiscreteMatrices, DiscreteMatrices]:
+def _design_now(machine: Any, Ts: float) -> tuple[Any, DiscreteMatrices, DiscreteMatrices]:
     """What happens without a cache: python-control designs K and forms S G_d."""
     from sdff.ilc import process_sensitivity
 
-    from hil.linear.control_design import design_feedback, nominal_rigid_body_model
+    from hil.linear.control_design import machine_design_model, machine_feedback
 
-    fb = design_feedback(params, Ts)
-    SG = process_sensitivity(nominal_rigid_body_model(params, Ts), fb.K)
+    fb = machine_feedback(machine, Ts)
+    SG = process_sensitivity(machine_design_model(machine, Ts), fb.K)
     return fb, DiscreteMatrices.of(fb.K), DiscreteMatrices.of(SG)
 
 
-def campaign_design(params: BeamParameters | None, Ts: float, *, use_cache: bool = True) -> CampaignDesign:
-    """The design of machine ``params`` (None: the nominal machine) at ``Ts``, cached.
+def campaign_design(machine: Any, Ts: float, *, use_cache: bool = True) -> CampaignDesign:
+    """The design of ``machine`` at ``Ts``, cached.
 
     Parameters
     ----------
-    params : BeamParameters or None
+    machine : hil.model.machine.Machine, BeamParameters or None
+        The machine (BeamParameters / None: the beam built with them; None the nominal one).
     Ts : float
         Controller sampling time, s.
     use_cache : bool
@@ -334,10 +372,11 @@ def campaign_design(params: BeamParameters | None, Ts: float, *, use_cache: bool
         entry that fails verification is replaced by a fresh design.
     """
     Ts = check_positive("Ts", Ts)
+    machine = _as_machine(machine)
     if not use_cache:
-        fb, K, SG = _design_now(params, Ts)
+        fb, K, SG = _design_now(machine, Ts)
         return CampaignDesign(fb, K, SG, "designed", "")
-    doc = _key_document(params, Ts)
+    doc = _key_document(machine, Ts)
     key = hashlib.sha256(_canonical(doc)).hexdigest()
     with _memory_lock:
         hit = _memory.get(key)
@@ -353,7 +392,7 @@ def campaign_design(params: BeamParameters | None, Ts: float, *, use_cache: bool
         except _BadEntry:
             design = None  # never used: recomputed and rewritten below
     if design is None:
-        fb, K, SG = _design_now(params, Ts)
+        fb, K, SG = _design_now(machine, Ts)
         design = CampaignDesign(fb, K, SG, "designed", key)
         if path is not None:
             try:

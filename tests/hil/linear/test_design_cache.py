@@ -109,7 +109,7 @@ def test_the_key_depends_on_machine_design_and_versions(monkeypatch):
         monkeypatch.undo()
     with pytest.raises(ValueError, match="Ts"):
         dc.design_key(None, -1.0)
-    with pytest.raises(TypeError, match="params must be BeamParameters"):
+    with pytest.raises(TypeError, match="machine must be a hil.model.machine.Machine"):
         dc.design_key({"density": 1.0}, TS)
 
 
