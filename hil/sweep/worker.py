@@ -24,63 +24,21 @@ after a trial, at most once a second (:class:`StopSink`), and ends as ``interrup
 
 from __future__ import annotations
 
-import functools
 import os
 import shutil
 import socket
 import tempfile
-import threading
 import time
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
 from distributed import WorkerPlugin
 
-__all__ = ["run_point", "install_setup_cache", "WarmUp", "StopSink", "LOCK_WAIT_S"]
+__all__ = ["run_point", "WarmUp", "StopSink", "LOCK_WAIT_S"]
 
 #: How long a point waits for its run folder's lock (held by a campaign of an earlier,
 #: cancelled task of the same point on a cluster that outlives the client) before failing.
 LOCK_WAIT_S: float = 300.0
-
-_CACHE_SIZE = 32
-_cache_lock = threading.Lock()
-
-
-def install_setup_cache(maxsize: int = _CACHE_SIZE) -> None:
-    """Cache :func:`hil.linear.control_design.design_feedback` per process, as the set-up calls it.
-
-    :meth:`hil.campaign.setup.TrialSetup.build` calls ``design_feedback(params, Ts)``; the result is
-    a pure function of the (frozen, hashable) :class:`hil.model.beam.BeamParameters` and Ts, and
-    is only read afterwards. The wrapper keeps the ``maxsize`` most recent designs; calls
-    with other arguments go to the original. Idempotent.
-    """
-    from hil.campaign import setup as trial_module
-
-    if getattr(trial_module.design_feedback, "sweep_cache", None) is not None:
-        return
-    original = trial_module.design_feedback
-    cache: OrderedDict[tuple, Any] = OrderedDict()
-
-    @functools.wraps(original)
-    def design_feedback(params: Any = None, Ts: float = 1.0 / 128.0, *args: Any, **kwargs: Any) -> Any:
-        if args or kwargs:
-            return original(params, Ts, *args, **kwargs)
-        key = (params, float(Ts))
-        with _cache_lock:
-            if key in cache:
-                cache.move_to_end(key)
-                return cache[key]
-        design = original(params, Ts)
-        with _cache_lock:
-            cache[key] = design
-            while len(cache) > maxsize:
-                cache.popitem(last=False)
-        return design
-
-    design_feedback.sweep_cache = cache  # type: ignore[attr-defined]
-    trial_module.design_feedback = design_feedback
-
 
 class WarmUp(WorkerPlugin):
     """Worker plugin: import the campaign stack and install the set-up cache at worker start.
@@ -98,7 +56,6 @@ class WarmUp(WorkerPlugin):
         from hil.linear.design_cache import campaign_design
         from hil.model.conditions import CONTROL_TS
 
-        install_setup_cache()
         campaign_design(None, CONTROL_TS)
 
     def teardown(self, worker: Any = None) -> None:
@@ -244,7 +201,6 @@ def _run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: s
         return {**base, "status": "interrupted", "reason": "sweep stopped before the point started",
                 "wall_s": 0.0}
     try:
-        install_setup_cache()
         from hil.campaign.learn import run_campaign
         from hil.campaign.runfolder import RunFolder
         from hil.campaign.scenario import validate_scenario

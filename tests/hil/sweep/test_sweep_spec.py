@@ -157,25 +157,21 @@ def test_results_table_is_exact_appends_and_cuts_a_torn_line(tmp_path):
         t.create(cols)
 
 
-def test_setup_cache_returns_the_same_design_for_the_same_plant():
-    from hil.campaign import setup as trial_module
-    from hil.sweep.worker import install_setup_cache
+def test_a_worker_designs_each_plant_once_and_shares_it(tmp_path, monkeypatch):
+    import hil.linear.design_cache as dc
+    from hil.linear.control_design import machine_feedback
+    from hil.model.machine import load_machine
 
-    original = trial_module.design_feedback
-    try:
-        install_setup_cache(maxsize=2)
-        install_setup_cache()  # idempotent
-        f = trial_module.design_feedback
-        assert f is not original and f.sweep_cache is not None
-        p = BeamParameters().replace(suspension_stiffness_y=80.0)
-        a = f(p, 1 / 128)
-        assert f(BeamParameters().replace(suspension_stiffness_y=80.0), 1 / 128) is a
-        assert f(None, 1 / 128) is not a and f(BeamParameters(), 1 / 128) is not a
-        assert len(f.sweep_cache) == 2  # maxsize
-        ref = original(p, 1 / 128)
-        assert np.array_equal(np.asarray(ref.K.A), np.asarray(a.K.A))
-    finally:
-        trial_module.design_feedback = original
+    monkeypatch.setenv(dc.CACHE_ENV, str(tmp_path / "cache"))
+    dc._memory.clear()
+    p = BeamParameters().replace(suspension_stiffness_y=80.0)
+    a = dc.campaign_design(p, 1 / 128)
+    b = dc.campaign_design(BeamParameters().replace(suspension_stiffness_y=80.0), 1 / 128)
+    assert a.source == "designed" and b.source == "memory" and b.feedback is a.feedback
+    assert dc.campaign_design(None, 1 / 128).key != a.key  # another plant, another design
+    ref = machine_feedback(load_machine(None, p), 1 / 128)
+    assert np.array_equal(np.asarray(ref.K.A), a.K.A)
+    dc._memory.clear()
 
 
 def test_progress_line_and_eta():
