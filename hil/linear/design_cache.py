@@ -18,8 +18,8 @@ Key
     SHA-256 of the canonical JSON of everything the design depends on: the machine
     description (every field of :class:`hil.model.machine.Machine`: its ``machine.toml``
     tables, the MJCF, the builder's parameters such as the beam's
-    :class:`hil.model.beam.BeamParameters`) and the Python files of its folder (a design
-    hook), the design parameters (Ts; the bandwidth, notch and margin are in the
+    :class:`hil.model.beam.BeamParameters`) and the files of its folder (``machine.toml``,
+    the MJCF, a design hook), the design parameters (Ts; the bandwidth, notch and margin are in the
     machine's ``[feedback]`` table), the versions of sdff-hil, python-control, numpy and
     scipy, a hash of the source files that compute the design, and :data:`CACHE_FORMAT`.
     Any change gives another key, hence another entry.
@@ -228,12 +228,13 @@ def _as_machine(machine: Any) -> Any:
 
 
 def _key_document(machine: Any, Ts: float) -> dict[str, Any]:
-    hooks = {}
-    if machine.folder is not None and Path(machine.folder).is_dir():
-        hooks = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(Path(machine.folder).glob("*.py"))}
+    files = {}
+    if machine.folder is not None and Path(machine.folder).is_dir():  # machine.toml, the MJCF, a design hook
+        files = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(Path(machine.folder).iterdir())
+                 if p.is_file() and p.suffix in (".toml", ".xml", ".py")}
     desc = json.loads(json.dumps(_jsonable(machine), allow_nan=False))
     return {"format": CACHE_FORMAT, "what": "campaign design: PD + notch feedback and S G_d",
-            "machine": desc, "machine_python_files": hooks,
+            "machine": desc, "machine_files": files,
             "design": {"Ts": float(Ts), "feedback": "machine_feedback(machine, Ts)",
                        "learning_model": "process_sensitivity(machine_design_model(machine, Ts), K)"},
             **_static_key_parts()}

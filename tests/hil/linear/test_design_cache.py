@@ -98,7 +98,10 @@ def test_the_cached_design_equals_the_fresh_one(cache):
 
 def test_the_key_depends_on_machine_design_and_versions(monkeypatch):
     base = dc.design_key(None, TS)
-    assert dc.design_key(BeamParameters(), TS) == base  # None is the nominal machine
+    from hil.model.machine import load_machine
+
+    assert dc.design_key(load_machine(None), TS) == base  # None is the nominal machine
+    assert dc.design_key(BeamParameters(), TS) == dc.design_key(BeamParameters(), TS)
     assert dc.design_key(BeamParameters().replace(density=7800.0), TS) != base
     assert dc.design_key(None, TS / 2) != base
     for what, change in (("versions", {"control": "0.0.0"}), ("sources_sha256", "0" * 64)):
