@@ -452,9 +452,9 @@ SERVE_MAX_DURATION = 30 * 86400.0
 @click.option("--retry-failed", is_flag=True, help="With --resume: run the failed points again too.")
 @click.option("--figure/--no-figure", default=True, show_default=True, help="Write sweep.png at the end.")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr.")
-@click.option("--transfer", type=click.Choice(["auto", "dask", "shared"]), default="auto", show_default=True,
-              help="dask: workers send each finished point back (no shared --out needed); shared: workers write "
-                   "--out themselves; auto: dask with --scheduler, shared otherwise.")
+@click.option("--transfer", type=click.Choice(["shared", "dask"]), default="shared", show_default=True,
+              help="shared: the workers write --out themselves; dask: they send each finished point back "
+                   "(a cluster without a shared file system).")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, progress, transfer,
           as_json) -> None:

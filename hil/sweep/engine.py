@@ -16,13 +16,15 @@ arrives, with a progress bar on stderr.
   queued points return at once), results that arrive within ``grace_s`` are recorded,
   the rest are cancelled, the client and the LocalCluster are closed; the sweep folder is
   resumable (``resume=True`` runs only the points without a row).
-* Workers of an existing cluster must import this package (the same version). By default
-  (``transfer="auto"``: ``"dask"`` with ``scheduler``, ``"shared"`` with a LocalCluster)
-  they need no access to the sweep folder: each runs its points in a scratch folder and
-  sends every finished point's files back through Dask, compressed; this process writes
-  them into the point's folder, synced, before the point's row
-  (:mod:`hil.sweep.shipping`). With ``transfer="shared"`` the workers write the point
-  folders themselves, at the same path: on several machines, a shared file system.
+* Workers of an existing cluster must import this package (the same version). With
+  ``transfer="shared"`` (the default) the workers write the point folders themselves, at
+  the same path: on several machines, a shared file system. With ``transfer="dask"`` they
+  need no access to the sweep folder: each runs its points in a scratch folder and sends
+  every finished point's files back through Dask, compressed; this process writes them
+  into the point's folder, synced, before the point's row (:mod:`hil.sweep.shipping`).
+  Then a worker that dies mid-campaign costs its point's trials since the point was last
+  sent (the point runs again from the files this process has), not only the trial in
+  progress as with a shared folder.
 """
 
 from __future__ import annotations
@@ -120,7 +122,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
               workers: int | None = None, scheduler: str | None = None, resume: bool = False,
               retry_failed: bool = False, progress: bool = True, figure: bool = True,
               spec_text: str | None = None, grace_s: float = 10.0,
-              connect_timeout_s: float = 60.0, transfer: str = "auto") -> dict[str, Any]:
+              connect_timeout_s: float = 60.0, transfer: str = "shared") -> dict[str, Any]:
     """Run (or resume) a sweep and return its session summary.
 
     Parameters
@@ -150,7 +152,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         On interruption: how long to wait for running campaigns to end their trial.
     connect_timeout_s : float
         How long to wait for the scheduler and its first worker.
-    transfer : {"auto", "dask", "shared"}
+    transfer : {"shared", "dask"}
         How the point folders reach the sweep folder (module docstring).
 
     Returns
@@ -168,9 +170,9 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         raise SweepError(f"scheduler must be an address like tcp://HOST:PORT; got scheduler={scheduler!r}")
     if retry_failed and not resume:
         raise SweepError("retry_failed needs resume=True (a new sweep has no failed points)")
-    if transfer not in ("auto", "dask", "shared"):
-        raise SweepError(f"transfer must be 'auto', 'dask' or 'shared'; got transfer={transfer!r}")
-    ship = transfer == "dask" or (transfer == "auto" and scheduler is not None)
+    if transfer not in ("dask", "shared"):
+        raise SweepError(f"transfer must be 'shared' or 'dask'; got transfer={transfer!r}")
+    ship = transfer == "dask"
     points = spec.points()
     if resume:
         if out is None:

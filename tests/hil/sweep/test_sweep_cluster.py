@@ -182,7 +182,8 @@ def test_a_sweep_without_a_shared_file_system_ships_points_back(isolated_cluster
     spec_file.write_text(SPEC)
     out = client_dir / "sw"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    cmd = CLI + ["sweep", str(spec_file), "--scheduler", address, "--out", str(out), "--json", "--no-progress"]
+    cmd = CLI + ["sweep", str(spec_file), "--scheduler", address, "--out", str(out), "--json", "--no-progress",
+                 "--transfer", "dask"]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=client_dir, env=env, timeout=300)
     assert res.returncode == 0, res.stderr
     s = json.loads(res.stdout)
@@ -210,7 +211,7 @@ def test_a_sweep_without_a_shared_file_system_ships_points_back(isolated_cluster
     table.rewrite([r for i, r in rows.items() if i != 0])
     table.close()
     res = subprocess.run(CLI + ["sweep", str(spec_file), "--scheduler", address, "--out", str(out), "--resume",
-                                "--json", "--no-progress", "--no-figure"],
+                                "--json", "--no-progress", "--no-figure", "--transfer", "dask"],
                          capture_output=True, text=True, cwd=client_dir, env=env, timeout=300)
     assert res.returncode == 0, res.stderr
     (row0,) = [r for r in ResultsTable.read(out / "results.csv") if int(r["point"]) == 0]
