@@ -16,7 +16,6 @@ LONG_OK = {("hil/model/beam.py", "generate_mjcf")}
 #: Functions still above the limit, each to be split (this list only shrinks).
 LONG_TODO = {
     ("hil/campaign/learn.py", "_run_locked"), ("hil/sweep/engine.py", "run_sweep"),
-    ("hil/campaign/figures.py", "compare_figures"), ("hil/sweep/figure.py", "sweep_figure"),
     ("sdff/ilc.py", "run_ilc"), ("hil/sweep/engine.py", "_run"),
 }
 MAX_LINES = 80

@@ -50,6 +50,13 @@ def finished_run(tmp_path_factory) -> Path:
     return run
 
 
+def free_tcp_port() -> int:
+    """A TCP port on loopback that nothing listens on (bound, then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -180,6 +187,15 @@ CASES = {
                             "--trials"),
     "campaign --rerun save=FOLDER": (lambda t, r: (H, ["campaign", "--rerun", f"save={t}", "--out", str(t / "o")],
                                                    t / "o"), 2, "--rerun"),
+    "campaign --rerun connect=bad:addr": (lambda t, r: (H, ["campaign", "--rerun", "connect=bad:addr", "--out",
+                                                            str(t / "o")], t / "o"), 2, "rerun+http://HOST:PORT/proxy"),
+    "campaign --trials 1000000": (lambda t, r: (H, ["campaign", "--trials", "1000000", "--out", str(t / "o")], t / "o"),
+                                  2, "--trials"),
+    "sweep --scheduler notaurl": (lambda t, r: (H, ["sweep", str(_file(t, "s.toml")), "--scheduler", "notaurl",
+                                                    "--out", str(t / "o")], t / "s.toml"), 2, "tcp://HOST:PORT"),
+    "sweep --scheduler nothing listening": (lambda t, r: (H, ["sweep", str(_file(t, "s.toml")), "--scheduler",
+                                                              f"tcp://127.0.0.1:{free_tcp_port()}", "--out",
+                                                              str(t / "o")], t / "s.toml"), 5, "accept connections"),
     # --plant
     "campaign --plant bad scheme": (lambda t, r: (H, ["campaign", "--plant", "tcp://127.0.0.1:5555", "--out",
                                                       str(t / "o")], t / "o"), 2, "udp://"),
@@ -308,11 +324,11 @@ def test_bad_input_end_to_end_no_traceback(name, tmp_path, finished_run):
 
 
 def test_the_exit_codes_are_the_documented_ones():
-    """The README's table lists exactly the codes of sdff.cli.usererrors."""
+    """The docs' table (docs/guide/usage.md) lists exactly the codes of sdff.cli.usererrors."""
     from sdff.cli.usererrors import EXIT_CODES
 
-    readme = (ROOT / "README.md").read_text()
-    table = readme.split("### Exit codes", 1)[1].split("\n\n", 2)[1]
+    readme = (ROOT / "docs" / "guide" / "usage.md").read_text()
+    table = readme.split("## Exit codes", 1)[1].split("\n\n", 2)[1]
     listed = {int(line.split("|")[1].strip().strip("`")) for line in table.splitlines()[2:] if line.startswith("|")}
     assert listed == set(EXIT_CODES) == {0, 1, 2, 3, 4, 5, 130}
     assert (EXIT_USAGE, EXIT_RUN_FOLDER, EXIT_PLANT) == (2, 4, 5)
@@ -394,3 +410,42 @@ def test_plant_with_another_sensor_model_is_refused_before_the_run_folder(tmp_pa
     finally:
         srv.terminate()
         srv.communicate(timeout=30)
+
+
+def test_spawn_without_a_display_is_refused_with_the_modes_that_work(tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(H, ["campaign", "--rerun", "spawn", "--out", str(tmp_path / "o")])
+    _check(res.stderr, res.exit_code, 2, "spawn needs a display")
+    assert "--rerun serve" in res.stderr and not (tmp_path / "o").exists() and not (tmp_path / "runs").exists()
+
+
+def test_the_trials_limit_is_in_the_help():
+    assert "1..10000" in CliRunner().invoke(H, ["campaign", "--help"]).stdout
+
+
+def test_serve_on_a_port_in_use_is_bad_input_before_anything_starts():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        res = CliRunner().invoke(H, ["serve", "--port", str(port), "--duration", "1"])
+    _check(res.stderr, res.exit_code, 2, f"got --port {port}, which is in use")
+
+
+@pytest.mark.parametrize("grid, needle", [
+    ("seed = { range = [0, 10_000_000] }", "at most 100000 values (MAX_POINTS); got 10000000"),
+    ("seed = { range = [0, 5000] }\nsensor.noise = { linspace = [0.0, 1e-7, 2000] }",
+     "at most 100000 points (MAX_POINTS); got 10000000 = 5000 (seed) x 2000 (sensor.noise)"),
+])
+def test_a_huge_sweep_is_counted_and_refused_at_once(grid, needle, tmp_path, monkeypatch):
+    from hil.sweep.spec import SweepSpec
+
+    def never(self):
+        raise AssertionError("the points of a refused sweep must not be made")
+
+    monkeypatch.setattr(SweepSpec, "points", never)  # counted, not enumerated
+    spec = _file(tmp_path, "big.toml", f'[sweep]\nname = "big"\n[grid]\n{grid}\n'.encode())
+    res = CliRunner().invoke(H, ["sweep", str(spec), "--out", str(tmp_path / "o")])
+    _check(res.stderr, res.exit_code, 2, needle)
+    assert not (tmp_path / "o").exists()
