@@ -420,7 +420,8 @@ def lifted_learner(problem: LearningProblem) -> tuple[LiftedILC, np.ndarray]:
     from sdff.ilc import process_sensitivity
 
     N, n_u, n_theta = problem.Psi.shape
-    ilc = LiftedILC(process_sensitivity(problem.G_d, problem.K), N, W_e=problem.W_e, W_ff=problem.W_ff,
+    SG = problem.SG.to_control() if problem.SG is not None else process_sensitivity(problem.G_d, problem.K)
+    ilc = LiftedILC(SG, N, W_e=problem.W_e, W_ff=problem.W_ff,
                     W_dff=problem.W_dff, on_violation=problem.on_violation)
     theta0 = np.zeros(n_theta) if problem.theta0 is None else problem.theta0
     return ilc, problem.Psi @ theta0

@@ -137,6 +137,7 @@ class TrialSetup:
     structure: FeedforwardStructure
     differentiator: Any
     Psi: np.ndarray
+    design: Any = None  # hil.linear.design_cache.CampaignDesign when built with design_cache=True
 
     @classmethod
     def build(cls, *, structure: str = "full", differentiator: str = "multirate",
@@ -144,7 +145,7 @@ class TrialSetup:
               bounds: dict | None = None, duration: float = TRIAL_DURATION,
               t_start: float = MOTION_START, order: int = 4, rz_distance: float = 0.0,
               profile: str = "ideal", effects: dict[str, bool] | None = None,
-              machine: Any = None) -> "TrialSetup":
+              machine: Any = None, design_cache: bool = False) -> "TrialSetup":
         """Assemble the default set-up (see module docstring).
 
         ``profile`` (``"ideal"`` or ``"experiment"``) and ``effects`` (switches of single
@@ -152,6 +153,8 @@ class TrialSetup:
         (:func:`hil.plant.effects.profile_effects`). ``machine`` (a name, a folder or a
         :class:`~hil.model.machine.Machine`; default the beam) is the emulated machine; its
         ``[reference]`` table gives the default bounds.
+        ``design_cache``: take the feedback (and the learning model, ``design``) from
+        :func:`hil.linear.design_cache.campaign_design`.
         """
         from hil.plant.effects import profile_effects
 
@@ -165,11 +168,18 @@ class TrialSetup:
         N = int(round(duration / emu.Ts))
         if ref.t_end > N * emu.Ts:
             raise ValueError(f"duration must cover the motion (ends at {ref.t_end:.3f} s); got duration={duration}")
-        fb = machine_feedback(mach, emu.Ts)
+        design = None
+        if design_cache:
+            from hil.linear.design_cache import campaign_design
+
+            design = campaign_design(mach, emu.Ts)
+            fb = design.feedback
+        else:
+            fb = machine_feedback(mach, emu.Ts)
         st = make_structure(structure, None if mach.params is not None else mach)
         diff = make_differentiator(differentiator, emu.Ts)
         return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
-                   differentiator=diff, Psi=st.basis(ref, diff, N))
+                   differentiator=diff, Psi=st.basis(ref, diff, N), design=design)
 
 
 @dataclass
@@ -240,7 +250,7 @@ def _trial_setup(sc: Scenario) -> TrialSetup:
     return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor, params=params,
                             bounds=ref.bounds(), duration=ref.duration, t_start=ref.t_start, order=ref.order,
                             rz_distance=ref.rz_distance, profile=sc.profile, effects=sc.effects_dict,
-                            machine=sc.machine)
+                            machine=sc.machine, design_cache=True)
 
 
 def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
@@ -267,8 +277,9 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
     mach = trial.emulator.machine
     theta0 = nominal_theta(trial.structure, mach) if sc.initial == "model" else np.zeros(trial.structure.n_theta)
     w = sc.weights.lists()
-    problem = LearningProblem(Psi=trial.Psi, G_d=machine_design_model(mach, trial.emulator.Ts),
-                              K=trial.feedback.K, W_e=w["W_e"], W_ff=w["W_ff"], W_dff=w["W_dff"],
+    cached = trial.design  # the feedback and S G_d from the design cache (python-control not imported)
+    problem = LearningProblem(Psi=trial.Psi, G_d=None if cached else machine_design_model(mach, trial.emulator.Ts),
+                              K=trial.feedback.K, SG=cached.learning_model if cached else None, W_e=w["W_e"], W_ff=w["W_ff"], W_dff=w["W_dff"],
                               names=trial.structure.names, theta0=theta0, on_violation="raise")
     learner, x0 = LEARNERS.create(sc.learner, problem)
     return Setup(scenario=sc, machine=mach, trial=trial, learner=learner, theta0=x0, plant=plant,

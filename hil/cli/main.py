@@ -21,6 +21,7 @@ from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteF
 from hil.campaign.scenario import DEFAULT_SCENARIO as _DEFAULT
 from hil.cli import checks
 from hil.cli.plant_options import plant_secret, secret_file_option, served_or_local
+from hil.cli.cache import cache as _cache_command
 
 __all__ = ["main"]
 
@@ -453,8 +454,12 @@ SERVE_MAX_DURATION = 30 * 86400.0
 @click.option("--retry-failed", is_flag=True, help="With --resume: run the failed points again too.")
 @click.option("--figure/--no-figure", default=True, show_default=True, help="Write sweep.png at the end.")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr.")
+@click.option("--transfer", type=click.Choice(["shared", "dask"]), default="shared", show_default=True,
+              help="shared: the workers write --out themselves; dask: they send each finished point back "
+                   "(a cluster without a shared file system).")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, progress, as_json) -> None:
+def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, progress, transfer,
+          as_json) -> None:
     """Run one ILC campaign per point of SPEC.toml on a Dask cluster (format: README, "Sweeps").
 
     Exit status: 0 every point done, 3 some points failed (their reasons are in
@@ -479,7 +484,7 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
                        "samples)", err=True)
         summary = run_sweep(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume,
                             retry_failed=retry_failed, figure=figure, progress=progress,
-                            spec_text=spec_file.read_text())
+                            spec_text=spec_file.read_text(), transfer=transfer)
     except SweepSpecError as exc:  # the SPEC itself: bad input
         raise BadInput(str(exc)) from None
     except SweepError as exc:  # the sweep folder (exists, locked, another SPEC)
@@ -635,6 +640,9 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
         run_server(config, emu)
     except OSError as exc:
         raise click.ClickException(str(exc)) from None
+
+
+main.add_command(_cache_command, name="cache")  # the body lives in hil/cli/cache.py
 
 
 if __name__ == "__main__":  # pragma: no cover
