@@ -56,7 +56,6 @@ from math import comb
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.signal import lfilter
 
 from sdff._validation import check_signal
 from sdff._validation import check_finite_array, check_int
@@ -65,6 +64,13 @@ from sdff.learning import LearningProblem
 from sdff.registry import LEARNERS
 
 __all__ = ["RationalBasisILC", "RationalReport", "denominator_coefficients", "rational_learner"]
+
+
+def _lfilter(b: Any, a: Any, x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """:func:`scipy.signal.lfilter` (imported here: a campaign that only registers learners needs no scipy.signal)."""
+    from scipy.signal import lfilter
+
+    return lfilter(b, a, x, axis=axis)
 
 
 def denominator_coefficients(theta_a: Any, Ts: float) -> np.ndarray:
@@ -202,7 +208,7 @@ class RationalBasisILC:
         """Apply 1/A_i to input channel i of X (N, n_u, ...)."""
         out = np.empty_like(X)
         for i, c in enumerate(dens):
-            out[:, i] = lfilter([1.0 / c[0]], c / c[0], X[:, i], axis=0)
+            out[:, i] = _lfilter([1.0 / c[0]], c / c[0], X[:, i], axis=0)
         return out
 
     def feedforward(self, theta: Any) -> np.ndarray:
@@ -219,8 +225,8 @@ class RationalBasisILC:
         Phi[:, :, : self.n_b] = self._filter(dens, self.Psi_b)
         for i, c in enumerate(dens):
             for l in range(1, self.den_order + 1):
-                dl = lfilter(_delta_power(l, self.Ts), [1.0], u[:, i])  # delta^l u_i
-                Phi[:, i, self.n_b + i * self.den_order + l - 1] = -lfilter([1.0 / c[0]], c / c[0], dl)
+                dl = _lfilter(_delta_power(l, self.Ts), [1.0], u[:, i])  # delta^l u_i
+                Phi[:, i, self.n_b + i * self.den_order + l - 1] = -_lfilter([1.0 / c[0]], c / c[0], dl)
         return Phi
 
     # -- learning ----------------------------------------------------------
