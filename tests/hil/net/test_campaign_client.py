@@ -153,17 +153,17 @@ def test_a_run_folder_that_becomes_unwritable_is_exit_4_with_the_path(tmp_path, 
     the path, the summary "aborted" with the reason, and resume continues identically."""
     from hil.campaign.runfolder import RunFolder
 
-    real = RunFolder.write_trial
+    real = RunFolder.write_trial_group
     calls = {"n": 0}
 
-    def failing(self, j, arrays):
+    def failing(self, j, arrays, record, **kw):
         calls["n"] += 1
         if calls["n"] == 2:
             path = self.path / "trials" / f"trial_{j:03d}.npz"
             raise PermissionError(13, "Permission denied", str(path))
-        return real(self, j, arrays)
+        return real(self, j, arrays, record, **kw)
 
-    monkeypatch.setattr(RunFolder, "write_trial", failing)
+    monkeypatch.setattr(RunFolder, "write_trial_group", failing)
     res, lines = _campaign(tmp_path)
     assert res.exit_code == 4, res.output
     errors = [line for line in lines if line.startswith("Error")]
@@ -171,7 +171,7 @@ def test_a_run_folder_that_becomes_unwritable_is_exit_4_with_the_path(tmp_path, 
     assert "Traceback" not in res.output
     summ = _summary(tmp_path)
     assert summ["status"] == "aborted" and "trial_001.npz" in summ["stop_reason"]
-    monkeypatch.setattr(RunFolder, "write_trial", real)
+    monkeypatch.setattr(RunFolder, "write_trial_group", real)
     again = CliRunner().invoke(main, ["campaign", "--resume", str(tmp_path / "run"), "--no-figures"])
     assert again.exit_code == 0, again.output
     ref = CliRunner().invoke(main, ["campaign", "--trials", "2", "--no-figures",
