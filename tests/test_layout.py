@@ -14,9 +14,7 @@ PACKAGES = ("hil", "sdff")
 #: The only functions allowed above the size limit (the MJCF generator writes one long document).
 LONG_OK = {("hil/model/beam.py", "generate_mjcf")}
 #: Functions still above the limit, each to be split (this list only shrinks).
-LONG_TODO = {
-    ("hil/sweep/engine.py", "run_sweep"), ("hil/sweep/engine.py", "_run"),
-}
+LONG_TODO: set[tuple[str, str]] = set()
 MAX_LINES = 80
 
 

@@ -142,10 +142,8 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         Continue the sweep in ``out``: run only the points without a row.
     retry_failed : bool
         With ``resume``: drop the ``failed`` rows first, so those points run again.
-    progress : bool
-        Show the progress bar on stderr.
-    figure : bool
-        Write ``sweep.png`` at the end.
+    progress, figure : bool
+        Show the progress bar on stderr; write ``sweep.png`` at the end.
     spec_text : str, optional
         The SPEC file's text, kept as ``spec.toml``.
     grace_s : float
@@ -161,44 +159,13 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         ``sweep_dir, status (completed | interrupted), points, rows, failed, by_status,
         session {points, wall_s, cluster_start_s, points_wall_s, workers}, table, figure``.
     """
-    if workers is not None and scheduler is not None:
-        raise SweepError(f"workers and scheduler are exclusive (a LocalCluster or an existing cluster); got "
-                         f"workers={workers!r}, scheduler={scheduler!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise SweepError(f"workers must be an integer >= 1; got workers={workers!r}")
-    if scheduler is not None and not (isinstance(scheduler, str) and "://" in scheduler):
-        raise SweepError(f"scheduler must be an address like tcp://HOST:PORT; got scheduler={scheduler!r}")
-    if retry_failed and not resume:
-        raise SweepError("retry_failed needs resume=True (a new sweep has no failed points)")
-    if transfer not in ("dask", "shared"):
-        raise SweepError(f"transfer must be 'shared' or 'dask'; got transfer={transfer!r}")
+    _check_run_args(workers, scheduler, resume, retry_failed, transfer)
     ship = transfer == "dask"
     points = spec.points()
-    if resume:
-        if out is None:
-            raise SweepError("resume needs the sweep folder; got out=None")
-        folder = SweepFolder(out)
-        if not folder.exists():
-            raise SweepError(f"sweep folder to resume must hold sweep.json; got {str(out)!r}")
-    else:
-        folder = SweepFolder(out) if out is not None else SweepFolder.new(root, spec.name)
-    try:
-        folder.lock()
-    except SweepFolderError as exc:
-        raise SweepError(str(exc)) from None
+    folder = _open_sweep_folder(spec, out, root, resume)
     table = ResultsTable(folder.results_path)
     try:
-        if resume:
-            folder.check_spec(spec)
-            rows = table.open()
-            if retry_failed:
-                rows = [r for r in rows if r.get("status") != "failed"]
-                table.rewrite(rows)
-        else:
-            columns = table_columns([c for c, _, _ in spec.iter_columns(points)], _theta_names(points))
-            folder.create(spec, columns, spec_text)
-            table.create(columns)
-            rows = table.open()
+        rows = _open_table(spec, folder, table, points, resume, retry_failed, spec_text)
         done = {int(r["point"]) for r in rows}
         todo = [p for p in points if p.index not in done]
         bar = SweepProgress(len(points), len(done), enabled=progress)
@@ -232,6 +199,54 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
     return summary
 
 
+def _check_run_args(workers: Any, scheduler: Any, resume: bool, retry_failed: bool, transfer: Any) -> None:
+    """The arguments of :func:`run_sweep` that do not depend on the SPEC (errors name them)."""
+    if workers is not None and scheduler is not None:
+        raise SweepError(f"workers and scheduler are exclusive (a LocalCluster or an existing cluster); got "
+                         f"workers={workers!r}, scheduler={scheduler!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise SweepError(f"workers must be an integer >= 1; got workers={workers!r}")
+    if scheduler is not None and not (isinstance(scheduler, str) and "://" in scheduler):
+        raise SweepError(f"scheduler must be an address like tcp://HOST:PORT; got scheduler={scheduler!r}")
+    if retry_failed and not resume:
+        raise SweepError("retry_failed needs resume=True (a new sweep has no failed points)")
+    if transfer not in ("dask", "shared"):
+        raise SweepError(f"transfer must be 'shared' or 'dask'; got transfer={transfer!r}")
+
+
+def _open_sweep_folder(spec: SweepSpec, out: str | Path | None, root: str | Path, resume: bool) -> SweepFolder:
+    """The sweep folder (the existing one to resume, or a new one), locked."""
+    if resume:
+        if out is None:
+            raise SweepError("resume needs the sweep folder; got out=None")
+        folder = SweepFolder(out)
+        if not folder.exists():
+            raise SweepError(f"sweep folder to resume must hold sweep.json; got {str(out)!r}")
+    else:
+        folder = SweepFolder(out) if out is not None else SweepFolder.new(root, spec.name)
+    try:
+        folder.lock()
+    except SweepFolderError as exc:
+        raise SweepError(str(exc)) from None
+    return folder
+
+
+def _open_table(spec: SweepSpec, folder: SweepFolder, table: ResultsTable, points: list[Point], resume: bool,
+                retry_failed: bool, spec_text: str | None) -> list[dict[str, Any]]:
+    """The results table's rows: the existing ones (failed ones dropped with ``retry_failed``), or a new table."""
+    if resume:
+        folder.check_spec(spec)
+        rows = table.open()
+        if retry_failed:
+            rows = [r for r in rows if r.get("status") != "failed"]
+            table.rewrite(rows)
+        return rows
+    columns = table_columns([c for c, _, _ in spec.iter_columns(points)], _theta_names(points))
+    folder.create(spec, columns, spec_text)
+    table.create(columns)
+    return table.open()
+
+
 #: Dask settings of the LocalCluster's workers (see :func:`_run`).
 _QUIET_WORKERS: dict[str, Any] = {
     "distributed.worker.profile.enabled": False,
@@ -244,7 +259,7 @@ _QUIET_WORKERS: dict[str, Any] = {
 def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | None, grace_s: float,
          connect_timeout_s: float) -> tuple[str, dict[str, Any]]:
     """Start / connect the cluster, run the points, always close what was started."""
-    from distributed import Client, Event, LocalCluster, as_completed
+    from distributed import Event, as_completed
 
     main = threading.current_thread() is threading.main_thread()
     old = signal.getsignal(signal.SIGTERM) if main else None
@@ -257,30 +272,7 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
     timing: dict[str, Any] = {"workers": None, "cluster_start_s": None, "points_wall_s": None}
     token = secrets.token_hex(4)
     try:
-        if scheduler is not None:
-            s.progress.note(f"sweep: connecting to the Dask scheduler {scheduler} ...")
-            try:
-                client = Client(scheduler, timeout=connect_timeout_s)
-                client.wait_for_workers(1, timeout=connect_timeout_s)
-            except (OSError, TimeoutError) as exc:
-                raise SweepError(f"scheduler {scheduler} must be reachable and have a worker within "
-                                 f"{connect_timeout_s:g} s; got {type(exc).__name__}: {exc}") from None
-        else:
-            n = workers or default_workers()
-            s.progress.note(f"sweep: starting a local Dask cluster of {n} worker processes (each imports the "
-                            "emulator; this takes a while on a busy machine) ...")
-            import dask
-
-            # a worker's event loop takes the GIL from the campaign (between its physics calls)
-            # whenever it wakes: the statistical profiler samples every thread's stack every
-            # 10 ms, the blocked-loop watchdog ticks every 20 ms, the monitors every 0.1-0.5 s.
-            # The sweep uses none of them at that rate.
-            with dask.config.set(_QUIET_WORKERS):
-                # dashboard_address=None still binds the scheduler's HTTP server to 8787 (and warns
-                # when another cluster has it): ":0" takes a free port, silently
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                       silence_logs=logging.ERROR)
-            client = Client(cluster)
+        cluster, client = _cluster(s, workers, scheduler, connect_timeout_s)
         client.register_plugin(WarmUp(), name=WarmUp.name)
         timing["workers"] = len(client.nthreads())
         timing["cluster_start_s"] = time.perf_counter() - t0
@@ -295,29 +287,13 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
                                 key=f"hil-sweep-{token}-p{p.index:05d}", pure=False)
             futures[fut] = p
         ac = as_completed(list(futures))
-        threads = sum(client.nthreads().values())
-        last_poll = time.monotonic()
         try:
-            while not ac.is_empty():
-                for fut in ac.next_batch(block=False) if ac.has_ready() else ():
-                    _collect(s, futures.pop(fut), fut)
-                if time.monotonic() - last_poll > 2.0:  # workers may die and come back
-                    threads, last_poll = sum(client.nthreads().values()), time.monotonic()
-                s.progress.update(done=s.done, failed=s.failed, running=min(len(futures), threads))
-                time.sleep(0.05)
+            _collect_all(s, client, ac, futures)
             timing["points_wall_s"] = time.perf_counter() - t1
         except KeyboardInterrupt:
             status = "interrupted"
             stop.set()  # campaigns end after their trial in progress; queued points return at once
-            deadline = time.monotonic() + grace_s
-            try:
-                while futures and time.monotonic() < deadline:
-                    for fut in ac.next_batch(block=False) if ac.has_ready() else ():
-                        _collect(s, futures.pop(fut), fut)
-                    s.progress.update(done=s.done, failed=s.failed, running=0)
-                    time.sleep(0.05)
-            except KeyboardInterrupt:  # a second Ctrl-C: stop waiting
-                pass
+            _drain(s, ac, futures, grace_s)
             client.cancel(list(futures))
     except KeyboardInterrupt:  # while starting the cluster or submitting
         status = "interrupted"
@@ -333,6 +309,66 @@ def _run(s: _Session, todo: list[Point], workers: int | None, scheduler: str | N
             if main:
                 signal.signal(signal.SIGTERM, old)
     return status, timing
+
+
+def _cluster(s: _Session, workers: int | None, scheduler: str | None, connect_timeout_s: float) -> tuple[Any, Any]:
+    """``(cluster, client)``: a client of the scheduler (cluster None), or a new quiet LocalCluster."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        s.progress.note(f"sweep: connecting to the Dask scheduler {scheduler} ...")
+        try:
+            client = Client(scheduler, timeout=connect_timeout_s)
+            client.wait_for_workers(1, timeout=connect_timeout_s)
+        except (OSError, TimeoutError) as exc:
+            raise SweepError(f"scheduler {scheduler} must be reachable and have a worker within "
+                             f"{connect_timeout_s:g} s; got {type(exc).__name__}: {exc}") from None
+        return None, client
+    n = workers or default_workers()
+    s.progress.note(f"sweep: starting a local Dask cluster of {n} worker processes (each imports the "
+                    "emulator; this takes a while on a busy machine) ...")
+    import dask
+
+    # a worker's event loop takes the GIL from the campaign (between its physics calls)
+    # whenever it wakes: the statistical profiler samples every thread's stack every
+    # 10 ms, the blocked-loop watchdog ticks every 20 ms, the monitors every 0.1-0.5 s.
+    # The sweep uses none of them at that rate.
+    with dask.config.set(_QUIET_WORKERS):
+        # dashboard_address=None still binds the scheduler's HTTP server to 8787 (and warns
+        # when another cluster has it): ":0" takes a free port, silently
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    try:
+        return cluster, Client(cluster)
+    except BaseException:
+        cluster.close()
+        raise
+
+
+def _collect_all(s: _Session, client: Any, ac: Any, futures: dict[Any, Point]) -> None:
+    """Collect the points as they finish, updating the progress bar."""
+    threads = sum(client.nthreads().values())
+    last_poll = time.monotonic()
+    while not ac.is_empty():
+        for fut in ac.next_batch(block=False) if ac.has_ready() else ():
+            _collect(s, futures.pop(fut), fut)
+        if time.monotonic() - last_poll > 2.0:  # workers may die and come back
+            threads, last_poll = sum(client.nthreads().values()), time.monotonic()
+        s.progress.update(done=s.done, failed=s.failed, running=min(len(futures), threads))
+        time.sleep(0.05)
+
+
+def _drain(s: _Session, ac: Any, futures: dict[Any, Point], grace_s: float) -> None:
+    """After an interrupt: collect what finishes within ``grace_s`` (a second Ctrl-C stops waiting)."""
+    deadline = time.monotonic() + grace_s
+    try:
+        while futures and time.monotonic() < deadline:
+            for fut in ac.next_batch(block=False) if ac.has_ready() else ():
+                _collect(s, futures.pop(fut), fut)
+            s.progress.update(done=s.done, failed=s.failed, running=0)
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        pass
 
 
 def _seed_files(s: _Session, p: Point) -> dict[str, bytes] | None:
