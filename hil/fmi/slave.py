@@ -1,0 +1,291 @@
+"""The FMU slave: the plant core behind the FMI 2.0 co-simulation interface (pythonfmu).
+
+:class:`MachineSlave` is the class an exported FMU instantiates (:mod:`hil.fmi.build` writes
+the FMU; its resources hold the machine folder and ``hil_fmu.json``). It runs the one plant
+core, :class:`hil.plant.core.PlantCore`, through :class:`hil.loop.ports.CorePort`: there is
+no second physics path.
+
+Sampling semantics (those of the plant core and of :mod:`hil.loop.ports`):
+
+* at the end of initialisation (``fmi2ExitInitializationMode``) the core is built from the
+  parameters and a trial starts from rest at tick 0; the outputs hold the reading of tick 0;
+* ``fmi2DoStep(t, h)`` needs ``h = n tick`` for a whole ``n >= 1`` and ``t`` at the FMU's
+  current tick (``t = start + i tick``); the inputs (currents, A) are held on ticks
+  ``i .. i + n - 1`` (zero-order hold of the amplifier) and the outputs are the reading of
+  tick ``i + n``, taken before the command of that tick acts;
+* anything else (a step that is not a whole number of ticks, a step past the stop time, a
+  non-finite input, a parameter set after initialisation) is refused with an
+  :class:`FmuError`, whose one-line message the FMI logger receives (pythonfmu reports it
+  with status fatal: the instance cannot go on).
+
+A fault latches as in the core: ``fault`` > 0 and the amplifier drives zero from
+``fault_tick`` on; the FMU keeps stepping (the plant coasts), as a real machine would.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.default_experiment import DefaultExperiment
+
+from hil.fmi.variables import BASE_UNITS, FAULT_CODES, Variable, variable_table
+
+__all__ = ["MachineSlave", "FmuError", "CONFIG_FILE", "MACHINE_DIR", "ticks_of_step"]
+
+#: The FMU's configuration in its resources folder (written by :func:`hil.fmi.build.build_fmu`).
+CONFIG_FILE = "hil_fmu.json"
+#: The machine folder inside the FMU's resources.
+MACHINE_DIR = "hil_machine"
+
+_KINDS = {"Real": Real, "Integer": Integer, "String": String}
+_CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output, "parameter": Fmi2Causality.parameter}
+_VARIABILITY = {"discrete": Fmi2Variability.discrete, "fixed": Fmi2Variability.fixed}
+
+
+class FmuError(ValueError):
+    """A call the FMU refuses (its message is one line: what was expected, what came)."""
+
+
+def ticks_of_step(step: float, tick: float) -> int:
+    """The whole number of ticks ``n >= 1`` of a communication step ``step = n tick``.
+
+    ``step`` may differ from ``n tick`` by rounding only (1e-9 of a tick: an importer that
+    accumulates float seconds); anything else is refused.
+
+    Raises
+    ------
+    FmuError
+    """
+    ratio = step / tick if math.isfinite(step) else math.nan
+    n = round(ratio) if math.isfinite(ratio) else 0
+    if n < 1 or abs(ratio - n) > 1e-9 * max(n, 1):
+        raise FmuError(f"communication step size must be a whole multiple of the I/O tick {tick!r} s "
+                       f"({1 / tick:g} Hz); got step={step!r} s ({ratio:.6g} ticks)")
+    return n
+
+
+class MachineSlave(Fmi2Slave):
+    """An emulated machine as an FMI 2.0 co-simulation slave (module docstring).
+
+    Parameters
+    ----------
+    instance_name : str
+    resources : str
+        The FMU's resources folder (with :data:`CONFIG_FILE` and :data:`MACHINE_DIR`).
+    """
+
+    author = "sdff-hil"
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        from hil.model.machine import load_machine
+
+        res = Path(self.resources or ".")
+        try:
+            config = json.loads((res / CONFIG_FILE).read_text())
+        except (OSError, ValueError) as exc:
+            raise FmuError(f"the FMU's resources must hold {CONFIG_FILE}; got {res}: {exc}") from None
+        self.config = config
+        self.machine = load_machine(res / config.get("machine", MACHINE_DIR))
+        self.modelName = str(config["model_name"])
+        self.description = str(config.get("description") or self.machine.description)
+        self.tick = float(self.machine.tick)
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=float(config.get("stop_time", 2.0)),
+                                                    step_size=self.tick)
+        self.table: list[Variable] = variable_table(self.machine, dict(config["defaults"]))
+        self._values: list[Any] = [v.start if v.start is not None else self._empty(v) for v in self.table]
+        self._kind = [v.type for v in self.table]
+        self._vr = {v.name: i for i, v in enumerate(self.table)}
+        self._inputs = [i for i, v in enumerate(self.table) if v.role == "actuator"]
+        self._role = {r: [i for i, v in enumerate(self.table) if v.role == r]
+                      for r in ("measured", "true", "axis", "applied")}
+        for i, v in enumerate(self.table):
+            self.register_variable(_KINDS[v.type](v.name, causality=_CAUSALITY[v.causality],
+                                                  variability=_VARIABILITY[v.variability], description=v.description,
+                                                  getter=lambda i=i: self._values[i], setter=lambda x: None),
+                                   nested=False)
+        self._t0 = 0.0
+        self._capacity: int | None = None
+        self._port: Any = None
+        self._initialized = False
+
+    @staticmethod
+    def _empty(v: Variable) -> Any:
+        return {"Real": math.nan, "Integer": 0, "String": ""}[v.type] if v.role != "fault_tick" else -1
+
+    # ------------------------------------------------------------------ the model description
+    def to_xml(self, model_options: dict[str, str] = dict()) -> Element:  # noqa: B006 - pythonfmu's signature
+        """pythonfmu's model description with units (``UnitDefinitions``), exact start values
+        (``repr``) and the ``InitialUnknowns`` FMI 2.0 asks for (the outputs)."""
+        root = super().to_xml(model_options)
+        units = sorted({v.unit for v in self.table if v.unit})
+        defs = Element("UnitDefinitions")
+        for u in units:
+            SubElement(SubElement(defs, "Unit", {"name": u}), "BaseUnit", BASE_UNITS.get(u, {}))
+        kids = list(root)
+        root.insert(kids.index(root.find("CoSimulation")) + 1, defs)
+        for el, v in zip(root.find("ModelVariables"), self.table):
+            typed = el.find(v.type)
+            if v.unit:
+                typed.set("unit", v.unit)
+            if v.type == "Real" and v.start is not None:
+                typed.set("start", repr(float(v.start)))
+        structure = root.find("ModelStructure")
+        init = SubElement(structure, "InitialUnknowns")
+        for i, v in enumerate(self.table):
+            if v.causality == "output":
+                SubElement(init, "Unknown", {"index": str(i + 1)})
+        return root
+
+    # ------------------------------------------------------------------ getters and setters
+    def _check(self, vrs: list[int], kind: str) -> None:
+        k = self._kind
+        for vr in vrs:
+            if not 0 <= vr < len(k) or k[vr] != kind:
+                raise FmuError(f"value reference {vr} must name a {kind} variable of this FMU")
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        self._check(vrs, "Real")
+        vals = self._values
+        return [vals[vr] for vr in vrs]
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        self._check(vrs, "Integer")
+        return [int(self._values[vr]) for vr in vrs]
+
+    def get_string(self, vrs: list[int]) -> list[str]:
+        self._check(vrs, "String")
+        return [str(self._values[vr]) for vr in vrs]
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        self._check(vrs, "Boolean")
+        return []
+
+    def _set(self, vrs: list[int], values: list[Any], kind: str) -> None:
+        self._check(vrs, kind)
+        for vr, x in zip(vrs, values):
+            v = self.table[vr]
+            if v.causality == "output":
+                raise FmuError(f"{v.name} is an output of this FMU; it cannot be set")
+            if v.causality == "parameter" and self._initialized:
+                raise FmuError(f"parameter {v.name} must be set before initialisation ends; got {v.name}={x!r} "
+                               "in step mode")
+            if kind == "Real" and not math.isfinite(x):
+                raise FmuError(f"{v.name} must be finite ({v.unit or 'no unit'}); got {v.name}={x!r}")
+            self._values[vr] = x
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        self._set(vrs, [float(x) for x in values], "Real")
+
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        self._set(vrs, [int(x) for x in values], "Integer")
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._set(vrs, [str(x) for x in values], "String")
+
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        self._set(vrs, list(values), "Boolean")
+
+    # ------------------------------------------------------------------ the run
+    def parameter(self, name: str) -> Any:
+        """The current value of parameter ``name``."""
+        return self._values[self._vr[name]]
+
+    def setup_experiment(self, start_time: float, stop_time: float | None, tolerance: float | None) -> None:
+        """Start time (any finite value: tick ``i`` is at ``start + i tick``) and stop time (the trial's length)."""
+        if not math.isfinite(start_time):
+            raise FmuError(f"start time must be finite; got startTime={start_time!r}")
+        self._t0 = float(start_time)
+        self._capacity = None
+        if stop_time is not None:
+            span = (stop_time - start_time) / self.tick
+            if not span >= 0:
+                raise FmuError(f"stop time must not precede the start time; got startTime={start_time!r}, "
+                               f"stopTime={stop_time!r}")
+            self._capacity = max(1, math.ceil(span - 1e-9))
+
+    def exit_initialization_mode(self) -> None:
+        """Build the plant core from the parameters and start the trial (its reading of tick 0)."""
+        from hil.loop.ports import CorePort
+
+        core = self._build_core()
+        self._port = CorePort(core)
+        reading, _ = self._port.start(int(self.parameter("trial")), capacity=self._capacity)
+        self._initialized = True
+        self._publish(reading)
+
+    def _build_core(self) -> Any:
+        from hil.plant.core import PlantCore
+        from hil.plant.effects import profile_effects
+        from hil.plant.io import SensorModel
+
+        p = self.parameter
+        profile = str(p("profile"))
+        try:
+            effects = profile_effects(profile)
+            sensor = SensorModel(resolution=float(p("quantization")), noise_std=float(p("noise")),
+                                 delay_ticks=int(p("delay")), seed=int(p("seed")))
+            if int(p("trial")) < 0:
+                raise ValueError(f"trial must be >= 0; got trial={int(p('trial'))}")
+            mach = self.machine
+            stroke, limit = float(p("stroke")), float(p("current_limit"))
+            if (stroke, limit) != (mach.stroke, mach.current_limit):
+                mach = mach.with_changes(stroke=stroke, current_limit=limit)
+        except ValueError as exc:
+            raise FmuError(f"parameters: {exc}") from None
+        return PlantCore(machine=mach, sensor=sensor, effects=effects)
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        """Hold the inputs for ``step_size / tick`` ticks (module docstring)."""
+        port = self._port
+        if port is None:
+            raise FmuError("doStep needs an initialised FMU (call exitInitializationMode first)")
+        n = ticks_of_step(step_size, self.tick)
+        core = port.core
+        i = core.tick_index
+        if abs(current_time - (self._t0 + i * self.tick)) > 1e-9 * self.tick * max(i, 1):
+            raise FmuError(f"doStep must continue from the FMU's time {self._t0 + i * self.tick!r} s "
+                           f"(tick {i}); got currentCommunicationPoint={current_time!r}")
+        if self._capacity is not None and i + n > self._capacity:
+            raise FmuError(f"doStep must stay within the stop time {self._t0 + self._capacity * self.tick!r} s "
+                           f"({self._capacity} ticks); got a step of {n} ticks at tick {i}")
+        vals = self._values
+        reading, _ = port.hold([vals[j] for j in self._inputs], n)
+        self._publish(reading)
+        return True
+
+    def _publish(self, reading: list[float]) -> None:
+        """The outputs of the current tick: readings, axes, driven currents, the latched fault."""
+        vals, role, core = self._values, self._role, self._port.core
+        for vr, x in zip(role["measured"], reading):
+            vals[vr] = x
+        raw, applied = _raw_applied(core)
+        for vr, x in zip(role["true"], raw):
+            vals[vr] = x
+        for vr, x in zip(role["applied"], applied):
+            vals[vr] = x
+        mach = self.machine
+        mimo = [reading[j] for j in mach.mimo_sensors]
+        for vr, row in zip(role["axis"], mach.T_y):
+            vals[vr] = sum(a * b for a, b in zip(row, mimo))
+        f = core.fault
+        vals[self._vr["fault"]] = 0 if f is None else FAULT_CODES[f.kind]
+        vals[self._vr["fault_tick"]] = -1 if f is None else int(f.tick)
+        vals[self._vr["fault_reason"]] = "" if f is None else f.reason
+
+    def terminate(self) -> None:
+        """End the trial (the core is released with the instance)."""
+        self._port = None
+
+
+def _raw_applied(core: Any) -> tuple[list[float], list[float]]:
+    """The true reading of the current tick and the currents driven on the tick before it."""
+    tape = core.tape
+    r = core.tick_index - tape.base
+    applied = tape.applied[r - 1].tolist() if r > 0 else [0.0] * core.n_actuators
+    return tape.raw[r].tolist(), applied
