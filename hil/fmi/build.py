@@ -45,7 +45,15 @@ The FMU runs this project's plant core (hil.fmi.slave.MachineSlave): sdff-hil mu
 in the Python that runs the FMU. The machine is the folder hil_machine/ next to this file.
 """
 
-from hil.fmi.slave import MachineSlave
+import ctypes as _ctypes
+
+# pythonfmu's wrapper (0.7.0) runs this file's code once more at every fmi2Instantiate and then
+# releases a reference to this module's namespace that it does not own (Py_DECREF of the borrowed
+# PyModule_GetDict): after the second instantiation in one process the namespace would be freed
+# while in use (a crash at the next garbage collection). One reference per run balances it.
+_ctypes.pythonapi.Py_IncRef(_ctypes.py_object(globals()))
+
+from hil.fmi.slave import MachineSlave  # noqa: E402
 
 
 class HilMachineFmu(MachineSlave):
