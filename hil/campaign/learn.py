@@ -304,7 +304,7 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
         elif start >= scenario["trials"]:
             status = "completed"
         else:
-            runner = _make_runner(setup, plant, start, want_points)
+            runner = _make_runner(setup, plant, start, want_points, scenario)
             try:
                 out = learn(_Timed(runner, obs), ilc, theta, scenario["trials"], first_trial=start,
                             stop=RmsGrowth(10.0, axis_names=setup.emulator.machine.axis_names), observers=[obs],
@@ -348,10 +348,16 @@ def _run_locked(rf: RunFolder, scenario: dict | None, resume: bool, rerun: str |
     return summary
 
 
-def _make_runner(setup: TrialSetup, plant: str | None, start: int, points: bool) -> Any:
+def _make_runner(setup: TrialSetup, plant: str | None, start: int, points: bool, scenario: dict) -> Any:
     if plant is None:
         return EmulatorRunner(setup.emulator, setup.reference, setup.n_samples, controller=setup.feedback.K,
                               first_trial_index=start, record_points=points)
+    if plant.startswith("fmi://"):
+        from hil.fmi.plant import open_fmi_plant
+
+        port = open_fmi_plant(plant, scenario, setup.emulator.machine)
+        return EmulatorRunner(port, setup.reference, setup.n_samples, controller=setup.feedback.K,
+                              Ts=setup.emulator.Ts, first_trial_index=start)
     from hil.net.client import UdpPlantRunner
 
     return UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,

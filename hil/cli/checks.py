@@ -225,7 +225,8 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
     Parameters
     ----------
     address : str or None
-        ``udp://HOST:PORT``; ``None`` (the in-process emulator) passes.
+        ``udp://HOST:PORT``, or ``fmi://PATH.fmu`` (an FMU: checked by :func:`hil.fmi.plant.check_fmi_plant`);
+        ``None`` (the in-process emulator) passes.
     scenario : dict
         The resolved scenario (its sensor model must be the server's).
 
@@ -237,6 +238,15 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
         Exit 5: no answer within a few seconds.
     """
     if address is None:
+        return
+    if address.startswith("fmi://"):
+        from hil.fmi.plant import FmiError, check_fmi_plant
+        from hil.model.machine import MachineError, load_machine
+
+        try:
+            check_fmi_plant(address, scenario, load_machine(scenario.get("machine")))
+        except (FmiError, MachineError) as exc:
+            raise BadInput(str(exc)) from None
         return
     import dataclasses
 

@@ -264,7 +264,8 @@ def _summary_table(summary: dict) -> str:
                    "(with --trials N: extend it to N trials).")
 @click.option("--rerun", "rerun_mode", default="off", show_default=True,
               help="Stream to Rerun: off | spawn | connect[=ADDR] | serve[=PORT] | save=PATH.rrd.")
-@click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator.")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu (docs/fmi.md), "
+                                           "instead of the in-process emulator.")
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")

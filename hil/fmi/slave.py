@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 from pathlib import Path
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
@@ -99,7 +100,8 @@ class MachineSlave(Fmi2Slave):
                                                     step_size=self.tick)
         self.table: list[Variable] = variable_table(self.machine, dict(config["defaults"]))
         self._values: list[Any] = [v.start if v.start is not None else self._empty(v) for v in self.table]
-        self._kind = [v.type for v in self.table]
+        self._of_kind = {k: frozenset(i for i, v in enumerate(self.table) if v.type == k)
+                         for k in ("Real", "Integer", "String", "Boolean")}
         self._vr = {v.name: i for i, v in enumerate(self.table)}
         self._inputs = [i for i, v in enumerate(self.table) if v.role == "actuator"]
         self._role = {r: [i for i, v in enumerate(self.table) if v.role == r]
@@ -144,10 +146,9 @@ class MachineSlave(Fmi2Slave):
 
     # ------------------------------------------------------------------ getters and setters
     def _check(self, vrs: list[int], kind: str) -> None:
-        k = self._kind
-        for vr in vrs:
-            if not 0 <= vr < len(k) or k[vr] != kind:
-                raise FmuError(f"value reference {vr} must name a {kind} variable of this FMU")
+        if not self._of_kind[kind].issuperset(vrs):
+            bad = [vr for vr in vrs if vr not in self._of_kind[kind]]
+            raise FmuError(f"value references must name {kind} variables of this FMU; got {bad}")
 
     def get_real(self, vrs: list[int]) -> list[float]:
         self._check(vrs, "Real")
@@ -245,7 +246,7 @@ class MachineSlave(Fmi2Slave):
         port = self._port
         if port is None:
             raise FmuError("doStep needs an initialised FMU (call exitInitializationMode first)")
-        n = ticks_of_step(step_size, self.tick)
+        n = 1 if step_size == self.tick else ticks_of_step(step_size, self.tick)
         core = port.core
         i = core.tick_index
         if abs(current_time - (self._t0 + i * self.tick)) > 1e-9 * self.tick * max(i, 1):
@@ -272,7 +273,7 @@ class MachineSlave(Fmi2Slave):
         mach = self.machine
         mimo = [reading[j] for j in mach.mimo_sensors]
         for vr, row in zip(role["axis"], mach.T_y):
-            vals[vr] = sum(a * b for a, b in zip(row, mimo))
+            vals[vr] = sum(map(operator.mul, row, mimo))
         f = core.fault
         vals[self._vr["fault"]] = 0 if f is None else FAULT_CODES[f.kind]
         vals[self._vr["fault_tick"]] = -1 if f is None else int(f.tick)

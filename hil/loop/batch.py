@@ -43,7 +43,9 @@ class EmulatorRunner:
 
     Parameters
     ----------
-    plant : PlantCore or BeamEmulator
+    plant : PlantCore, BeamEmulator or PlantPort
+        The in-process machine, or the port of a transport (:mod:`hil.loop.ports`; closed by
+        :meth:`close`).
     reference : Reference
         The trial-invariant two-axis reference ``(y, R_z)``.
     n_samples : int
@@ -62,10 +64,15 @@ class EmulatorRunner:
 
     def __init__(self, plant: Any, reference: Any, n_samples: int, *, controller: Any = None,
                  Ts: float | None = None, first_trial_index: int = 0, record_points: bool = False) -> None:
-        self.core = as_core(plant)
+        if not isinstance(plant, PlantCore) and hasattr(plant, "hold") and hasattr(plant, "machine"):
+            self.core, self.port = None, plant  # a transport's port (e.g. an FMU): the runner closes it
+            machine, tick = plant.machine, plant.machine.tick
+        else:
+            self.core = self.port = as_core(plant)
+            machine, tick = self.core.machine, self.core.tick_s
         Ts = getattr(plant, "Ts", None) if Ts is None else Ts
         kw = {} if Ts is None else {"Ts": Ts}
-        self.controller_block = ControllerBlock(controller, self.core.machine, tick=self.core.tick_s, **kw)
+        self.controller_block = ControllerBlock(controller, machine, tick=tick, **kw)
         self.Ts = self.controller_block.Ts
         self.fine = self.controller_block.ticks_per_sample
         self.n_samples = check_int("n_samples", n_samples, minimum=1)
@@ -79,7 +86,7 @@ class EmulatorRunner:
     def run_emulator_trial(self, u_ff: np.ndarray) -> EmulatorTrial:
         """Run one trial with ``u_ff`` (n_samples, 2) in (F_y, T_z); the full record."""
         u = check_u_ff(u_ff, self.n_samples, self.controller_block.n_axes)
-        tr = run_trial(self.core, self.controller_block, self._r, self._r_fine, u,
+        tr = run_trial(self.port, self.controller_block, self._r, self._r_fine, u,
                        trial_index=self.trial_index, record_points=self.record_points)
         self.trial_index += 1
         self.last_trial = tr
@@ -88,6 +95,11 @@ class EmulatorRunner:
     def run_trial(self, u_ff: np.ndarray) -> TrialResult:
         """Run one trial with ``u_ff`` (n_samples, 2) in (F_y, T_z)."""
         return to_trial_result(self.run_emulator_trial(u_ff))
+
+    def close(self) -> None:
+        """Close the port of a transport (the in-process core stays usable)."""
+        if self.core is None:
+            self.port.close()
 
 
 @dataclass
