@@ -182,14 +182,29 @@ def trial_summary(tr: EmulatorTrial) -> dict:
 
 def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None = None,
                       structure: str = "full", differentiator: str = "multirate",
-                      profile: str = "ideal") -> tuple[dict, EmulatorTrial, TrialSetup]:
-    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup)."""
+                      profile: str = "ideal", plant: str | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
+    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup).
+
+    ``plant`` ``fmi://PATH.fmu`` runs it on an FMU (:func:`hil.fmi.plant.open_fmi_plant`, with
+    ``profile`` and the sensor model as its parameters) instead of the in-process core.
+    """
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
     setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
     theta = nominal_theta(setup.structure) if feedforward == "model" else np.zeros(setup.structure.n_theta)
     u_ff = setup.structure.feedforward(setup.Psi, theta)
-    tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    port = None
+    if plant is not None:
+        from hil.fmi.plant import open_fmi_plant
+
+        s = setup.emulator.sensor
+        port = open_fmi_plant(plant, {"profile": profile, "seed": s.seed or 0, "sensor": {
+            "quantization": s.resolution, "noise": s.noise_std, "delay_ticks": s.delay_ticks}}, setup.emulator.machine)
+    try:
+        tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K, port=port)
+    finally:
+        if port is not None:
+            port.close()
     summary = trial_summary(tr)
     summary["config"] = {
         "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,

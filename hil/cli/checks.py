@@ -21,7 +21,7 @@ from sdff.cli.usererrors import (EXIT_PLANT, BadInput, OneLineErrorGroup, PlantU
                              UserError, check_out_dir, check_out_file)
 
 __all__ = ["HilGroup", "translate", "SCENARIO_FLAGS", "scenario_from", "check_campaign_out",
-           "check_resume_dir", "check_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
+           "check_resume_dir", "check_plant", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
 
 #: Scenario key -> the ``hil campaign`` flag that sets it.
 SCENARIO_FLAGS: dict[str, str] = {
@@ -274,6 +274,14 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
                          if got.get(k) != want.get(k))
         raise BadInput(f"the scenario's sensor model must match the server's at {address} (start hil serve with "
                        f"matching --quantization/--noise/--delay/--seed); server vs scenario: {diff}")
+
+
+def check_trial_plant(address: str, profile: str, sensor: Any) -> None:
+    """Check ``hil trial --plant``: an FMU ``fmi://PATH.fmu`` that serves the beam (exit 2 otherwise)."""
+    if not address.startswith("fmi://"):
+        raise BadInput(f"--plant of hil trial must be an FMU fmi://PATH.fmu; got --plant={address!r}")
+    check_plant(address, {"profile": profile, "seed": sensor.seed or 0, "machine": None, "sensor": {
+        "quantization": sensor.resolution, "noise": sensor.noise_std, "delay_ticks": sensor.delay_ticks}})
 
 
 def check_rerun_save(rerun_mode: str) -> None:

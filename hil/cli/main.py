@@ -102,9 +102,11 @@ def main() -> None:
 @click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
+@click.option("--plant", default=None, help="Run the default trial on an FMU fmi://PATH.fmu (docs/fmi.md) instead "
+                                           "of the in-process emulator.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, distance, duration,
-          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, as_json) -> None:
+          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, plant, as_json) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
@@ -119,11 +121,15 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         from hil.campaign.setup import run_default_trial
 
+        if plant is not None:
+            checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed))
         summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
                                            differentiator=differentiator,
                                            sensor=_sensor(quantization, noise, delay, seed),
-                                           profile=profile or "ideal")
+                                           profile=profile or "ideal", plant=plant)
     else:
+        if plant is not None:
+            raise click.UsageError("--plant runs the default trial; it does not go with --theta-from")
         from hil.campaign.reuse import run_with_theta
         from hil.campaign.runfolder import RunFolderCorrupt
         from hil.campaign.scenario import ScenarioError
@@ -610,6 +616,11 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
         run_server(config, emu)
     except OSError as exc:
         raise click.ClickException(str(exc)) from None
+
+
+from hil.cli.fmu import fmu as _fmu  # noqa: E402 - the fmu group lives in its own module
+
+main.add_command(_fmu)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -101,7 +101,8 @@ class BeamEmulator:
         return hit[2], hit[3]
 
     def run(self, reference: Any, n_samples: int, *, u_ff: np.ndarray | None = None,
-            controller: Any = None, trial_index: int = 0, record_points: bool = False) -> EmulatorTrial:
+            controller: Any = None, trial_index: int = 0, record_points: bool = False,
+            port: Any = None) -> EmulatorTrial:
         """Run one trial from rest.
 
         Parameters
@@ -118,6 +119,9 @@ class BeamEmulator:
             Seeds this trial's sensor noise.
         record_points : bool
             Record the beam's points at every sample (``EmulatorTrial.beam_points``).
+        port : PlantPort, optional
+            Run the trial on this port (e.g. an FMU, :mod:`hil.fmi.port`) instead of the
+            in-process core; the controller and reference are this emulator's.
 
         Returns
         -------
@@ -127,4 +131,5 @@ class BeamEmulator:
         cb = self.controller_block(controller)
         r, rf = self.reference_samples(reference, N)
         u = cb.check_u_ff(u_ff, N)
-        return run_trial(self.core, cb, r, rf, u, trial_index=trial_index, record_points=record_points)
+        return run_trial(self.core if port is None else port, cb, r, rf, u, trial_index=trial_index,
+                         record_points=record_points)
