@@ -200,15 +200,13 @@ def _pythonfmu_build(script: Path, dest: Path, files: list[Path], doc: Path) -> 
     """pythonfmu's builder, leaving the process as it was (it imports the script by name)."""
     from pythonfmu import FmuBuilder
 
-    path0, mods0 = list(sys.path), set(sys.modules)
+    path0 = list(sys.path)
     try:
         FmuBuilder.build_FMU(script, dest=dest, project_files=files, documentation_folder=doc,
                              canHandleVariableCommunicationStepSize=True, canGetAndSetFMUstate=False)
     finally:
         sys.path[:] = path0
-        for name in set(sys.modules) - mods0:
-            if name == SCRIPT_NAME:
-                del sys.modules[name]
+        sys.modules.pop(script.stem, None)  # the FMU imports its own copy (same code) when it runs
 
 
 def export_fmu(out: str | os.PathLike, *, machine: str | None = None, profile: str = "ideal",
