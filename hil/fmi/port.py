@@ -151,6 +151,7 @@ class FmiPort:
             self._cleanup()
             raise
         self._component: Any = None
+        self._broken = False
         self._messages: list[str] = []
         self._rows: list[list[float]] = []
         self._capacity = 0
@@ -268,6 +269,7 @@ class FmiPort:
     # ------------------------------------------------------------------ errors
     def _fail(self, what: str, exc: BaseException | None = None) -> FmiError:
         """An FmiError for a refused call, with the FMU's last message in one line."""
+        self._broken = True
         msg = self._messages[-1] if self._messages else (str(exc) if exc is not None else "no message")
         msg = " ".join(msg.split())
         m = _PY_ERROR.search(msg)  # pythonfmu: "Fatal py exception encountered: [doStep] ... FmuError('...')"
@@ -285,7 +287,11 @@ class FmiPort:
         from fmpy.fmi2 import fmi2Integer, fmi2ValueReference
 
         fmu = self._fmu
+        if self._component is not None and self._broken:  # after a refused call only freeing is allowed
+            fmu.fmi2FreeInstance(self._component)
+            self._component = None
         self._messages.clear()
+        self._broken = False
         if self._component is not None:
             self._call("fmi2Reset", fmu.reset)
         else:
@@ -406,13 +412,13 @@ class FmiPort:
         if fmu is not None:
             try:
                 if self._component is not None:
-                    try:
-                        fmu.terminate()
-                    except Exception:  # the instance may be in an error state: free it all the same
-                        pass
-                    fmu.freeInstance()  # frees the library too
-                else:
-                    fmu.freeLibrary()
+                    if not self._broken:
+                        try:
+                            fmu.terminate()
+                        except Exception:  # free it all the same
+                            pass
+                    fmu.fmi2FreeInstance(self._component)
+                fmu.freeLibrary()
             finally:
                 self._component = None
                 self._fmu = None

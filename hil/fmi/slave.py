@@ -24,11 +24,13 @@ A fault latches as in the core: ``fault`` > 0 and the amplifier drives zero from
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import json
 import math
 import operator
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
@@ -50,6 +52,30 @@ _VARIABILITY = {"discrete": Fmi2Variability.discrete, "fixed": Fmi2Variability.f
 
 class FmuError(ValueError):
     """A call the FMU refuses (its message is one line: what was expected, what came)."""
+
+
+def _guarded(method: Callable[..., Any]) -> Callable[..., Any]:
+    """A method pythonfmu's wrapper calls: any exception leaves it as one-line :class:`FmuError`.
+
+    pythonfmu 0.7.0 releases the instance, its class and its log queue once when a call
+    raises (``cleanPyObject`` in ``handle_py_exception``) and once more when the instance is
+    freed: one more reference to each, taken as the exception leaves, keeps ``fmi2FreeInstance``
+    after an error from freeing them twice (a crash). The instance is then never released (a
+    leak of one plant per refused call, the price of a clean error).
+    """
+
+    @functools.wraps(method)
+    def call(self: Any, *args: Any) -> Any:
+        try:
+            return method(self, *args)
+        except Exception as exc:
+            for obj in (self, type(self), self.log_queue):
+                ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+            if isinstance(exc, FmuError):
+                raise
+            raise FmuError(" ".join(f"{type(exc).__name__}: {exc}".split())) from None
+
+    return call
 
 
 def ticks_of_step(step: float, tick: float) -> int:
@@ -150,19 +176,23 @@ class MachineSlave(Fmi2Slave):
             bad = [vr for vr in vrs if vr not in self._of_kind[kind]]
             raise FmuError(f"value references must name {kind} variables of this FMU; got {bad}")
 
+    @_guarded
     def get_real(self, vrs: list[int]) -> list[float]:
         self._check(vrs, "Real")
         vals = self._values
         return [vals[vr] for vr in vrs]
 
+    @_guarded
     def get_integer(self, vrs: list[int]) -> list[int]:
         self._check(vrs, "Integer")
         return [int(self._values[vr]) for vr in vrs]
 
+    @_guarded
     def get_string(self, vrs: list[int]) -> list[str]:
         self._check(vrs, "String")
         return [str(self._values[vr]) for vr in vrs]
 
+    @_guarded
     def get_boolean(self, vrs: list[int]) -> list[bool]:
         self._check(vrs, "Boolean")
         return []
@@ -180,15 +210,19 @@ class MachineSlave(Fmi2Slave):
                 raise FmuError(f"{v.name} must be finite ({v.unit or 'no unit'}); got {v.name}={x!r}")
             self._values[vr] = x
 
+    @_guarded
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         self._set(vrs, [float(x) for x in values], "Real")
 
+    @_guarded
     def set_integer(self, vrs: list[int], values: list[int]) -> None:
         self._set(vrs, [int(x) for x in values], "Integer")
 
+    @_guarded
     def set_string(self, vrs: list[int], values: list[str]) -> None:
         self._set(vrs, [str(x) for x in values], "String")
 
+    @_guarded
     def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
         self._set(vrs, list(values), "Boolean")
 
@@ -197,6 +231,7 @@ class MachineSlave(Fmi2Slave):
         """The current value of parameter ``name``."""
         return self._values[self._vr[name]]
 
+    @_guarded
     def setup_experiment(self, start_time: float, stop_time: float | None, tolerance: float | None) -> None:
         """Start time (any finite value: tick ``i`` is at ``start + i tick``) and stop time (the trial's length)."""
         if not math.isfinite(start_time):
@@ -210,6 +245,7 @@ class MachineSlave(Fmi2Slave):
                                f"stopTime={stop_time!r}")
             self._capacity = max(1, math.ceil(span - 1e-9))
 
+    @_guarded
     def exit_initialization_mode(self) -> None:
         """Build the plant core from the parameters and start the trial (its reading of tick 0)."""
         from hil.loop.ports import CorePort
@@ -241,6 +277,7 @@ class MachineSlave(Fmi2Slave):
             raise FmuError(f"parameters: {exc}") from None
         return PlantCore(machine=mach, sensor=sensor, effects=effects)
 
+    @_guarded
     def do_step(self, current_time: float, step_size: float) -> bool:
         """Hold the inputs for ``step_size / tick`` ticks (module docstring)."""
         port = self._port
@@ -279,6 +316,7 @@ class MachineSlave(Fmi2Slave):
         vals[self._vr["fault_tick"]] = -1 if f is None else int(f.tick)
         vals[self._vr["fault_reason"]] = "" if f is None else f.reason
 
+    @_guarded
     def terminate(self) -> None:
         """End the trial (the core is released with the instance)."""
         self._port = None
