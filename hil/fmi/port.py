@@ -187,7 +187,7 @@ class FmiPort:
         missing += [f"{fmu_name[c]} (output, sensor {c})" for c in mach.sensor_names
                     if not self._is(fmu_name[c], "output", "Real")]
         if missing:
-            raise FmiError(f"plant {str(self.path)!r} must declare the machine {mach.name!r}'s channels as Real "
+            raise FmiError(f"plant {str(self.path)!r} must declare the channels of machine {mach.name!r} as Real "
                            f"FMU variables; missing or of another kind: {', '.join(missing)}")
         self._in_vr = [have[fmu_name[c]].valueReference for c in mach.actuator_names]
         meas = [have[fmu_name[c]].valueReference for c in mach.sensor_names]
@@ -311,6 +311,7 @@ class FmiPort:
         self._last_cmd: list[float] | None = None
         row = self._read()
         self._rows = [row]
+        self._commands: list[list[float]] = []
         self._fault = None
         return row[:self.machine.n_sensors], self._check_fault(0)
 
@@ -341,6 +342,8 @@ class FmiPort:
             if self._set_real(comp, self._in_arr, len(buf), buf) > 1:
                 raise self._fail(f"the currents {cur} A")
             self._last_cmd = cur
+        if not self.has_applied:
+            self._commands.extend([cur] * n)
         tick, i0, rows, k = self.machine.tick, self._tick, self._rows, len(out)
         for j in range(n):
             if step(comp, (i0 + j) * tick, tick, 1) > 1:
@@ -385,18 +388,26 @@ class FmiPort:
         return None
 
     def record(self) -> PortRecord:
-        """The trial's readings so far: measured, true (or None), applied (the commanded currents
-        when the FMU does not output the driven ones)."""
+        """The trial's record, one row per tick ``0 .. capacity`` (NaN for ticks not reached):
+        measured, true (``None`` without ``<sensor>_true`` outputs), applied (the commanded
+        currents when the FMU does not output the driven ones)."""
         if not self._rows:
             raise RuntimeError("record needs a trial; call start() first")
         ns, na = self.machine.n_sensors, self.machine.n_actuators
         A = np.array(self._rows, dtype=float)
-        meas = A[:, :ns]
-        raw = A[:, ns:2 * ns] if self.has_true else None
-        applied = np.full((A.shape[0], na), np.nan)
+        k = A.shape[0]
+        meas = np.full((self._capacity + 1, ns), np.nan)
+        meas[:k] = A[:, :ns]
+        raw = None
+        if self.has_true:
+            raw = np.full_like(meas, np.nan)
+            raw[:k] = A[:, ns:2 * ns]
+        applied = np.full((self._capacity + 1, na), np.nan)
         if self.has_applied:
             a0 = 2 * ns if self.has_true else ns
-            applied[:-1] = A[1:, a0:a0 + na]
+            applied[:k - 1] = A[1:, a0:a0 + na]
+        else:
+            applied[:k - 1] = self._commands
         return PortRecord(meas, raw, applied)
 
     def describe(self) -> dict[str, Any]:
