@@ -1,0 +1,236 @@
+#!/usr/bin/env python3
+"""Benchmark the FMU of the beam: trials per second against the in-process plant, and where the time goes.
+
+The default paper-like trial (2 s, 256 controller samples, 2048 I/O ticks, PD + notch feedback,
+rigid-body feedforward) run, interleaved, ``--repeats`` times each (medians; the machine is shared,
+the ratios are the result; the 1-min load is printed before and after):
+
+* ``inprocess``: :class:`hil.loop.EmulatorRunner` on the plant core;
+* ``plant_fmi``: the same runner on ``--plant fmi://beam.fmu`` (:class:`hil.fmi.port.FmiPort`: one
+  ``fmi2DoStep`` of one tick and one ``fmi2GetReal`` per tick, every reading recorded); its trials are
+  checked to equal the in-process ones bit for bit;
+* ``fmpy_tick``: the FMU driven by FMPy's own API (``setReal`` / ``doStep`` / ``getReal``) at 1024 Hz with
+  the project's controller block at 128 Hz (an external tool that records every tick);
+* ``fmpy_period``: the same with one ``doStep`` of 8 ticks per controller sample (a tool stepping at the
+  controller's rate: it sees the sample ticks only);
+* ``simulate_fmu``: FMPy's ``simulate_fmu`` of the trial, open loop, with its currents as input table and
+  an output every tick.
+
+The breakdown per tick (``--breakdown``, medians of 2048-tick runs): the physics alone
+(``PlantCore.advance`` of one tick), the FMU's Python slave called directly (``do_step`` + ``get_real``,
+no FMI), and the port through FMI (wrapper, ctypes and FMPy on top of the slave).
+
+Usage: ``python scripts/bench_fmi.py [--repeats 5] [--json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+
+def _setup():
+    from hil.campaign.setup import TrialSetup, nominal_theta
+
+    setup = TrialSetup.build()
+    return setup, setup.structure.feedforward(setup.Psi, nominal_theta(setup.structure))
+
+
+def _fmpy_trial(fmu_path: Path, md, unzip: str, setup, u_ff, period: bool) -> float:
+    """One closed-loop trial driven through FMPy's FMU2Slave API; wall seconds."""
+    from fmpy.fmi2 import FMU2Slave
+
+    from hil.loop.controller import ControllerBlock
+
+    mach = setup.emulator.machine
+    ctrl = ControllerBlock(setup.feedback.K, mach, tick=mach.tick, Ts=setup.emulator.Ts)
+    r, _ = ctrl.reference_samples(setup.reference, setup.n_samples)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    u_vr, s_vr = [vr[a] for a in mach.actuator_names], [vr[s] for s in mach.sensor_names]
+    F, tick = ctrl.ticks_per_sample, mach.tick
+    t0 = time.perf_counter()
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="bench")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0, stopTime=setup.n_samples * F * tick)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    ctrl.start(r, u_ff)
+    meas, i = fmu.getReal(s_vr), 0
+    for k in range(setup.n_samples):
+        fmu.setReal(u_vr, [float(c) for c in ctrl.sample(k, meas)])
+        if period:
+            fmu.doStep(i * tick, F * tick)
+            i += F
+            meas = fmu.getReal(s_vr)
+        else:
+            for _ in range(F):  # every tick's reading, as the record of a trial needs
+                fmu.doStep(i * tick, tick)
+                i += 1
+                meas = fmu.getReal(s_vr)
+    fmu.terminate()
+    fmu.freeInstance()
+    return time.perf_counter() - t0
+
+
+def _simulate(fmu_path: Path, commands: list, n_ticks: int, tick: float) -> float:
+    from fmpy import simulate_fmu
+
+    table = np.zeros(len(commands), dtype=[("time", float), ("u1", float), ("u2", float), ("u3", float)])
+    table["time"] = [i * tick for i, _ in commands]
+    for j in range(3):
+        table[f"u{j + 1}"] = [c[j] for _, c in commands]
+    t0 = time.perf_counter()
+    simulate_fmu(str(fmu_path), stop_time=n_ticks * tick, output_interval=tick, input=table,
+                 output=[f"s{i}" for i in range(1, 6)])
+    return time.perf_counter() - t0
+
+
+def bench_trials(fmu_path: Path, repeats: int) -> dict:
+    """Trials per second of each way (module docstring) and the equality of the FMU's trials."""
+    from fmpy import extract, read_model_description
+
+    from hil.fmi.plant import open_fmi_plant
+    from hil.loop import EmulatorRunner
+    from hil.loop.ports import CorePort
+
+    setup, u_ff = _setup()
+    emu = setup.emulator
+    inproc = EmulatorRunner(emu, setup.reference, setup.n_samples, controller=setup.feedback.K)
+    port = open_fmi_plant(f"fmi://{fmu_path}", {}, emu.machine)
+    on_fmu = EmulatorRunner(port, setup.reference, setup.n_samples, controller=setup.feedback.K, Ts=emu.Ts)
+    md = read_model_description(str(fmu_path))
+    unzip = extract(str(fmu_path))
+
+    commands: list = []
+
+    class _Rec(CorePort):
+        def __init__(self, core):
+            super().__init__(core)
+            self.hold = lambda c, n: (commands.append((core.tick_index, list(c))), self._hold(c, n))[1]
+
+    emu.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K, port=_Rec(emu.core))
+    n_ticks = setup.n_samples * emu.ticks_per_sample
+
+    def timed(f):
+        t0 = time.perf_counter()
+        out = f()
+        return time.perf_counter() - t0, out
+
+    ways = {
+        "inprocess": lambda: timed(lambda: inproc.run_emulator_trial(u_ff)),
+        "plant_fmi": lambda: timed(lambda: on_fmu.run_emulator_trial(u_ff)),
+        "fmpy_tick": lambda: (_fmpy_trial(fmu_path, md, unzip, setup, u_ff, period=False), None),
+        "fmpy_period": lambda: (_fmpy_trial(fmu_path, md, unzip, setup, u_ff, period=True), None),
+        "simulate_fmu": lambda: (_simulate(fmu_path, commands, n_ticks, emu.tick), None),
+    }
+    for f in ways.values():  # warm-up (imports, the FMU's first instantiation)
+        f()
+    times: dict[str, list[float]] = {k: [] for k in ways}
+    equal = True
+    for _ in range(repeats):
+        last = {}
+        for name, f in ways.items():
+            dt, tr = f()
+            times[name].append(dt)
+            last[name] = tr
+        a, b = last["inprocess"], last["plant_fmi"]
+        equal &= all(np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True)
+                     for k in ("e", "e_fine", "sensors_fine", "sensors_true_fine", "currents", "u"))
+    on_fmu.close()
+    med = {k: statistics.median(v) for k, v in times.items()}
+    return {"median_s": med, "trials_per_s": {k: 1.0 / v for k, v in med.items()},
+            "ratio_to_inprocess": {k: med["inprocess"] / v for k, v in med.items() if k != "inprocess"},
+            "plant_fmi_equals_inprocess": bool(equal), "repeats": repeats}
+
+
+def bench_breakdown(fmu_path: Path, repeats: int) -> dict:
+    """Microseconds per tick: physics alone, the slave in Python, the port through FMI (module docstring)."""
+    from hil.fmi.port import FmiPort
+    from hil.fmi.slave import MachineSlave
+    from hil.plant.core import PlantCore
+
+    res = Path(tempfile.mkdtemp(prefix="bench_fmi_")) / "fmu"
+    zipfile.ZipFile(fmu_path).extractall(res)
+    sys.path.insert(0, str(res / "resources"))
+    cur, n = [0.01, -0.01, 0.0], 2048
+    core, port = PlantCore(), FmiPort(fmu_path)
+
+    def physics():
+        core.start(0, capacity=n)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            core.advance(cur, 1)
+        return time.perf_counter() - t0
+
+    def slave():
+        s = MachineSlave(instance_name="b", resources=str(res / "resources"))
+        s.setup_experiment(0.0, n * core.tick_s, None)
+        s.exit_initialization_mode()
+        s.set_real([0, 1, 2], cur)
+        vrs = list(range(3, 18))
+        t0 = time.perf_counter()
+        for i in range(n):
+            s.do_step(i * core.tick_s, core.tick_s)
+            s.get_real(vrs)
+        return time.perf_counter() - t0
+
+    def fmi():
+        port.start(0, capacity=n)
+        t0 = time.perf_counter()
+        port.hold(cur, n)
+        return time.perf_counter() - t0
+
+    out: dict[str, list[float]] = {"physics": [], "slave_python": [], "port_fmi": []}
+    for f in (physics, slave, fmi):
+        f()
+    for _ in range(repeats):
+        for key, f in zip(out, (physics, slave, fmi)):
+            out[key].append(f() / n * 1e6)
+    port.close()
+    med = {k: statistics.median(v) for k, v in out.items()}
+    return {"us_per_tick": med, "slave_overhead_us": med["slave_python"] - med["physics"],
+            "fmi_overhead_us": med["port_fmi"] - med["slave_python"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=5, help="interleaved runs of each way (>= 1)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error(f"--repeats must be >= 1; got {args.repeats}")
+    from hil.fmi.build import build_fmu
+
+    load0 = os.getloadavg()[0]
+    fmu_path = build_fmu(Path(tempfile.mkdtemp(prefix="bench_fmi_")) / "beam.fmu")
+    out = {"load_1min_before": load0, "trials": bench_trials(fmu_path, args.repeats),
+           "breakdown": bench_breakdown(fmu_path, args.repeats), "load_1min_after": os.getloadavg()[0]}
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    t = out["trials"]
+    print(f"1-min load {out['load_1min_before']:.2f} before, {out['load_1min_after']:.2f} after; "
+          f"medians of {args.repeats} interleaved 2 s trials")
+    for k, v in t["median_s"].items():
+        ratio = "" if k == "inprocess" else f"   {t['ratio_to_inprocess'][k]:.2f} x in-process"
+        print(f"{k:13s} {v * 1e3:8.1f} ms/trial  {1 / v:6.2f} trials/s{ratio}")
+    print(f"--plant fmi:// trials equal the in-process ones: {t['plant_fmi_equals_inprocess']}")
+    b = out["breakdown"]["us_per_tick"]
+    print(f"per tick: physics {b['physics']:.1f} us, FMU slave in Python {b['slave_python']:.1f} us "
+          f"(+{out['breakdown']['slave_overhead_us']:.1f}), through FMI {b['port_fmi']:.1f} us "
+          f"(+{out['breakdown']['fmi_overhead_us']:.1f}: pythonfmu's wrapper, ctypes, FMPy)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
