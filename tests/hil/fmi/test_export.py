@@ -101,3 +101,34 @@ def test_cli_export_and_its_one_line_errors(tmp_path):
         lines = [ln for ln in r.output.splitlines() if ln.strip()]
         assert len(lines) == 1 and text in lines[0] and "Traceback" not in r.output, r.output
     assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["beam.fmu"]
+
+
+def test_another_machine_exports_with_its_own_channels_and_runs_its_core(tmp_path):
+    """The one-axis test stage: one input F [A], sensors enc and tip, axis x; FMPy reproduces the core."""
+    import numpy as np
+    from fmpy import read_model_description, simulate_fmu
+    from fmpy.validation import validate_fmu
+
+    from hil.loop.ports import CorePort
+    from hil.plant.core import PlantCore
+    from support import ROOT
+
+    folder = ROOT / "tests" / "machines" / "one_axis_stage"
+    p = build_fmu(tmp_path / "stage.fmu", machine=folder)
+    assert validate_fmu(str(p)) == []
+    md = read_model_description(str(p))
+    v = {x.name: x for x in md.modelVariables}
+    assert md.modelName == "one_axis_stage" and [x.name for x in md.modelVariables if x.causality == "input"] == ["F"]
+    assert {"enc", "tip", "enc_true", "tip_true", "x", "F_applied", "fault"} <= set(v)
+    assert float(v["current_limit"].start) == 3.0 and float(v["stroke"].start) == 0.01
+    cmds = [0.5, -0.25, 1.0, 0.0]
+    port = CorePort(PlantCore(machine=folder))
+    port.start(0, capacity=32)
+    for c in cmds:
+        port.hold([c], 8)
+    rec = port.record()
+    table = np.array([(k * 8 * IO_TICK, c) for k, c in enumerate(cmds)], dtype=[("time", float), ("F", float)])
+    res = simulate_fmu(str(p), stop_time=32 * IO_TICK, output_interval=IO_TICK, input=table,
+                       output=["enc", "tip", "x"])
+    assert np.array_equal(np.column_stack([res["enc"], res["tip"]]), rec.measured)
+    assert np.array_equal(res["x"], rec.measured[:, 0])
