@@ -228,3 +228,20 @@ def test_fmu_steps_of_whole_multiples_equal_single_ticks(beam_fmu):
         finally:
             f.close()
     assert outs[0] == outs[1] == outs[2]
+
+
+def test_fmpys_command_line_validates_and_runs_the_fmu_in_a_fresh_python(beam_fmu, tmp_path):
+    """A process of FMPy's own (the FMU imports hil from that Python, as any host's would)."""
+    import csv
+    import subprocess
+    import sys
+
+    fmpy = [sys.executable, "-m", "fmpy"]
+    v = subprocess.run([*fmpy, "validate", str(beam_fmu)], capture_output=True, text=True, timeout=300)
+    assert v.returncode == 0 and "No problems found" in v.stdout, v.stdout + v.stderr
+    out = tmp_path / "sim.csv"
+    s = subprocess.run([*fmpy, "simulate", str(beam_fmu), "--stop-time", str(64 * IO_TICK), "--output-interval",
+                        str(IO_TICK), "--output-file", str(out)], capture_output=True, text=True, timeout=300)
+    assert s.returncode == 0, s.stdout + s.stderr
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 65 and all(float(r["s1"]) == 0.0 and r["fault"] == "0" for r in rows)  # at rest, no input
