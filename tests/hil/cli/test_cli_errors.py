@@ -368,8 +368,8 @@ def test_demo_twice_continues_the_demo_campaign(tmp_path, monkeypatch):
 def test_every_hil_help_summary_is_a_whole_sentence():
     res = CliRunner().invoke(hil.cli.main.main, ["--help"], terminal_width=200)
     commands = res.stdout.split("Commands:")[1].strip().splitlines()
-    assert {line.split()[0] for line in commands} == {"campaign", "compare", "demo", "serve", "sweep", "trial",
-                                                      "validate"}
+    assert {line.split()[0] for line in commands} == {"campaign", "compare", "demo", "fmu", "serve", "sweep",
+                                                      "trial", "validate"}
     for line in commands:
         summary = line.split(None, 1)[1]
         assert summary.endswith(".") and "..." not in summary and summary[0].isupper(), line
