@@ -2,8 +2,11 @@
 """Benchmark the FMU of the beam: trials per second against the in-process plant, and where the time goes.
 
 The default paper-like trial (2 s, 256 controller samples, 2048 I/O ticks, PD + notch feedback,
-rigid-body feedforward) run, interleaved, ``--repeats`` times each (medians; the machine is shared,
-the ratios are the result; the 1-min load is printed before and after):
+rigid-body feedforward) run, interleaved, ``--repeats`` times each. Everything runs in this one
+process and thread (FMPy loads the FMU, whose Python slave runs in this interpreter), so the times
+are the process's CPU time (``time.process_time``): on a shared, loaded machine the wall clock
+mostly measures the other processes. Medians; the ratios are the result; the 1-min load is
+printed before and after:
 
 * ``inprocess``: :class:`hil.loop.EmulatorRunner` on the plant core;
 * ``plant_fmi``: the same runner on ``--plant fmi://beam.fmu`` (:class:`hil.fmi.port.FmiPort`: one
@@ -16,9 +19,10 @@ the ratios are the result; the 1-min load is printed before and after):
 * ``simulate_fmu``: FMPy's ``simulate_fmu`` of the trial, open loop, with its currents as input table and
   an output every tick.
 
-The breakdown per tick (``--breakdown``, medians of 2048-tick runs): the physics alone
-(``PlantCore.advance`` of one tick), the FMU's Python slave called directly (``do_step`` + ``get_real``,
-no FMI), and the port through FMI (wrapper, ctypes and FMPy on top of the slave).
+The breakdown per tick (medians of 2048-tick runs, CPU time): the plant core alone
+(``PlantCore.advance`` of one tick and ``measured_now``), the FMU's Python slave called directly
+(``do_step`` + ``get_real``, no FMI), and the port through FMI (pythonfmu's wrapper, ctypes and FMPy on
+top of the slave).
 
 Usage: ``python scripts/bench_fmi.py [--repeats 5] [--json]``
 """
@@ -57,7 +61,7 @@ def _fmpy_trial(fmu_path: Path, md, unzip: str, setup, u_ff, period: bool) -> fl
     vr = {v.name: v.valueReference for v in md.modelVariables}
     u_vr, s_vr = [vr[a] for a in mach.actuator_names], [vr[s] for s in mach.sensor_names]
     F, tick = ctrl.ticks_per_sample, mach.tick
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName="bench")
     fmu.instantiate()
@@ -79,7 +83,7 @@ def _fmpy_trial(fmu_path: Path, md, unzip: str, setup, u_ff, period: bool) -> fl
                 meas = fmu.getReal(s_vr)
     fmu.terminate()
     fmu.freeInstance()
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def _simulate(fmu_path: Path, commands: list, n_ticks: int, tick: float) -> float:
@@ -89,10 +93,10 @@ def _simulate(fmu_path: Path, commands: list, n_ticks: int, tick: float) -> floa
     table["time"] = [i * tick for i, _ in commands]
     for j in range(3):
         table[f"u{j + 1}"] = [c[j] for _, c in commands]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     simulate_fmu(str(fmu_path), stop_time=n_ticks * tick, output_interval=tick, input=table,
                  output=[f"s{i}" for i in range(1, 6)])
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def bench_trials(fmu_path: Path, repeats: int) -> dict:
@@ -122,9 +126,9 @@ def bench_trials(fmu_path: Path, repeats: int) -> dict:
     n_ticks = setup.n_samples * emu.ticks_per_sample
 
     def timed(f):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = f()
-        return time.perf_counter() - t0, out
+        return time.process_time() - t0, out
 
     ways = {
         "inprocess": lambda: timed(lambda: inproc.run_emulator_trial(u_ff)),
@@ -167,10 +171,11 @@ def bench_breakdown(fmu_path: Path, repeats: int) -> dict:
 
     def physics():
         core.start(0, capacity=n)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(n):
             core.advance(cur, 1)
-        return time.perf_counter() - t0
+            core.measured_now()
+        return time.process_time() - t0
 
     def slave():
         s = MachineSlave(instance_name="b", resources=str(res / "resources"))
@@ -178,17 +183,17 @@ def bench_breakdown(fmu_path: Path, repeats: int) -> dict:
         s.exit_initialization_mode()
         s.set_real([0, 1, 2], cur)
         vrs = list(range(3, 18))
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for i in range(n):
             s.do_step(i * core.tick_s, core.tick_s)
             s.get_real(vrs)
-        return time.perf_counter() - t0
+        return time.process_time() - t0
 
     def fmi():
         port.start(0, capacity=n)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         port.hold(cur, n)
-        return time.perf_counter() - t0
+        return time.process_time() - t0
 
     out: dict[str, list[float]] = {"physics": [], "slave_python": [], "port_fmi": []}
     for f in (physics, slave, fmi):
@@ -220,13 +225,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     t = out["trials"]
     print(f"1-min load {out['load_1min_before']:.2f} before, {out['load_1min_after']:.2f} after; "
-          f"medians of {args.repeats} interleaved 2 s trials")
+          f"medians of {args.repeats} interleaved 2 s trials, CPU time")
     for k, v in t["median_s"].items():
         ratio = "" if k == "inprocess" else f"   {t['ratio_to_inprocess'][k]:.2f} x in-process"
-        print(f"{k:13s} {v * 1e3:8.1f} ms/trial  {1 / v:6.2f} trials/s{ratio}")
+        print(f"{k:13s} {v * 1e3:8.1f} ms CPU/trial  {1 / v:6.2f} trials/s{ratio}")
     print(f"--plant fmi:// trials equal the in-process ones: {t['plant_fmi_equals_inprocess']}")
     b = out["breakdown"]["us_per_tick"]
-    print(f"per tick: physics {b['physics']:.1f} us, FMU slave in Python {b['slave_python']:.1f} us "
+    print(f"CPU per tick: plant core {b['physics']:.1f} us, FMU slave in Python {b['slave_python']:.1f} us "
           f"(+{out['breakdown']['slave_overhead_us']:.1f}), through FMI {b['port_fmi']:.1f} us "
           f"(+{out['breakdown']['fmi_overhead_us']:.1f}: pythonfmu's wrapper, ctypes, FMPy)")
     return 0

@@ -198,8 +198,12 @@ def build_fmu(out: str | os.PathLike, *, machine: Any = None, profile: str = "id
 
 def _pythonfmu_build(script: Path, dest: Path, files: list[Path], doc: Path) -> None:
     """pythonfmu's builder, leaving the process as it was (it imports the script by name)."""
+    import pythonfmu
     from pythonfmu import FmuBuilder
 
+    if not FmuBuilder.has_binary():  # its builder would write an FMU without a binary, silently
+        raise RuntimeError(f"pythonfmu at {Path(pythonfmu.__file__).parent} has no prebuilt wrapper for this "
+                           "platform (resources/binaries/); install pythonfmu from its wheel")
     path0 = list(sys.path)
     try:
         FmuBuilder.build_FMU(script, dest=dest, project_files=files, documentation_folder=doc,
