@@ -1,12 +1,16 @@
 """Import: any FMI 2.0 co-simulation FMU as a plant port (``--plant fmi://PATH.fmu``).
 
 :class:`FmiPort` implements :class:`hil.loop.ports.PlantPort` with FMPy: it loads the FMU's
-binary, instantiates it once per trial and steps it with ``fmi2DoStep`` of one I/O tick, so
-that every reading of the trial crosses the FMI interface (the record at every tick is what
-the learning loop evaluates, e(t)). The plant port's sampling semantics carry over:
-``start`` ends initialisation and returns the outputs, the reading of tick 0; ``hold(c, n)``
-sets the inputs once and takes ``n`` steps of one tick (the FMU holds its inputs over a step:
-a zero-order hold), returning the reading of tick ``i + n``.
+binary, instantiates it once per trial and steps it so that every reading of the trial
+crosses the FMI interface (the record at every tick is what the learning loop evaluates,
+e(t)). The plant port's sampling semantics carry over: ``start`` ends initialisation and
+returns the outputs, the reading of tick 0; ``hold(c, n)`` sets the inputs once (the FMU holds
+them over a step: a zero-order hold) and returns the reading of tick ``i + n``. It steps:
+
+* with ``fmi2DoStep`` of up to the FMU's ``block_ticks`` ticks when the FMU keeps every tick of
+  a step in locals ``<output>_ticks[j]`` (an exported FMU: :mod:`hil.fmi.variables`), reading
+  those once per step;
+* else (a foreign FMU) with ``fmi2DoStep`` of one tick, reading the outputs after each.
 
 Which FMU variables are the machine's channels comes from a machine description
 (:func:`hil.model.machine.load_machine`), looked up in this order:
@@ -45,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.fmi.variables import APPLIED_SUFFIX, FAULT_KINDS_BY_CODE, TRUE_SUFFIX
+from hil.fmi.variables import APPLIED_SUFFIX, FAULT_KINDS_BY_CODE, TRUE_SUFFIX, tick_name
 from hil.loop.ports import PortRecord, register_transport
 from hil.plant.safety import Fault, non_finite_reason, stroke_reason
 
@@ -120,6 +124,9 @@ class FmiPort:
         FMU parameters to set before every trial (name -> value; each must be a parameter
         of the FMU).
     instance_name : str
+    per_tick : bool
+        Step one tick at a time even when the FMU keeps every tick of a longer step (the
+        ``*_ticks[j]`` locals of an exported FMU); the records are the same.
 
     Attributes
     ----------
@@ -127,11 +134,15 @@ class FmiPort:
     model_description : fmpy.model_description.ModelDescription
     parameter_names : set of str
         The FMU's parameters.
+    block_ticks : int
+        Ticks of a step whose every reading the FMU keeps (0: none; the port then steps one
+        tick at a time).
     """
 
     def __init__(self, path: str | Path, *, machine: Any = None, parameters: dict[str, Any] | None = None,
-                 instance_name: str = "hil") -> None:
+                 instance_name: str = "hil", per_tick: bool = False) -> None:
         self.path = Path(path)
+        self.per_tick = bool(per_tick)
         _check_file(self.path)
         self.model_description = md = _read_description(self.path)
         self._vars = {v.name: v for v in md.modelVariables}
@@ -198,6 +209,14 @@ class FmiPort:
         out = meas + ([have[n].valueReference for n in true] if self.has_true else [])
         out += [have[n].valueReference for n in app] if self.has_applied else []
         self._out_vr = out
+        chans = [fmu_name[c] for c in mach.sensor_names] + (true if self.has_true else []) + (
+            app if self.has_applied else [])
+        K = 0  # the FMU's locals with every tick of the last step (hil.fmi.variables._tick_block), if any
+        while K < 4096 and all(self._is(tick_name(c, K + 1), "local", "Real") for c in chans):
+            K += 1
+        self.block_ticks = K
+        self._block_names = chans
+        self._blocks: dict[int, tuple[Any, Any]] = {}
         self.has_fault = self._is("fault", "output", "Integer") and self._is("fault_tick", "output", "Integer")
         self._fault_vr = [have["fault"].valueReference, have["fault_tick"].valueReference] if self.has_fault else []
         self._reason_vr = ([have["fault_reason"].valueReference]
@@ -335,7 +354,7 @@ class FmiPort:
             raise ValueError(f"currents must hold {len(buf)} values (one per actuator, A); got {len(currents)}")
         if n.__class__ is not int or n < 1:
             raise ValueError(f"n must be an int >= 1; got n={n!r}")
-        comp, step, get, arr, out = self._component, self._do_step, self._get_real, self._out_arr, self._out_buf
+        comp = self._component
         cur = list(currents)
         if cur != self._last_cmd:
             buf[:] = cur
@@ -344,6 +363,16 @@ class FmiPort:
             self._last_cmd = cur
         if not self.has_applied:
             self._commands.extend([cur] * n)
+        i0 = self._tick
+        if self.block_ticks and not self.per_tick:
+            self._hold_blocks(n)
+        else:
+            self._hold_ticks(n)
+        return self._rows[-1][:self.machine.n_sensors], self._check_fault(i0 + 1)
+
+    def _hold_ticks(self, n: int) -> None:
+        """``n`` steps of one tick, the outputs read after each."""
+        comp, step, get, arr, out = self._component, self._do_step, self._get_real, self._out_arr, self._out_buf
         tick, i0, rows, k = self.machine.tick, self._tick, self._rows, len(out)
         for j in range(n):
             if step(comp, (i0 + j) * tick, tick, 1) > 1:
@@ -353,7 +382,32 @@ class FmiPort:
                 raise self._fail("fmi2GetReal")
             rows.append(out[:])
         self._tick = i0 + n
-        return rows[-1][:self.machine.n_sensors], self._check_fault(i0 + 1)
+
+    def _hold_blocks(self, n: int) -> None:
+        """Steps of up to ``block_ticks`` ticks, each tick's outputs read from the FMU's ``*_ticks[j]``."""
+        comp, step, get = self._component, self._do_step, self._get_real
+        tick, rows, k = self.machine.tick, self._rows, len(self._out_buf)
+        done = 0
+        while done < n:
+            m = min(self.block_ticks, n - done)
+            i = self._tick
+            if step(comp, i * tick, m * tick, 1) > 1:
+                raise self._fail(f"fmi2DoStep of {m} ticks at tick {i}")
+            arr, buf = self._block(m)
+            if get(comp, arr, len(buf), buf) > 1:
+                raise self._fail("fmi2GetReal")
+            flat = buf[:]
+            rows.extend(flat[j * k:(j + 1) * k] for j in range(m))
+            self._tick = i + m
+            done += m
+
+    def _block(self, m: int) -> tuple[Any, Any]:
+        """Value references (tick-major, the per-tick row layout) and a buffer for a step of ``m`` ticks."""
+        hit = self._blocks.get(m)
+        if hit is None:
+            vrs = [self._vars[tick_name(c, j)].valueReference for j in range(1, m + 1) for c in self._block_names]
+            hit = self._blocks[m] = ((ctypes.c_uint * len(vrs))(*vrs), (ctypes.c_double * len(vrs))())
+        return hit
 
     def _check_fault(self, first: int) -> Fault | None:
         """The fault that appeared in ticks ``first .. current`` (the FMU's, or the stroke check's)."""

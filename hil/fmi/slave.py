@@ -36,7 +36,7 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
 
-from hil.fmi.variables import BASE_UNITS, FAULT_CODES, Variable, variable_table
+from hil.fmi.variables import BASE_UNITS, FAULT_CODES, Variable, block_ticks, variable_table
 
 __all__ = ["MachineSlave", "FmuError", "CONFIG_FILE", "MACHINE_DIR", "ticks_of_step"]
 
@@ -46,7 +46,8 @@ CONFIG_FILE = "hil_fmu.json"
 MACHINE_DIR = "hil_machine"
 
 _KINDS = {"Real": Real, "Integer": Integer, "String": String}
-_CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output, "parameter": Fmi2Causality.parameter}
+_CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output, "parameter": Fmi2Causality.parameter,
+              "local": Fmi2Causality.local}
 _VARIABILITY = {"discrete": Fmi2Variability.discrete, "fixed": Fmi2Variability.fixed}
 
 
@@ -132,6 +133,11 @@ class MachineSlave(Fmi2Slave):
         self._inputs = [i for i, v in enumerate(self.table) if v.role == "actuator"]
         self._role = {r: [i for i, v in enumerate(self.table) if v.role == r]
                       for r in ("measured", "true", "axis", "applied")}
+        # the locals of every tick of the last step, in (tick, channel) order: a tape row block's ravel()
+        self._block = block_ticks(self.machine)
+        self._ticks = {r: [i for i, v in sorted(enumerate(self.table), key=lambda iv: (iv[1].tick, iv[1].channel))
+                           if v.role == r] for r in ("measured_ticks", "true_ticks", "applied_ticks")}
+        self._block_filled = dict.fromkeys(self._ticks, 0)
         for i, v in enumerate(self.table):
             self.register_variable(_KINDS[v.type](v.name, causality=_CAUSALITY[v.causality],
                                                   variability=_VARIABILITY[v.variability], description=v.description,
@@ -294,19 +300,23 @@ class MachineSlave(Fmi2Slave):
                            f"({self._capacity} ticks); got a step of {n} ticks at tick {i}")
         vals = self._values
         reading, _ = port.hold([vals[j] for j in self._inputs], n)
-        self._publish(reading)
+        self._publish(reading, n)
         return True
 
-    def _publish(self, reading: list[float]) -> None:
-        """The outputs of the current tick: readings, axes, driven currents, the latched fault."""
+    def _publish(self, reading: list[float], n: int = 0) -> None:
+        """The outputs of the current tick (readings, axes, driven currents, the latched fault) and
+        the locals of the ``n`` ticks of the step."""
         vals, role, core = self._values, self._role, self._port.core
         for vr, x in zip(role["measured"], reading):
             vals[vr] = x
-        raw, applied = _raw_applied(core)
-        for vr, x in zip(role["true"], raw):
+        tape = core.tape  # the record up to this tick (the measured and applied rows filled in)
+        r = core.tick_index - tape.base
+        for vr, x in zip(role["true"], tape.raw[r].tolist()):
             vals[vr] = x
+        applied = tape.applied[r - 1].tolist() if r > 0 else [0.0] * core.n_actuators
         for vr, x in zip(role["applied"], applied):
             vals[vr] = x
+        self._publish_ticks(tape, r, n)
         mach = self.machine
         mimo = [reading[j] for j in mach.mimo_sensors]
         for vr, row in zip(role["axis"], mach.T_y):
@@ -316,15 +326,25 @@ class MachineSlave(Fmi2Slave):
         vals[self._vr["fault_tick"]] = -1 if f is None else int(f.tick)
         vals[self._vr["fault_reason"]] = "" if f is None else f.reason
 
+    def _publish_ticks(self, tape: Any, r: int, n: int) -> None:
+        """``*_ticks[j]``, j = 1 .. n: the ticks of the step that ended at tape row ``r`` (NaN beyond n)."""
+        vals, blocks, K = self._values, self._ticks, self._block
+        m = n if 0 < n <= K else 0
+        for key, rows in (("measured_ticks", tape.meas[r - m + 1:r + 1] if m else None),
+                          ("true_ticks", tape.raw[r - m + 1:r + 1] if m else None),
+                          ("applied_ticks", tape.applied[r - m:r] if m else None)):
+            block = blocks[key]
+            flat = rows.ravel().tolist() if m else []
+            for vr, x in zip(block, flat):
+                vals[vr] = x
+            if self._block_filled[key] > len(flat):
+                for vr in block[len(flat):self._block_filled[key]]:
+                    vals[vr] = math.nan
+            self._block_filled[key] = len(flat)
+
     @_guarded
     def terminate(self) -> None:
         """End the trial (the core is released with the instance)."""
         self._port = None
 
 
-def _raw_applied(core: Any) -> tuple[list[float], list[float]]:
-    """The true reading of the current tick and the currents driven on the tick before it."""
-    tape = core.tape
-    r = core.tick_index - tape.base
-    applied = tape.applied[r - 1].tolist() if r > 0 else [0.0] * core.n_actuators
-    return tape.raw[r].tolist(), applied

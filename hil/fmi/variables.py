@@ -11,6 +11,8 @@ An exported machine FMU (:mod:`hil.fmi.slave`) has, in this order of value refer
   [m], ``rz`` [rad]); per actuator the current the amplifier drove on the last tick of the
   step (``u1_applied`` ..: clipped, zero after a fault); ``fault`` (Integer, 0 none, else
   :data:`FAULT_CODES`), ``fault_tick`` (Integer, -1 none) and ``fault_reason`` (String);
+* **locals** with every tick of the last step (``s1_ticks[j]``, ``s1_true_ticks[j]``,
+  ``u1_applied_ticks[j]``, ``j = 1 ..`` the controller period in ticks): see :func:`_tick_block`;
 * **parameters** (``fixed``: set before initialisation): ``profile`` (String, ``ideal`` or
   ``experiment``), ``seed`` and ``trial`` (Integer, the noise streams
   ``default_rng([seed, trial])``), ``stroke`` [m] and ``current_limit`` [A] (the machine's
@@ -27,8 +29,8 @@ from typing import Any
 
 from hil.plant.safety import FAULT_KINDS
 
-__all__ = ["Variable", "FAULT_CODES", "FAULT_KINDS_BY_CODE", "TRUE_SUFFIX", "APPLIED_SUFFIX", "PARAMETERS",
-           "variable_table", "parameter_defaults", "BASE_UNITS"]
+__all__ = ["Variable", "FAULT_CODES", "FAULT_KINDS_BY_CODE", "TRUE_SUFFIX", "APPLIED_SUFFIX", "TICKS_SUFFIX",
+           "PARAMETERS", "variable_table", "parameter_defaults", "block_ticks", "tick_name", "BASE_UNITS"]
 
 #: Fault kind -> the ``fault`` output's code (0: no fault).
 FAULT_CODES: dict[str, int] = {kind: i + 1 for i, kind in enumerate(FAULT_KINDS)}
@@ -38,6 +40,8 @@ FAULT_KINDS_BY_CODE: dict[int, str] = {c: k for k, c in FAULT_CODES.items()}
 TRUE_SUFFIX = "_true"
 #: Suffix of the outputs with the currents the amplifier drove.
 APPLIED_SUFFIX = "_applied"
+#: Suffix of the locals with every tick of the last step (``s1_ticks[3]``).
+TICKS_SUFFIX = "_ticks"
 
 #: Units with their SI base-unit exponents (FMI 2.0 ``UnitDefinitions``); other units are
 #: declared by name only.
@@ -76,9 +80,12 @@ class Variable:
         The start value (inputs and parameters).
     role : str
         What the variable carries: ``actuator``, ``measured``, ``true``, ``axis``, ``applied``,
-        ``fault``, ``fault_tick``, ``fault_reason`` or ``parameter``.
+        ``fault``, ``fault_tick``, ``fault_reason``, ``parameter``, or a tick of the last step:
+        ``measured_ticks``, ``true_ticks``, ``applied_ticks``.
     channel : int
         Index of the actuator, sensor or axis (-1 for the others).
+    tick : int
+        For the ``*_ticks`` roles: the tick of the last step, 1 .. :func:`block_ticks`.
     """
 
     name: str
@@ -90,6 +97,7 @@ class Variable:
     start: Any
     role: str
     channel: int = -1
+    tick: int = 0
 
 
 def parameter_defaults(machine: Any, profile: str = "ideal") -> dict[str, Any]:
@@ -104,6 +112,42 @@ def parameter_defaults(machine: Any, profile: str = "ideal") -> dict[str, Any]:
     return {"profile": str(profile), "seed": int(s.seed or 0), "trial": 0, "stroke": float(machine.stroke),
             "current_limit": float(machine.current_limit), "quantization": float(s.resolution),
             "noise": float(s.noise_std), "delay": int(s.delay_ticks)}
+
+
+def block_ticks(machine: Any) -> int:
+    """Ticks of a step whose every reading the FMU keeps (``*_ticks[j]``): the controller period."""
+    return int(machine.ticks_per_sample)
+
+
+def tick_name(name: str, j: int) -> str:
+    """The variable of channel variable ``name`` at tick ``j`` of the last step: ``name_ticks[j]``."""
+    return f"{name}{TICKS_SUFFIX}[{j}]"
+
+
+def _tick_block(machine: Any) -> list[Variable]:
+    """Locals with every tick of the last step (steps of up to :func:`block_ticks` ticks).
+
+    After a step of ``n`` ticks from tick ``i``, ``s_ticks[j]`` (``j = 1 .. n``) is the measured
+    reading of tick ``i + j`` (``s_ticks[n]`` equals ``s``), ``s_true_ticks[j]`` the true one, and
+    ``u_applied_ticks[j]`` the current driven on tick ``i + j - 1``; NaN for ``j > n`` and after a
+    longer step. An importer that records every tick (the learning loop's e(t)) then needs one
+    step and one read per controller period instead of one per tick. They are ``local``: read
+    with ``fmi2GetReal``, not ports of the FMU.
+    """
+    out = []
+    K = block_ticks(machine)
+    groups = ((machine.sensors, "", "measured_ticks", "measured reading of sensor {n} at tick {j} of the last step"),
+              (machine.sensors, TRUE_SUFFIX, "true_ticks", "true reading of sensor {n} at tick {j} of the last step"),
+              (machine.actuators, APPLIED_SUFFIX, "applied_ticks",
+               "current driven on actuator {n} on tick {j} of the last step"))
+    for chans, suffix, role, text in groups:
+        for j in range(1, K + 1):
+            for i, c in enumerate(chans):
+                out.append(Variable(tick_name(c.name + suffix, j), "Real", "local", "discrete",
+                                    getattr(c, "unit", "") or ("A" if role == "applied_ticks" else ""),
+                                    text.format(n=c.name, j=j) + f" (steps of up to {K} ticks; NaN beyond)", None,
+                                    role, i, j))
+    return out
 
 
 def variable_table(machine: Any, defaults: dict[str, Any]) -> list[Variable]:
@@ -144,6 +188,7 @@ def variable_table(machine: Any, defaults: dict[str, Any]) -> list[Variable]:
                         None, "fault_reason"))
     for name, (typ, unit, text) in PARAMETERS.items():
         out.append(Variable(name, typ, "parameter", "fixed", unit, text, defaults[name], "parameter"))
+    out += _tick_block(machine)
     names = [v.name for v in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

@@ -132,3 +132,12 @@ def test_another_machine_exports_with_its_own_channels_and_runs_its_core(tmp_pat
                        output=["enc", "tip", "x"])
     assert np.array_equal(np.column_stack([res["enc"], res["tip"]]), rec.measured)
     assert np.array_equal(res["x"], rec.measured[:, 0])
+
+
+def test_a_pythonfmu_without_its_wrapper_binary_is_refused(tmp_path, monkeypatch):
+    from pythonfmu import FmuBuilder
+
+    monkeypatch.setattr(FmuBuilder, "has_binary", staticmethod(lambda: False))
+    with pytest.raises(RuntimeError, match="no prebuilt wrapper for this platform"):
+        build_fmu(tmp_path / "b.fmu")
+    assert list(tmp_path.iterdir()) == []

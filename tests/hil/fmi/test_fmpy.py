@@ -245,3 +245,25 @@ def test_fmpys_command_line_validates_and_runs_the_fmu_in_a_fresh_python(beam_fm
     assert s.returncode == 0, s.stdout + s.stderr
     rows = list(csv.DictReader(out.open()))
     assert len(rows) == 65 and all(float(r["s1"]) == 0.0 and r["fault"] == "0" for r in rows)  # at rest, no input
+
+
+def test_the_ticks_locals_hold_every_tick_of_the_last_step(beam_fmu):
+    """After a step of 5 ticks, s1_ticks[1..5] are the readings one-tick steps give; [6..8] are NaN."""
+    from hil.fmi.variables import tick_name
+
+    names = [tick_name(f"s{k}{sfx}", j) for j in range(1, 9) for k in range(1, 6) for sfx in ("", "_true")]
+    f, g = _Logged(beam_fmu), _Logged(beam_fmu)
+    try:
+        for x in (f, g):
+            x.fmu.setReal([x.vr["u1"], x.vr["u2"]], [0.2, 0.1])
+        f.fmu.doStep(0.0, 5 * IO_TICK)
+        block = dict(zip(names, f.fmu.getReal([f.vr[n] for n in names])))
+        for j in range(1, 6):
+            g.fmu.doStep((j - 1) * IO_TICK, IO_TICK)
+            one = g.fmu.getReal([g.vr[f"s{k}{sfx}"] for k in range(1, 6) for sfx in ("", "_true")])
+            assert one == [block[tick_name(f"s{k}{sfx}", j)] for k in range(1, 6) for sfx in ("", "_true")]
+        assert all(math.isnan(block[tick_name(f"s{k}", j)]) for j in (6, 7, 8) for k in range(1, 6))
+        assert f.md.modelVariables[f.vr[tick_name("s1", 1)]].causality == "local"
+    finally:
+        f.close()
+        g.close()

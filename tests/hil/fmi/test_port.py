@@ -37,9 +37,11 @@ def _same(a, b):
     assert np.array_equal(reca.applied, recb.applied, equal_nan=True)
 
 
-@pytest.fixture(scope="module")
-def beam_port(beam_fmu):
-    port = FmiPort(beam_fmu)
+@pytest.fixture(scope="module", params=[False, True], ids=["blocks", "per_tick"])
+def beam_port(beam_fmu, request):
+    """The beam's FMU as a port: steps of up to 8 ticks read from its *_ticks locals, or one tick a step."""
+    port = FmiPort(beam_fmu, per_tick=request.param)
+    assert port.block_ticks == 8
     yield port
     port.close()
 
