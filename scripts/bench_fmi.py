@@ -9,9 +9,11 @@ mostly measures the other processes. Medians; the ratios are the result; the 1-m
 printed before and after:
 
 * ``inprocess``: :class:`hil.loop.EmulatorRunner` on the plant core;
-* ``plant_fmi``: the same runner on ``--plant fmi://beam.fmu`` (:class:`hil.fmi.port.FmiPort`: one
-  ``fmi2DoStep`` of one tick and one ``fmi2GetReal`` per tick, every reading recorded); its trials are
-  checked to equal the in-process ones bit for bit;
+* ``plant_fmi``: the same runner on ``--plant fmi://beam.fmu`` (:class:`hil.fmi.port.FmiPort`: per
+  controller period one ``fmi2SetReal``, one ``fmi2DoStep`` of 8 ticks and one ``fmi2GetReal`` of the
+  FMU's ``*_ticks[j]`` locals, so every tick's reading is recorded); ``plant_fmi_tick``: the port
+  stepping one tick at a time (``per_tick``, the path of a foreign FMU); their trials are checked to
+  equal the in-process ones bit for bit;
 * ``fmpy_tick``: the FMU driven by FMPy's own API (``setReal`` / ``doStep`` / ``getReal``) at 1024 Hz with
   the project's controller block at 128 Hz (an external tool that records every tick);
 * ``fmpy_period``: the same with one ``doStep`` of 8 ticks per controller sample (a tool stepping at the
@@ -112,6 +114,9 @@ def bench_trials(fmu_path: Path, repeats: int) -> dict:
     inproc = EmulatorRunner(emu, setup.reference, setup.n_samples, controller=setup.feedback.K)
     port = open_fmi_plant(f"fmi://{fmu_path}", {}, emu.machine)
     on_fmu = EmulatorRunner(port, setup.reference, setup.n_samples, controller=setup.feedback.K, Ts=emu.Ts)
+    port1 = open_fmi_plant(f"fmi://{fmu_path}", {}, emu.machine)
+    port1.per_tick = True
+    on_fmu1 = EmulatorRunner(port1, setup.reference, setup.n_samples, controller=setup.feedback.K, Ts=emu.Ts)
     md = read_model_description(str(fmu_path))
     unzip = extract(str(fmu_path))
 
@@ -133,6 +138,7 @@ def bench_trials(fmu_path: Path, repeats: int) -> dict:
     ways = {
         "inprocess": lambda: timed(lambda: inproc.run_emulator_trial(u_ff)),
         "plant_fmi": lambda: timed(lambda: on_fmu.run_emulator_trial(u_ff)),
+        "plant_fmi_tick": lambda: timed(lambda: on_fmu1.run_emulator_trial(u_ff)),
         "fmpy_tick": lambda: (_fmpy_trial(fmu_path, md, unzip, setup, u_ff, period=False), None),
         "fmpy_period": lambda: (_fmpy_trial(fmu_path, md, unzip, setup, u_ff, period=True), None),
         "simulate_fmu": lambda: (_simulate(fmu_path, commands, n_ticks, emu.tick), None),
@@ -147,10 +153,12 @@ def bench_trials(fmu_path: Path, repeats: int) -> dict:
             dt, tr = f()
             times[name].append(dt)
             last[name] = tr
-        a, b = last["inprocess"], last["plant_fmi"]
-        equal &= all(np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True)
-                     for k in ("e", "e_fine", "sensors_fine", "sensors_true_fine", "currents", "u"))
+        a = last["inprocess"]
+        equal &= all(np.array_equal(getattr(a, k), getattr(last[b], k), equal_nan=True)
+                     for k in ("e", "e_fine", "sensors_fine", "sensors_true_fine", "currents", "u")
+                     for b in ("plant_fmi", "plant_fmi_tick"))
     on_fmu.close()
+    on_fmu1.close()
     med = {k: statistics.median(v) for k, v in times.items()}
     return {"median_s": med, "trials_per_s": {k: 1.0 / v for k, v in med.items()},
             "ratio_to_inprocess": {k: med["inprocess"] / v for k, v in med.items() if k != "inprocess"},
@@ -228,8 +236,8 @@ def main(argv: list[str] | None = None) -> int:
           f"medians of {args.repeats} interleaved 2 s trials, CPU time")
     for k, v in t["median_s"].items():
         ratio = "" if k == "inprocess" else f"   {t['ratio_to_inprocess'][k]:.2f} x in-process"
-        print(f"{k:13s} {v * 1e3:8.1f} ms CPU/trial  {1 / v:6.2f} trials/s{ratio}")
-    print(f"--plant fmi:// trials equal the in-process ones: {t['plant_fmi_equals_inprocess']}")
+        print(f"{k:14s} {v * 1e3:8.1f} ms CPU/trial  {1 / v:6.2f} trials/s{ratio}")
+    print(f"--plant fmi:// trials (both paths) equal the in-process ones: {t['plant_fmi_equals_inprocess']}")
     b = out["breakdown"]["us_per_tick"]
     print(f"CPU per tick: plant core {b['physics']:.1f} us, FMU slave in Python {b['slave_python']:.1f} us "
           f"(+{out['breakdown']['slave_overhead_us']:.1f}), through FMI {b['port_fmi']:.1f} us "

@@ -163,6 +163,7 @@ class FmiPort:
             raise
         self._component: Any = None
         self._broken = False
+        self._started = False
         self._messages: list[str] = []
         self._rows: list[list[float]] = []
         self._capacity = 0
@@ -255,6 +256,9 @@ class FmiPort:
             raise FmiError(f"plant {str(self.path)!r} must have a loadable binary for this platform: {exc}") from None
         f = self._fmu._functions
         self._do_step, self._get_real, self._set_real = f["fmi2DoStep"], f["fmi2GetReal"], f["fmi2SetReal"]
+        self._get_integer = f["fmi2GetInteger"]
+        self._fault_arr = (ctypes.c_uint * 2)(*(self._fault_vr or [0, 0]))
+        self._fault_buf = (ctypes.c_int * 2)()
         n_in, n_out = len(self._in_vr), len(self._out_vr)
         self._in_arr = (ctypes.c_uint * n_in)(*self._in_vr)
         self._in_buf = (ctypes.c_double * n_in)()
@@ -311,11 +315,14 @@ class FmiPort:
             self._component = None
         self._messages.clear()
         self._broken = False
-        if self._component is not None:
+        if self._component is not None:  # the last trial ends (terminate), the instance restarts (reset)
+            if self._started:
+                self._call("fmi2Terminate", fmu.terminate)
             self._call("fmi2Reset", fmu.reset)
         else:
             self._call("fmi2Instantiate", fmu.instantiate, False, self._callbacks, True)
             self._component = fmu.component
+        self._started = False
         tick = self.machine.tick
         self._capacity = int(capacity)
         for name, val in self.parameters.items():
@@ -326,6 +333,7 @@ class FmiPort:
         self._call("fmi2SetupExperiment", fmu.setupExperiment, None, 0.0, self._capacity * tick)
         self._call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
         self._call("fmi2ExitInitializationMode", fmu.exitInitializationMode)
+        self._started = True
         self._tick = 0
         self._last_cmd: list[float] | None = None
         row = self._read()
@@ -414,11 +422,9 @@ class FmiPort:
         if self._fault is not None:
             return None
         if self.has_fault:
-            from fmpy.fmi2 import fmi2Integer, fmi2ValueReference
-
-            vals = (fmi2Integer * 2)()
-            self._call("fmi2GetInteger", self._fmu.fmi2GetInteger, self._component,
-                       (fmi2ValueReference * 2)(*self._fault_vr), 2, vals)
+            vals = self._fault_buf
+            if self._get_integer(self._component, self._fault_arr, 2, vals) > 1:
+                raise self._fail("fmi2GetInteger")
             code, tick = int(vals[0]), int(vals[1])
             if code == 0:
                 return None
@@ -477,7 +483,7 @@ class FmiPort:
         if fmu is not None:
             try:
                 if self._component is not None:
-                    if not self._broken:
+                    if self._started and not self._broken:
                         try:
                             fmu.terminate()
                         except Exception:  # free it all the same

@@ -97,6 +97,41 @@ def ticks_of_step(step: float, tick: float) -> int:
     return n
 
 
+class _Template:
+    """What every instance of one FMU shares: its configuration, machine and variable table."""
+
+    def __init__(self, res: Path) -> None:
+        from hil.model.machine import load_machine
+
+        try:
+            self.config = json.loads((res / CONFIG_FILE).read_text())
+        except (OSError, ValueError) as exc:
+            raise FmuError(f"the FMU's resources must hold {CONFIG_FILE}; got {res}: {exc}") from None
+        self.machine = load_machine(res / self.config.get("machine", MACHINE_DIR))
+        table = self.table = variable_table(self.machine, dict(self.config["defaults"]))
+        self.starts = tuple(v.start if v.start is not None else MachineSlave._empty(v) for v in table)
+        self.of_kind = {k: frozenset(i for i, v in enumerate(table) if v.type == k)
+                        for k in ("Real", "Integer", "String", "Boolean")}
+        self.vr = {v.name: i for i, v in enumerate(table)}
+        self.inputs = [i for i, v in enumerate(table) if v.role == "actuator"]
+        self.role = {r: [i for i, v in enumerate(table) if v.role == r] for r in ("measured", "true", "axis", "applied")}
+        # the locals of every tick of the last step, in (tick, channel) order: a tape row block's ravel()
+        self.block = block_ticks(self.machine)
+        self.ticks = {r: [i for i, v in sorted(enumerate(table), key=lambda iv: (iv[1].tick, iv[1].channel))
+                          if v.role == r] for r in ("measured_ticks", "true_ticks", "applied_ticks")}
+        self.idle: dict[tuple, list[Any]] = {}  # plant cores of ended trials, by their parameters
+
+
+_TEMPLATES: dict[Path, _Template] = {}
+
+
+def _template(res: Path) -> _Template:
+    key = res.resolve()
+    if key not in _TEMPLATES:
+        _TEMPLATES[key] = _Template(key)
+    return _TEMPLATES[key]
+
+
 class MachineSlave(Fmi2Slave):
     """An emulated machine as an FMI 2.0 co-simulation slave (module docstring).
 
@@ -111,42 +146,32 @@ class MachineSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        from hil.model.machine import load_machine
-
-        res = Path(self.resources or ".")
-        try:
-            config = json.loads((res / CONFIG_FILE).read_text())
-        except (OSError, ValueError) as exc:
-            raise FmuError(f"the FMU's resources must hold {CONFIG_FILE}; got {res}: {exc}") from None
-        self.config = config
-        self.machine = load_machine(res / config.get("machine", MACHINE_DIR))
-        self.modelName = str(config["model_name"])
-        self.description = str(config.get("description") or self.machine.description)
-        self.tick = float(self.machine.tick)
-        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=float(config.get("stop_time", 2.0)),
+        t = _template(Path(self.resources or "."))
+        self.config, self.machine, self.table = t.config, t.machine, t.table
+        self.modelName = str(t.config["model_name"])
+        self.description = str(t.config.get("description") or t.machine.description)
+        self.tick = float(t.machine.tick)
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=float(t.config.get("stop_time", 2.0)),
                                                     step_size=self.tick)
-        self.table: list[Variable] = variable_table(self.machine, dict(config["defaults"]))
-        self._values: list[Any] = [v.start if v.start is not None else self._empty(v) for v in self.table]
-        self._of_kind = {k: frozenset(i for i, v in enumerate(self.table) if v.type == k)
-                         for k in ("Real", "Integer", "String", "Boolean")}
-        self._vr = {v.name: i for i, v in enumerate(self.table)}
-        self._inputs = [i for i, v in enumerate(self.table) if v.role == "actuator"]
-        self._role = {r: [i for i, v in enumerate(self.table) if v.role == r]
-                      for r in ("measured", "true", "axis", "applied")}
-        # the locals of every tick of the last step, in (tick, channel) order: a tape row block's ravel()
-        self._block = block_ticks(self.machine)
-        self._ticks = {r: [i for i, v in sorted(enumerate(self.table), key=lambda iv: (iv[1].tick, iv[1].channel))
-                           if v.role == r] for r in ("measured_ticks", "true_ticks", "applied_ticks")}
+        self._t = t
+        self._values: list[Any] = list(t.starts)
+        self._of_kind, self._vr, self._inputs, self._role = t.of_kind, t.vr, t.inputs, t.role
+        self._block, self._ticks = t.block, t.ticks
         self._block_filled = dict.fromkeys(self._ticks, 0)
+        self._t0 = 0.0
+        self._capacity: int | None = None
+        self._port: Any = None
+        self._initialized = False
+
+    def _register(self) -> None:
+        """pythonfmu's variable objects (only :meth:`to_xml` reads them: get_* / set_* use the table)."""
+        if self.vars:
+            return
         for i, v in enumerate(self.table):
             self.register_variable(_KINDS[v.type](v.name, causality=_CAUSALITY[v.causality],
                                                   variability=_VARIABILITY[v.variability], description=v.description,
                                                   getter=lambda i=i: self._values[i], setter=lambda x: None),
                                    nested=False)
-        self._t0 = 0.0
-        self._capacity: int | None = None
-        self._port: Any = None
-        self._initialized = False
 
     @staticmethod
     def _empty(v: Variable) -> Any:
@@ -156,6 +181,7 @@ class MachineSlave(Fmi2Slave):
     def to_xml(self, model_options: dict[str, str] = dict()) -> Element:  # noqa: B006 - pythonfmu's signature
         """pythonfmu's model description with units (``UnitDefinitions``), exact start values
         (``repr``) and the ``InitialUnknowns`` FMI 2.0 asks for (the outputs)."""
+        self._register()
         root = super().to_xml(model_options)
         units = sorted({v.unit for v in self.table if v.unit})
         defs = Element("UnitDefinitions")
@@ -256,7 +282,11 @@ class MachineSlave(Fmi2Slave):
         """Build the plant core from the parameters and start the trial (its reading of tick 0)."""
         from hil.loop.ports import CorePort
 
-        core = self._build_core()
+        key = tuple(self.parameter(n) for n in ("profile", "seed", "stroke", "current_limit", "quantization", "noise",
+                                                  "delay"))
+        idle = self._t.idle.get(key)
+        core = idle.pop() if idle else self._build_core()  # a core of an ended trial: start() resets it all
+        self._core_key = key
         self._port = CorePort(core)
         reading, _ = self._port.start(int(self.parameter("trial")), capacity=self._capacity)
         self._initialized = True
@@ -344,7 +374,10 @@ class MachineSlave(Fmi2Slave):
 
     @_guarded
     def terminate(self) -> None:
-        """End the trial (the core is released with the instance)."""
+        """End the trial; its plant core serves the next instance of this FMU with the same parameters
+        (as one core serves every trial in process: :meth:`PlantCore.start` resets it)."""
+        if self._port is not None:
+            self._t.idle.setdefault(self._core_key, []).append(self._port.core)
         self._port = None
 
 

@@ -24,6 +24,7 @@ outputs, named as in its machine description; the others are used when present.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
@@ -189,8 +190,7 @@ def variable_table(machine: Any, defaults: dict[str, Any]) -> list[Variable]:
     for name, (typ, unit, text) in PARAMETERS.items():
         out.append(Variable(name, typ, "parameter", "fixed", unit, text, defaults[name], "parameter"))
     out += _tick_block(machine)
-    names = [v.name for v in out]
-    dup = sorted({n for n in names if names.count(n) > 1})
+    dup = sorted(n for n, k in Counter(v.name for v in out).items() if k > 1)
     if dup:
         raise ValueError(f"the machine's channel names must give distinct FMU variables; got {dup} twice in "
                          f"machine {machine.name!r}")
