@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Callable
 from xml.etree.ElementTree import Element, SubElement
 
+import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -115,10 +116,14 @@ class _Template:
         self.vr = {v.name: i for i, v in enumerate(table)}
         self.inputs = [i for i, v in enumerate(table) if v.role == "actuator"]
         self.role = {r: [i for i, v in enumerate(table) if v.role == r] for r in ("measured", "true", "axis", "applied")}
-        # the locals of every tick of the last step, in (tick, channel) order: a tape row block's ravel()
+        # the outputs per group, and the locals of every tick of the last step (one run of value
+        # references, tick-major: per tick the measured, true and applied values)
+        self.span = {r: (ix[0], ix[-1] + 1) for r, ix in self.role.items()}
         self.block = block_ticks(self.machine)
-        self.ticks = {r: [i for i, v in sorted(enumerate(table), key=lambda iv: (iv[1].tick, iv[1].channel))
-                          if v.role == r] for r in ("measured_ticks", "true_ticks", "applied_ticks")}
+        ticks = [i for i, v in enumerate(table) if v.role.endswith("_ticks")]
+        self.ticks = (ticks[0], ticks[-1] + 1) if ticks else (0, 0)
+        if ticks != list(range(*self.ticks)) or any(ix != list(range(*self.span[r])) for r, ix in self.role.items()):
+            raise RuntimeError("hil.fmi.variables must list each group of outputs as one run of value references")
         self.idle: dict[tuple, list[Any]] = {}  # plant cores of ended trials, by their parameters
 
 
@@ -155,9 +160,9 @@ class MachineSlave(Fmi2Slave):
                                                     step_size=self.tick)
         self._t = t
         self._values: list[Any] = list(t.starts)
-        self._of_kind, self._vr, self._inputs, self._role = t.of_kind, t.vr, t.inputs, t.role
+        self._of_kind, self._vr, self._inputs, self._span = t.of_kind, t.vr, t.inputs, t.span
         self._block, self._ticks = t.block, t.ticks
-        self._block_filled = dict.fromkeys(self._ticks, 0)
+        self._block_filled = 0
         self._t0 = 0.0
         self._capacity: int | None = None
         self._port: Any = None
@@ -336,21 +341,20 @@ class MachineSlave(Fmi2Slave):
     def _publish(self, reading: list[float], n: int = 0) -> None:
         """The outputs of the current tick (readings, axes, driven currents, the latched fault) and
         the locals of the ``n`` ticks of the step."""
-        vals, role, core = self._values, self._role, self._port.core
-        for vr, x in zip(role["measured"], reading):
-            vals[vr] = x
+        vals, span, core = self._values, self._span, self._port.core
+        a, b = span["measured"]
+        vals[a:b] = reading
         tape = core.tape  # the record up to this tick (the measured and applied rows filled in)
         r = core.tick_index - tape.base
-        for vr, x in zip(role["true"], tape.raw[r].tolist()):
-            vals[vr] = x
-        applied = tape.applied[r - 1].tolist() if r > 0 else [0.0] * core.n_actuators
-        for vr, x in zip(role["applied"], applied):
-            vals[vr] = x
+        a, b = span["true"]
+        vals[a:b] = tape.raw[r].tolist()
+        a, b = span["applied"]
+        vals[a:b] = tape.applied[r - 1].tolist() if r > 0 else [0.0] * core.n_actuators
         self._publish_ticks(tape, r, n)
         mach = self.machine
         mimo = [reading[j] for j in mach.mimo_sensors]
-        for vr, row in zip(role["axis"], mach.T_y):
-            vals[vr] = sum(map(operator.mul, row, mimo))
+        a, _ = span["axis"]
+        vals[a:a + len(mach.T_y)] = [sum(map(operator.mul, row, mimo)) for row in mach.T_y]
         f = core.fault
         vals[self._vr["fault"]] = 0 if f is None else FAULT_CODES[f.kind]
         vals[self._vr["fault_tick"]] = -1 if f is None else int(f.tick)
@@ -358,19 +362,14 @@ class MachineSlave(Fmi2Slave):
 
     def _publish_ticks(self, tape: Any, r: int, n: int) -> None:
         """``*_ticks[j]``, j = 1 .. n: the ticks of the step that ended at tape row ``r`` (NaN beyond n)."""
-        vals, blocks, K = self._values, self._ticks, self._block
-        m = n if 0 < n <= K else 0
-        for key, rows in (("measured_ticks", tape.meas[r - m + 1:r + 1] if m else None),
-                          ("true_ticks", tape.raw[r - m + 1:r + 1] if m else None),
-                          ("applied_ticks", tape.applied[r - m:r] if m else None)):
-            block = blocks[key]
-            flat = rows.ravel().tolist() if m else []
-            for vr, x in zip(block, flat):
-                vals[vr] = x
-            if self._block_filled[key] > len(flat):
-                for vr in block[len(flat):self._block_filled[key]]:
-                    vals[vr] = math.nan
-            self._block_filled[key] = len(flat)
+        vals, a = self._values, self._ticks[0]
+        m = n if 0 < n <= self._block else 0
+        flat = (np.hstack([tape.meas[r - m + 1:r + 1], tape.raw[r - m + 1:r + 1], tape.applied[r - m:r]]).ravel().tolist()
+                if m else [])
+        vals[a:a + len(flat)] = flat
+        if self._block_filled > len(flat):
+            vals[a + len(flat):a + self._block_filled] = [math.nan] * (self._block_filled - len(flat))
+        self._block_filled = len(flat)
 
     @_guarded
     def terminate(self) -> None:

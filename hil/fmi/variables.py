@@ -141,8 +141,8 @@ def _tick_block(machine: Any) -> list[Variable]:
               (machine.sensors, TRUE_SUFFIX, "true_ticks", "true reading of sensor {n} at tick {j} of the last step"),
               (machine.actuators, APPLIED_SUFFIX, "applied_ticks",
                "current driven on actuator {n} on tick {j} of the last step"))
-    for chans, suffix, role, text in groups:
-        for j in range(1, K + 1):
+    for j in range(1, K + 1):  # tick-major: the block of a step of n ticks is one run of value references
+        for chans, suffix, role, text in groups:
             for i, c in enumerate(chans):
                 out.append(Variable(tick_name(c.name + suffix, j), "Real", "local", "discrete",
                                     getattr(c, "unit", "") or ("A" if role == "applied_ticks" else ""),
