@@ -21,10 +21,10 @@ printed before and after:
 * ``simulate_fmu``: FMPy's ``simulate_fmu`` of the trial, open loop, with its currents as input table and
   an output every tick.
 
-The breakdown per tick (medians of 2048-tick runs, CPU time): the plant core alone
-(``PlantCore.advance`` of one tick and ``measured_now``), the FMU's Python slave called directly
-(``do_step`` + ``get_real``, no FMI), and the port through FMI (pythonfmu's wrapper, ctypes and FMPy on
-top of the slave).
+The breakdown per tick, for steps of 1 and of 8 ticks (medians of 2048-tick runs, CPU time): the
+plant core alone (``PlantCore.advance`` and ``measured_now``), the FMU's Python slave called directly
+(``do_step`` + ``get_real`` of what the port reads, no FMI), and the port through FMI (pythonfmu's
+wrapper, ctypes and the port on top of the slave).
 
 Usage: ``python scripts/bench_fmi.py [--repeats 5] [--json]``
 """
@@ -166,53 +166,63 @@ def bench_trials(fmu_path: Path, repeats: int) -> dict:
 
 
 def bench_breakdown(fmu_path: Path, repeats: int) -> dict:
-    """Microseconds per tick: physics alone, the slave in Python, the port through FMI (module docstring)."""
+    """CPU microseconds per tick for steps of 1 and 8 ticks: the plant core alone, the FMU's slave
+    in Python (no FMI), the port through FMI (module docstring)."""
     from hil.fmi.port import FmiPort
     from hil.fmi.slave import MachineSlave
+    from hil.fmi.variables import tick_name
     from hil.plant.core import PlantCore
 
     res = Path(tempfile.mkdtemp(prefix="bench_fmi_")) / "fmu"
     zipfile.ZipFile(fmu_path).extractall(res)
     sys.path.insert(0, str(res / "resources"))
     cur, n = [0.01, -0.01, 0.0], 2048
-    core, port = PlantCore(), FmiPort(fmu_path)
+    core = PlantCore()
+    ports = {1: FmiPort(fmu_path, per_tick=True), 8: FmiPort(fmu_path)}
+    slave0 = MachineSlave(instance_name="b", resources=str(res / "resources"))
+    vr = {v.name: i for i, v in enumerate(slave0.table)}
+    outs = [vr[f"s{k}{x}"] for x in ("", "_true") for k in range(1, 6)] + [vr[f"u{k}_applied"] for k in (1, 2, 3)]
+    block = [vr[tick_name(f"s{k}{x}", j)] for j in range(1, 9) for x in ("", "_true") for k in range(1, 6)]
 
-    def physics():
+    def physics(m):
         core.start(0, capacity=n)
         t0 = time.process_time()
-        for _ in range(n):
-            core.advance(cur, 1)
+        for _ in range(n // m):
+            core.advance(cur, m)
             core.measured_now()
         return time.process_time() - t0
 
-    def slave():
+    def slave(m):
         s = MachineSlave(instance_name="b", resources=str(res / "resources"))
         s.setup_experiment(0.0, n * core.tick_s, None)
         s.exit_initialization_mode()
         s.set_real([0, 1, 2], cur)
-        vrs = list(range(3, 18))
+        vrs = outs if m == 1 else block
         t0 = time.process_time()
-        for i in range(n):
-            s.do_step(i * core.tick_s, core.tick_s)
+        for i in range(n // m):
+            s.do_step(i * m * core.tick_s, m * core.tick_s)
             s.get_real(vrs)
         return time.process_time() - t0
 
-    def fmi():
+    def fmi(m):
+        port = ports[m]
         port.start(0, capacity=n)
         t0 = time.process_time()
-        port.hold(cur, n)
+        for _ in range(n // m):
+            port.hold(cur, m)
         return time.process_time() - t0
 
-    out: dict[str, list[float]] = {"physics": [], "slave_python": [], "port_fmi": []}
-    for f in (physics, slave, fmi):
-        f()
+    keys = [(name, m) for m in (1, 8) for name in ("core", "slave_python", "port_fmi")]
+    fns = {"core": physics, "slave_python": slave, "port_fmi": fmi}
+    out: dict[tuple, list[float]] = {k: [] for k in keys}
+    for name, m in keys:
+        fns[name](m)
     for _ in range(repeats):
-        for key, f in zip(out, (physics, slave, fmi)):
-            out[key].append(f() / n * 1e6)
-    port.close()
-    med = {k: statistics.median(v) for k, v in out.items()}
-    return {"us_per_tick": med, "slave_overhead_us": med["slave_python"] - med["physics"],
-            "fmi_overhead_us": med["port_fmi"] - med["slave_python"]}
+        for name, m in keys:
+            out[(name, m)].append(fns[name](m) / n * 1e6)
+    for p in ports.values():
+        p.close()
+    return {f"{name}_step{m}": statistics.median(v) for (name, m), v in out.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -238,10 +248,12 @@ def main(argv: list[str] | None = None) -> int:
         ratio = "" if k == "inprocess" else f"   {t['ratio_to_inprocess'][k]:.2f} x in-process"
         print(f"{k:14s} {v * 1e3:8.1f} ms CPU/trial  {1 / v:6.2f} trials/s{ratio}")
     print(f"--plant fmi:// trials (both paths) equal the in-process ones: {t['plant_fmi_equals_inprocess']}")
-    b = out["breakdown"]["us_per_tick"]
-    print(f"CPU per tick: plant core {b['physics']:.1f} us, FMU slave in Python {b['slave_python']:.1f} us "
-          f"(+{out['breakdown']['slave_overhead_us']:.1f}), through FMI {b['port_fmi']:.1f} us "
-          f"(+{out['breakdown']['fmi_overhead_us']:.1f}: pythonfmu's wrapper, ctypes, FMPy)")
+    b = out["breakdown"]
+    for m in (1, 8):
+        c, sl, pf = b[f"core_step{m}"], b[f"slave_python_step{m}"], b[f"port_fmi_step{m}"]
+        print(f"CPU per tick, steps of {m} tick{'s' if m > 1 else ''}: plant core {c:.1f} us; FMU slave in Python "
+              f"{sl:.1f} us (+{sl - c:.1f}: its outputs); through FMI {pf:.1f} us (+{pf - sl:.1f}: pythonfmu's "
+              "wrapper, ctypes, the port)")
     return 0
 
 

@@ -347,10 +347,14 @@ class MachineSlave(Fmi2Slave):
         tape = core.tape  # the record up to this tick (the measured and applied rows filled in)
         r = core.tick_index - tape.base
         a, b = span["true"]
-        vals[a:b] = tape.raw[r].tolist()
+        raw = vals[a:b] = tape.raw[r].tolist()
         a, b = span["applied"]
-        vals[a:b] = tape.applied[r - 1].tolist() if r > 0 else [0.0] * core.n_actuators
-        self._publish_ticks(tape, r, n)
+        applied = vals[a:b] = tape.applied[r - 1].tolist() if r > 0 else [0.0] * core.n_actuators
+        if n == 1:  # the block of one tick is what was just published (no numpy for one row)
+            self._publish_ticks(reading + raw + applied)
+        else:
+            self._publish_ticks(np.hstack([tape.meas[r - n + 1:r + 1], tape.raw[r - n + 1:r + 1],
+                                           tape.applied[r - n:r]]).ravel().tolist() if 0 < n <= self._block else [])
         mach = self.machine
         mimo = [reading[j] for j in mach.mimo_sensors]
         a, _ = span["axis"]
@@ -360,12 +364,9 @@ class MachineSlave(Fmi2Slave):
         vals[self._vr["fault_tick"]] = -1 if f is None else int(f.tick)
         vals[self._vr["fault_reason"]] = "" if f is None else f.reason
 
-    def _publish_ticks(self, tape: Any, r: int, n: int) -> None:
-        """``*_ticks[j]``, j = 1 .. n: the ticks of the step that ended at tape row ``r`` (NaN beyond n)."""
+    def _publish_ticks(self, flat: list[float]) -> None:
+        """``*_ticks[j]``: ``flat`` holds the ticks of the last step, tick-major (NaN beyond them)."""
         vals, a = self._values, self._ticks[0]
-        m = n if 0 < n <= self._block else 0
-        flat = (np.hstack([tape.meas[r - m + 1:r + 1], tape.raw[r - m + 1:r + 1], tape.applied[r - m:r]]).ravel().tolist()
-                if m else [])
         vals[a:a + len(flat)] = flat
         if self._block_filled > len(flat):
             vals[a + len(flat):a + self._block_filled] = [math.nan] * (self._block_filled - len(flat))
