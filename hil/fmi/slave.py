@@ -142,9 +142,9 @@ class MachineSlave(Fmi2Slave):
 
     Parameters
     ----------
-    instance_name : str
-    resources : str
-        The FMU's resources folder (with :data:`CONFIG_FILE` and :data:`MACHINE_DIR`).
+    **kwargs
+        pythonfmu's: ``instance_name`` and ``resources``, the FMU's resources folder (with
+        :data:`CONFIG_FILE` and :data:`MACHINE_DIR`).
     """
 
     author = "sdff-hil"
