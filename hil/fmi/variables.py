@@ -11,12 +11,13 @@ An exported machine FMU (:mod:`hil.fmi.slave`) has, in this order of value refer
   [m], ``rz`` [rad]); per actuator the current the amplifier drove on the last tick of the
   step (``u1_applied`` ..: clipped, zero after a fault); ``fault`` (Integer, 0 none, else
   :data:`FAULT_CODES`), ``fault_tick`` (Integer, -1 none) and ``fault_reason`` (String);
-* **locals** with every tick of the last step (``s1_ticks[j]``, ``s1_true_ticks[j]``,
-  ``u1_applied_ticks[j]``, ``j = 1 ..`` the controller period in ticks): see :func:`_tick_block`;
 * **parameters** (``fixed``: set before initialisation): ``profile`` (String, ``ideal`` or
   ``experiment``), ``seed`` and ``trial`` (Integer, the noise streams
   ``default_rng([seed, trial])``), ``stroke`` [m] and ``current_limit`` [A] (the machine's
-  limits), the sensor model's ``quantization`` [m], ``noise`` [m] and ``delay`` [ticks].
+  limits), the sensor model's ``quantization`` [m], ``noise`` [m] and ``delay`` [ticks];
+* **locals** with every tick of the last step (``s1_ticks[j]``, ``s1_true_ticks[j]``,
+  ``u1_applied_ticks[j]``, ``j = 1 ..`` the controller period in ticks), tick-major: see
+  :func:`_tick_block`.
 
 A *foreign* FMU (one this project did not write) needs only the inputs and the measured
 outputs, named as in its machine description; the others are used when present.
