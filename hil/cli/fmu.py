@@ -19,7 +19,7 @@ __all__ = ["fmu"]
 
 @click.group(short_help="FMI co-simulation: export the machine as an FMU.")
 def fmu() -> None:
-    """FMI 2.0 co-simulation (docs/fmi.md): ``hil fmu export`` writes the emulated machine as an
+    """FMI 2.0 co-simulation (docs/guide/fmi.md): ``hil fmu export`` writes the emulated machine as an
     FMU for Simulink, OpenModelica, Dymola, FMPy, ...; ``--plant fmi://PATH.fmu`` on ``hil trial``
     and ``hil campaign`` runs the learning loop against any FMU."""
 
