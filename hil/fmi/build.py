@@ -28,6 +28,7 @@ import re
 import shutil
 import sys
 import tempfile
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -178,7 +179,7 @@ def build_fmu(out: str | os.PathLike, *, machine: Any = None, profile: str = "id
     table = variable_table(mach, defaults)
     config = {"format": 1, "model_name": _model_name(mach.name), "machine": MACHINE_DIR, "defaults": defaults,
               "stop_time": float(mach.reference.get("duration", 2.0)), "description": mach.description,
-              "built_with": {"sdff-hil": _version()}}
+              "built_with": {"sdff-hil": _version()}, "build_id": str(uuid.uuid4())}
     with tempfile.TemporaryDirectory(prefix="hil_fmu_") as tmp:
         src = Path(tmp) / "src"
         src.mkdir()

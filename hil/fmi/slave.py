@@ -124,10 +124,14 @@ class _Template:
         self.ticks = (ticks[0], ticks[-1] + 1) if ticks else (0, 0)
         if ticks != list(range(*self.ticks)) or any(ix != list(range(*self.span[r])) for r, ix in self.role.items()):
             raise RuntimeError("hil.fmi.variables must list each group of outputs as one run of value references")
-        self.idle: dict[tuple, list[Any]] = {}  # plant cores of ended trials, by their parameters
+        # one FMU, however often extracted (simulate_fmu extracts it at every call): its build id
+        self.build = str(self.config.get("build_id") or res)
 
 
 _TEMPLATES: dict[Path, _Template] = {}
+#: Plant cores of ended trials, by (FMU build, parameters): at most :data:`_IDLE_MAX` each.
+_IDLE: dict[tuple, list[Any]] = {}
+_IDLE_MAX = 2
 
 
 def _template(res: Path) -> _Template:
@@ -289,7 +293,8 @@ class MachineSlave(Fmi2Slave):
 
         key = tuple(self.parameter(n) for n in ("profile", "seed", "stroke", "current_limit", "quantization", "noise",
                                                   "delay"))
-        idle = self._t.idle.get(key)
+        key = (self._t.build, *key)
+        idle = _IDLE.get(key)
         core = idle.pop() if idle else self._build_core()  # a core of an ended trial: start() resets it all
         self._core_key = key
         self._port = CorePort(core)
@@ -377,7 +382,9 @@ class MachineSlave(Fmi2Slave):
         """End the trial; its plant core serves the next instance of this FMU with the same parameters
         (as one core serves every trial in process: :meth:`PlantCore.start` resets it)."""
         if self._port is not None:
-            self._t.idle.setdefault(self._core_key, []).append(self._port.core)
+            idle = _IDLE.setdefault(self._core_key, [])
+            if len(idle) < _IDLE_MAX:
+                idle.append(self._port.core)
         self._port = None
 
 
