@@ -1,5 +1,12 @@
-"""The default, paper-like trial of the emulated machine (section 6.2 conditions).
+"""The campaign set-up: ``build(scenario) -> Setup``, and the default paper-like trial (section 6.2).
 
+:func:`build` turns a typed :class:`~hil.campaign.scenario.Scenario` into everything a
+campaign needs, once: the machine, the plant (emulator and the port it is driven through),
+the feedback controller, the reference, the fixed structure with its basis Psi (eq. 43) and
+the learner (a factory of :data:`sdff.registry.LEARNERS`, eq. 44) with its initial
+parameters. Nothing below it reads the scenario's dict.
+
+The default trial:
 y follows a 4th-order point-to-point profile (the bounds of
 :data:`hil.model.conditions.REFERENCE_BOUNDS`, those of the linear section-6 demo), R_z = 0; Ts = 1/128 s, I/O at
 1024 Hz; diagonal PD + notch feedback with 5 Hz bandwidth; the feedforward is either
@@ -10,13 +17,15 @@ multirate ZOH differentiator.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 import numpy as np
 
 from sdff._validation import check_positive
 from sdff.differentiators import make_differentiator
+from sdff.learning import Learner, LearningProblem
+from sdff.registry import LEARNERS
 from sdff.metrics import rms_per_axis
 from sdff.structure import FeedforwardStructure
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
@@ -28,8 +37,9 @@ from hil.model.conditions import AXES, MOTION_START, REFERENCE_BOUNDS, TRIAL_DUR
 from hil.loop.emulator import BeamEmulator
 from hil.loop.trial import EmulatorTrial
 from hil.plant.io import SensorModel
+from hil.campaign.scenario import Scenario, parse_scenario
 
-__all__ = ["TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
+__all__ = ["Setup", "build", "TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
            "run_default_trial", "TRIAL_DURATION", "MOTION_START"]
 
 
@@ -162,6 +172,117 @@ class TrialSetup:
                    differentiator=diff, Psi=st.basis(ref, diff, N))
 
 
+@dataclass
+class Setup:
+    """Everything a campaign runs with, built once from its scenario by :func:`build`.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The validated scenario it was built from.
+    machine : Machine
+        The machine description the plant emulates (:func:`hil.model.machine.load_machine` of the
+        scenario's ``machine``).
+    trial : TrialSetup
+        Emulator, reference, samples per trial, feedback, structure, differentiator, basis Psi.
+    learner : Learner
+        The learning law (:class:`sdff.learning.Learner`), registered in :data:`sdff.registry.LEARNERS`.
+    theta0 : ndarray
+        The learner's initial parameters (theta, or the signal f of a lifted learner).
+    plant : str or None
+        The port's address: ``None`` for the in-process plant core, ``udp://HOST:PORT`` for a served plant,
+        ``fmi://PATH.fmu`` for an FMU (:mod:`hil.fmi.plant`).
+    plant_secret : bytes or None
+        The served plant's shared secret (protocol v2 sessions), if it has one.
+    """
+
+    scenario: Scenario
+    machine: Machine
+    trial: TrialSetup
+    learner: Learner
+    theta0: np.ndarray
+    plant: str | None = None
+    plant_secret: bytes | None = field(default=None, repr=False)
+
+    @property
+    def controller(self) -> Any:
+        """The discrete feedback controller K (PD + notch)."""
+        return self.trial.feedback.K
+
+    @property
+    def reference(self) -> Reference:
+        """The reference of every trial."""
+        return self.trial.reference
+
+    @property
+    def structure(self) -> FeedforwardStructure:
+        """The fixed structure (57) / (58)."""
+        return self.trial.structure
+
+    def runner(self, first_trial: int = 0, *, record_points: bool = False) -> Any:
+        """The plant runner of the port (:class:`sdff.runner.PlantRunner`), its first trial ``first_trial``."""
+        t = self.trial
+        if self.plant is None:
+            from hil.loop.batch import EmulatorRunner
+
+            return EmulatorRunner(t.emulator, t.reference, t.n_samples, controller=self.controller,
+                                  first_trial_index=first_trial, record_points=record_points)
+        if self.plant.startswith("fmi://"):  # an FMU (hil.fmi.plant): the scenario's plant settings as parameters
+            from hil.fmi.plant import open_fmi_plant
+            from hil.loop.batch import EmulatorRunner
+
+            port = open_fmi_plant(self.plant, self.scenario, t.emulator.machine)
+            return EmulatorRunner(port, t.reference, t.n_samples, controller=self.controller, Ts=t.emulator.Ts,
+                                  first_trial_index=first_trial)
+        from hil.net.client import UdpPlantRunner
+
+        return UdpPlantRunner(self.plant, t.reference, t.n_samples, controller=self.controller,
+                              params=t.emulator.machine, first_trial_index=first_trial, sensor=t.emulator.sensor,
+                              secret=self.plant_secret)
+
+
+def _trial_setup(sc: Scenario) -> TrialSetup:
+    ref, sen = sc.reference, sc.sensor
+    sensor = SensorModel(resolution=sen.quantization, noise_std=sen.noise, delay_ticks=sen.delay_ticks, seed=sc.seed)
+    params = BeamParameters().replace(**sc.plant_dict) if sc.plant else None  # None: the committed model files
+    return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor, params=params,
+                            bounds=ref.bounds(), duration=ref.duration, t_start=ref.t_start, order=ref.order,
+                            rz_distance=ref.rz_distance, profile=sc.profile, effects=sc.effects_dict,
+                            machine=sc.machine)
+
+
+def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
+          plant_secret: bytes | None = None) -> Setup:
+    """Build a campaign's set-up from its scenario (module docstring).
+
+    The learner is built by its registered factory from the diagonal rigid-body model G_d in
+    closed loop with the feedback (the paper's learning model ``S G_d``), the basis Psi and
+    the weights of (39); initial parameters zero or the nominal model's (``initial``).
+
+    Parameters
+    ----------
+    scenario : Scenario or mapping
+        A scenario (a mapping is validated first, :func:`hil.campaign.scenario.parse_scenario`).
+    plant : str, optional
+        The port's address (``None``: the in-process plant core).
+    plant_secret : bytes, optional
+        The served plant's shared secret.
+    """
+    from hil.linear.control_design import machine_design_model
+
+    sc = parse_scenario(scenario)
+    trial = _trial_setup(sc)
+    mach = trial.emulator.machine
+    theta0 = nominal_theta(trial.structure, mach) if sc.initial == "model" else np.zeros(trial.structure.n_theta)
+    w = sc.weights.lists()
+    problem = LearningProblem(Psi=trial.Psi, G_d=machine_design_model(mach, trial.emulator.Ts),
+                              K=trial.feedback.K, W_e=w["W_e"], W_ff=w["W_ff"], W_dff=w["W_dff"],
+                              names=trial.structure.names, theta0=theta0, on_violation="raise")
+    learner, x0 = LEARNERS.create(sc.learner, problem)
+    return Setup(scenario=sc, machine=mach, trial=trial, learner=learner, theta0=x0, plant=plant,
+                 plant_secret=plant_secret)
+
+
 def trial_summary(tr: EmulatorTrial) -> dict:
     """JSON-friendly summary: RMS of e[k] and e(t) per axis, abort status."""
     ok = ~np.isnan(tr.e).any(axis=1)
@@ -182,29 +303,34 @@ def trial_summary(tr: EmulatorTrial) -> dict:
 
 def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None = None,
                       structure: str = "full", differentiator: str = "multirate",
-                      profile: str = "ideal", plant: str | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
-    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup).
-
-    ``plant`` ``fmi://PATH.fmu`` runs it on an FMU (:func:`hil.fmi.plant.open_fmi_plant`, with
-    ``profile`` and the sensor model as its parameters) instead of the in-process core.
-    """
+                      profile: str = "ideal", plant: str | None = None,
+                      plant_secret: bytes | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
+    """Run the default trial on the plant of realism ``profile`` (or on the served plant at
+    ``plant``, ``udp://HOST:PORT``, with its secret, or on the FMU ``fmi://PATH.fmu``); returns
+    (summary, trial, setup)."""
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
     setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
     theta = nominal_theta(setup.structure) if feedforward == "model" else np.zeros(setup.structure.n_theta)
     u_ff = setup.structure.feedforward(setup.Psi, theta)
-    port = None
-    if plant is not None:
+    if plant is None:
+        tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    elif plant.startswith("fmi://"):  # an FMU, with the profile and the sensor model as its parameters
         from hil.fmi.plant import open_fmi_plant
 
         s = setup.emulator.sensor
-        port = open_fmi_plant(plant, {"profile": profile, "seed": s.seed or 0, "sensor": {
-            "quantization": s.resolution, "noise": s.noise_std, "delay_ticks": s.delay_ticks}}, setup.emulator.machine)
-    try:
-        tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K, port=port)
-    finally:
-        if port is not None:
-            port.close()
+        scen = {"profile": profile, "seed": s.seed or 0,
+                "sensor": {"quantization": s.resolution, "noise": s.noise_std, "delay_ticks": s.delay_ticks}}
+        with open_fmi_plant(plant, scen, setup.emulator.machine) as port:
+            tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K,
+                                    port=port)
+    else:
+        from hil.net.client import UdpPlantRunner
+
+        with UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,
+                            params=setup.emulator.machine, sensor=setup.emulator.sensor, secret=plant_secret) as run:
+            run.run_trial(u_ff)
+            tr = run.last_trial
     summary = trial_summary(tr)
     summary["config"] = {
         "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,

@@ -15,21 +15,20 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
-from sdff.cli.usererrors import (EXIT_PLANT, BadInput, OneLineErrorGroup, PlantUnreachable, RunFolderProblem,
-                             UserError, check_out_dir, check_out_file)
+import click
 
-__all__ = ["HilGroup", "translate", "SCENARIO_FLAGS", "scenario_from", "check_campaign_out",
+from sdff.cli.usererrors import (EXIT_PLANT, BadInput, LazyChoice, LazyHelpOption, OneLineErrorGroup,
+                                PlantUnreachable, RunFolderProblem, UserError, check_out_dir, check_out_file,
+                                registered_choice)
+from sdff.registry import describe
+
+from hil.campaign.scenario import KEYS, Key, Scenario
+
+__all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "reference_options", "reference_overrides", "scenario_options", "scenario_overrides", "scenario_from",
+           "check_campaign_out",
            "check_resume_dir", "check_plant", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
-
-#: Scenario key -> the ``hil campaign`` flag that sets it.
-SCENARIO_FLAGS: dict[str, str] = {
-    "trials": "--trials", "structure": "--structure", "differentiator": "--differentiator",
-    "initial": "--initial", "seed": "--seed", "weights.W_e": "--W-e", "weights.W_ff": "--W-ff",
-    "weights.W_dff": "--W-dff", "reference.distance": "--distance", "reference.duration": "--duration",
-    "sensor.quantization": "--quantization", "sensor.noise": "--noise", "sensor.delay_ticks": "--delay",
-}
 
 #: Names a run folder may hold (anything else means the folder is someone else's).
 RUN_FOLDER_ENTRIES: frozenset[str] = frozenset({
@@ -77,7 +76,69 @@ class HilGroup(OneLineErrorGroup):
         return translate(exc)
 
 
-def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> dict[str, Any]:
+def _profiles() -> tuple[str, ...]:
+    from hil.plant.effects import PROFILES
+
+    return PROFILES
+
+
+#: The realism profiles (:data:`hil.plant.effects.PROFILES`).
+PROFILE_CHOICE = LazyChoice(_profiles)
+
+
+def _default_text(k: Key) -> str:
+    return f"{k.default:g}" if isinstance(k.default, float) else str(k.default)
+
+
+def _option(k: Key) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """The ``hil campaign`` option of scenario key ``k``: no default (the scenario's applies), the
+    value checked by the scenario (:func:`scenario_from` names the flag)."""
+    if k.kind.startswith("choice:"):
+        kind = k.kind.split(":", 1)[1]
+        return click.option(k.flag, k.name, type=registered_choice(kind), default=None, cls=LazyHelpOption,
+                            help_fn=lambda: f"{describe(kind, campaign=True)} [{k.default}]")
+    if k.kind == "profile":
+        return click.option(k.flag, k.name, type=PROFILE_CHOICE, default=None, help=f"{k.help} [{k.default}].")
+    typ = {"float": float, "int": int, "str": str}[k.kind]
+    return click.option(k.flag, k.name, type=typ, default=None, help=f"{k.help} [{_default_text(k)}].")
+
+
+#: The scenario keys ``hil campaign`` has a flag for (:data:`hil.campaign.scenario.KEYS`).
+FLAGGED: tuple[Key, ...] = tuple(k for k in KEYS if k.flag)
+
+
+def scenario_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorate a command with one option per flagged scenario key, generated from the one table."""
+    for k in reversed(FLAGGED):
+        f = _option(k)(f)
+    return f
+
+
+#: The ``[reference]`` keys, options of ``hil trial --theta-from`` (``--rz-distance`` for ``reference.rz_distance``).
+REFERENCE_KEYS: tuple[Key, ...] = tuple(k for k in KEYS if k.key.startswith("reference."))
+
+
+def reference_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorate ``hil trial`` with one option per ``[reference]`` key of the table (parameter ``ref_<name>``)."""
+    for k in reversed(REFERENCE_KEYS):
+        sub = k.key.split(".", 1)[1]
+        f = click.option(f"--{sub.replace('_', '-')}", f"ref_{sub}", type={"float": float, "int": int}[k.kind],
+                         default=None, help=f"With --theta-from: {k.help}.")(f)
+    return f
+
+
+def reference_overrides(params: dict[str, Any]) -> dict[str, Any]:
+    """Pop the reference options from a command's ``params``; return the ``[reference]`` keys given."""
+    got = {k.key.split(".", 1)[1]: params.pop(f"ref_{k.key.split('.', 1)[1]}", None) for k in REFERENCE_KEYS}
+    return {k: v for k, v in got.items() if v is not None}
+
+
+def scenario_overrides(params: dict[str, Any]) -> dict[str, Any]:
+    """Pop the scenario options from a command's ``params``; return dotted key -> value (``None``: not given)."""
+    return {k.key: params.pop(k.name, None) for k in FLAGGED}
+
+
+def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> Scenario:
     """Resolve a scenario, naming the flag when a command-line value is at fault.
 
     Parameters
@@ -89,7 +150,7 @@ def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> dict
 
     Returns
     -------
-    dict
+    Scenario
         The resolved scenario.
 
     Raises
@@ -97,13 +158,13 @@ def scenario_from(scenario_file: Path | None, overrides: dict[str, Any]) -> dict
     BadInput
         Exit 2, with the flag (``--duration``) or ``--scenario FILE`` named.
     """
-    from hil.campaign.scenario import ScenarioError, resolve_scenario
+    from hil.campaign.scenario import ScenarioError, resolve
 
     try:
-        return resolve_scenario(scenario_file, overrides)
+        return resolve(scenario_file, overrides)
     except ScenarioError as exc:
         key = (exc.key or "").split("[")[0]
-        flag = SCENARIO_FLAGS.get(key)
+        flag = next((k.flag for k in FLAGGED if k.key == key), None)
         if flag is not None and overrides.get(key) is not None:
             raise BadInput(f"{flag}: {exc}") from None
         if scenario_file is not None:
@@ -162,7 +223,7 @@ def check_campaign_out(out_dir: Path | None, *, resume_hint: bool = True) -> str
     return "new"
 
 
-def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
+def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
     """Check ``--resume RUN_DIR`` read-only (as the campaign will) and return its scenario.
 
     Parameters
@@ -174,7 +235,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
 
     Returns
     -------
-    dict
+    Scenario
         The folder's scenario, with ``trials`` replaced when extending.
 
     Raises
@@ -190,7 +251,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
     if not resume_dir.is_dir():
         raise RunFolderProblem(f"--resume must name a run folder; got {str(resume_dir)!r}, which is a file")
     from hil.campaign.runfolder import RunFolder, RunFolderCorrupt
-    from hil.campaign.scenario import ScenarioError, validate_scenario
+    from hil.campaign.scenario import ScenarioError, parse_scenario
 
     rf = RunFolder(resume_dir)
     if not rf.exists():
@@ -198,7 +259,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
                                f"{str(resume_dir)!r}, which has none")
     try:
         done = rf.verify()
-        scenario = validate_scenario(rf.read_scenario())
+        scenario = parse_scenario(rf.read_scenario())
     except RunFolderCorrupt as exc:
         raise RunFolderProblem(str(exc)) from None
     except ScenarioError as exc:
@@ -213,13 +274,13 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> dict[str, Any]:
             raise BadInput(f"--trials must be >= the {len(done)} trials already completed in {str(resume_dir)!r} "
                            f"(a campaign is extended, never shortened); got --trials={trials}")
         try:
-            scenario = validate_scenario({**scenario, "trials": trials})
+            scenario = scenario.replace({"trials": trials})
         except ScenarioError as exc:
             raise BadInput(f"--trials: {exc}") from None
     return scenario
 
 
-def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
+def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = None) -> None:
     """Check ``--plant``: the address parses and a ``hil serve`` answers there with a matching sensor.
 
     Parameters
@@ -227,7 +288,7 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
     address : str or None
         ``udp://HOST:PORT``, or ``fmi://PATH.fmu`` (an FMU: checked by :func:`hil.fmi.plant.check_fmi_plant`);
         ``None`` (the in-process emulator) passes.
-    scenario : dict
+    scenario : Scenario
         The resolved scenario (its sensor model must be the server's).
 
     Raises
@@ -244,7 +305,7 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
         from hil.model.machine import MachineError, load_machine
 
         try:
-            check_fmi_plant(address, scenario, load_machine(scenario.get("machine")))
+            check_fmi_plant(address, scenario, load_machine(scenario.machine))
         except (FmiError, MachineError) as exc:
             raise BadInput(str(exc)) from None
         return
@@ -256,18 +317,20 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
         parse_address(address, "--plant")
     except ValueError as exc:
         raise BadInput(str(exc)) from None
-    from hil.net.client import PlantClient
+    from hil.net.client import PlantBusy, PlantClient
     from hil.plant.io import SensorModel
 
     try:
-        with PlantClient(address, timeout=1.0, retries=2) as client:
+        with PlantClient(address, timeout=1.0, retries=2, secret=secret) as client:
             info = client.connect()
+    except PlantBusy as exc:
+        raise PlantUnreachable(f"--plant {address} must be free: {exc}", EXIT_PLANT) from None
     except (ConnectionError, TimeoutError, OSError) as exc:
         raise PlantUnreachable(f"--plant must name a running plant server (hil serve); got --plant={address!r}, "
                                f"which does not answer ({exc})", EXIT_PLANT) from None
-    sen = scenario["sensor"]
-    want = dataclasses.asdict(SensorModel(resolution=sen["quantization"], noise_std=sen["noise"],
-                                          delay_ticks=sen["delay_ticks"], seed=scenario["seed"]))
+    sen = scenario.sensor
+    want = dataclasses.asdict(SensorModel(resolution=sen.quantization, noise_std=sen.noise,
+                                          delay_ticks=sen.delay_ticks, seed=scenario.seed))
     got = dict((info.get("config") or {}).get("sensor") or {})
     if got and want != got:
         diff = ", ".join(f"{k} {got.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(want) | set(got))
@@ -277,11 +340,11 @@ def check_plant(address: str | None, scenario: dict[str, Any]) -> None:
 
 
 def check_trial_plant(address: str, profile: str, sensor: Any) -> None:
-    """Check ``hil trial --plant``: an FMU ``fmi://PATH.fmu`` that serves the beam (exit 2 otherwise)."""
-    if not address.startswith("fmi://"):
-        raise BadInput(f"--plant of hil trial must be an FMU fmi://PATH.fmu; got --plant={address!r}")
-    check_plant(address, {"profile": profile, "seed": sensor.seed or 0, "machine": None, "sensor": {
-        "quantization": sensor.resolution, "noise": sensor.noise_std, "delay_ticks": sensor.delay_ticks}})
+    """Check ``hil trial --plant fmi://PATH.fmu`` before the trial: the FMU serves the beam (exit 2 otherwise)."""
+    from hil.campaign.scenario import parse_scenario
+
+    check_plant(address, parse_scenario({"profile": profile, "seed": sensor.seed or 0, "sensor": {
+        "quantization": sensor.resolution, "noise": sensor.noise_std, "delay_ticks": sensor.delay_ticks}}))
 
 
 def check_rerun_save(rerun_mode: str) -> None:

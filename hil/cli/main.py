@@ -15,12 +15,12 @@ from pathlib import Path
 
 import click
 
-from sdff.registry import describe as _describe
-from sdff.registry import names as _names
 from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteFloat, RunFolderProblem,
-                             check_out_file, out_dir_callback)
+                                check_out_file, out_dir_callback, registry_option)
 
+from hil.campaign.scenario import DEFAULT_SCENARIO as _DEFAULT
 from hil.cli import checks
+from hil.cli.plant_options import plant_secret, secret_file_option, served_or_local
 
 __all__ = ["main"]
 
@@ -42,7 +42,8 @@ def _sensor(quantization: float, noise: float, delay: int, seed: int):
 
 
 sensor_options = [
-    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=1e-6, show_default=True,
+    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=_DEFAULT["sensor"]["quantization"],
+                 show_default=True,
                  help="Sensor quantization step in m (0 = off)."),
     click.option("--noise", type=FiniteFloat(0, 1e-4), default=0.0, show_default=True,
                  help="Sensor noise standard deviation in m."),
@@ -80,56 +81,48 @@ def main() -> None:
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
-@click.option("--structure", type=click.Choice(_names("structure")), default="full", show_default=True,
-              help=_describe("structure"))
-@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default="multirate",
-              show_default=True, help=_describe("differentiator", campaign=True))
+@registry_option("--structure", "structure", _DEFAULT["structure"])
+@registry_option("--differentiator", "differentiator", _DEFAULT["differentiator"])
 @with_sensor_options
 @click.option("--theta-from", "theta_from", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Use the final theta (or f) a campaign learned, from its run folder, on the reference "
                    "given by the options below; the trial's run folder records where it came from.")
-@click.option("--distance", type=float, default=None, help="With --theta-from: y move in m.")
-@click.option("--duration", type=float, default=None, help="With --theta-from: trial length in s.")
-@click.option("--order", type=click.IntRange(1, 4), default=None, help="With --theta-from: profile order 1..4.")
-@click.option("--rz-distance", type=float, default=None, help="With --theta-from: an R_z move in rad.")
-@click.option("--v-max", type=float, default=None, help="With --theta-from: velocity bound in m/s.")
-@click.option("--a-max", type=float, default=None, help="With --theta-from: acceleration bound in m/s^2.")
-@click.option("--j-max", type=float, default=None, help="With --theta-from: jerk bound in m/s^3.")
-@click.option("--s-max", type=float, default=None, help="With --theta-from: snap bound in m/s^4.")
-@click.option("--t-start", type=float, default=None, help="With --theta-from: start of the move in s.")
+@checks.reference_options
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="With --theta-from: run folder of the trial [runs/<time>_<random>_trial].")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
-@click.option("--plant", default=None, help="Run the default trial on an FMU fmi://PATH.fmu (docs/guide/fmi.md) instead "
-                                           "of the in-process emulator.")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu "
+                                             "(docs/guide/fmi.md), instead of the in-process emulator (the default "
+                                             "trial only).")
+@secret_file_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, distance, duration,
-          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, plant, as_json) -> None:
+def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, out_dir, profile,
+          plant, secret_file, as_json, **reference) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
     feedforward. With --theta-from RUN_DIR: the feedforward a campaign learned, on the
     reference of that campaign changed by the reference options.
     """
-    ref_opts = {"distance": distance, "duration": duration, "order": order, "rz_distance": rz_distance,
-                "v_max": v_max, "a_max": a_max, "j_max": j_max, "s_max": s_max, "t_start": t_start}
-    ref_opts = {k: v for k, v in ref_opts.items() if v is not None}
+    ref_opts = checks.reference_overrides(reference)
     if theta_from is None:
         if ref_opts or out_dir is not None:
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         from hil.campaign.setup import run_default_trial
 
-        if plant is not None:
+        if plant is not None and plant.startswith("fmi://"):
             checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed))
-        summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
-                                           differentiator=differentiator,
-                                           sensor=_sensor(quantization, noise, delay, seed),
-                                           profile=profile or "ideal", plant=plant)
+        summary, tr, _ = served_or_local(run_default_trial, plant, plant_secret(secret_file, plant),
+                                         feedforward=feedforward, structure=structure,
+                                         differentiator=differentiator,
+                                         sensor=_sensor(quantization, noise, delay, seed),
+                                         profile=profile or "ideal")
     else:
-        if plant is not None:
-            raise click.UsageError("--plant runs the default trial; it does not go with --theta-from")
+        if plant is not None or secret_file is not None:
+            raise click.UsageError("--plant / --secret-file run the default trial; with --theta-from the trial runs "
+                                   "in process")
         from hil.campaign.reuse import run_with_theta
         from hil.campaign.runfolder import RunFolderCorrupt
         from hil.campaign.scenario import ScenarioError
@@ -170,7 +163,7 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
               help="Multisine period in s (frequency resolution 1/period).")
 @click.option("--periods", type=click.IntRange(2, 20), default=3, show_default=True,
               help="Periods per experiment; the first is discarded as transient.")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects (the FRF gets those that belong in it).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def validate(out_dir, period_s, periods, profile, as_json) -> None:
@@ -254,26 +247,7 @@ def _summary_table(summary: dict) -> str:
 @main.command(short_help="Run N ILC trials on the emulator into a run folder.")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TOML scenario file (flags override it).")
-@click.option("--trials", type=int, default=None, help="Number of ILC trials, 1..10000 [20].")
-@click.option("--structure", type=click.Choice(_names("structure")), default=None,
-              help=_describe("structure") + " [full]")
-@click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default=None,
-              help=_describe("differentiator", campaign=True) + " [multirate]")
-@click.option("--initial", type=click.Choice(_names("initial")), default=None,
-              help=_describe("initial") + " [zero]")
-@click.option("--learner", type=click.Choice(_names("learner", campaign=True)), default=None,
-              help=_describe("learner", campaign=True) + " [basis]")
-@click.option("--W-e", "W_e", type=float, default=None, help="Error weight W_e > 0 [1].")
-@click.option("--W-ff", "W_ff", type=float, default=None, help="Feedforward weight W_ff >= 0 [0].")
-@click.option("--W-dff", "W_dff", type=float, default=None, help="Change weight W_dff >= 0 [0].")
-@click.option("--distance", type=float, default=None, help="y move in m [1e-3].")
-@click.option("--duration", type=float, default=None, help="Trial length in s [2].")
-@click.option("--quantization", type=float, default=None, help="Sensor quantization in m, 0 = off [1e-6].")
-@click.option("--noise", type=float, default=None, help="Sensor noise std in m [0].")
-@click.option("--delay", "delay_ticks", type=int, default=None, help="Sensor delay in 1024 Hz ticks [0].")
-@click.option("--seed", type=int, default=None, help="Noise seed [0].")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None, show_default=False,
-              help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects [ideal].")
+@checks.scenario_options
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Run folder [runs/<time>_<structure>_<differentiator>].")
 @click.option("--resume", "resume_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
@@ -281,14 +255,13 @@ def _summary_table(summary: dict) -> str:
                    "(with --trials N: extend it to N trials).")
 @click.option("--rerun", "rerun_mode", default="off", show_default=True,
               help="Stream to Rerun: off | spawn | connect[=ADDR] | serve[=PORT] | save=PATH.rrd.")
-@click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu (docs/guide/fmi.md), "
-                                           "instead of the in-process emulator.")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu "
+                                           "(docs/guide/fmi.md), instead of the in-process emulator.")
+@secret_file_option
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def campaign(scenario_file, trials, structure, differentiator, initial, learner, W_e, W_ff, W_dff, distance, duration,
-             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, figures,
-             as_json) -> None:
+def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file, figures, as_json, **flags) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -314,11 +287,8 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
                                      "unset here); use --rerun serve (Rerun's web viewer, prints the address to open) "
                                      "or --rerun save=PATH.rrd", param_hint="--rerun")
         checks.check_rerun_save(rerun_mode)
-    overrides = {"trials": trials, "structure": structure, "differentiator": differentiator,
-                 "initial": initial, "learner": learner, "seed": seed, "weights.W_e": W_e, "weights.W_ff": W_ff,
-                 "weights.W_dff": W_dff, "reference.distance": distance, "reference.duration": duration,
-                 "sensor.quantization": quantization, "sensor.noise": noise, "sensor.delay_ticks": delay_ticks,
-                 "profile": profile}
+    overrides = checks.scenario_overrides(flags)
+    trials = overrides["trials"]
     if resume_dir is not None:
         if scenario_file is not None or out_dir is not None or any(
                 v is not None for k, v in overrides.items() if k != "trials"):
@@ -329,7 +299,8 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
         scenario = checks.scenario_from(scenario_file, overrides)
         checks.check_campaign_out(out_dir)
         run_dir = out_dir
-    checks.check_plant(plant, scenario)  # reached before the run folder is created
+    secret = plant_secret(secret_file, plant)
+    checks.check_plant(plant, scenario, secret)  # reached before the run folder is created
     from hil.campaign.learn import run_campaign
 
     from hil.cli.trial_progress import TrialProgress
@@ -339,7 +310,7 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
         summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
                                resume=resume_dir is not None, rerun=rerun_mode,
                                plant=plant, progress=progress, figures=figures,
-                               trials=trials if resume_dir is not None else None)
+                               trials=trials if resume_dir is not None else None, plant_secret=secret)
     finally:
         progress.close()
     table = _summary_table(summary)
@@ -369,8 +340,10 @@ def _closing_lines(summary: dict, rerun_mode: str) -> None:
     """What ran, where its figures are and how to open its recording (stderr, once)."""
     from sdff.registry import DIFFERENTIATORS, STRUCTURES
 
-    sc = summary.get("scenario", {})
-    st, df = STRUCTURES.get(sc.get("structure")), DIFFERENTIATORS.get(sc.get("differentiator"))
+    sc = summary.get("scenario") or {}
+    if not sc.get("structure") or not sc.get("differentiator"):
+        return
+    st, df = STRUCTURES.get(sc["structure"]), DIFFERENTIATORS.get(sc["differentiator"])
     click.echo(f"ran: {sc.get('structure')} structure{f' {st.equation}' if st and st.equation else ''}, "
                f"{sc.get('differentiator')} differentiator{f' {df.equation}' if df and df.equation else ''}", err=True)
     if summary.get("figures"):
@@ -408,16 +381,12 @@ def demo(ctx, out_dir) -> None:
     rrd = Path(run) / "campaign.rrd"
     if resume:
         n = len(RunFolder(run).completed_trials())
-        click.echo(f"{run} already holds the demo campaign ({n} of {default['trials']} trials done): "
-                   + ("continuing it" if n < default["trials"] else "showing it again"), err=True)
+        click.echo(f"{run} already holds the demo campaign ({n} of {default.trials} trials done): "
+                   + ("continuing it" if n < default.trials else "showing it again"), err=True)
     else:
         click.echo(f"running the default campaign (20 ILC trials on the MuJoCo emulator) into {run}", err=True)
-    ctx.invoke(campaign, scenario_file=None, trials=None, structure=None, differentiator=None, initial=None,
-               learner=None,
-               W_e=None, W_ff=None, W_dff=None, distance=None, duration=None, quantization=None, noise=None,
-               delay_ticks=None, seed=None, profile=None, out_dir=None if resume else Path(run),
-               resume_dir=Path(run) if resume else None, rerun_mode=f"save={rrd}",
-               plant=None, figures=True, as_json=False)
+    ctx.invoke(campaign, out_dir=None if resume else Path(run), resume_dir=Path(run) if resume else None,
+               rerun_mode=f"save={rrd}")
 
 
 @main.command(short_help="Put several campaign runs side by side (table and figures).")
@@ -533,6 +502,27 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         sys.exit(3)
 
 
+@main.command(short_help="The paper's findings (6.4, 6.5) as distributions over findings sweeps.")
+@click.argument("sweep_dirs", metavar="SWEEP_DIR...", nargs=-1, required=True,
+                type=click.Path(file_okay=False, path_type=Path))
+@click.option("--simulation", "sim_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Sweep folder of the simulation (for the error scales experiment / simulation).")
+@click.option("--last", type=click.IntRange(min=1), default=3, show_default=True,
+              help="Final RMS = mean of the last N trials of a campaign.")
+@click.option("--figure", "figure", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the findings figure (PNG) here.")
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
+def findings(sweep_dirs, sim_dir, last, figure, as_json) -> None:
+    """Each finding's median and 5-95 % band next to the paper's numbers (hil.sweep.findings)."""
+    from hil.sweep.findings import FindingsError, report
+
+    try:
+        text, obj = report(sweep_dirs, simulation=sim_dir, last=last, figure=figure)
+    except FindingsError as exc:
+        raise BadInput(str(exc)) from None
+    emit_json(obj) if as_json else click.echo(text)
+
+
 def _check_bind(ctx, param, value):
     from hil.net.protocol import resolve_host
 
@@ -578,7 +568,7 @@ def _check_bind(ctx, param, value):
               help="Amplifier current limit in A [the beam parameters', 1.5].")
 @click.option("--max-saturated-ticks", type=click.IntRange(min=1), default=102, show_default=True,
               help="Clipped for more than this many consecutive ticks trips OVERCURRENT.")
-@click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
+@click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects.")
 def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command_window_ms, spin_us, duration,
           quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile) -> None:
@@ -609,14 +599,12 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
         bad("--duration", f"--duration must be at most 1e7 s (omit it to run until a signal); got {duration!r}")
     secret = None
     if secret_file is not None:
+        from hil.net.secret import SecretFileError, read_secret_file
+
         try:
-            secret = secret_file.read_bytes().rstrip(b"\r\n")
-        except OSError as exc:
-            bad("--secret-file", f"--secret-file must name a readable file; got {str(secret_file)!r} "
-                                 f"({exc.strerror or exc})")
-        if len(secret) < MIN_SECRET:
-            bad("--secret-file", f"--secret-file must hold a secret of at least {MIN_SECRET} bytes; got "
-                                 f"{len(secret)} bytes in {str(secret_file)!r}")
+            secret = read_secret_file(secret_file)
+        except SecretFileError as exc:
+            bad("--secret-file", str(exc))
     elif os.environ.get("HIL_SECRET"):
         secret = os.environ["HIL_SECRET"].encode()
         if len(secret) < MIN_SECRET:

@@ -28,7 +28,12 @@ SETTINGS: dict[str, tuple[str, Any]] = {
 }
 
 
-def scenario_settings(scenario: dict[str, Any]) -> dict[str, tuple[str, Any]]:
+def _as_dict(scenario: Any) -> dict[str, Any]:
+    """A scenario as its dict (a typed :class:`hil.campaign.scenario.Scenario`, or a dict of its keys)."""
+    return scenario.to_dict() if hasattr(scenario, "to_dict") else dict(scenario)
+
+
+def scenario_settings(scenario: Any) -> dict[str, tuple[str, Any]]:
     """FMU parameter -> (scenario key, value) of a resolved scenario (:data:`SETTINGS`).
 
     Raises
@@ -36,6 +41,7 @@ def scenario_settings(scenario: dict[str, Any]) -> dict[str, tuple[str, Any]]:
     FmiError
         The scenario has ``[plant]`` overrides or ``[effects]`` switches.
     """
+    scenario = _as_dict(scenario)
     if scenario.get("plant"):
         raise FmiError(f"--plant fmi:// runs the FMU's own build of the machine: [plant] overrides cannot be "
                        f"applied to it; got plant={scenario['plant']!r} (drop them, or export an FMU of that build)")
@@ -73,7 +79,7 @@ def check_machines(fmu_machine: Any, machine: Any, path: str) -> None:
                        f"description says tick={fmu_machine.tick!r} s")
 
 
-def open_fmi_plant(address: str, scenario: dict[str, Any], machine: Any) -> FmiPort:
+def open_fmi_plant(address: str, scenario: Any, machine: Any) -> FmiPort:
     """The port of ``address`` for ``scenario`` on ``machine``: checked, its parameters set.
 
     Raises
@@ -101,7 +107,7 @@ def open_fmi_plant(address: str, scenario: dict[str, Any], machine: Any) -> FmiP
     return port
 
 
-def check_fmi_plant(address: str, scenario: dict[str, Any], machine: Any) -> None:
+def check_fmi_plant(address: str, scenario: Any, machine: Any) -> None:
     """Check ``--plant fmi://PATH.fmu`` before anything is written: open it and run one controller
     period from rest with zero currents (a step the FMU refuses, e.g. another tick, shows here).
 

@@ -50,7 +50,8 @@ from sdff.differentiators import (
     make_differentiator,
 )
 from sdff.feedback import FeedbackDesign, design_beam_feedback
-from sdff.ilc import ILCResult, NormOptimalILC, process_sensitivity, run_ilc
+from sdff.ilc import ILCResult, NormOptimalILC, process_sensitivity
+from sdff.learning import NormDivergence, learn
 from sdff.plants import BeamModel, beam_model
 from sdff.paper import figstyle
 from sdff.sampling import zoh_discretize, zoh_integrator
@@ -360,8 +361,8 @@ def _checked_series(inverse: Any, gains: Any, k_max: int, radius: float) -> tupl
 
 
 def _run(setup: DemoSetup, trials: int, callback: Any = None) -> ILCResult:
-    return run_ilc(setup.runner, setup.ilc, setup.theta0, trials, axis_names=_AXES, keep_trials="first_last",
-                   callback=callback)
+    return learn(setup.runner, setup.ilc, setup.theta0, trials, stop=NormDivergence(), learn_on_stop=False,
+                 axis_names=_AXES, keep_trials="first_last", callback=callback).record
 
 
 def _result_dict(setup: DemoSetup, res: ILCResult, structure: str, differentiator: str) -> dict[str, Any]:
