@@ -92,4 +92,4 @@ def test_settings_an_fmu_cannot_take_are_refused(beam_fmu, tmp_path):
                          "--plant", f"fmi://{beam_fmu}"])
     assert code == 2 and "[plant] overrides cannot be applied" in output and not (tmp_path / "r").exists()
     code, output = _run(["trial", "--theta-from", str(tmp_path), "--plant", f"fmi://{beam_fmu}"])
-    assert code == 2 and "does not go with --theta-from" in output
+    assert code == 2 and "with --theta-from the trial runs in process" in output
