@@ -48,9 +48,8 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
-import control
 import numpy as np
 
 from sdff._validation import check_finite_array, check_int, check_positive, check_signal
@@ -58,6 +57,9 @@ from sdff.lti import lti_response
 from sdff.learning import ILCResult, LearningProblem, NormDivergence, learn
 from sdff.registry import LEARNERS
 from sdff.runner import PlantRunner, TrialResult
+
+if TYPE_CHECKING:  # python-control is imported where used (start-up time)
+    import control
 
 __all__ = [
     "ConvergenceError",
@@ -90,6 +92,8 @@ class ConvergenceWarning(UserWarning):
 
 
 def _discrete_ss(sys: Any, name: str) -> control.StateSpace:
+    import control
+
     if isinstance(sys, control.TransferFunction):
         sys = control.tf2ss(sys)
     if not isinstance(sys, control.StateSpace):
@@ -126,6 +130,8 @@ def process_sensitivity(G_d: Any, K: Any) -> control.StateSpace:
             f"K must map n_y={G.noutputs} errors to n_u={G.ninputs} inputs; got {Kd.ninputs} inputs "
             f"and {Kd.noutputs} outputs"
         )
+    import control
+
     return control.feedback(G, Kd, sign=-1)
 
 
@@ -734,9 +740,20 @@ def dense_convergence(T: Any, Psi_stacked: Any, W_e: Any, W_ff: Any, W_dff: Any)
 @LEARNERS.add("basis", "Norm-optimal ILC of the fixed-structure parameters theta (task-flexible).",
               equation="eq. (44)")
 def basis_learner(problem: LearningProblem) -> tuple[NormOptimalILC, np.ndarray]:
-    """:class:`NormOptimalILC` on theta (eq. 44) with the model ``S G_d`` of ``problem``, from ``theta0``."""
-    ilc = NormOptimalILC.from_loop(problem.Psi, problem.G_d, problem.K, W_e=problem.W_e, W_ff=problem.W_ff,
-                                   W_dff=problem.W_dff, names=problem.names, on_violation=problem.on_violation)
+    """:class:`NormOptimalILC` on theta (eq. 44) with the model ``S G_d`` of ``problem``, from ``theta0``.
+
+    With ``problem.SG`` (the matrices of S G_d, computed beforehand) the basis response is
+    :func:`sdff.lti.lti_response` of them; otherwise S G_d is formed from ``G_d`` and ``K``.
+    """
+    if problem.SG is not None:
+        from sdff.lti import lti_response
+
+        ilc = NormOptimalILC(problem.Psi, None, response=lti_response(*problem.SG, problem.Psi, method="auto"),
+                             W_e=problem.W_e, W_ff=problem.W_ff, W_dff=problem.W_dff, names=problem.names,
+                             on_violation=problem.on_violation)
+    else:
+        ilc = NormOptimalILC.from_loop(problem.Psi, problem.G_d, problem.K, W_e=problem.W_e, W_ff=problem.W_ff,
+                                       W_dff=problem.W_dff, names=problem.names, on_violation=problem.on_violation)
     theta0 = np.zeros(ilc.n_theta) if problem.theta0 is None else problem.theta0
     return ilc, theta0
 
