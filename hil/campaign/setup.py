@@ -200,7 +200,8 @@ class Setup:
     theta0 : ndarray
         The learner's initial parameters (theta, or the signal f of a lifted learner).
     plant : str or None
-        The port's address: ``None`` for the in-process plant core, ``udp://HOST:PORT`` for a served plant.
+        The port's address: ``None`` for the in-process plant core, ``udp://HOST:PORT`` for a served plant,
+        ``fmi://PATH.fmu`` for an FMU (:mod:`hil.fmi.plant`).
     plant_secret : bytes or None
         The served plant's shared secret (protocol v2 sessions), if it has one.
     """
@@ -236,6 +237,13 @@ class Setup:
 
             return EmulatorRunner(t.emulator, t.reference, t.n_samples, controller=self.controller,
                                   first_trial_index=first_trial, record_points=record_points)
+        if self.plant.startswith("fmi://"):  # an FMU (hil.fmi.plant): the scenario's plant settings as parameters
+            from hil.fmi.plant import open_fmi_plant
+            from hil.loop.batch import EmulatorRunner
+
+            port = open_fmi_plant(self.plant, self.scenario, t.emulator.machine)
+            return EmulatorRunner(port, t.reference, t.n_samples, controller=self.controller, Ts=t.emulator.Ts,
+                                  first_trial_index=first_trial)
         from hil.net.client import UdpPlantRunner
 
         return UdpPlantRunner(self.plant, t.reference, t.n_samples, controller=self.controller,
@@ -309,7 +317,8 @@ def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None 
                       profile: str = "ideal", plant: str | None = None,
                       plant_secret: bytes | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
     """Run the default trial on the plant of realism ``profile`` (or on the served plant at
-    ``plant``, ``udp://HOST:PORT``, with its secret); returns (summary, trial, setup)."""
+    ``plant``, ``udp://HOST:PORT``, with its secret, or on the FMU ``fmi://PATH.fmu``); returns
+    (summary, trial, setup)."""
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
     setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
@@ -317,6 +326,15 @@ def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None 
     u_ff = setup.structure.feedforward(setup.Psi, theta)
     if plant is None:
         tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
+    elif plant.startswith("fmi://"):  # an FMU, with the profile and the sensor model as its parameters
+        from hil.fmi.plant import open_fmi_plant
+
+        s = setup.emulator.sensor
+        scen = {"profile": profile, "seed": s.seed or 0,
+                "sensor": {"quantization": s.resolution, "noise": s.noise_std, "delay_ticks": s.delay_ticks}}
+        with open_fmi_plant(plant, scen, setup.emulator.machine) as port:
+            tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K,
+                                    port=port)
     else:
         from hil.net.client import UdpPlantRunner
 

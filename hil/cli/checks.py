@@ -28,7 +28,7 @@ from hil.campaign.scenario import KEYS, Key, Scenario
 
 __all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "reference_options", "reference_overrides", "scenario_options", "scenario_overrides", "scenario_from",
            "check_campaign_out",
-           "check_resume_dir", "check_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
+           "check_resume_dir", "check_plant", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
 
 #: Names a run folder may hold (anything else means the folder is someone else's).
 RUN_FOLDER_ENTRIES: frozenset[str] = frozenset({
@@ -286,7 +286,8 @@ def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = 
     Parameters
     ----------
     address : str or None
-        ``udp://HOST:PORT``; ``None`` (the in-process emulator) passes.
+        ``udp://HOST:PORT``, or ``fmi://PATH.fmu`` (an FMU: checked by :func:`hil.fmi.plant.check_fmi_plant`);
+        ``None`` (the in-process emulator) passes.
     scenario : Scenario
         The resolved scenario (its sensor model must be the server's).
 
@@ -298,6 +299,15 @@ def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = 
         Exit 5: no answer within a few seconds.
     """
     if address is None:
+        return
+    if address.startswith("fmi://"):
+        from hil.fmi.plant import FmiError, check_fmi_plant
+        from hil.model.machine import MachineError, load_machine
+
+        try:
+            check_fmi_plant(address, scenario, load_machine(scenario.machine))
+        except (FmiError, MachineError) as exc:
+            raise BadInput(str(exc)) from None
         return
     import dataclasses
 
@@ -327,6 +337,14 @@ def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = 
                          if got.get(k) != want.get(k))
         raise BadInput(f"the scenario's sensor model must match the server's at {address} (start hil serve with "
                        f"matching --quantization/--noise/--delay/--seed); server vs scenario: {diff}")
+
+
+def check_trial_plant(address: str, profile: str, sensor: Any) -> None:
+    """Check ``hil trial --plant fmi://PATH.fmu`` before the trial: the FMU serves the beam (exit 2 otherwise)."""
+    from hil.campaign.scenario import parse_scenario
+
+    check_plant(address, parse_scenario({"profile": profile, "seed": sensor.seed or 0, "sensor": {
+        "quantization": sensor.resolution, "noise": sensor.noise_std, "delay_ticks": sensor.delay_ticks}}))
 
 
 def check_rerun_save(rerun_mode: str) -> None:

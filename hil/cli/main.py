@@ -94,8 +94,9 @@ def main() -> None:
 @click.option("--profile", type=checks.PROFILE_CHOICE, default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
-@click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator "
-                                             "(the default trial only).")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu "
+                                             "(docs/guide/fmi.md), instead of the in-process emulator (the default "
+                                             "trial only).")
 @secret_file_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, out_dir, profile,
@@ -112,6 +113,8 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         from hil.campaign.setup import run_default_trial
 
+        if plant is not None and plant.startswith("fmi://"):
+            checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed))
         summary, tr, _ = served_or_local(run_default_trial, plant, plant_secret(secret_file, plant),
                                          feedforward=feedforward, structure=structure,
                                          differentiator=differentiator,
@@ -253,7 +256,8 @@ def _summary_table(summary: dict) -> str:
                    "(with --trials N: extend it to N trials).")
 @click.option("--rerun", "rerun_mode", default="off", show_default=True,
               help="Stream to Rerun: off | spawn | connect[=ADDR] | serve[=PORT] | save=PATH.rrd.")
-@click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator.")
+@click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu "
+                                           "(docs/guide/fmi.md), instead of the in-process emulator.")
 @secret_file_option
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
@@ -643,6 +647,10 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
 
 
 main.add_command(_cache_command, name="cache")  # the body lives in hil/cli/cache.py
+
+from hil.cli.fmu import fmu as _fmu  # noqa: E402 - the fmu group lives in its own module
+
+main.add_command(_fmu)
 
 
 if __name__ == "__main__":  # pragma: no cover

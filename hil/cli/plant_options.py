@@ -26,6 +26,10 @@ def secret_file_option(f: Callable[..., Any]) -> Callable[..., Any]:
 def plant_secret(secret_file: Path | None, plant: str | None) -> bytes | None:
     """Check ``--plant`` (an address) and read ``--secret-file`` (None without one); a bad
     address or file is exit 2 naming it."""
+    if plant is not None and plant.startswith("fmi://"):  # an FMU (hil.fmi): no secret, checked by its port
+        if secret_file is not None:
+            raise click.UsageError("--secret-file goes with --plant udp://HOST:PORT (the served plant's secret)")
+        return None
     if plant is not None:
         from hil.net.protocol import parse_address
         from sdff.cli.usererrors import BadInput
