@@ -82,16 +82,24 @@ def fig6(out_dir: Path) -> None:
 @click.option("--reference", type=click.Choice(["paper", "steep"]), default="paper", show_default=True,
               help="The 4th-order reference: 'paper' reproduces the paper's four ratios within 1.5x; "
                    "'steep' is the earlier, steeper one (see the README, Table 1).")
+@click.option("--plant", "plant_name", default="exact", show_default=True, metavar="NAME",
+              help="What computes the open-loop outputs: 'exact' (the ZOH discretisation) or a plug-in of the "
+                   "entry-point group sdff.table1_plants; hil registers 'mujoco' (G2 and G4 stepped by MuJoCo).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def table1(reference: str, as_json: bool) -> None:
+def table1(reference: str, plant_name: str, as_json: bool) -> None:
     """Reproduce Table 1: RMS(e(t)) of MRFF and LPFF (model / tuned) for G2 and G4.
 
     Prints the paper's values and ours, and the four ratios LPFF / MRFF side by side with a
     flag whether each is within a factor 1.5 of the paper's.
     """
+    from sdff.plugins import load_table1_plant, table1_plant_names
+
+    if plant_name not in table1_plant_names():
+        raise click.BadParameter(f"must be one of {', '.join(table1_plant_names())}; got {plant_name!r}",
+                                 param_hint="'--plant'")
     from sdff.paper.siso import table1 as run
 
-    res = run(reference)
+    res = run(reference, plant=load_table1_plant(plant_name))
     if as_json:
         emit_json(res)
         return
@@ -107,6 +115,7 @@ def table1(reference: str, as_json: bool) -> None:
             click.echo(f"{key:28s} {v['ours']:10.3g} {v['paper']:10.3g} {v['factor']:10.3f}  {_yes(v['within_1.5x'])}")
     click.echo(f"all four within 1.5x: {_yes(res['ratios']['all_within'])}")
     click.echo("ordering as in the paper: " + ", ".join(f"{k} {_yes(v)}" for k, v in res["ordering_matches_paper"].items()))
+    click.echo(f"plant: {res['plant']}")
     click.echo("reference: " + ", ".join(f"{k} = {v:g}" if isinstance(v, (int, float)) else f"{k} = {v}"
                                         for k, v in res["reference"].items()))
 
@@ -156,7 +165,7 @@ def demo(out_dir: Path) -> None:
     paper_siso.fig6(out_dir)
     click.echo(f"wrote {out_dir / 'fig3.png'} and {out_dir / 'fig6.png'}", err=True)
     ctx = click.get_current_context()
-    ctx.invoke(table1, reference="paper", as_json=False)
+    ctx.invoke(table1, reference="paper", plant_name="exact", as_json=False)
 
 
 if __name__ == "__main__":  # pragma: no cover

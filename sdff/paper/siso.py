@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Any, Mapping
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Protocol
 
 import control
 import numpy as np
@@ -38,8 +39,8 @@ from sdff.plants import g2, g4
 from sdff.simulate import simulate_sampled_data
 from sdff.trajectory import plan_point_to_point
 
-__all__ = ["FIG3_REFERENCE", "TABLE1_REFERENCE", "TABLE1_REFERENCES", "PAPER_TABLE1", "fig3", "table1",
-           "table1_ratios", "fig6"]
+__all__ = ["FIG3_REFERENCE", "TABLE1_REFERENCE", "TABLE1_REFERENCES", "TABLE1_CASES", "PAPER_TABLE1", "Table1Plant",
+           "ExactZOHPlant", "fig3", "table1", "table1_ratios", "fig6"]
 
 TS = 5e-3
 #: Fig. 3: 1st-order profile (ramp), m = 1, Ts = 5 ms; evaluated on a Ts/10 grid.
@@ -142,29 +143,74 @@ def _plot_fig3(results, r, out: Path) -> Path:
     return path
 
 
-def _table1_runs(spec: Mapping[str, float]):
+#: The two plants of Table 1 with their basis orders and model parameters (eq. 28 / 31).
+TABLE1_CASES: dict[str, tuple[Callable[[], control.TransferFunction], list[int], np.ndarray]] = {
+    "G2": (g2, [0, 1, 2], np.array([4.0, 8e-2, 4e-4])),
+    "G4": (g4, [2, 4], np.array([2e-4 + 2e-4, 2e-4 * 2e-4 / 20.0])),
+}
+
+
+class Table1Plant(Protocol):
+    """An open-loop plant for Table 1 (the exact ZOH solution, or physics elsewhere).
+
+    Called with the case name (``"G2"`` or ``"G4"``, :data:`TABLE1_CASES`), the input ``u``
+    (shape (N,), held on [k Ts, (k+1) Ts)), ``Ts`` and a fine-grid factor ``fine``; returns the
+    output y at ``t_i = i Ts / fine``, i = 0 .. N fine - 1 (shape (N fine,)), from rest.
+    ``description`` says what computes it (shown by the CLI and stored in the result).
+    """
+
+    description: str
+
+    def __call__(self, case: str, u: np.ndarray, Ts: float, fine: int) -> np.ndarray: ...
+
+
+class ExactZOHPlant:
+    """The default :class:`Table1Plant`: the exact ZOH solution (:func:`sdff.simulate.simulate_sampled_data`)."""
+
+    description = "exact ZOH discretisation (matrix exponential), sdff.simulate"
+
+    def __call__(self, case: str, u: np.ndarray, Ts: float, fine: int) -> np.ndarray:
+        G = TABLE1_CASES[case][0]()
+        return simulate_sampled_data(G, Ts, u.shape[0], u_ff=u, fine=fine).y_fine[:, 0]
+
+
+@dataclass(frozen=True)
+class _OpenLoop:
+    """One open-loop run of Table 1: e[k] and e(t) (2-D, time x 1, as SampledDataResult)."""
+
+    t: np.ndarray
+    e: np.ndarray
+    t_fine: np.ndarray
+    e_fine: np.ndarray
+
+
+def _open_loop(plant: Table1Plant, case: str, u: np.ndarray, r, N: int) -> _OpenLoop:
+    y_fine = np.asarray(plant(case, u, TS, FINE), dtype=float)
+    if y_fine.shape != (N * FINE,) or not np.all(np.isfinite(y_fine)):
+        raise ValueError(f"plant must return {N * FINE} finite outputs for {case}; got shape {y_fine.shape}")
+    t, t_fine = np.arange(N) * TS, np.arange(N * FINE) * (TS / FINE)
+    e_fine = r.derivative(t_fine, 0)[:, None] - y_fine[:, None]
+    return _OpenLoop(t=t, e=e_fine[::FINE], t_fine=t_fine, e_fine=e_fine)
+
+
+def _table1_runs(spec: Mapping[str, float], plant: Table1Plant | None = None):
+    plant = ExactZOHPlant() if plant is None else plant
     r = _reference(spec)
     N = int(round(spec["duration"] / TS))
     if r.t_end > N * TS:
         raise ValueError(f"reference duration must cover the motion (ends at {r.t_end:.3f} s); "
                          f"got duration={spec['duration']}")
     mr = MultirateZOHDifferentiator(TS)
-    cases = {
-        "G2": (g2(), [0, 1, 2], np.array([4.0, 8e-2, 4e-4])),
-        "G4": (g4(), [2, 4], np.array([2e-4 + 2e-4, 2e-4 * 2e-4 / 20.0])),
-    }
     runs = {}
-    for name, (G, orders, theta_model) in cases.items():
+    for name, (make_G, orders, theta_model) in TABLE1_CASES.items():
         Psi = basis_matrix(r, orders, mr, N)
-        u_mrff = MultirateFeedforward(G, TS).feedforward(r, N)
+        u_mrff = MultirateFeedforward(make_G(), TS).feedforward(r, N)
         # tuning min ||e[k]||_2: e = r - Y theta with Y[:, i] the sampled response to Psi[:, i]
-        Y = np.column_stack([
-            simulate_sampled_data(G, TS, N, u_ff=Psi[:, i], fine=1).y[:, 0] for i in range(len(orders))
-        ])
+        Y = np.column_stack([plant(name, Psi[:, i], TS, 1) for i in range(len(orders))])
         rk = r.derivative(np.arange(N) * TS)
         theta_tuned, *_ = np.linalg.lstsq(Y, rk, rcond=None)
         inputs = {"mrff": u_mrff, "lpff_model": Psi @ theta_model, "lpff_tuned": Psi @ theta_tuned}
-        sims = {k: simulate_sampled_data(G, TS, N, u_ff=u, reference=r, fine=FINE) for k, u in inputs.items()}
+        sims = {k: _open_loop(plant, name, u, r, N) for k, u in inputs.items()}
         runs[name] = dict(sims=sims, theta_model=theta_model, theta_tuned=theta_tuned, orders=orders)
     return r, runs
 
@@ -202,7 +248,7 @@ def table1_ratios(reference: str | Mapping[str, float] = "paper") -> dict[str, A
     return table1(reference)["ratios"]
 
 
-def table1(reference: str | Mapping[str, float] = "paper") -> dict[str, Any]:
+def table1(reference: str | Mapping[str, float] = "paper", *, plant: Table1Plant | None = None) -> dict[str, Any]:
     """Table 1: RMS(e(t)) of MRFF and LPFF (model / tuned) for G2 (26) and G4 (29).
 
     MRFF is the multirate feedforward (exact model inversion, perfect state tracking every
@@ -214,16 +260,22 @@ def table1(reference: str | Mapping[str, float] = "paper") -> dict[str, Any]:
     ----------
     reference : {"paper", "steep"} or mapping
         See :func:`table1_ratios`.
+    plant : Table1Plant, optional
+        What computes the outputs (the tuning's sampled responses and the three runs);
+        default :class:`ExactZOHPlant`. ``hil`` offers MuJoCo physics through the
+        ``sdff.table1_plants`` entry point (``sdff table1 --plant mujoco``).
 
     Returns
     -------
     dict
         ``{"G2": {"mrff", "lpff_model", "lpff_tuned"}, "G4": {...}, "paper": {...},
         "ratios": {name: {"paper", "ours", "factor", "within_1.5x"}, "all_within": bool},
-        "rms_ek": {...}, "theta": {...}, "reference": {...}, "ordering_matches_paper": {...}}``.
+        "rms_ek": {...}, "theta": {...}, "reference": {...}, "ordering_matches_paper": {...},
+        "plant": description}``.
     """
     spec = _table1_spec(reference)
-    _, runs = _table1_runs(spec)
+    plant = ExactZOHPlant() if plant is None else plant
+    _, runs = _table1_runs(spec, plant)
     out: dict = {}
     for name, run in runs.items():
         out[name] = {k: float(rms(s.e_fine)[0]) for k, s in run["sims"].items()}
@@ -247,6 +299,7 @@ def table1(reference: str | Mapping[str, float] = "paper") -> dict[str, Any]:
         g: sorted(out[g], key=out[g].get) == sorted(PAPER_TABLE1[g], key=PAPER_TABLE1[g].get)
         for g in ("G2", "G4")
     }
+    out["plant"] = str(getattr(plant, "description", type(plant).__name__))
     return out
 
 
