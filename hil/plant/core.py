@@ -32,7 +32,10 @@ the machine) runs one ``mj_step`` call per tick: MuJoCo computes position sensor
 forward pass that starts a step, so a call that ends with the first physics step of tick
 i leaves the reading of t_i in ``sensordata``; the tick where a command starts is split
 into ``mj_step1`` (the reading, before the command acts) and ``mj_step2`` (the step with
-it), which equals ``mj_step`` bit for bit. A fault found inside a hold (a stroke trip at
+it), which equals ``mj_step`` bit for bit. MuJoCo's ``mj_step2`` integrates with Euler when the
+model asks for RK4, so for an RK4 model (the section-4 machines) the step with the command is
+a whole ``mj_step`` from the state ``mj_step1`` evaluated (the state is unchanged by
+``mj_step1``; the position sensors it wrote do not depend on the command). A fault found inside a hold (a stroke trip at
 tick t) rewinds the hold to its start (``mj_setState``) and runs it again with zero
 current from tick t on, so that the trip acts at the same tick as in a tick-by-tick run.
 """
@@ -63,6 +66,11 @@ _SNAP_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)  # everything a step depen
 _divide, _rint, _multiply = np.divide, np.rint, np.multiply
 _ROLL_ROWS = 4096  # open-ended trials: tape rows before the tape is rolled over (kept small:
 # the served plant allocates it at every RESET, inside its real-time loop)
+
+
+def _rk4_step2(m: Any, d: Any) -> None:
+    """``mj_step2`` for an RK4 model: one whole RK4 step (``mj_step2`` alone would use Euler)."""
+    mujoco.mj_step(m, d)
 
 
 class Block(NamedTuple):
@@ -180,6 +188,10 @@ class PlantCore:
         self.trial_index = 0
         self._delay = self.sensor.delay_ticks + fx.measurement_delay_ticks
         self._kfg = self._force_constants(mach, fx)
+        #: The step with a new command after ``mj_step1`` (module docstring): ``mj_step2``, or a
+        #: whole RK4 step for an RK4 model (whose ``mj_step2`` would integrate with Euler).
+        self._step2 = (_rk4_step2 if self.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+                       else mujoco.mj_step2)
         self._fx = fx if fx.steps_in_python else None
         self._noise_fx: NoiseStream | None = None
         self._floor: FloorStream | None = None
@@ -493,7 +505,7 @@ class PlantCore:
         ss, ctrl = self.substeps, d.ctrl
         for t in range(r0):
             ctrl[:] = forces[t]
-            mujoco.mj_step2(m, d)
+            self._step2(m, d)
             if ss > 1:
                 mujoco.mj_step(m, d, ss - 1)
             mujoco.mj_step1(m, d)
@@ -520,15 +532,16 @@ class PlantCore:
         raw, sdy = tape.raw, self._sd_y
         r = self.tick_index - tape.base
         ctrl = d.ctrl
+        step2 = self._step2
         ctrl[:] = forces if k_on else 0.0
-        mujoco.mj_step2(m, d)  # the first physics step of tick i, with its command
+        step2(m, d)  # the first physics step of tick i, with its command
         for t in range(1, n):
             if t == k_on:  # the amplifier switches off at tick i + t
                 step(m, d, ss - 1)
                 mujoco.mj_step1(m, d)
                 raw[r + t] = sdy
                 ctrl[:] = 0.0
-                mujoco.mj_step2(m, d)
+                step2(m, d)
             else:
                 step(m, d, ss)
                 raw[r + t] = sdy
@@ -554,7 +567,7 @@ class PlantCore:
         """
         m, d = self.model, self.data
         fx = self._fx
-        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        step1, step2 = mujoco.mj_step1, self._step2
         tape = self._tape
         raw, sdy, app, floor = tape.raw, self._sd_y, tape.applied, tape.floor
         r = self.tick_index - tape.base

@@ -19,8 +19,13 @@ DAMPING: float = 8e-2
 STIFFNESS: float = 4.0
 
 
-def linear_model() -> control.StateSpace:
+def linear_model(machine: object = None) -> control.StateSpace:
     r"""Continuous G2(s) = 1 / (m s^2 + b s + k), eq. (26), from the force F [N] to x [m].
+
+    Parameters
+    ----------
+    machine : Machine, optional
+        The machine description (``Machine.linear()`` passes it; the model does not need it).
 
     Returns
     -------

@@ -19,8 +19,13 @@ M2: float = 2e-4
 STIFFNESS: float = 20.0
 
 
-def linear_model() -> control.StateSpace:
+def linear_model(machine: object = None) -> control.StateSpace:
     r"""Continuous G4(s) = 1 / ((m1 m2 / k) s^4 + (m1 + m2) s^2), eq. (29), from F [N] on m1 to x2 [m].
+
+    Parameters
+    ----------
+    machine : Machine, optional
+        The machine description (``Machine.linear()`` passes it; the model does not need it).
 
     Returns
     -------
