@@ -269,7 +269,8 @@ def linearize(
     return Linearization(A=A, B=B, C=C[rows], D=D[rows], dt=float(m.opt.timestep))
 
 
-def continuous_linearization(model: mujoco.MjModel, *, eps: float = 1e-6) -> Linearization:
+def continuous_linearization(model: mujoco.MjModel, *, eps: float = 1e-6,
+                             sensor_rows: Sequence[int] | None = None) -> Linearization:
     r"""Continuous-time linearisation at rest, independent of the integrator.
 
     .. math::
@@ -285,6 +286,9 @@ def continuous_linearization(model: mujoco.MjModel, *, eps: float = 1e-6) -> Lin
     ----------
     model : mujoco.MjModel
     eps : float, optional
+    sensor_rows : sequence of int, optional
+        The ``sensordata`` indices of the outputs (a machine's ``Machine.sensor_indices``);
+        default the beam's y displacements of s1..s5.
 
     Returns
     -------
@@ -305,7 +309,7 @@ def continuous_linearization(model: mujoco.MjModel, *, eps: float = 1e-6) -> Lin
         mujoco.mj_forward(m, d)
         Bq[:, j] = d.qfrc_actuator
     d.ctrl[:] = 0.0
-    rows = _sensor_rows(m)
+    rows = _sensor_rows(m) if sensor_rows is None else np.asarray(sensor_rows, dtype=int)
     Sq = np.zeros((rows.size, nv))
     for j in range(nv):
         d.qpos[:] = m.qpos0
