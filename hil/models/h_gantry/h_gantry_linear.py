@@ -1,9 +1,9 @@
 """Linear model of the H-gantry, independent of MuJoCo: Euler-Bernoulli finite elements.
 
 The crossbeam is a free-free Euler-Bernoulli beam of ``n_elements`` Hermite (cubic) elements
-with the consistent mass matrix; the end blocks and the parked carriage are point masses with
-rotary inertia (the carriage at ``x_c`` through the element's shape functions, so it need not
-sit on a node); each motor slider is a mass joined to the beam's end by a spring and a damper
+with the consistent mass matrix (a node at the carriage: two uniform meshes either side of
+``x_c``); the end blocks and the parked carriage are point masses with rotary inertia on
+their nodes; each motor slider is a mass joined to the beam's end by a spring and a damper
 along y. Damping: stiffness-proportional in the beam (Kelvin-Voigt, ``C = tau K``, as the
 MJCF's hinges) plus the connections' dampers. Inputs the motor forces F1, F2 on the sliders,
 outputs the encoder readings y1, y2 (the sliders); :func:`linear_model` decouples them with
@@ -26,57 +26,48 @@ from hil.models.h_gantry.h_gantry_mjcf import GantryParameters, decoupling_matri
 __all__ = ["fe_matrices", "physical_model", "linear_model", "natural_frequencies", "rigid_body_mass_matrix"]
 
 
-def _hermite(xi: float, le: float) -> tuple[np.ndarray, np.ndarray]:
-    """Displacement and slope shape rows of a Hermite element at local ``xi`` in [0, 1]."""
-    N = np.array([1 - 3 * xi**2 + 2 * xi**3, le * (xi - 2 * xi**2 + xi**3), 3 * xi**2 - 2 * xi**3,
-                  le * (-xi**2 + xi**3)])
-    dN = np.array([-6 * xi + 6 * xi**2, le * (1 - 4 * xi + 3 * xi**2), 6 * xi - 6 * xi**2,
-                   le * (-2 * xi + 3 * xi**2)]) / le
-    return N, dN
+def _nodes(p: GantryParameters, n_el: int) -> np.ndarray:
+    """Node positions from -span/2 to +span/2 with a node at the carriage (``x_c``): two uniform meshes."""
+    L = p.span
+    left = (p.x_c + L / 2) / L
+    n1 = int(np.clip(round(n_el * left), 1 if p.x_c > -L / 2 else 0, n_el - (1 if p.x_c < L / 2 else 0)))
+    a = np.linspace(-L / 2, p.x_c, n1 + 1)
+    b = np.linspace(p.x_c, L / 2, n_el - n1 + 1)
+    return np.concatenate([a, b[1:]]) if n1 else b
 
 
-def _beam(p: GantryParameters, n_el: int) -> tuple[np.ndarray, np.ndarray]:
-    """Assembled consistent mass and stiffness of the free-free crossbeam (DOFs w_i, theta_i per node)."""
-    le, EI, mu = p.span / n_el, p.bending_stiffness, p.mass_per_length
+def _element(le: float, EI: float, mu: float) -> tuple[np.ndarray, np.ndarray]:
+    """Consistent mass and stiffness of a Hermite beam element of length ``le``."""
     k = EI / le**3 * np.array([[12, 6 * le, -12, 6 * le], [6 * le, 4 * le**2, -6 * le, 2 * le**2],
                                [-12, -6 * le, 12, -6 * le], [6 * le, 2 * le**2, -6 * le, 4 * le**2]])
     m = mu * le / 420 * np.array([[156, 22 * le, 54, -13 * le], [22 * le, 4 * le**2, 13 * le, -3 * le**2],
                                   [54, 13 * le, 156, -22 * le], [-13 * le, -3 * le**2, -22 * le, 4 * le**2]])
-    n = 2 * (n_el + 1)
-    M, K = np.zeros((n, n)), np.zeros((n, n))
-    for e in range(n_el):
-        sl = slice(2 * e, 2 * e + 4)
-        M[sl, sl] += m
-        K[sl, sl] += k
-    return M, K
+    return m, k
 
 
-def _point(p: GantryParameters, n_el: int, x: float) -> tuple[slice, np.ndarray, np.ndarray]:
-    """The DOF slice and the shape rows (w, slope) of the beam at ``x``."""
-    le = p.span / n_el
-    s = (x + p.span / 2) / le
-    e = min(int(np.floor(s)), n_el - 1)
-    N, dN = _hermite(s - e, le)
-    return slice(2 * e, 2 * e + 4), N, dN
-
-
-def fe_matrices(p: GantryParameters | None = None, *, n_elements: int = 40) -> dict[str, np.ndarray]:
+def fe_matrices(p: GantryParameters | None = None, *, n_elements: int = 12) -> dict[str, np.ndarray]:
     """M, C, K of the gantry and the force / output maps of the motors and encoders.
 
-    DOFs: the beam's ``(w_i, theta_i)`` at ``n_elements + 1`` nodes from ``x = -span/2``, then
-    the sliders' ``u1``, ``u2``. Returns ``{"M", "C", "K", "B", "S"}`` with ``B`` (ndof, 2)
-    mapping (F1, F2) and ``S`` (2, ndof) giving (y1, y2).
+    DOFs: the beam's ``(w_i, theta_i)`` at the ``n_elements + 1`` nodes (from ``x = -span/2``,
+    one of them at ``x_c``), then the sliders' ``u1``, ``u2``. Returns ``{"M", "C", "K", "B",
+    "S", "nodes"}`` with ``B`` (ndof, 2) mapping (F1, F2) and ``S`` (2, ndof) giving (y1, y2).
     """
     p = GantryParameters() if p is None else p
-    Mb, Kb = _beam(p, n_elements)
-    nb = Mb.shape[0]
+    x = _nodes(p, n_elements)
+    nb = 2 * x.size
     n = nb + 2
-    M, K, C = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    M[:nb, :nb], K[:nb, :nb], C[:nb, :nb] = Mb, Kb, p.bending_damping_time * Kb
-    sl, N, dN = _point(p, n_elements, p.x_c)
-    M[sl, sl] += p.carriage_mass * np.outer(N, N) + p.carriage_inertia * np.outer(dN, dN)
+    M, K = np.zeros((n, n)), np.zeros((n, n))
+    for e in range(x.size - 1):
+        m_e, k_e = _element(x[e + 1] - x[e], p.bending_stiffness, p.mass_per_length)
+        sl = slice(2 * e, 2 * e + 4)
+        M[sl, sl] += m_e
+        K[sl, sl] += k_e
+    C = p.bending_damping_time * K
+    ic = int(np.argmin(np.abs(x - p.x_c)))
+    M[2 * ic, 2 * ic] += p.carriage_mass
+    M[2 * ic + 1, 2 * ic + 1] += p.carriage_inertia
     B, S = np.zeros((n, 2)), np.zeros((2, n))
-    for j, (node, u) in enumerate(((0, nb), (n_elements, nb + 1))):
+    for j, (node, u) in enumerate(((0, nb), (x.size - 1, nb + 1))):
         w, th = 2 * node, 2 * node + 1
         M[w, w] += p.end_block_mass
         M[th, th] += p.end_block_inertia + p.slider_inertia  # both turn with the beam's end (as the MJCF)
@@ -86,10 +77,10 @@ def fe_matrices(p: GantryParameters | None = None, *, n_elements: int = 40) -> d
             C[a, b] += sign * p.connection_damping
         B[u, j] = 1.0
         S[j, u] = 1.0
-    return {"M": M, "C": C, "K": K, "B": B, "S": S}
+    return {"M": M, "C": C, "K": K, "B": B, "S": S, "nodes": x}
 
 
-def physical_model(p: GantryParameters | None = None, *, n_elements: int = 40) -> control.StateSpace:
+def physical_model(p: GantryParameters | None = None, *, n_elements: int = 12) -> control.StateSpace:
     """Continuous model from the motor forces (F1, F2) [N] to the encoders (y1, y2) [m]."""
     fe = fe_matrices(p, n_elements=n_elements)
     M, C, K, B, S = fe["M"], fe["C"], fe["K"], fe["B"], fe["S"]
@@ -102,7 +93,7 @@ def physical_model(p: GantryParameters | None = None, *, n_elements: int = 40) -
 
 
 def linear_model(machine: Any = None, params: GantryParameters | None = None, *,
-                 n_elements: int = 40) -> control.StateSpace:
+                 n_elements: int = 12) -> control.StateSpace:
     """The decoupled linear model ``T_y G T_u`` from (F_y [N], T_z [N m]) to (y [m], yaw [rad]).
 
     Parameters
@@ -123,7 +114,7 @@ def linear_model(machine: Any = None, params: GantryParameters | None = None, *,
     return D
 
 
-def natural_frequencies(p: GantryParameters | None = None, *, n_elements: int = 40) -> np.ndarray:
+def natural_frequencies(p: GantryParameters | None = None, *, n_elements: int = 12) -> np.ndarray:
     """Undamped natural frequencies (ascending, Hz; two rigid-body zeros first) of ``K phi = w^2 M phi``."""
     fe = fe_matrices(p, n_elements=n_elements)
     w2 = scipy.linalg.eigh(fe["K"], fe["M"], eigvals_only=True)

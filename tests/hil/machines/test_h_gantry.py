@@ -77,7 +77,7 @@ def test_rigid_body_mass_matrix_is_the_closed_form(x_c):
 
 @pytest.mark.parametrize("x_c", X_CS)
 def test_modes_against_the_finite_element_model(x_c):
-    """Two rigid-body modes, then the first three flexible modes of the 7-segment chain within 2 % of 40
+    """Two rigid-body modes, then the first three flexible modes of the 7-segment chain within 2 % of 12
     Euler-Bernoulli elements (bending 1 with the carriage, the racking of the connections, bending 2)."""
     p = GantryParameters(x_c=x_c)
     w = undamped_modes(mujoco.MjModel.from_xml_string(generate_mjcf(p)))[0] / (2 * np.pi)
@@ -88,9 +88,9 @@ def test_modes_against_the_finite_element_model(x_c):
 
 
 def test_finite_elements_converge():
-    """The FE model's first flexible modes move by < 0.01 % from 40 to 80 elements."""
+    """The FE model's first flexible modes move by < 0.01 % from 12 (the default) to 48 elements."""
     p = GantryParameters(x_c=0.03)
-    np.testing.assert_allclose(natural_frequencies(p)[2:5], natural_frequencies(p, n_elements=80)[2:5], rtol=1e-4)
+    np.testing.assert_allclose(natural_frequencies(p)[2:5], natural_frequencies(p, n_elements=48)[2:5], rtol=1e-4)
 
 
 @pytest.mark.parametrize("x_c", [-0.075, 0.0, 0.06])

@@ -1,0 +1,185 @@
+"""Validate any machine of the library against its linear model: modes and a measured FRF.
+
+The beam has its own validation (:mod:`hil.linear.validate`, Fig. 9); this is the same idea
+for every other machine description, from the description alone:
+
+1. **Modes** of MuJoCo's continuous linearisation (:func:`hil.linear.machine_model.mujoco_decoupled_model`,
+   independent of the integrator) and of the folder's linear model (``Machine.linear()``: a
+   closed form such as G4's, eq. (29), or finite elements);
+2. **FRF data**: a closed-loop multisine experiment on the emulator (the machine's own PD
+   feedback, :func:`hil.linear.control_design.machine_feedback`; one experiment per decoupled
+   input, the excitation added to the controller's output), ``G(f_k) = Y(f_k) U(f_k)^{-1}`` at
+   every DFT bin of the controller samples from ``f_min`` to ``f_max`` (a full multisine),
+   averaged over the steady-state periods; compared with the ZOH discretisations (at Ts) of
+   both linear models;
+3. **Resonances of the data**: for every flexible mode of the linear model below the
+   controller's Nyquist frequency, the peak of ``f^2 |G_ii|`` (the rigid body's roll-off
+   taken out) of the measured FRF within +-10 % of it on the axis where the mode shows most,
+   refined by intersecting the two flanks of its inverse (straight lines through the bins on
+   either side of the peak: exact for an undamped mode, whose ``1 / |G|`` vanishes linearly
+   at the resonance); ``None`` when the band holds no interior peak.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import control
+import numpy as np
+
+from sdff._validation import check_int, check_positive
+from sdff.trajectory import Reference, ZeroTrajectory
+
+from hil.linear.control_design import machine_feedback, rigid_body_data
+from hil.linear.machine_model import frequency_response, modes, mujoco_decoupled_model
+from hil.linear.validate import multisine
+from hil.loop.emulator import BeamEmulator
+from hil.model.machine import Machine, load_machine
+from hil.plant.io import SensorModel
+
+__all__ = ["measure_machine_frf", "resonance_peaks", "validate_machine", "default_excitation"]
+
+
+def default_excitation(machine: Machine) -> list[float]:
+    r"""RMS of the multisine per decoupled input: the rigid body's force for a 1e-3 x stroke motion at the
+    feedback bandwidth, :math:`10^{-3} s_i m_i (2 \pi f_{bw})^2` with :math:`s_i` the axis motion that puts
+    a sensor at the stroke (from :math:`T_y^+`) and :math:`m_i` the axis's rigid-body mass or inertia."""
+    mass = rigid_body_data(machine)[0]
+    w = 2 * np.pi * float(machine.feedback.get("bandwidth_hz", 5.0))
+    P = np.linalg.pinv(machine.Ty)
+    return [1e-3 * machine.stroke / float(np.max(np.abs(P[:, i]))) * mass[i] * w**2 for i in range(machine.n_axes)]
+
+
+def measure_machine_frf(emulator: BeamEmulator, controller: Any, *, f_min: float, f_max: float, period_s: float,
+                        periods: int = 3, rms: Sequence[float], seed: int = 0,
+                        progress: Callable[[str], None] | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Closed-loop multisine FRF of an emulated machine's decoupled plant (inputs -> axes).
+
+    Returns ``(f_hz, G, peak)``: the excited frequencies (every bin in [f_min, f_max]), the
+    estimate ``G`` (n_f, n_axes, n_axes) complex and the largest true sensor displacement, m.
+    """
+    Ts, n = emulator.Ts, emulator.machine.n_axes
+    P = int(round(check_positive("period_s", period_s) / Ts))
+    periods = check_int("periods", periods, minimum=2)
+    df = 1.0 / (P * Ts)
+    bins = np.arange(max(1, int(np.ceil(f_min / df))), min(int(f_max / df), P // 2 - 1) + 1)
+    if bins.size == 0:
+        raise ValueError(f"f_min..f_max must hold a DFT bin of the {df:g} Hz grid below Nyquist; got {f_min}..{f_max}")
+    if len(rms) != n:
+        raise ValueError(f"rms must hold one value per input ({n}); got {list(rms)}")
+    N = P * periods
+    ref = Reference([ZeroTrajectory() for _ in range(n)], names=emulator.machine.axis_names)
+    Y = np.zeros((bins.size, n, n), dtype=complex)
+    U = np.zeros((bins.size, n, n), dtype=complex)
+    peak = 0.0
+    for j in range(n):
+        if progress is not None:
+            progress(f"multisine experiment {j + 1}/{n} on {emulator.machine.input_names[j]}: "
+                     f"{periods} x {P * Ts:g} s simulated, {bins.size} lines")
+        exc = np.zeros((N, n))
+        exc[:, j] = np.tile(multisine(P, bins, rms[j], seed=seed + j), periods)
+        tr = emulator.run(ref, N, u_ff=exc, controller=controller, trial_index=j)
+        if tr.aborted:
+            raise RuntimeError(f"multisine experiment {j} aborted: {tr.abort_reason}")
+        peak = max(peak, float(np.max(np.abs(tr.sensors_true_fine))))
+        y = tr.y[P:].reshape(periods - 1, P, n).mean(axis=0)
+        u = tr.u[P:].reshape(periods - 1, P, n).mean(axis=0)
+        Y[:, :, j] = np.fft.rfft(y, axis=0)[bins]
+        U[:, :, j] = np.fft.rfft(u, axis=0)[bins]
+    return bins * df, Y @ np.linalg.inv(U), peak
+
+
+def _flank_intersection(f: np.ndarray, inv: np.ndarray, k: int) -> float:
+    """Where the lines through the two bins left and the two right of the minimum ``k`` of ``1/|G|`` meet."""
+    if k < 2 or k > f.size - 3:
+        return float(f[k])
+    (f0, f1), (g0, g1) = f[k - 2:k], inv[k - 2:k]
+    (f2, f3), (g2, g3) = f[k + 1:k + 3], inv[k + 1:k + 3]
+    a1, a2 = (g1 - g0) / (f1 - f0), (g3 - g2) / (f3 - f2)
+    if a1 >= 0 or a2 <= 0:
+        return float(f[k])
+    x = (g2 - a2 * f2 - g1 + a1 * f1) / (a1 - a2)
+    return float(x) if f[k - 1] <= x <= f[k + 1] else float(f[k])
+
+
+def resonance_peaks(f_hz: np.ndarray, G: np.ndarray, modes_hz: Sequence[float], *,
+                    band: float = 0.1) -> list[dict[str, Any]]:
+    """The measured resonance near each mode (module docstring, step 3); a mode without bins is skipped."""
+    out = []
+    for fm in modes_hz:
+        sel = np.flatnonzero(np.abs(f_hz - fm) <= band * fm)
+        if sel.size < 5:
+            continue
+        mags = np.abs(np.diagonal(G[sel], axis1=1, axis2=2)) * f_hz[sel, None] ** 2  # (n_sel, n_axes)
+        i = int(np.argmax(mags.max(axis=0) / np.median(mags, axis=0)))
+        k = int(np.argmax(mags[:, i]))
+        if k in (0, sel.size - 1):
+            out.append({"mode_hz": float(fm), "axis": i, "measured_hz": None, "rel_diff": None})
+            continue
+        f_peak = _flank_intersection(f_hz[sel], 1.0 / mags[:, i], k)
+        out.append({"mode_hz": float(fm), "axis": i, "measured_hz": f_peak, "rel_diff": f_peak / float(fm) - 1.0})
+    return out
+
+
+def _rel_err(Ga: np.ndarray, Gb: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(Ga - Gb, ord=2, axis=(1, 2)) / np.linalg.norm(Gb, ord=2, axis=(1, 2))
+
+
+def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_max: float | None = None,
+                     period_s: float | None = None, periods: int = 3, rms: Sequence[float] | None = None,
+                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Modes, FRF data and resonances of a machine against its linear models (module docstring).
+
+    Parameters
+    ----------
+    machine : Machine or str
+    f_min, f_max : float, optional
+        Excited band, Hz (default: 2 bins up to 0.95 x the controller's Nyquist frequency).
+    period_s : float, optional
+        Multisine period, s (default ``400 Ts``, a bin every ``1 / (400 Ts)`` Hz).
+    periods : int
+        Periods simulated; the first is discarded.
+    rms : sequence of float, optional
+        Multisine RMS per decoupled input (default :func:`default_excitation`).
+
+    Returns
+    -------
+    dict
+        ``modes`` (``mujoco``, ``linear_model``: Hz and damping ratios), ``resonances`` (measured vs
+        the linear model's modes), ``frf`` (largest relative errors of the data against both ZOH
+        models and of the two models against each other, below 0.8 x the first mode and overall),
+        ``feedback`` and the experiment's settings.
+    """
+    mach = load_machine(machine)
+    say = progress if progress is not None else (lambda text: None)
+    say(f"machine {mach.name}: MuJoCo linearisation, linear model, feedback design")
+    emu = BeamEmulator(machine=mach, sensor=SensorModel.ideal())
+    Ts = emu.Ts
+    G_mj, G_lm = mujoco_decoupled_model(mach, emu.model), mach.linear()
+    (f_mj, z_mj), (f_lm, z_lm) = modes(G_mj), modes(G_lm)
+    fb = machine_feedback(mach, Ts, plant=control.c2d(G_lm, Ts, method="zoh"))
+    period_s = 400 * Ts if period_s is None else period_s
+    f_min = 2.0 / period_s if f_min is None else f_min
+    f_max = 0.95 * 0.5 / Ts if f_max is None else f_max
+    rms = default_excitation(mach) if rms is None else list(rms)
+    f, G, peak = measure_machine_frf(emu, fb.K, f_min=f_min, f_max=f_max, period_s=period_s, periods=periods,
+                                     rms=rms, progress=progress)
+    say("comparison with the ZOH models")
+    H_mj = frequency_response(control.c2d(G_mj, Ts, method="zoh"), f)
+    H_lm = frequency_response(control.c2d(G_lm, Ts, method="zoh"), f)
+    pairs = {"frf_vs_mujoco_linearization": _rel_err(G, H_mj), "frf_vs_linear_model": _rel_err(G, H_lm),
+             "mujoco_linearization_vs_linear_model": _rel_err(H_mj, H_lm)}
+    f1 = float(f_lm[0]) if f_lm.size else None
+    below = f < 0.8 * f1 if f1 is not None else np.ones(f.size, dtype=bool)
+    return {
+        "machine": mach.name, "Ts": Ts,
+        "modes": {"mujoco": {"hz": f_mj.tolist(), "zeta": z_mj.tolist()},
+                  "linear_model": {"hz": f_lm.tolist(), "zeta": z_lm.tolist()}},
+        "resonances": resonance_peaks(f, G, [x for x in f_lm if x < 0.5 / Ts]),
+        "frf": {"f_range_hz": [float(f[0]), float(f[-1])], "n_lines": int(f.size), "first_mode_hz": f1,
+                "max_rel_error_below_0.8_first_mode": {k: float(v[below].max()) if below.any() else None
+                                                       for k, v in pairs.items()},
+                "max_rel_error": {k: float(v.max()) for k, v in pairs.items()},
+                "peak_displacement_m": peak, "excitation_rms": rms, "periods": periods, "period_s": period_s},
+        "feedback": fb.as_dict(),
+    }
