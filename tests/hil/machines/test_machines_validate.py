@@ -1,0 +1,52 @@
+"""Validation of the section-4 machines from their description: modes and the measured FRF vs closed forms."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hil.linear.validate_machine import _flank_intersection, resonance_peaks, validate_machine
+
+
+@pytest.fixture(scope="module")
+def two_mass():
+    return validate_machine("two_mass")
+
+
+def test_two_mass_resonance_against_the_closed_form(two_mass):
+    """G4's mode sqrt(k (m1 + m2) / (m1 m2)): MuJoCo's linearisation and eq. (29) to 1e-9, the emulator's measured
+    FRF within 0.1 % (bins every 0.5 Hz, the flanks of 1/|G| intersected)."""
+    closed = np.sqrt(20.0 * 4e-4 / (2e-4 * 2e-4)) / (2 * np.pi)
+    assert two_mass["modes"]["mujoco"]["hz"] == pytest.approx([closed], rel=1e-9)
+    assert two_mass["modes"]["linear_model"]["hz"] == pytest.approx([closed], rel=1e-12)
+    (res,) = two_mass["resonances"]
+    assert res["measured_hz"] == pytest.approx(closed, rel=1e-3)
+    assert abs(res["measured_hz"] - closed) < 0.25  # better than half a bin
+    frf = two_mass["frf"]
+    assert frf["max_rel_error_below_0.8_first_mode"]["frf_vs_linear_model"] < 5e-3
+    assert frf["max_rel_error_below_0.8_first_mode"]["mujoco_linearization_vs_linear_model"] < 1e-9
+    assert two_mass["feedback"]["full_plant"]["stable"]
+    json.dumps(two_mass, allow_nan=False)
+
+
+def test_g2_frf_equals_eq_26():
+    res = validate_machine("mass_damper_spring", periods=2)
+    assert res["modes"]["linear_model"]["hz"] == [] and res["resonances"] == []  # critically damped
+    assert res["frf"]["max_rel_error"]["frf_vs_linear_model"] < 1e-6
+    json.dumps(res, allow_nan=False)
+
+
+def test_flank_intersection_is_exact_for_an_undamped_mode():
+    """1/|G| of an undamped mode is |f^2 - f_r^2| times a smooth factor: the intersection of the two flanks
+    lands on f_r to second order in the bin spacing."""
+    f = np.arange(60.0, 80.0, 0.5)
+    fr = 71.176
+    inv = np.abs(f**2 - fr**2) / fr**2
+    k = int(np.argmin(inv))
+    assert _flank_intersection(f, inv, k) == pytest.approx(fr, abs=5e-3)
+    G = (1.0 / inv)[:, None, None] / f[:, None, None] ** 2
+    (peak,) = resonance_peaks(f, G.astype(complex), [fr])
+    assert peak["measured_hz"] == pytest.approx(fr, abs=0.05)
+    assert resonance_peaks(f, G.astype(complex), [100.0]) == []  # no bins around it
