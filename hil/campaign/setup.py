@@ -102,7 +102,7 @@ def nominal_theta(structure: FeedforwardStructure, params: Any = None) -> np.nda
     give the stiffness, damping and mass terms.
     """
     if isinstance(params, Machine):
-        if params.params is None:
+        if not isinstance(params.params, BeamParameters):  # any machine but the beam: its [feedback] data
             mass, damping, stiffness = rigid_body_data(params)
             mats = {0: np.diag(stiffness), 1: np.diag(damping), 2: np.diag(mass)}
             return structure.theta(matrices={k: v for k, v in mats.items() if k in structure.orders})
@@ -148,7 +148,8 @@ class TrialSetup:
         duration = check_positive("duration", duration)
         mach = load_machine(machine, params)
         emu = BeamEmulator(machine=mach, sensor=sensor, effects=profile_effects(profile, effects))
-        if bounds is None and mach.params is None:
+        beam = isinstance(mach.params, BeamParameters)
+        if bounds is None and not beam:
             bounds = {k: v for k, v in mach.reference.items() if k in REFERENCE_BOUNDS}
         ref = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance,
                                 axes=mach.axis_names)
@@ -156,7 +157,7 @@ class TrialSetup:
         if ref.t_end > N * emu.Ts:
             raise ValueError(f"duration must cover the motion (ends at {ref.t_end:.3f} s); got duration={duration}")
         fb = machine_feedback(mach, emu.Ts)
-        st = make_structure(structure, None if mach.params is not None else mach)
+        st = make_structure(structure, None if beam else mach)
         diff = make_differentiator(differentiator, emu.Ts)
         return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
                    differentiator=diff, Psi=st.basis(ref, diff, N))
