@@ -22,12 +22,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 __all__ = ["GantryParameters", "generate_mjcf", "decoupling_matrices", "machine_from_parameters",
-           "X_C_LIMIT_FRACTION"]
+           "parameters_from", "X_C_LIMIT_FRACTION"]
 
 #: The carriage's parking range, as a fraction of the crossbeam's half-length (the issue: about +-0.3).
 X_C_LIMIT_FRACTION: float = 0.3
@@ -293,7 +293,23 @@ def generate_mjcf(params: GantryParameters | None = None) -> str:
     return "\n".join(head + body + tail)
 
 
-def machine_from_parameters(base: Any, params: GantryParameters | None = None) -> Any:
+def parameters_from(overrides: Mapping[str, Any]) -> GantryParameters:
+    """The nominal parameters with some fields replaced (a scenario's ``[plant]`` table, e.g. ``{"x_c": 0.05}``).
+
+    Raises
+    ------
+    ValueError
+        An unknown field (the message lists the known ones) or a value the parameters refuse.
+    """
+    known = [f.name for f in fields(GantryParameters)]
+    bad = sorted(str(k) for k in overrides if k not in known)
+    if bad:
+        raise ValueError(f"plant.{bad[0]} is not a parameter of machine 'h_gantry'; expected one of "
+                         f"{['plant.' + k for k in known]}")
+    return replace(GantryParameters(), **dict(overrides))
+
+
+def machine_from_parameters(base: Any, params: GantryParameters | Mapping[str, Any] | None = None) -> Any:
     """The builder of ``machine.toml``: the description for a build (the committed ``h_gantry.xml``
     for ``None``), with the MJCF, decoupling, force constants and current limit of ``params``.
 
@@ -301,12 +317,15 @@ def machine_from_parameters(base: Any, params: GantryParameters | None = None) -
     ----------
     base : hil.model.machine.Machine
         Read from ``machine.toml``.
-    params : GantryParameters, optional
+    params : GantryParameters or mapping, optional
+        A mapping gives the fields that differ from the nominal build (:func:`parameters_from`).
     """
+    if isinstance(params, Mapping):
+        params = parameters_from(params) if params else None
     if params is None:
         return base.with_changes(params=GantryParameters())
     if not isinstance(params, GantryParameters):
-        raise TypeError(f"params must be a GantryParameters or None; got params={params!r}")
+        raise TypeError(f"params must be a GantryParameters, a mapping of its fields or None; got params={params!r}")
     T_u, T_y = decoupling_matrices(params)
     acts = tuple(replace(a, force_constant=params.force_constant) for a in base.actuators)
     return base.with_changes(T_u=tuple(map(tuple, T_u.tolist())), T_y=tuple(map(tuple, T_y.tolist())),

@@ -63,7 +63,11 @@ def test_parameters_are_checked():
     with pytest.raises(ValueError, match="slider_mass must be positive"):
         GantryParameters(slider_mass=0.0)
     with pytest.raises(TypeError, match="params must be a GantryParameters"):
-        load_machine("h_gantry", {"x_c": 0.01})
+        load_machine("h_gantry", [0.01])
+    with pytest.raises(ValueError, match=r"plant.xc is not a parameter of machine 'h_gantry'; expected one of \['plant.x_c'"):
+        load_machine("h_gantry", {"xc": 0.01})
+    assert load_machine("h_gantry", {"x_c": 0.01}).params == GantryParameters(x_c=0.01)  # a scenario's [plant]
+    assert load_machine("h_gantry", {}).params == GantryParameters()
 
 
 @pytest.mark.parametrize("x_c", X_CS)
