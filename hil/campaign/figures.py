@@ -64,11 +64,31 @@ def _rms_axes(ax, xlabel: str) -> None:
         ax[i].legend(fontsize=7)
 
 
+def _axes(summary: dict) -> tuple[tuple[str, ...], dict[str, str]]:
+    """The axes of a campaign and their units: those of its machine (the beam's ``(y, rz)`` by default)."""
+    trials = summary.get("trials") or []
+    names = tuple(trials[0].get("rms_ek", {})) if trials else ()
+    if not names or names == AXES:
+        return AXES, UNITS
+    from hil.model.machine import MachineError, load_machine
+
+    try:
+        mach = load_machine((summary.get("scenario") or {}).get("machine"))
+        units = dict(zip(mach.axis_names, mach.axis_units))
+    except (MachineError, TypeError):
+        units = {}
+    return names, {a: units.get(a, "") for a in names}
+
+
+def _rate(t: np.ndarray) -> str:
+    return f"{1.0 / (t[1] - t[0]):.0f} Hz" if t.size > 1 else ""
+
+
 def _rms_table(rf: RunFolder) -> dict[str, np.ndarray]:
     s = rf.read_summary()
     out = {}
     for key in ("rms_ek", "rms_et", "rms_et_true"):
-        for a in AXES:
+        for a in _axes(s)[0]:
             out[f"{key}_{a}"] = np.array([np.nan if t.get(key, {}).get(a) is None else t[key][a]
                                           for t in s["trials"]])
     return out
@@ -85,33 +105,37 @@ def campaign_figures(run_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     first, last = rf.read_trial(done[0]), rf.read_trial(done[-1])
-    fig, ax = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+    axes, units = _axes(rf.read_summary())
+    n = len(axes)
+    height = 3.0 * n + 0.6
+    fig, ax = plt.subplots(n, 2, figsize=(11, height), sharex=True, squeeze=False)
     for col, (tr, lab) in enumerate(((first, f"trial {done[0]}"), (last, f"trial {done[-1]}"))):
-        for i, a in enumerate(AXES):
+        for i, a in enumerate(axes):
             ax[i][col].plot(tr["t_fine"], tr["e_fine"][:, i], color="tab:blue", lw=1,
-                            label=f"e(t) {MEASURED}, 1024 Hz")
+                            label=f"e(t) {MEASURED}, {_rate(tr['t_fine'])}")
             if "e_fine_true" in tr and np.isfinite(tr["e_fine_true"]).any():
                 ax[i][col].plot(tr["t_fine"], tr["e_fine_true"][:, i], color="tab:green", lw=1, alpha=0.8,
                                 label=f"e(t) {TRUE}")
-            ax[i][col].plot(tr["t"], tr["e"][:, i], ".", color="tab:red", ms=3, label="e[k], 128 Hz")
-            ax[i][col].set_ylabel(f"e_{a} [{UNITS[a]}]")
+            ax[i][col].plot(tr["t"], tr["e"][:, i], ".", color="tab:red", ms=3, label=f"e[k], {_rate(tr['t'])}")
+            ax[i][col].set_ylabel(f"e_{a} [{units[a]}]")
             ax[i][col].grid(alpha=0.3)
             ax[i][col].set_title(f"{lab}: {a}", fontsize=9)
-        ax[1][col].set_xlabel("time in trial [s]")
+        ax[n - 1][col].set_xlabel("time in trial [s]")
     ax[0][0].legend(fontsize=7)
     fig.suptitle("Tracking error e(t) and e[k], first and last trial (cf. Fig. 11/14)")
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.09, top=0.9, wspace=0.22, hspace=0.25)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.6 / height, top=1 - 0.65 / height, wspace=0.22, hspace=0.25)
     paths.append(_save(fig, out / "errors.png"))
     plt.close(fig)
 
     tab = _rms_table(rf)
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for i, a in enumerate(AXES):
+    fig, ax = plt.subplots(1, n, figsize=(5 * n, 4), squeeze=False)
+    ax = ax[0]
+    for i, a in enumerate(axes):
         ax[i].semilogy(tab[f"rms_ek_{a}"], "o-", label="RMS e[k]")
         ax[i].semilogy(tab[f"rms_et_{a}"], "s--", mfc="none", label=f"RMS e(t) {MEASURED}")
         if np.isfinite(tab[f"rms_et_true_{a}"]).any():
             ax[i].semilogy(tab[f"rms_et_true_{a}"], "^:", mfc="none", label=f"RMS e(t) {TRUE}")
-        ax[i].set_title(f"{a} [{UNITS[a]}]")
+        ax[i].set_title(f"{a} [{units[a]}]")
         ax[i].set_xlabel("trial")
         _lean_log_axis(ax[i])
         ax[i].legend(fontsize=7)
