@@ -109,6 +109,25 @@ def web_viewer_url(web_port: int, grpc_url: str, host: str = "127.0.0.1") -> str
     return f"http://{host}:{web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
 
 
+#: The largest displacement drawn (m in the 3-D view) at the stroke; a machine whose stroke times
+#: the scale exceeds it is drawn with a smaller magnification (at least 1).
+MAX_DRAWN_STROKE = 0.25
+
+
+def _displacement_scale(info: CampaignInfo, scale: float) -> float:
+    """The y magnification of the 3-D view for the campaign's machine (its stroke from the description)."""
+    name = (info.scenario or {}).get("machine")
+    if not name:
+        return scale
+    from hil.model.machine import MachineError, load_machine
+
+    try:
+        stroke = load_machine(name).stroke
+    except (MachineError, TypeError):
+        return scale
+    return scale if stroke * scale <= MAX_DRAWN_STROKE else max(1.0, MAX_DRAWN_STROKE / stroke)
+
+
 def _fmt(x: Any) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.3g}"
 
@@ -260,6 +279,7 @@ class RerunSink:
         if self.rec is None:
             return
         self.info = info
+        self.scale = _displacement_scale(info, self.scale)
         duration = (info.scenario.get("reference") or {}).get("duration") if info.scenario else None
         self.T = float(duration) if duration else None
         bp = blueprint(info, self.T, displacement_scale=self.scale) if self.T else None
@@ -459,11 +479,13 @@ class RerunSink:
         if line.shape[1] >= 2:
             self._send("beam/shape", tt, None,
                        rr.LineStrips3D.columns(strips=list(line)).partition(np.ones(n, dtype=np.int64)))
-            # the rigid beam at the reference: y = r_y + x tan(r_rz) at each point's x
+            # the rigid beam at the reference: y = r_y + x tan(r_rz) at each point's x (a machine
+            # whose first two axes are a y translation [m] and a rotation about z [rad], as the beam's)
             rr_ok = r[ok]
             x = line[:, :, 0]
-            ref = np.stack([x, (rr_ok[:, [0]] + x * np.tan(rr_ok[:, [1]])) * self.scale, line[:, :, 2]], axis=-1)
-            if np.all(np.isfinite(ref)):
+            ref = (np.stack([x, (rr_ok[:, [0]] + x * np.tan(rr_ok[:, [1]])) * self.scale, line[:, :, 2]], axis=-1)
+                   if r.shape[1] >= 2 and tuple(self.info.axis_units[:2]) == ("m", "rad") else None)
+            if ref is not None and np.all(np.isfinite(ref)):
                 self._send("beam/reference", tt, None,
                            rr.LineStrips3D.columns(strips=list(ref)).partition(np.ones(n, dtype=np.int64)))
         for grp in ("sensors", "actuators"):
