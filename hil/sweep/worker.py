@@ -30,6 +30,7 @@ from typing import Any
 
 from distributed import WorkerPlugin
 
+
 __all__ = ["run_point", "install_setup_cache", "WarmUp", "StopSink", "LOCK_WAIT_S"]
 
 #: How long a point waits for its run folder's lock (held by a campaign of an earlier,
@@ -41,38 +42,39 @@ _cache_lock = threading.Lock()
 
 
 def install_setup_cache(maxsize: int = _CACHE_SIZE) -> None:
-    """Cache :func:`hil.linear.control_design.design_feedback` per process, as the set-up calls it.
+    """Cache :func:`hil.linear.control_design.machine_feedback` per process, as the set-up calls it.
 
-    :meth:`hil.campaign.setup.TrialSetup.build` calls ``design_feedback(params, Ts)``; the result is
-    a pure function of the (frozen, hashable) :class:`hil.model.beam.BeamParameters` and Ts, and
-    is only read afterwards. The wrapper keeps the ``maxsize`` most recent designs; calls
-    with other arguments go to the original. Idempotent.
+    :meth:`hil.campaign.setup.TrialSetup.build` calls ``machine_feedback(machine, Ts)``; the result
+    is a pure function of the machine description (its folder, name and builder parameters, e.g.
+    the frozen, hashable :class:`hil.model.beam.BeamParameters`) and Ts, and is only read
+    afterwards. The wrapper keeps the ``maxsize`` most recent designs; calls with other
+    arguments go to the original. Idempotent.
     """
     from hil.campaign import setup as trial_module
 
-    if getattr(trial_module.design_feedback, "sweep_cache", None) is not None:
+    if getattr(trial_module.machine_feedback, "sweep_cache", None) is not None:
         return
-    original = trial_module.design_feedback
+    original = trial_module.machine_feedback
     cache: OrderedDict[tuple, Any] = OrderedDict()
 
     @functools.wraps(original)
-    def design_feedback(params: Any = None, Ts: float = 1.0 / 128.0, *args: Any, **kwargs: Any) -> Any:
+    def machine_feedback(machine: Any, Ts: float | None = None, *args: Any, **kwargs: Any) -> Any:
         if args or kwargs:
-            return original(params, Ts, *args, **kwargs)
-        key = (params, float(Ts))
+            return original(machine, Ts, *args, **kwargs)
+        key = (str(machine.folder), machine.name, machine.params, None if Ts is None else float(Ts))
         with _cache_lock:
             if key in cache:
                 cache.move_to_end(key)
                 return cache[key]
-        design = original(params, Ts)
+        design = original(machine, Ts)
         with _cache_lock:
             cache[key] = design
             while len(cache) > maxsize:
                 cache.popitem(last=False)
         return design
 
-    design_feedback.sweep_cache = cache  # type: ignore[attr-defined]
-    trial_module.design_feedback = design_feedback
+    machine_feedback.sweep_cache = cache  # type: ignore[attr-defined]
+    trial_module.machine_feedback = machine_feedback
 
 
 class WarmUp(WorkerPlugin):
@@ -151,11 +153,13 @@ class StopSink:
 
 def _metrics(summary: dict[str, Any]) -> dict[str, float | None]:
     good = [t for t in summary["trials"] if not t["aborted"]]
+    trials = summary["trials"]
+    axes = tuple(trials[0].get("rms_ek") or ("y", "rz")) if trials else ("y", "rz")  # the machine's
     out: dict[str, float | None] = {}
     for m in ("rms_ek", "rms_et", "rms_et_true"):
-        for a in ("y", "rz"):
+        for a in axes:
             vals = [t[m][a] for t in good if t.get(m) and t[m].get(a) is not None]
-            last = good[-1][m][a] if good and good[-1].get(m) else None
+            last = good[-1][m].get(a) if good and good[-1].get(m) else None
             out[f"final_{m}_{a}"] = None if last is None else float(last)
             out[f"best_{m}_{a}"] = min(vals) if vals else None
     return out

@@ -159,23 +159,24 @@ def test_results_table_is_exact_appends_and_cuts_a_torn_line(tmp_path):
 
 def test_setup_cache_returns_the_same_design_for_the_same_plant():
     from hil.campaign import setup as trial_module
+    from hil.model.machine import load_machine
     from hil.sweep.worker import install_setup_cache
 
-    original = trial_module.design_feedback
+    original = trial_module.machine_feedback
     try:
         install_setup_cache(maxsize=2)
         install_setup_cache()  # idempotent
-        f = trial_module.design_feedback
+        f = trial_module.machine_feedback
         assert f is not original and f.sweep_cache is not None
-        p = BeamParameters().replace(suspension_stiffness_y=80.0)
+        p = load_machine(None, BeamParameters().replace(suspension_stiffness_y=80.0))
         a = f(p, 1 / 128)
-        assert f(BeamParameters().replace(suspension_stiffness_y=80.0), 1 / 128) is a
-        assert f(None, 1 / 128) is not a and f(BeamParameters(), 1 / 128) is not a
+        assert f(load_machine(None, BeamParameters().replace(suspension_stiffness_y=80.0)), 1 / 128) is a
+        assert f(load_machine(), 1 / 128) is not a and f(load_machine(None, BeamParameters()), 1 / 128) is not a
         assert len(f.sweep_cache) == 2  # maxsize
         ref = original(p, 1 / 128)
         assert np.array_equal(np.asarray(ref.K.A), np.asarray(a.K.A))
     finally:
-        trial_module.design_feedback = original
+        trial_module.machine_feedback = original
 
 
 def test_progress_line_and_eta():
