@@ -60,6 +60,16 @@ def _theta_names(points: list[Point]) -> list[str]:
     return names
 
 
+def _axis_names(points: list[Point]) -> list[str]:
+    """The axes of the points' machines (the metric columns), in order of first appearance."""
+    from hil.model.machine import load_machine
+
+    names: list[str] = []
+    for machine in dict.fromkeys(p.scenario.get("machine") for p in points):
+        names += [a for a in load_machine(machine).axis_names if a not in names]
+    return names
+
+
 def _param_cells(cols: list[tuple[str, str, int | None]], p: Point) -> dict[str, Any]:
     out = {}
     for col, key, i in cols:
@@ -182,7 +192,8 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
                 rows = [r for r in rows if r.get("status") != "failed"]
                 table.rewrite(rows)
         else:
-            columns = table_columns([c for c, _, _ in spec.iter_columns(points)], _theta_names(points))
+            columns = table_columns([c for c, _, _ in spec.iter_columns(points)], _theta_names(points),
+                                    _axis_names(points))
             folder.create(spec, columns, spec_text)
             table.create(columns)
             rows = table.open()

@@ -13,9 +13,10 @@ Columns, in order:
   outcome (``completed``, ``aborted``, ``diverged``, ``failed``), why it stopped, the
   trials in its run folder and the first trial of its last session (> 0: it was resumed);
 * the varied keys (``plant.coil_mass[0]`` ... for list values), as the point used them;
-* ``{final,best}_{rms_ek,rms_et,rms_et_true}_{y,rz}``: the RMS of e[k], of the measured
-  e(t) and of the true e(t) (without sensor noise and quantisation) per axis, of the last
-  trial that was not aborted and the smallest over those trials;
+* ``{final,best}_{rms_ek,rms_et,rms_et_true}_{AXIS}``: the RMS of e[k], of the measured
+  e(t) and of the true e(t) (without sensor noise and quantisation) per axis of the machine
+  (the beam's ``y``, ``rz``; the H-gantry's ``y``, ``yaw``), of the last trial that was not
+  aborted and the smallest over those trials;
 * ``theta_<name>``: the learned parameters (``theta_next`` of that last trial; empty for
   names the point's structure does not have);
 * ``wall_s, physics_s, worker, run_dir``: the campaign's wall and physics time on the
@@ -34,17 +35,25 @@ from typing import Any, Iterable, Sequence
 
 from hil.campaign.runfolder import atomic_write_bytes
 
-__all__ = ["HEAD_COLUMNS", "METRIC_COLUMNS", "TAIL_COLUMNS", "ResultsTable", "format_cell", "table_columns"]
+__all__ = ["HEAD_COLUMNS", "METRIC_COLUMNS", "TAIL_COLUMNS", "ResultsTable", "format_cell", "table_columns",
+           "metric_columns"]
 
 HEAD_COLUMNS: tuple[str, ...] = ("point", "variant", "sample", "status", "reason", "trials_run", "resumed_from")
-METRIC_COLUMNS: tuple[str, ...] = tuple(f"{which}_{m}_{a}" for which in ("final", "best")
-                                        for m in ("rms_ek", "rms_et", "rms_et_true") for a in ("y", "rz"))
+def metric_columns(axes: Sequence[str] = ("y", "rz")) -> tuple[str, ...]:
+    """The metric columns of a machine with these axes (the beam's by default)."""
+    return tuple(f"{which}_{m}_{a}" for which in ("final", "best") for m in ("rms_ek", "rms_et", "rms_et_true")
+                 for a in axes)
+
+
+METRIC_COLUMNS: tuple[str, ...] = metric_columns()
 TAIL_COLUMNS: tuple[str, ...] = ("wall_s", "physics_s", "worker", "run_dir")
 
 
-def table_columns(param_columns: Sequence[str], theta_names: Sequence[str]) -> list[str]:
+def table_columns(param_columns: Sequence[str], theta_names: Sequence[str],
+                  axes: Sequence[str] = ("y", "rz")) -> list[str]:
     """The full header: head, varied keys, metrics, ``theta_<name>``, tail."""
-    return [*HEAD_COLUMNS, *param_columns, *METRIC_COLUMNS, *(f"theta_{n}" for n in theta_names), *TAIL_COLUMNS]
+    return [*HEAD_COLUMNS, *param_columns, *metric_columns(axes), *(f"theta_{n}" for n in theta_names),
+            *TAIL_COLUMNS]
 
 
 def format_cell(v: Any) -> str:
