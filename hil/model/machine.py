@@ -71,6 +71,7 @@ class Sensor:
     component: int = 0
     unit: str = "m"
     description: str = ""
+    resolution: float | None = None  # the encoder's resolution (machine.toml, optional): a scenario's default
 
 
 def _matrix(value: Any) -> tuple[tuple[float, ...], ...]:
@@ -116,6 +117,9 @@ class Machine:
         (``control.StateSpace`` from the decoupled inputs to the axes).
     params : object or None
         The builder's parameters (the beam's :class:`hil.model.beam.BeamParameters`).
+    builder : str or None
+        The ``builder`` hook of ``machine.toml`` (``"module:function"``), if the MJCF is built
+        from parameters (a scenario's ``[plant]`` table sets them).
     """
 
     name: str
@@ -140,6 +144,7 @@ class Machine:
     reference: Mapping[str, Any] = field(default_factory=dict, compare=False)
     linear_model: str | None = None
     params: Any = None
+    builder: str | None = None
 
     def __post_init__(self) -> None:
         _check_machine(self)
@@ -358,7 +363,8 @@ def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
         acts = tuple(Actuator(str(a["name"]), str(a.get("mjcf", a["name"])), float(a.get("force_constant", 1.0)),
                               description=str(a.get("description", ""))) for a in doc["actuators"])
         sens = tuple(Sensor(str(s["name"]), str(s.get("mjcf", s["name"])), int(s.get("component", 0)),
-                            unit=str(s.get("unit", "m")), description=str(s.get("description", "")))
+                            unit=str(s.get("unit", "m")), description=str(s.get("description", "")),
+                            resolution=None if s.get("resolution") is None else float(s["resolution"]))
                      for s in doc["sensors"])
         dec = doc["decoupling"]
         an, sn = [a.name for a in acts], [s.name for s in sens]
@@ -371,7 +377,8 @@ def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
             inputs=_channels(dec, "inputs", where), axes=_channels(dec, "axes", where),
             mimo_actuators=mimo_a, mimo_sensors=mimo_s, T_u=_matrix(dec["T_u"]), T_y=_matrix(dec["T_y"]),
             feedback=dict(doc.get("feedback", {})), feedforward=dict(doc.get("feedforward", {})),
-            reference=dict(doc.get("reference", {})), linear_model=doc.get("linear_model"))
+            reference=dict(doc.get("reference", {})), linear_model=doc.get("linear_model"),
+            builder=None if doc.get("builder") is None else str(doc["builder"]))
     except KeyError as exc:
         raise MachineError(f"{where}: a required key is missing: {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:
