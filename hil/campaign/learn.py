@@ -36,6 +36,7 @@ from sdff.runner import TrialResult
 
 from hil.model.beam import BeamParameters
 from hil.linear.control_design import machine_design_model
+from hil.model.machine import load_machine
 from hil.model.conditions import AXES
 from hil.plant.io import SensorModel
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
@@ -76,7 +77,10 @@ def build_campaign(scenario: dict[str, Any]) -> tuple[TrialSetup, Any, np.ndarra
     sensor = SensorModel(resolution=sen["quantization"], noise_std=sen["noise"],
                          delay_ticks=sen["delay_ticks"], seed=scenario["seed"])
     plant = scenario.get("plant") or {}  # None: the nominal machine from the committed model files
-    params = BeamParameters().replace(**plant) if plant else None
+    if isinstance(load_machine(scenario.get("machine")).params, BeamParameters):
+        params = BeamParameters().replace(**plant) if plant else None
+    else:  # another machine's builder parameters (the H-gantry's x_c)
+        params = dict(plant) or None
     setup = TrialSetup.build(structure=scenario["structure"], differentiator=scenario["differentiator"],
                              sensor=sensor, params=params, bounds=ref, duration=duration, t_start=t_start, order=order,
                              rz_distance=rz_distance, profile=scenario.get("profile", "ideal"),

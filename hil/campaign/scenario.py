@@ -218,6 +218,7 @@ def _as_list(v: float | list[float]) -> list[float]:
 def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
     """Check every key and value of a full scenario; return a normalised copy."""
     out = copy.deepcopy(DEFAULT_SCENARIO)
+    mach = _machine_defaults(out, sc.get("machine"))
     for key, val in sc.items():
         if key not in DEFAULT_SCENARIO:
             raise ScenarioError(f"unknown scenario key {_r(key)}; expected one of {sorted(DEFAULT_SCENARIO)}",
@@ -234,7 +235,7 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
                     if not isinstance(val[sub], bool):
                         raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(val[sub])}",
                                             f"effects.{sub}")
-                elif sub not in (PLANT_RANGES if key == "plant" else default):
+                elif key != "plant" and sub not in default:
                     raise ScenarioError(f"unknown scenario key '{key}.{str(sub)[:80]}'; expected one of "
                                         f"{sorted(f'{key}.{s}' for s in (PLANT_RANGES if key == 'plant' else default))}", f"{key}.{str(sub)[:80]}")
             out[key].update(val)
@@ -256,7 +257,8 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
                             "with both zero the lifted problem is singular at the ZOH zero z = -1; "
                             f"got W_ff={w['W_ff']!r}, W_dff={w['W_dff']!r}")
     ref = out["reference"]
-    ref["distance"] = _num("reference.distance", ref["distance"], lo=-1e-3, hi=1e-3)
+    travel = 1e-3 if mach is None else mach.stroke  # the beam's +-1 mm; any other machine's stroke
+    ref["distance"] = _num("reference.distance", ref["distance"], lo=-travel, hi=travel)
     for k in ("v_max", "a_max", "j_max", "s_max"):
         ref[k] = _num(f"reference.{k}", ref[k], lo=0.0, lo_open=True, hi=MAX_REFERENCE_BOUND)
     ref["duration"] = _num("reference.duration", ref["duration"], lo=0.0, lo_open=True, hi=MAX_TRIAL_DURATION,
@@ -268,7 +270,7 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
     sen["quantization"] = _num("sensor.quantization", sen["quantization"], lo=0.0, hi=1e-4)
     sen["noise"] = _num("sensor.noise", sen["noise"], lo=0.0, hi=1e-4)
     sen["delay_ticks"] = _int("sensor.delay_ticks", sen["delay_ticks"], lo=0, hi=1024)
-    out["plant"] = _plant(out["plant"])
+    out["plant"] = _plant(out["plant"]) if mach is None else _machine_plant(mach, out["plant"])
     out["machine"] = _machine(out["machine"], out["plant"])
     _check_motion_fits(ref)
     return out
@@ -284,10 +286,50 @@ def _machine(value: Any, plant: dict[str, Any]) -> str:
         mach = load_machine(value)
     except MachineError as exc:
         raise ScenarioError(str(exc), "machine") from None
-    if plant and mach.params is None:
+    if plant and mach.params is None and not mach.builder:
         raise ScenarioError(f"[plant] overrides are parameters of the flexible beam; machine {mach.name!r} takes "
                             f"none (got plant keys {sorted(plant)})", "plant")
     return value
+
+
+def _machine_defaults(out: dict[str, Any], machine: Any) -> Any:
+    """A machine other than the beam: its default trial (``[reference]`` of its ``machine.toml``) and
+    its sensors' resolution replace the beam's defaults in ``out``; returns the Machine (None: the beam)."""
+    from hil.model.beam import BeamParameters
+    from hil.model.machine import MachineError, load_machine
+
+    if not isinstance(machine, str) or not machine or machine == DEFAULT_SCENARIO["machine"]:
+        return None
+    try:
+        mach = load_machine(machine)
+    except MachineError as exc:
+        raise ScenarioError(str(exc), "machine") from None
+    if isinstance(mach.params, BeamParameters):
+        return None
+    out["reference"].update({k: v for k, v in mach.reference.items() if k in out["reference"]})
+    res = [s.resolution for s in mach.sensors if s.resolution is not None]
+    if res:
+        out["sensor"]["quantization"] = float(min(res))
+    return mach
+
+
+def _machine_plant(mach: Any, plant: dict[str, Any]) -> dict[str, Any]:
+    """``[plant]`` of a machine other than the beam: parameters of its builder, checked by building it."""
+    from hil.model.machine import MachineError, load_machine
+
+    if not plant:
+        return {}
+    if not mach.builder:
+        raise ScenarioError(f"[plant] overrides are parameters of a machine's builder; machine {mach.name!r} has "
+                            f"none (got plant keys {sorted(plant)})", "plant")
+    try:
+        load_machine(mach, dict(plant))
+    except (MachineError, TypeError, ValueError) as exc:
+        msg = str(exc)
+        field = msg.split(" ", 1)[0]
+        key = field if field.startswith("plant.") else f"plant.{field}" if field in plant else "plant"
+        raise ScenarioError(msg if msg.startswith("plant.") or key == "plant" else f"plant.{msg}", key) from None
+    return dict(plant)
 
 
 def _plant(plant: dict[str, Any]) -> dict[str, Any]:
