@@ -63,7 +63,7 @@ def final_theta(run_dir: str | Path) -> tuple[np.ndarray, dict[str, Any], dict[s
 
 def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None, *,
                    out: str | Path | None = None, sensor: dict[str, Any] | None = None,
-                   profile: str | None = None) -> dict[str, Any]:
+                   profile: str | None = None, plant: dict[str, Any] | None = None) -> dict[str, Any]:
     """One emulator trial with a campaign's learned feedforward on a (new) reference.
 
     Parameters
@@ -80,6 +80,9 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
         Sensor keys to change (``quantization``, ``noise``, ``delay_ticks``).
     profile : str, optional
         Realism profile of the plant (default: the campaign's).
+    plant : dict, optional
+        ``[plant]`` keys to change: the machine's parameters for this trial (e.g. the H-gantry's
+        carriage position ``{"x_c": -0.05}``: parameters learned at one x_c tried at another).
 
     Returns
     -------
@@ -102,6 +105,7 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
         sc["sensor"][key] = val
     if profile is not None:
         sc["profile"] = profile
+    sc["plant"] = {**sc.get("plant", {}), **(plant or {})}
     sc["trials"] = 1
     sc = validate_scenario(sc)
     setup, learner, _ = build_campaign(sc)
