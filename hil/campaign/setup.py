@@ -163,17 +163,17 @@ class TrialSetup:
                    differentiator=diff, Psi=st.basis(ref, diff, N))
 
 
-def trial_summary(tr: EmulatorTrial) -> dict:
-    """JSON-friendly summary: RMS of e[k] and e(t) per axis, abort status."""
+def trial_summary(tr: EmulatorTrial, axes: tuple[str, ...] = AXES) -> dict:
+    """JSON-friendly summary: RMS of e[k] and e(t) per axis (the machine's ``axes``), abort status."""
     ok = ~np.isnan(tr.e).any(axis=1)
     okf = ~np.isnan(tr.e_fine).any(axis=1)
     out = {
-        "rms_ek": rms_per_axis(tr.e[ok], AXES) if ok.any() else {a: None for a in AXES},
-        "rms_et": rms_per_axis(tr.e_fine[okf], AXES) if okf.any() else {a: None for a in AXES},
-        "rms_et_true": (rms_per_axis(tr.e_fine_true[okf], AXES) if okf.any() and np.isfinite(tr.e_fine_true[okf]).all()
-                        else {a: None for a in AXES}),
+        "rms_ek": rms_per_axis(tr.e[ok], axes) if ok.any() else {a: None for a in axes},
+        "rms_et": rms_per_axis(tr.e_fine[okf], axes) if okf.any() else {a: None for a in axes},
+        "rms_et_true": (rms_per_axis(tr.e_fine_true[okf], axes) if okf.any() and np.isfinite(tr.e_fine_true[okf]).all()
+                        else {a: None for a in axes}),
         "max_abs_et": {a: float(np.max(np.abs(tr.e_fine[okf, i]))) if okf.any() else None
-                       for i, a in enumerate(AXES)},
+                       for i, a in enumerate(axes)},
         "aborted": bool(tr.aborted),
         "abort_reason": tr.abort_reason,
         "abort_time": tr.abort_time,
@@ -183,19 +183,35 @@ def trial_summary(tr: EmulatorTrial) -> dict:
 
 def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None = None,
                       structure: str = "full", differentiator: str = "multirate",
-                      profile: str = "ideal") -> tuple[dict, EmulatorTrial, TrialSetup]:
-    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup)."""
+                      profile: str = "ideal", machine: Any = None,
+                      plant: dict | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
+    """Run the default trial on the plant of realism ``profile``; returns (summary, trial, setup).
+
+    ``machine`` (default the beam) with its builder's parameters ``plant`` (e.g. the H-gantry's
+    ``{"x_c": 0.05}``): a machine other than the beam runs its own default trial (the
+    ``[reference]`` of its ``machine.toml``).
+    """
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
-    setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
-    theta = nominal_theta(setup.structure) if feedforward == "model" else np.zeros(setup.structure.n_theta)
+    mach = load_machine(machine, plant or None)
+    kw: dict[str, Any] = {}
+    ref = dict(REFERENCE_BOUNDS, t_start=MOTION_START)
+    if not isinstance(mach.params, BeamParameters):
+        ref = {k: float(v) for k, v in mach.reference.items()}
+        kw = {"bounds": {k: v for k, v in ref.items() if k in REFERENCE_BOUNDS},
+              "duration": ref.get("duration", TRIAL_DURATION), "t_start": ref.get("t_start", MOTION_START)}
+    setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile,
+                             machine=mach, **kw)
+    theta = (nominal_theta(setup.structure, mach) if feedforward == "model"
+             else np.zeros(setup.structure.n_theta))
     u_ff = setup.structure.feedforward(setup.Psi, theta)
     tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
-    summary = trial_summary(tr)
+    summary = trial_summary(tr, mach.axis_names)
     summary["config"] = {
         "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,
+        "machine": mach.name, "plant": dict(plant or {}),
         "Ts": setup.emulator.Ts, "io_tick": setup.emulator.tick, "substeps": setup.emulator.substeps,
-        "n_samples": setup.n_samples, "reference": dict(REFERENCE_BOUNDS, t_start=MOTION_START),
+        "n_samples": setup.n_samples, "reference": ref,
         "sensor": {k: v for k, v in setup.emulator.sensor.__dict__.items()},
         "theta": setup.structure.as_dict(theta),
     }
