@@ -77,6 +77,25 @@ def main() -> None:
     """
 
 
+def _print_trial(summary: dict, with_theta: bool) -> None:
+    """The human-readable output of ``hil trial``: RMS per axis, where theta came from, an abort."""
+    beam = tuple(summary["rms_ek"]) == ("y", "rz")
+    for key, what in (("rms_ek", "RMS e[k] (128 Hz)" if beam else "RMS e[k]"),
+                      ("rms_et", "RMS e(t) measured (1024 Hz)" if beam else "RMS e(t) measured"),
+                      ("rms_et_true", "RMS e(t) true")):
+        if beam and summary.get(key) and summary[key].get("y") is not None:
+            click.echo(f"{what}: y = {summary[key]['y']:.4e} m, rz = {summary[key]['rz']:.4e} rad")
+        elif not beam and summary.get(key) and None not in summary[key].values():
+            click.echo(f"{what}: " + ", ".join(f"{a} = {v:.4e}" for a, v in summary[key].items()))
+    if with_theta:
+        src = summary["theta_from"]
+        click.echo(f"theta from {src['run_dir']} (trial {src['trial']}, learner {src['learner']}): "
+                   f"{src['transfer']}")
+        click.echo(f"run folder: {summary['run_dir']}")
+    if summary["aborted"]:
+        click.echo(f"ABORTED: {summary['abort_reason']}")
+
+
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
@@ -102,9 +121,15 @@ def main() -> None:
 @click.option("--profile", type=click.Choice(["ideal", "experiment"]), default=None,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects "
                    "[ideal; with --theta-from: the campaign's].")
+@click.option("--machine", default=None, metavar="NAME|DIR",
+              help="Machine description: a name under models/ or a machine folder [flexible_beam] (not with "
+                   "--theta-from: the campaign's machine).")
+@click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
+              help="A [plant] parameter of the machine's builder for this trial, e.g. --param x_c=-0.05 on h_gantry "
+                   "(with --theta-from: parameters learned at one carriage position tried at another).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, distance, duration,
-          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, as_json) -> None:
+          order, rz_distance, v_max, a_max, j_max, s_max, t_start, out_dir, profile, machine, params, as_json) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
@@ -114,22 +139,34 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
     ref_opts = {"distance": distance, "duration": duration, "order": order, "rz_distance": rz_distance,
                 "v_max": v_max, "a_max": a_max, "j_max": j_max, "s_max": s_max, "t_start": t_start}
     ref_opts = {k: v for k, v in ref_opts.items() if v is not None}
+    plant = _key_values(params, "--param")
     if theta_from is None:
         if ref_opts or out_dir is not None:
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         from hil.campaign.setup import run_default_trial
+        from hil.model.machine import MachineError
 
-        summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
-                                           differentiator=differentiator,
-                                           sensor=_sensor(quantization, noise, delay, seed),
-                                           profile=profile or "ideal")
+        try:
+            summary, tr, _ = run_default_trial(feedforward=feedforward, structure=structure,
+                                               differentiator=differentiator,
+                                               sensor=_sensor(quantization, noise, delay, seed),
+                                               profile=profile or "ideal", machine=machine, plant=plant)
+        except MachineError as exc:
+            raise BadInput(f"--machine: {exc}") from None
+        except (TypeError, ValueError) as exc:  # the builder refused a parameter
+            if not plant:
+                raise
+            raise BadInput(f"--param: {exc}") from None
     else:
         from hil.campaign.reuse import run_with_theta
         from hil.campaign.runfolder import RunFolderCorrupt
         from hil.campaign.scenario import ScenarioError
 
+        if machine is not None:
+            raise click.UsageError("--theta-from runs on the campaign's machine; drop --machine (--param changes "
+                                   "its parameters)")
         try:
-            res = run_with_theta(theta_from, ref_opts, out=out_dir, profile=profile)
+            res = run_with_theta(theta_from, ref_opts, out=out_dir, profile=profile, plant=plant)
         except (RunFolderCorrupt, FileNotFoundError, FileExistsError) as exc:
             raise RunFolderProblem(str(exc)) from None
         except (ScenarioError, ValueError) as exc:
@@ -140,17 +177,7 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
     if as_json:
         emit_json(summary)
     else:
-        for key, what in (("rms_ek", "RMS e[k] (128 Hz)"), ("rms_et", "RMS e(t) measured (1024 Hz)"),
-                          ("rms_et_true", "RMS e(t) true")):
-            if summary.get(key) and summary[key].get("y") is not None:
-                click.echo(f"{what}: y = {summary[key]['y']:.4e} m, rz = {summary[key]['rz']:.4e} rad")
-        if theta_from is not None:
-            src = summary["theta_from"]
-            click.echo(f"theta from {src['run_dir']} (trial {src['trial']}, learner {src['learner']}): "
-                       f"{src['transfer']}")
-            click.echo(f"run folder: {summary['run_dir']}")
-        if summary["aborted"]:
-            click.echo(f"ABORTED: {summary['abort_reason']}")
+        _print_trial(summary, theta_from is not None)
     if summary["aborted"]:
         sys.exit(EXIT_ABORT)
 
@@ -166,14 +193,22 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
               help="Periods per experiment; the first is discarded as transient.")
 @click.option("--profile", type=click.Choice(["ideal", "experiment"]), default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects (the FRF gets those that belong in it).")
+@click.option("--machine", default=None, metavar="NAME|DIR",
+              help="Validate another machine of the library against its own linear model (modes, multisine FRF, "
+                   "measured resonances; --period and --periods keep their meaning, default 400 Ts and 3) "
+                   "[flexible_beam].")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def validate(out_dir, period_s, periods, profile, as_json) -> None:
+@click.pass_context
+def validate(ctx, out_dir, period_s, periods, profile, machine, as_json) -> None:
     """Validate the emulator: modes and 2x2 FRF vs MuJoCo linearization vs Euler-Bernoulli model."""
     import time
 
     from hil.linear.validate import validate as run
 
     t0 = time.monotonic()
+    if machine is not None and machine != "flexible_beam":
+        _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json, t0)
+        return
     res = run(out_dir=out_dir, period_s=period_s, periods=periods, profile=profile,
               progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}", err=True))
     click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
@@ -183,6 +218,56 @@ def validate(out_dir, period_s, periods, profile, as_json) -> None:
     click.echo(_validate_table(res))
     if out_dir is not None:
         click.echo(f"wrote {res['figure']} and {res['frf_file']} (load it with hil.linear.validate.load_frf)", err=True)
+
+
+def _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json, t0) -> None:
+    """``hil validate --machine NAME`` for a machine other than the beam (:mod:`hil.linear.validate_machine`)."""
+    import time
+
+    from hil.linear.validate_machine import validate_machine
+    from hil.model.machine import MachineError, load_machine
+
+    if profile != "ideal" or out_dir is not None:
+        raise click.UsageError("--machine validates the ideal twin and writes no figure; drop --profile / --out")
+    try:
+        mach = load_machine(machine)
+    except MachineError as exc:
+        raise click.BadParameter(str(exc), param_hint="--machine") from None
+    explicit = ctx.get_parameter_source("period_s") == click.core.ParameterSource.COMMANDLINE
+    res = validate_machine(mach, period_s=period_s if explicit else None, periods=periods,
+                           progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}",
+                                                            err=True))
+    click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
+    if as_json:
+        emit_json(res)
+        return
+    click.echo(_validate_machine_table(res))
+
+
+def _validate_machine_table(res: dict) -> str:
+    """Human-readable ``hil validate --machine`` result: modes, measured resonances, FRF errors."""
+    mj, lm = res["modes"]["mujoco"], res["modes"]["linear_model"]
+    lines = [f"machine {res['machine']}: flexible modes (Hz / damping ratio)",
+             f"{'mode':>4}  {'MuJoCo':>16}  {'linear model':>16}  difference"]
+    for i, (a, za, b, zb) in enumerate(zip(mj["hz"], mj["zeta"], lm["hz"], lm["zeta"]), start=1):
+        za, zb = (z if abs(z) > 1e-9 else 0.0 for z in (za, zb))  # round-off of an undamped mode
+        lines.append(f"{i:>4}  {a:9.3f} / {za:5.3f}  {b:9.3f} / {zb:5.3f}  {a / b - 1:+9.3%}")
+    if not lm["hz"]:
+        lines.append("   (none: no lightly damped mode)")
+    for r in res["resonances"]:
+        got = "no peak in the band" if r["measured_hz"] is None else f"{r['measured_hz']:.3f} Hz ({r['rel_diff']:+.3%})"
+        lines.append(f"measured FRF near {r['mode_hz']:.3f} Hz (axis {r['axis']}): {got}")
+    frf = res["frf"]
+    lines += ["", f"{'largest relative FRF error ||Ga - Gb|| / ||Gb||':50s} {'below 0.8 f1':>13} {'all':>10}"]
+    for key, label in (("frf_vs_mujoco_linearization", "FRF data vs MuJoCo linearization"),
+                       ("frf_vs_linear_model", "FRF data vs linear model"),
+                       ("mujoco_linearization_vs_linear_model", "MuJoCo linearization vs linear model")):
+        b = frf["max_rel_error_below_0.8_first_mode"][key]
+        lines.append(f"{label:50s} {'-' if b is None else f'{b:.3g}':>13} {frf['max_rel_error'][key]:10.3g}")
+    lines.append(f"{frf['n_lines']} lines from {frf['f_range_hz'][0]:.3g} to {frf['f_range_hz'][1]:.3g} Hz, "
+                 f"{frf['periods']} periods of {frf['period_s']:g} s; peak displacement "
+                 f"{frf['peak_displacement_m']:.3g} m")
+    return "\n".join(lines)
 
 
 def _validate_table(res: dict) -> str:
@@ -211,7 +296,41 @@ def _fmt(v) -> str:
     return "   -     " if v is None else f"{v:9.3e}"
 
 
+def _key_values(items: tuple[str, ...], flag: str) -> dict[str, float]:
+    """``("x_c=0.05", ...)`` -> ``{"x_c": 0.05}`` (numbers; a bad item is a one-line error naming ``flag``)."""
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        try:
+            if not sep or not key.strip():
+                raise ValueError
+            out[key.strip()] = float(val)
+        except ValueError:
+            raise click.BadParameter(f"must be KEY=NUMBER (e.g. x_c=0.05); got {item!r}", param_hint=flag) from None
+    return out
+
+
+def _rms_text(rms: dict, units: dict | None = None) -> str:
+    """``y 1.2e-06 m, yaw 3.4e-07 rad``: an RMS per axis with the axes' units."""
+    units = units or {}
+    return ", ".join(f"{a} {_fmt(v)}" + (f" {units[a]}" if units.get(a) else "") for a, v in rms.items())
+
+
+def _axis_units(scenario: dict | None) -> dict:
+    """The units of the axes of a scenario's machine (empty if it cannot be read)."""
+    from hil.model.machine import MachineError, load_machine
+
+    try:
+        m = load_machine((scenario or {}).get("machine"))
+    except (MachineError, TypeError):
+        return {}
+    return dict(zip(m.axis_names, m.axis_units))
+
+
 def _summary_table(summary: dict) -> str:
+    trials = summary["trials"]
+    if trials and tuple(trials[0]["rms_ek"]) != ("y", "rz"):
+        return _summary_table_axes(summary)
     lines = ["RMS tracking error per trial (trials numbered from 0)",
              f"{'trial':>5} {'e[k] y [m]':>10} {'e(t) y [m]':>10} {'e[k] rz':>10} {'e(t) rz':>10}  aborted",
              f"{'':>5} {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}"]
@@ -229,6 +348,24 @@ def _summary_table(summary: dict) -> str:
     learner = summary.get("learner") or {}
     if learner.get("reference_specific"):
         lines.append(f"learner {learner['name']}: {learner['note']}")
+    lines.append(f"status: {summary['status']}" + (f" ({summary['stop_reason']})" if summary.get("stop_reason") else ""))
+    lines.append(f"run folder: {summary['run_dir']}")
+    return "\n".join(lines)
+
+
+def _summary_table_axes(summary: dict) -> str:
+    """:func:`_summary_table` for a machine whose axes are not the beam's (y, rz)."""
+    trials = summary["trials"]
+    axes = list(trials[0]["rms_ek"])
+    units = _axis_units(summary.get("scenario"))
+    head = " ".join(f"{f'{w} {a} [{units.get(a, chr(63))}]':>16}" for a in axes for w in ("e[k]", "e(t)"))
+    lines = ["RMS tracking error per trial (trials numbered from 0)", f"{'trial':>5} {head}  aborted"]
+    for t in trials:
+        cells = " ".join(f"{_fmt(t[m][a]):>16}" for a in axes for m in ("rms_ek", "rms_et"))
+        lines.append(f"{t['trial']:5d} {cells}  {'yes' if t['aborted'] else ''}")
+    last, punits = trials[-1]["theta"], summary.get("units", {})
+    lines += ["", f"{'parameter':>10} {'value':>12}  unit   (used in the last trial)"]
+    lines += [f"{'theta_' + n:>10} {v:12.5e}  {punits.get(n, '')}" for n, v in last.items() if v != 0.0]
     lines.append(f"status: {summary['status']}" + (f" ({summary['stop_reason']})" if summary.get("stop_reason") else ""))
     lines.append(f"run folder: {summary['run_dir']}")
     return "\n".join(lines)
@@ -265,12 +402,17 @@ def _summary_table(summary: dict) -> str:
 @click.option("--rerun", "rerun_mode", default="off", show_default=True,
               help="Stream to Rerun: off | spawn | connect[=ADDR] | serve[=PORT] | save=PATH.rrd.")
 @click.option("--plant", default=None, help="Served plant udp://HOST:PORT instead of the in-process emulator.")
+@click.option("--machine", default=None, metavar="NAME|DIR",
+              help="Machine description: a name under models/ or a machine folder [flexible_beam]; a machine other "
+                   "than the beam starts from its own default trial.")
+@click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
+              help="A [plant] parameter of the machine's builder, e.g. --param x_c=0.05 on h_gantry (repeatable).")
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 def campaign(scenario_file, trials, structure, differentiator, initial, learner, W_e, W_ff, W_dff, distance, duration,
-             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, figures,
-             as_json) -> None:
+             quantization, noise, delay_ticks, seed, profile, out_dir, resume_dir, rerun_mode, plant, machine, params,
+             figures, as_json) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -296,7 +438,8 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
                  "initial": initial, "learner": learner, "seed": seed, "weights.W_e": W_e, "weights.W_ff": W_ff,
                  "weights.W_dff": W_dff, "reference.distance": distance, "reference.duration": duration,
                  "sensor.quantization": quantization, "sensor.noise": noise, "sensor.delay_ticks": delay_ticks,
-                 "profile": profile}
+                 "profile": profile, "machine": machine,
+                 **{f"plant.{k}": v for k, v in _key_values(params, "--param").items()}}
     if resume_dir is not None:
         if scenario_file is not None or out_dir is not None or any(
                 v is not None for k, v in overrides.items() if k != "trials"):
@@ -318,8 +461,11 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
                                            show_pos=True, item_show_func=lambda s: s)
             bar["obj"].__enter__()
             bar["obj"].update(j)
-        msg = (f"trial {j}: RMS e[k] y {_fmt(t['rms_ek']['y'])} m, rz {_fmt(t['rms_ek']['rz'])} rad | "
-               f"e(t) y {_fmt(t['rms_et']['y'])} m, rz {_fmt(t['rms_et']['rz'])} rad")
+        if tuple(t["rms_ek"]) == ("y", "rz"):
+            msg = (f"trial {j}: RMS e[k] y {_fmt(t['rms_ek']['y'])} m, rz {_fmt(t['rms_ek']['rz'])} rad | "
+                   f"e(t) y {_fmt(t['rms_et']['y'])} m, rz {_fmt(t['rms_et']['rz'])} rad")
+        else:
+            msg = f"trial {j}: RMS e[k] {_rms_text(t['rms_ek'])} | e(t) {_rms_text(t['rms_et'])}"
         bar["obj"].update(1, msg)
 
     try:
