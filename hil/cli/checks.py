@@ -327,3 +327,49 @@ def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
         raise RunFolderProblem(f"{rf.summary_path} must hold the campaign's scenario and per-trial RMS, theta and "
                                f"aborted; it {what}: {recover}") from None
     return s
+
+
+#: Seconds ``hil sweep --scheduler`` waits for the scheduler to accept a connection.
+SCHEDULER_CONNECT_S = 5.0
+
+
+def check_scheduler(scheduler: str | None, timeout_s: float = SCHEDULER_CONNECT_S) -> None:
+    """``--scheduler tcp://HOST:PORT``: well formed (else exit 2) and accepting connections within
+    ``timeout_s`` (else exit 5, like a served plant that does not answer), before anything is written."""
+    if scheduler is None:
+        return
+    import socket
+    import urllib.parse
+
+    u = urllib.parse.urlsplit(scheduler)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme != "tcp" or not u.hostname or port is None or u.path not in ("", "/"):
+        raise BadInput(f"--scheduler must be a Dask scheduler address tcp://HOST:PORT; got {scheduler!r}")
+    try:
+        socket.create_connection((u.hostname, port), timeout=timeout_s).close()
+    except OSError as exc:
+        raise PlantUnreachable(f"--scheduler {scheduler} must accept connections within {timeout_s:g} s (start it "
+                               f"with: dask scheduler --port {port}); got {type(exc).__name__}: {exc}") from None
+
+
+def check_udp_port_free(host: str, port: int) -> None:
+    """``hil serve --port``: the UDP port must be free on ``host`` (exit 2 otherwise), checked before the
+    emulator is built (port 0: the system picks one)."""
+    import errno
+    import socket
+
+    if not port:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise BadInput(f"--port must be a free UDP port on {host}; got --port {port}, which is in use "
+                               "(another hil serve?): choose another --port or stop that process") from None
+            raise BadInput(f"--bind {host} --port {port} must be an address this machine can serve on; got "
+                           f"{type(exc).__name__}: {exc}") from None

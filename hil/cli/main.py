@@ -310,12 +310,6 @@ def _key_values(items: tuple[str, ...], flag: str) -> dict[str, float]:
     return out
 
 
-def _rms_text(rms: dict, units: dict | None = None) -> str:
-    """``y 1.2e-06 m, yaw 3.4e-07 rad``: an RMS per axis with the axes' units."""
-    units = units or {}
-    return ", ".join(f"{a} {_fmt(v)}" + (f" {units[a]}" if units.get(a) else "") for a, v in rms.items())
-
-
 def _axis_units(scenario: dict | None) -> dict:
     """The units of the axes of a scenario's machine (empty if it cannot be read)."""
     from hil.model.machine import MachineError, load_machine
@@ -328,17 +322,28 @@ def _axis_units(scenario: dict | None) -> dict:
 
 
 def _summary_table(summary: dict) -> str:
+    """The RMS table (one header line, units in it) and the learned parameters (only when some are non-zero).
+
+    An aborted trial's RMS covers only the samples before the abort: it is marked ``*`` and
+    the abort reason follows the table. The columns are the machine's axes (the beam's y, rz).
+    """
     trials = summary["trials"]
-    if trials and tuple(trials[0]["rms_ek"]) != ("y", "rz"):
-        return _summary_table_axes(summary)
+    axes = list(trials[0]["rms_ek"]) if trials else ["y", "rz"]
+    units = {"y": "m", "rz": "rad"} if axes == ["y", "rz"] else _axis_units(summary.get("scenario"))
+    cols = tuple(f"{w} {a} [{units.get(a, '?')}]" for a in axes for w in ("e[k]", "e(t)"))
     lines = ["RMS tracking error per trial (trials numbered from 0)",
-             f"{'trial':>5} {'e[k] y [m]':>10} {'e(t) y [m]':>10} {'e[k] rz':>10} {'e(t) rz':>10}  aborted",
-             f"{'':>5} {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}"]
+             f"{'trial':>5} " + " ".join(f"{c:>13}" for c in cols)]
+    notes = []
     for t in summary["trials"]:
-        lines.append(f"{t['trial']:5d} {_fmt(t['rms_ek']['y']):>10} {_fmt(t['rms_et']['y']):>10} "
-                     f"{_fmt(t['rms_ek']['rz']):>10} {_fmt(t['rms_et']['rz']):>10}  {'yes' if t['aborted'] else ''}")
-    if summary["trials"]:
-        last = summary["trials"][-1]["theta"]
+        mark = "*" if t["aborted"] else " "
+        vals = tuple(t[m][a] for a in axes for m in ("rms_ek", "rms_et"))
+        lines.append(f"{t['trial']:5d} " + " ".join(f"{_fmt(v) + mark:>13}" for v in vals))
+        if t["aborted"]:
+            notes.append(f"  * trial {t['trial']} aborted ({t.get('abort_reason') or 'no reason recorded'}): "
+                         "RMS of the samples before the abort")
+    lines += notes
+    last = summary["trials"][-1]["theta"] if summary["trials"] else {}
+    if any(v != 0.0 for v in last.values()):
         units = summary.get("units", {})
         lines.append("")
         lines.append(f"{'parameter':>10} {'value':>12}  unit   (used in the last trial)")
@@ -353,28 +358,10 @@ def _summary_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _summary_table_axes(summary: dict) -> str:
-    """:func:`_summary_table` for a machine whose axes are not the beam's (y, rz)."""
-    trials = summary["trials"]
-    axes = list(trials[0]["rms_ek"])
-    units = _axis_units(summary.get("scenario"))
-    head = " ".join(f"{f'{w} {a} [{units.get(a, chr(63))}]':>16}" for a in axes for w in ("e[k]", "e(t)"))
-    lines = ["RMS tracking error per trial (trials numbered from 0)", f"{'trial':>5} {head}  aborted"]
-    for t in trials:
-        cells = " ".join(f"{_fmt(t[m][a]):>16}" for a in axes for m in ("rms_ek", "rms_et"))
-        lines.append(f"{t['trial']:5d} {cells}  {'yes' if t['aborted'] else ''}")
-    last, punits = trials[-1]["theta"], summary.get("units", {})
-    lines += ["", f"{'parameter':>10} {'value':>12}  unit   (used in the last trial)"]
-    lines += [f"{'theta_' + n:>10} {v:12.5e}  {punits.get(n, '')}" for n, v in last.items() if v != 0.0]
-    lines.append(f"status: {summary['status']}" + (f" ({summary['stop_reason']})" if summary.get("stop_reason") else ""))
-    lines.append(f"run folder: {summary['run_dir']}")
-    return "\n".join(lines)
-
-
 @main.command(short_help="Run N ILC trials on the emulator into a run folder.")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TOML scenario file (flags override it).")
-@click.option("--trials", type=int, default=None, help="Number of ILC trials [20].")
+@click.option("--trials", type=int, default=None, help="Number of ILC trials, 1..10000 [20].")
 @click.option("--structure", type=click.Choice(_names("structure")), default=None,
               help=_describe("structure") + " [full]")
 @click.option("--differentiator", type=click.Choice(_names("differentiator", campaign=True)), default=None,
@@ -427,12 +414,16 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
     # shell that started us ignored SIGINT (a background job of a script does)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if rerun_mode != "off":
-        from hil.sinks.rerun import parse_rerun_mode
+        from hil.sinks.rerun import has_display, parse_rerun_mode
 
         try:
-            parse_rerun_mode(rerun_mode)
+            mode, _ = parse_rerun_mode(rerun_mode)
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--rerun") from None
+        if mode == "spawn" and not has_display():
+            raise click.BadParameter("spawn needs a display for the native viewer (DISPLAY and WAYLAND_DISPLAY are "
+                                     "unset here); use --rerun serve (Rerun's web viewer, prints the address to open) "
+                                     "or --rerun save=PATH.rrd", param_hint="--rerun")
         checks.check_rerun_save(rerun_mode)
     overrides = {"trials": trials, "structure": structure, "differentiator": differentiator,
                  "initial": initial, "learner": learner, "seed": seed, "weights.W_e": W_e, "weights.W_ff": W_ff,
@@ -453,29 +444,16 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
     checks.check_plant(plant, scenario)  # reached before the run folder is created
     from hil.campaign.learn import run_campaign
 
-    bar = {"obj": None}
+    from hil.cli.trial_progress import TrialProgress
 
-    def progress(j, n, t):
-        if bar["obj"] is None:
-            bar["obj"] = click.progressbar(length=n, label="ILC trials", file=sys.stderr,
-                                           show_pos=True, item_show_func=lambda s: s)
-            bar["obj"].__enter__()
-            bar["obj"].update(j)
-        if tuple(t["rms_ek"]) == ("y", "rz"):
-            msg = (f"trial {j}: RMS e[k] y {_fmt(t['rms_ek']['y'])} m, rz {_fmt(t['rms_ek']['rz'])} rad | "
-                   f"e(t) y {_fmt(t['rms_et']['y'])} m, rz {_fmt(t['rms_et']['rz'])} rad")
-        else:
-            msg = f"trial {j}: RMS e[k] {_rms_text(t['rms_ek'])} | e(t) {_rms_text(t['rms_et'])}"
-        bar["obj"].update(1, msg)
-
+    progress = TrialProgress()
     try:
         summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
                                resume=resume_dir is not None, rerun=rerun_mode,
                                plant=plant, progress=progress, figures=figures,
                                trials=trials if resume_dir is not None else None)
     finally:
-        if bar["obj"] is not None:
-            bar["obj"].__exit__(None, None, None)
+        progress.close()
     table = _summary_table(summary)
     if as_json:
         click.echo(table, err=True)
@@ -483,11 +461,35 @@ def campaign(scenario_file, trials, structure, differentiator, initial, learner,
                     "trials": [{k: t[k] for k in ("rms_ek", "rms_et", "theta", "aborted")} for t in summary["trials"]]})
     else:
         click.echo(table)
-    if rerun_mode.startswith("save="):
-        click.echo(f"open the recording with: rerun {rerun_mode[5:]}   (rerun is in .venv/bin)", err=True)
+    _closing_lines(summary, rerun_mode)
     codes = {"completed": 0, "aborted": EXIT_ABORT, "diverged": EXIT_ABORT, "interrupted": EXIT_INTERRUPTED}
     if codes.get(summary["status"], 1):
         sys.exit(codes.get(summary["status"], 1))
+
+
+def rerun_hint(path: str | Path) -> str:
+    """How to open a saved recording here: the native viewer on a desktop, else the web viewer."""
+    from hil.sinks.rerun import has_display
+
+    if has_display():
+        return f"open the recording: .venv/bin/rerun {path}"
+    return (f"open the recording (no display here): .venv/bin/rerun --serve-web {path}, then browse "
+            f"http://127.0.0.1:9090 (from another machine: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST)")
+
+
+def _closing_lines(summary: dict, rerun_mode: str) -> None:
+    """What ran, where its figures are and how to open its recording (stderr, once)."""
+    from sdff.registry import DIFFERENTIATORS, STRUCTURES
+
+    sc = summary.get("scenario", {})
+    st, df = STRUCTURES.get(sc.get("structure")), DIFFERENTIATORS.get(sc.get("differentiator"))
+    click.echo(f"ran: {sc.get('structure')} structure{f' {st.equation}' if st and st.equation else ''}, "
+               f"{sc.get('differentiator')} differentiator{f' {df.equation}' if df and df.equation else ''}", err=True)
+    if summary.get("figures"):
+        names = ", ".join(Path(p).name for p in summary["figures"])
+        click.echo(f"figures: {Path(summary['figures'][0]).parent}/ {names}", err=True)
+    if rerun_mode.startswith("save="):
+        click.echo(rerun_hint(rerun_mode[5:]), err=True)
 
 
 @main.command(short_help="Run the default 20-trial campaign with a Rerun recording.")
@@ -528,8 +530,6 @@ def demo(ctx, out_dir) -> None:
                delay_ticks=None, seed=None, profile=None, out_dir=None if resume else Path(run),
                resume_dir=Path(run) if resume else None, rerun_mode=f"save={rrd}",
                plant=None, figures=True, as_json=False)
-    click.echo(f"figures: {Path(run) / 'figures'}/errors.png, rms.png, parameters.png")
-    click.echo(f"watch it in the Rerun viewer: .venv/bin/rerun {rrd}   (or stream live: hil campaign --rerun spawn)")
 
 
 @main.command(short_help="Put several campaign runs side by side (table and figures).")
@@ -541,11 +541,12 @@ def demo(ctx, out_dir) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def compare(run_dirs, out_file, force, as_json) -> None:
     """Put several runs side by side: final RMS e[k] and e(t) per axis in one table, and
-    three figures as the paper's comparisons: RMS per trial (Figs. 12/18), the errors of
-    the last completed trial (Figs. 11/17) and the parameters per trial (Figs. 13/19).
+    three figures as the paper's comparisons: RMS per trial (cf. Figs. 12, 15, 18, 21), the
+    errors of each run's last completed trial (cf. Figs. 11, 14, 17, 20) and the parameters per
+    trial (cf. Figs. 13, 16, 19, 22).
 
-    Each run gets a unique label (structure/differentiator, plus the run folder's name when
-    two runs share it). Existing figures are not replaced without --force (exit 2).
+    Each run gets a unique label (structure/differentiator and the scenario fields that differ
+    between the runs, plus the run folder's name when two runs still share it). Existing figures are not replaced without --force (exit 2).
     Trials are numbered from 0.
     """
     from hil.campaign.figures import compare_figures, compare_labels, compare_paths
@@ -561,22 +562,24 @@ def compare(run_dirs, out_file, force, as_json) -> None:
         last = good[-1] if good else None
         rows.append({"run_dir": str(rd), "structure": sc["structure"], "differentiator": sc["differentiator"],
                      "quantization": sc["sensor"]["quantization"], "trials": len(s["trials"]), "status": s["status"],
-                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None})
+                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None,
+                     "scenario": sc})
     labels = compare_labels(rows)
     for r, lab in zip(rows, labels):
         r["label"] = lab
+        del r["scenario"]
     figs = compare_figures(run_dirs, labels, out)
     if as_json:
         emit_json({"runs": rows, "figure": str(figs["rms"]), "figures": {k: str(v) for k, v in figs.items()}})
         return
     w = max(len(lab) for lab in labels)
-    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: {'e[k] y [m]':>10} {'e(t) y [m]':>10} "
-               f"{'e[k] rz':>10} {'e(t) rz':>10}")
+    cols = ("e[k] y [m]", "e(t) y [m]", "e[k] rz [rad]", "e(t) rz [rad]")
+    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: " + " ".join(f"{c:>13}" for c in cols))
     for r in rows:
         ek, et = r["final_rms_ek"] or {}, r["final_rms_et"] or {}
-        click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             {_fmt(ek.get('y')):>10} "
-                   f"{_fmt(et.get('y')):>10} {_fmt(ek.get('rz')):>10} {_fmt(et.get('rz')):>10}")
-    click.echo(f"{'':{w}s} {'':>6} {'':>11}             {'':>10} {'':>10} {'[rad]':>10} {'[rad]':>10}")
+        vals = (ek.get("y"), et.get("y"), ek.get("rz"), et.get("rz"))
+        click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             "
+                   + " ".join(f"{_fmt(v):>13}" for v in vals))
     for r in rows:
         click.echo(f"{r['label']}: {r['run_dir']}")
     click.echo("wrote " + ", ".join(str(p) for p in figs.values()), err=True)
@@ -615,8 +618,12 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         raise click.UsageError("--resume needs --out SWEEP_DIR (the sweep folder to continue)")
     if retry_failed and not resume:
         raise click.UsageError("--retry-failed needs --resume")
+    checks.check_scheduler(scheduler)  # before the sweep folder is written
     try:
         spec = load_spec(spec_file)
+        if progress or not as_json:
+            click.echo(f"sweep {spec.name}: {len(spec)} points ({spec.n_variants} grid variants x {spec.samples} "
+                       "samples)", err=True)
         summary = run_sweep(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume,
                             retry_failed=retry_failed, figure=figure, progress=progress,
                             spec_text=spec_file.read_text())
@@ -745,6 +752,7 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
                               duration=duration, secret=secret, insecure=insecure, lease=lease_s)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
+    checks.check_udp_port_free(ip, port)
     p = BeamParameters()
     emu = BeamEmulator(sensor=_sensor(quantization, noise, delay, seed), safety=SafetyLimits(stroke=stroke),
                        actuator=ActuatorModel(force_constant=p.force_constant,
