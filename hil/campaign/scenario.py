@@ -235,7 +235,7 @@ def validate_scenario(sc: dict[str, Any]) -> dict[str, Any]:
                     if not isinstance(val[sub], bool):
                         raise ScenarioError(f"effects.{sub} must be true or false; got effects.{sub}={_r(val[sub])}",
                                             f"effects.{sub}")
-                elif key != "plant" and sub not in default:
+                elif (key != "plant" or mach is None) and sub not in (PLANT_RANGES if key == "plant" else default):
                     raise ScenarioError(f"unknown scenario key '{key}.{str(sub)[:80]}'; expected one of "
                                         f"{sorted(f'{key}.{s}' for s in (PLANT_RANGES if key == 'plant' else default))}", f"{key}.{str(sub)[:80]}")
             out[key].update(val)
