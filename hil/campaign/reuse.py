@@ -131,7 +131,7 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
         res = runner.run_trial(u_ff)
         arrays = trial_arrays(0, res, theta, theta)
         names = tuple(learner.names or ())
-        rec = trial_summary_record(0, arrays, names)
+        rec = trial_summary_record(0, arrays, names, setup.emulator.machine.axis_names)
         rf.write_trial(0, arrays)
         rf.append_record(rec)
         summary = {"run_dir": str(rf.path), "status": "aborted" if res.aborted else "completed",
