@@ -221,6 +221,8 @@ class PlantCore:
             raise TypeError(f"effects must be an Effects or None; got effects={effects!r}")
         if fx.dac_resolution and not actuator.current_resolution:
             actuator = replace(actuator, current_resolution=fx.dac_resolution)
+        if fx.sensor_quantization is not None:  # the ADC is the sensors' one quantiser (effects module)
+            sensor = replace(sensor, resolution=fx.sensor_quantization)
         return sensor, actuator, safety, fx
 
     @staticmethod
