@@ -26,6 +26,8 @@ for top in ("sdff", "hil"):
             pkg = ".".join(parts[:-1])
         if "cli" in parts:  # the commands are documented in the CLI reference
             continue
+        if parts[:2] == ["hil", "models"]:  # machine folders: data and hooks, documented by their READMEs
+            continue
         packages.setdefault(pkg, []).append(".".join(parts))
     for pkg, modules in sorted(packages.items()):
         with mkdocs_gen_files.open(f"reference/api/{pkg}.md", "w") as f:
