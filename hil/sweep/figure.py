@@ -24,7 +24,7 @@ import numpy as np
 
 from hil.campaign.runfolder import atomic_write_bytes
 from hil.sweep.spec import SweepSpec
-from hil.sweep.table import METRIC_COLUMNS, ResultsTable
+from hil.sweep.table import ResultsTable
 
 __all__ = ["sweep_figure", "influence", "is_identifier", "key_unit", "MIN_RANK_POINTS"]
 
@@ -136,7 +136,8 @@ def _within_variant(vals: np.ndarray, variant: np.ndarray) -> np.ndarray:
 _LABELS = {"rms_et_true": "RMS e(t) true", "rms_et": "RMS e(t)"}
 
 
-def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a: str, colours) -> None:
+def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a: str, colours,
+                        units: dict[str, str] = _UNITS) -> None:
     data = [vals[[int(r["variant"]) == v for r in rows]] for v in variants]
     data = [d[np.isfinite(d) & (d > 0)] for d in data]
     pos = np.arange(1, len(variants) + 1)
@@ -153,18 +154,19 @@ def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a:
     ax.set_xticks(pos)
     ax.set_xticklabels([textwrap.fill(spec.variant_label(v), 28) for v in variants], fontsize=7)
     ax.set_xlabel("variant (grid combination)", fontsize=8)
-    ax.set_ylabel(f"final {_LABELS[name]}, {a} [{_UNITS[a]}]")
+    ax.set_ylabel(f"final {_LABELS[name]}, {a} [{units.get(a, '')}]")
     ax.set_title(f"{a}: distribution per variant", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
 
 
 def _influence_panel(ax, rho: dict, n_points: int) -> list[str]:
     """Bars of |rho| per parameter and axis (light: p >= 0.05); returns the names, most influential first."""
-    names = sorted(set(rho["y"]) | set(rho["rz"]),
-                   key=lambda c: -max(rho["y"].get(c, (0, 1))[0], rho["rz"].get(c, (0, 1))[0]))
+    axes = tuple(rho)
+    names = sorted(set().union(*(set(rho[a]) for a in axes)),
+                   key=lambda c: -max(rho[a].get(c, (0, 1))[0] for a in axes))
     if names:
         y = np.arange(len(names))
-        for k, a in enumerate(_AXES):
+        for k, a in enumerate(axes):
             vals = [rho[a].get(c, (0.0, 1.0)) for c in names]
             bars = ax.barh(y + (k - 0.5) * 0.38, [v[0] for v in vals], height=0.38, label=a, color=f"C{k}")
             for b, (_, p) in zip(bars, vals):
@@ -186,14 +188,15 @@ def _influence_panel(ax, rho: dict, n_points: int) -> list[str]:
     return names
 
 
-def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, colours) -> None:
+def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, colours,
+                   units: dict[str, str] = _UNITS) -> None:
     if not names:
         ax.axis("off")
         return
     from matplotlib.ticker import MaxNLocator
 
     top = names[0]
-    axis = max(_AXES, key=lambda a: rho[a].get(top, (0.0, 1.0))[0])
+    axis = max(rho, key=lambda a: rho[a].get(top, (0.0, 1.0))[0])
     x = np.array([_float(r.get(top, "")) for r in rows])
     _, vals = metrics[axis]
     for i, v in enumerate(variants):
@@ -202,11 +205,22 @@ def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, col
     ax.set_yscale("log")
     ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
     ax.set_xlabel(_with_unit(top))
-    ax.set_ylabel(f"final {_LABELS[metrics[axis][0]]}, {axis} [{_UNITS[axis]}]")
+    ax.set_ylabel(f"final {_LABELS[metrics[axis][0]]}, {axis} [{units.get(axis, '')}]")
     ax.set_title(f"{axis} against the most influential parameter", fontsize=10)
     if len(variants) > 1:
         ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
+
+
+def _axis_units(spec: SweepSpec, axes: tuple[str, ...]) -> dict[str, str]:
+    """The units of the axes of the sweep's machine (its ``[base]`` machine; empty if unknown)."""
+    from hil.model.machine import MachineError, load_machine
+
+    try:
+        m = load_machine(spec.base.get("machine"))
+    except (MachineError, TypeError, AttributeError):
+        return {}
+    return {a: u for a, u in zip(m.axis_names, m.axis_units) if a in axes}
 
 
 def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
@@ -237,7 +251,11 @@ def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
     rows = [r for r in all_rows if r["status"] != "failed"]
     header = list(all_rows[0]) if all_rows else []
     lo = header.index("resumed_from") + 1 if "resumed_from" in header else 0
-    hi = header.index(METRIC_COLUMNS[0]) if METRIC_COLUMNS[0] in header else lo
+    first = next((c for c in header if c.startswith("final_rms_ek_")), None)  # the metric columns' start
+    hi = header.index(first) if first is not None else lo
+    # the machine's axes: the beam's (y, rz), or those of the metric columns (the H-gantry's y, yaw)
+    axes = tuple(c[len("final_rms_ek_"):] for c in header if c.startswith("final_rms_ek_")) or _AXES
+    units = _UNITS if axes == _AXES else _axis_units(spec, axes)
     params = header[lo:hi]
     variants = sorted({int(r["variant"]) for r in rows})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -245,14 +263,14 @@ def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
     fig.subplots_adjust(left=0.2, right=0.98, top=0.91, bottom=0.08, hspace=0.5, wspace=0.3)
     failed = len(all_rows) - len(rows)
     fig.suptitle(f"sweep {spec.name}: {len(all_rows)} points, {failed} failed; final-trial RMS of e(t)")
-    metrics = {a: _metric(rows, a) for a in _AXES}
-    for k, a in enumerate(_AXES):
+    metrics = {a: _metric(rows, a) for a in axes[:2]}
+    for k, a in enumerate(axes[:2]):
         _distribution_panel(fig.add_subplot(2, 2, k + 1), rows, variants, metrics[a][1], spec, metrics[a][0], a,
-                            colours)
+                            colours, units)
     vidx = np.array([int(r["variant"]) for r in rows])
-    rho = {a: influence(rows, params, _within_variant(metrics[a][1], vidx), with_p=True) for a in _AXES}
+    rho = {a: influence(rows, params, _within_variant(metrics[a][1], vidx), with_p=True) for a in axes[:2]}
     names = _influence_panel(fig.add_subplot(2, 2, 3), rho, len(rows))
-    _scatter_panel(fig.add_subplot(2, 2, 4), rows, variants, metrics, rho, names, spec, colours)
+    _scatter_panel(fig.add_subplot(2, 2, 4), rows, variants, metrics, rho, names, spec, colours, units)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)
