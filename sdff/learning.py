@@ -106,6 +106,10 @@ class LearningProblem:
         Initial parameters; a learner of a free signal starts from ``Psi theta0``.
     on_violation : str
         ``"raise"``, ``"warn"`` or ``"ignore"`` an inadmissible update.
+    SG : tuple, optional
+        The learning model ``S G_d`` already computed, as discrete matrices ``(A, B, C, D)`` (an
+        object that unpacks to them and offers ``to_control()``, e.g. from a design cache);
+        when given, ``G_d`` is not used and the factories need no python-control.
     """
 
     Psi: np.ndarray
@@ -117,6 +121,7 @@ class LearningProblem:
     names: tuple[str, ...] = ()
     theta0: np.ndarray | None = None
     on_violation: str = "raise"
+    SG: Any = None
 
 
 def check_learner(learner: Any) -> Learner:
