@@ -70,11 +70,35 @@ def _finite(x: np.ndarray | None) -> np.ndarray:
     return np.zeros(0) if x is None else np.asarray(x, dtype=float)[np.isfinite(x)]
 
 
-def _rms_table(rf: RunFolder) -> dict[str, np.ndarray]:
+def _axes(summary: dict) -> tuple[tuple[str, ...], dict[str, str]]:
+    """The axes of a campaign and their units: those of its machine (the beam's ``(y, rz)`` by default)."""
+    trials = summary.get("trials") or []
+    names = tuple(trials[0].get("rms_ek", {})) if trials else ()
+    if not names or names == AXES:
+        return AXES, UNITS
+    from hil.model.machine import MachineError, load_machine
+
+    try:
+        mach = load_machine((summary.get("scenario") or {}).get("machine"))
+        units = dict(zip(mach.axis_names, mach.axis_units))
+    except (MachineError, TypeError):
+        units = {}
+    return names, {a: units.get(a, "") for a in names}
+
+
+def _rate(t: Any) -> str:
+    """``"1024 Hz"``: the rate of a uniform time grid."""
+    t = np.asarray(t)
+    return f"{1.0 / (t[1] - t[0]):.0f} Hz" if t.size > 1 else ""
+
+
+def _rms_table(rf: RunFolder) -> dict[str, Any]:
     s = rf.read_summary()
-    out = {"aborted": np.array([bool(t.get("aborted")) for t in s["trials"]], dtype=bool)}
+    axes, units = _axes(s)
+    out: dict[str, Any] = {"aborted": np.array([bool(t.get("aborted")) for t in s["trials"]], dtype=bool),
+                           "axes": axes, "units": units}
     for key in ("rms_ek", "rms_et", "rms_et_true"):
-        for a in AXES:
+        for a in axes:
             out[f"{key}_{a}"] = np.array([np.nan if t.get(key, {}).get(a) is None else t[key][a]
                                           for t in s["trials"]])
     return out
@@ -124,11 +148,11 @@ def _error_panel(ax, tr: dict[str, Any], i: int, window: tuple[float, float] | N
     sel_f = slice(None) if window is None else (tf >= window[0]) & (tf <= window[1])
     sel = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
     has_true = "e_fine_true" in tr and np.isfinite(tr["e_fine_true"][:, i]).any()
-    ax.plot(tf[sel_f], tr["e_fine"][sel_f, i], label=f"{E_MEASURED} (sensors, 1024 Hz)", **QUANTITY_STYLE[E_MEASURED])
+    ax.plot(tf[sel_f], tr["e_fine"][sel_f, i], label=f"{E_MEASURED} (sensors, {_rate(tf)})", **QUANTITY_STYLE[E_MEASURED])
     if has_true:
         ax.plot(tf[sel_f], tr["e_fine_true"][sel_f, i], label=f"{E_TRUE} (noise-free position)",
                 **QUANTITY_STYLE[E_TRUE])
-    ax.plot(t[sel], tr["e"][sel, i], label=f"{E_K} (128 Hz)", **QUANTITY_STYLE[E_K])
+    ax.plot(t[sel], tr["e"][sel, i], label=f"{E_K} ({_rate(t)})", **QUANTITY_STYLE[E_K])
     fit = [tr["e"][sel, i]] + ([tr["e_fine_true"][sel_f, i]] if has_true else [tr["e_fine"][sel_f, i]])
     _fit_ylim(ax, *fit)
     if window is not None:
@@ -166,14 +190,17 @@ def _abort_lines(trials: Sequence[tuple[int, dict]]) -> str:
     return "\n".join(lines)
 
 
-def _errors_figure(plt, first: tuple[int, dict], last: tuple[int, dict], path: Path) -> Path:
+def _errors_figure(plt, first: tuple[int, dict], last: tuple[int, dict], path: Path,
+                   axes: tuple[tuple[str, ...], dict[str, str]] = (AXES, UNITS)) -> Path:
     """errors.png: first trial, last trial, and a zoom on the last trial around its largest true error."""
     (j0, tr0), (j1, tr1) = first, last
-    fig, ax = plt.subplots(2, 3, figsize=(14, 6.4))
+    names, units = axes
+    n = len(names)
+    fig, ax = plt.subplots(n, 3, figsize=(14, 3.2 * n), squeeze=False)
     ref = tr1["e_fine_true"] if "e_fine_true" in tr1 and np.isfinite(tr1["e_fine_true"]).any() else tr1["e_fine"]
-    wins = [zoom_window(np.asarray(tr1["t_fine"]), ref[:, i]) for i in range(len(AXES))]
+    wins = [zoom_window(np.asarray(tr1["t_fine"]), ref[:, i]) for i in range(n)]
     for col, (j, tr) in enumerate(((j0, tr0), (j1, tr1), (j1, tr1))):
-        for i, a in enumerate(AXES):
+        for i, a in enumerate(names):
             w = wins[i] if col == 2 else None
             _error_panel(ax[i][col], tr, i, w)
             _abort_marks(ax[i][col], tr, w)
@@ -182,16 +209,17 @@ def _errors_figure(plt, first: tuple[int, dict], last: tuple[int, dict], path: P
             ax[i][col].set_xlabel("time in trial [s]", fontsize=8)
             ax[i][col].grid(alpha=0.3)
             ax[i][col].tick_params(labelsize=8)
-        ax[0][col].set_ylabel("e_y [m]") if col == 0 else None
-        ax[1][col].set_ylabel("e_rz [rad]") if col == 0 else None
+        for i, a in enumerate(names):
+            ax[i][col].set_ylabel(f"e_{a} [{units[a]}]") if col == 0 else None
     handles, labels = ax[0][2].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper right", ncol=3, fontsize=8, frameon=False)
     fig.suptitle(f"Tracking error, first and last trial ({paper_ref('errors')})", x=0.01, ha="left", fontsize=11)
     note = _abort_lines((first, last))
     if note:
         fig.text(0.01, 0.94, note, color="darkred", fontsize=8, va="top")
-    top = 0.88 - 0.025 * (note.count("\n") + 1 if note else 0)
-    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.08, top=top, wspace=0.28, hspace=0.42)
+    k = 6.4 / (3.2 * n)  # the margins in inches of the beam's two-axis figure
+    top = 1 - (0.12 + 0.025 * (note.count("\n") + 1 if note else 0)) * k
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.08 * k, top=top, wspace=0.28, hspace=0.42)
     out = _save(fig, path)
     plt.close(fig)
     return out
@@ -213,14 +241,16 @@ def _rms_panel(ax, tab: dict[str, np.ndarray], a: str, index: int | None = None,
         ax.semilogy(k, np.where(np.isfinite(v) & (v > 0), v, np.nan), "x", color="darkred", ms=8,
                     label=f"{prefix}aborted (RMS of the samples before the abort)")
     ax.set_xlabel("trial")
-    ax.set_ylabel(f"RMS {a} [{UNITS[a]}]")
+    ax.set_ylabel(f"RMS {a} [{tab.get('units', UNITS).get(a, '')}]")
     _lean_log_axis(ax)
 
 
 def _rms_figure(plt, tabs: Sequence[tuple[str, dict]], path: Path, title: str) -> Path:
     """RMS per trial, one panel per axis; one run (quantity colours) or several (run colours)."""
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.4))
-    for i, a in enumerate(AXES):
+    axes = tabs[0][1].get("axes", AXES) if tabs else AXES
+    fig, ax = plt.subplots(1, len(axes), figsize=(5.5 * len(axes), 4.4), squeeze=False)
+    ax = ax[0]
+    for i, a in enumerate(axes):
         for idx, (label, tab) in enumerate(tabs):
             _rms_panel(ax[i], tab, a, None if len(tabs) == 1 else idx, label if len(tabs) > 1 else "")
         ax[i].set_title(f"{a}", fontsize=9, loc="left")
@@ -304,7 +334,7 @@ def campaign_figures(run_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     s = rf.read_summary()
     paths = [_errors_figure(plt, (done[0], rf.read_trial(done[0])), (done[-1], rf.read_trial(done[-1])),
-                            out / "errors.png"),
+                            out / "errors.png", _axes(s)),
              _rms_figure(plt, [("", _rms_table(rf))], out / "rms.png", "RMS of the tracking error per trial")]
     if any(v != 0 for t in s["trials"] for v in t["theta"].values()):
         paths.append(_parameters_figure(plt, [("", s)], out / "parameters.png", "Feedforward parameters per trial"))

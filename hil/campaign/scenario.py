@@ -211,7 +211,7 @@ def _check_machine_plant(machine: str, plant: tuple) -> None:
     """``[plant]`` overrides are the flexible beam's parameters: a machine without them takes none."""
     from hil.model.machine import load_machine
 
-    if plant and load_machine(machine).params is None:
+    if plant and load_machine(machine).params is None and not load_machine(machine).builder:
         raise ScenarioError(f"[plant] overrides are parameters of the flexible beam; machine "
                             f"{load_machine(machine).name!r} takes none (got plant keys {sorted(k for k, _ in plant)})",
                             "plant")
@@ -452,8 +452,12 @@ def _unknown(key: str, expected: list[str]) -> ScenarioError:
     return ScenarioError(f"unknown scenario key {_r(key)}; expected one of {expected}", key[:80])
 
 
-def _flatten(sc: Mapping[str, Any]) -> dict[str, Any]:
-    """Top-level keys and table entries -> dotted keys; unknown names and bad tables refused."""
+def _flatten(sc: Mapping[str, Any], *, open_plant: bool = False) -> dict[str, Any]:
+    """Top-level keys and table entries -> dotted keys; unknown names and bad tables refused.
+
+    ``open_plant``: the ``[plant]`` table belongs to a machine other than the beam, whose builder
+    checks its keys (:func:`_machine_plant`).
+    """
     from hil.plant.effects import EFFECT_NAMES, OVERRIDES
 
     flat: dict[str, Any] = {}
@@ -469,7 +473,7 @@ def _flatten(sc: Mapping[str, Any]) -> dict[str, Any]:
                  else [k.split(".", 1)[1] for k in _BY_KEY if k.startswith(f"{key}.")])
         for sub, v in val.items():
             dotted = f"{key}.{str(sub)[:80]}"
-            if sub not in known:
+            if sub not in known and not (key == "plant" and open_plant):
                 raise _unknown(dotted, sorted(f"{key}.{s}" for s in known))
             if key == "effects":
                 v = _effect_entry(dotted, v, switch=sub in EFFECT_NAMES)
@@ -551,6 +555,55 @@ def _check_motion_fits(ref: ReferenceSpec) -> None:
             "reference.duration")
 
 
+def _other_machine(data: Mapping[str, Any]) -> Any:
+    """The scenario's machine when it is not the beam (a Machine), else None."""
+    from hil.model.beam import BeamParameters
+    from hil.model.machine import load_machine
+
+    name = _machine("machine", data.get("machine", DEFAULT_MACHINE))
+    mach = load_machine(name)
+    return None if isinstance(mach.params, BeamParameters) else mach
+
+
+def _machine_defaults(mach: Any) -> dict[str, Any]:
+    """Another machine's defaults: its default trial (``[reference]`` of its ``machine.toml``) and its
+    encoders' resolution, as dotted keys."""
+    out = {f"reference.{k}": v for k, v in mach.reference.items() if f"reference.{k}" in _BY_KEY}
+    res = [s.resolution for s in mach.sensors if s.resolution is not None]
+    if res:
+        out["sensor.quantization"] = float(min(res))
+    return out
+
+
+def _machine_plant(mach: Any, flat: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
+    """``[plant]`` of a machine other than the beam: parameters of its builder, checked by building it."""
+    from hil.model.machine import MachineError, load_machine
+
+    plant = {k[len("plant."):]: v for k, v in flat.items() if k.startswith("plant.")}
+    if not plant:
+        return ()
+    if not mach.builder:
+        raise ScenarioError(f"[plant] overrides are parameters of a machine's builder; machine {mach.name!r} has "
+                            f"none (got plant keys {sorted(plant)})", "plant")
+    try:
+        load_machine(mach, dict(plant))
+    except (MachineError, TypeError, ValueError) as exc:
+        msg = str(exc)
+        field = msg.split(" ", 1)[0]
+        key = field if field.startswith("plant.") else f"plant.{field}" if field in plant else "plant"
+        raise ScenarioError(msg if msg.startswith("plant.") or key == "plant" else f"plant.{msg}", key) from None
+    return tuple(plant.items())
+
+
+def _check(k: Key, flat: Mapping[str, Any], defaults: Mapping[str, Any], mach: Any) -> Any:
+    """One key's value: given, else the machine's default, else the table's; another machine's stroke
+    bounds ``reference.distance`` (the beam's +-1 mm otherwise)."""
+    v = flat.get(k.key, defaults.get(k.key, k.default))
+    if k.key == "reference.distance" and mach is not None:
+        return _number(-mach.stroke, mach.stroke)(k.key, v)
+    return k.check(k.key, v)
+
+
 def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
     """Check every key and value of a scenario mapping once; the defaults fill what it omits.
 
@@ -573,8 +626,10 @@ def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
         return data
     if not isinstance(data, Mapping):
         raise ScenarioError(f"scenario must be a table of keys; got {_r(data)}")
-    flat = _flatten(data)
-    v = {k.key: k.check(k.key, flat.get(k.key, k.default)) for k in KEYS}
+    mach = _other_machine(data)
+    flat = _flatten(data, open_plant=mach is not None)
+    defaults = _machine_defaults(mach) if mach is not None else {}
+    v = {k.key: _check(k, flat, defaults, mach) for k in KEYS}
     tables: dict[str, dict[str, Any]] = {}
     for key, val in v.items():
         if "." in key:
@@ -587,7 +642,7 @@ def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
                   initial=v["initial"], learner=v["learner"], seed=v["seed"], weights=weights, reference=ref,
                   sensor=SensorSpec(**tables["sensor"]), profile=v["profile"],
                   effects=tuple((k[len("effects."):], b) for k, b in flat.items() if k.startswith("effects.")),
-                  plant=_plant(flat), machine=v["machine"])
+                  plant=_plant(flat) if mach is None else _machine_plant(mach, flat), machine=v["machine"])
     _check_machine_plant(sc.machine, sc.plant)
     _check_effect_values(sc.profile, sc.effects_dict)
     _check_motion_fits(ref)

@@ -112,7 +112,7 @@ def nominal_theta(structure: FeedforwardStructure, params: Any = None) -> np.nda
     give the stiffness, damping and mass terms.
     """
     if isinstance(params, Machine):
-        if params.params is None:
+        if not isinstance(params.params, BeamParameters):  # any machine but the beam: its [feedback] data
             mass, damping, stiffness = rigid_body_data(params)
             mats = {0: np.diag(stiffness), 1: np.diag(damping), 2: np.diag(mass)}
             return structure.theta(matrices={k: v for k, v in mats.items() if k in structure.orders})
@@ -161,7 +161,8 @@ class TrialSetup:
         duration = check_positive("duration", duration)
         mach = load_machine(machine, params)
         emu = BeamEmulator(machine=mach, sensor=sensor, effects=profile_effects(profile, effects))
-        if bounds is None and mach.params is None:
+        beam = isinstance(mach.params, BeamParameters)
+        if bounds is None and not beam:
             bounds = {k: v for k, v in mach.reference.items() if k in REFERENCE_BOUNDS}
         ref = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance,
                                 axes=mach.axis_names)
@@ -176,7 +177,7 @@ class TrialSetup:
             fb = design.feedback
         else:
             fb = machine_feedback(mach, emu.Ts)
-        st = make_structure(structure, None if mach.params is not None else mach)
+        st = make_structure(structure, None if beam else mach)
         diff = make_differentiator(differentiator, emu.Ts)
         return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
                    differentiator=diff, Psi=st.basis(ref, diff, N), design=design)
@@ -254,7 +255,10 @@ class Setup:
 def _trial_setup(sc: Scenario) -> TrialSetup:
     ref, sen = sc.reference, sc.sensor
     sensor = SensorModel(resolution=sen.quantization, noise_std=sen.noise, delay_ticks=sen.delay_ticks, seed=sc.seed)
-    params = BeamParameters().replace(**sc.plant_dict) if sc.plant else None  # None: the committed model files
+    if isinstance(load_machine(sc.machine).params, BeamParameters):
+        params = BeamParameters().replace(**sc.plant_dict) if sc.plant else None  # None: the committed model files
+    else:  # another machine's builder parameters (the H-gantry's x_c)
+        params = dict(sc.plant_dict) or None
     return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor, params=params,
                             bounds=ref.bounds(), duration=ref.duration, t_start=ref.t_start, order=ref.order,
                             rz_distance=ref.rz_distance, profile=sc.profile, effects=sc.effects_dict,
@@ -294,17 +298,17 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
                  plant_secret=plant_secret)
 
 
-def trial_summary(tr: EmulatorTrial) -> dict:
-    """JSON-friendly summary: RMS of e[k] and e(t) per axis, abort status."""
+def trial_summary(tr: EmulatorTrial, axes: tuple[str, ...] = AXES) -> dict:
+    """JSON-friendly summary: RMS of e[k] and e(t) per axis (the machine's ``axes``), abort status."""
     ok = ~np.isnan(tr.e).any(axis=1)
     okf = ~np.isnan(tr.e_fine).any(axis=1)
     out = {
-        "rms_ek": rms_per_axis(tr.e[ok], AXES) if ok.any() else {a: None for a in AXES},
-        "rms_et": rms_per_axis(tr.e_fine[okf], AXES) if okf.any() else {a: None for a in AXES},
-        "rms_et_true": (rms_per_axis(tr.e_fine_true[okf], AXES) if okf.any() and np.isfinite(tr.e_fine_true[okf]).all()
-                        else {a: None for a in AXES}),
+        "rms_ek": rms_per_axis(tr.e[ok], axes) if ok.any() else {a: None for a in axes},
+        "rms_et": rms_per_axis(tr.e_fine[okf], axes) if okf.any() else {a: None for a in axes},
+        "rms_et_true": (rms_per_axis(tr.e_fine_true[okf], axes) if okf.any() and np.isfinite(tr.e_fine_true[okf]).all()
+                        else {a: None for a in axes}),
         "max_abs_et": {a: float(np.max(np.abs(tr.e_fine[okf, i]))) if okf.any() else None
-                       for i, a in enumerate(AXES)},
+                       for i, a in enumerate(axes)},
         "aborted": bool(tr.aborted),
         "abort_reason": tr.abort_reason,
         "abort_time": tr.abort_time,
@@ -315,14 +319,29 @@ def trial_summary(tr: EmulatorTrial) -> dict:
 def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None = None,
                       structure: str = "full", differentiator: str = "multirate",
                       profile: str = "ideal", plant: str | None = None,
-                      plant_secret: bytes | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
+                      plant_secret: bytes | None = None, machine: Any = None,
+                      machine_params: dict | None = None) -> tuple[dict, EmulatorTrial, TrialSetup]:
     """Run the default trial on the plant of realism ``profile`` (or on the served plant at
     ``plant``, ``udp://HOST:PORT``, with its secret, or on the FMU ``fmi://PATH.fmu``); returns
-    (summary, trial, setup)."""
+    (summary, trial, setup).
+
+    ``machine`` (default the beam) with its builder's parameters ``machine_params`` (e.g. the
+    H-gantry's ``{"x_c": 0.05}``): a machine other than the beam runs its own default trial (the
+    ``[reference]`` of its ``machine.toml``) with its nominal rigid-body feedforward.
+    """
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
-    setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile)
-    theta = nominal_theta(setup.structure) if feedforward == "model" else np.zeros(setup.structure.n_theta)
+    mach = load_machine(machine, machine_params or None)
+    kw: dict[str, Any] = {}
+    ref = dict(REFERENCE_BOUNDS, t_start=MOTION_START)
+    if not isinstance(mach.params, BeamParameters):
+        ref = {k: float(v) for k, v in mach.reference.items()}
+        kw = {"bounds": {k: v for k, v in ref.items() if k in REFERENCE_BOUNDS},
+              "duration": ref.get("duration", TRIAL_DURATION), "t_start": ref.get("t_start", MOTION_START)}
+    setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile,
+                             machine=mach, **kw)
+    theta = (nominal_theta(setup.structure, mach) if feedforward == "model"
+             else np.zeros(setup.structure.n_theta))
     u_ff = setup.structure.feedforward(setup.Psi, theta)
     if plant is None:
         tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
@@ -342,11 +361,12 @@ def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None 
                             params=setup.emulator.machine, sensor=setup.emulator.sensor, secret=plant_secret) as run:
             run.run_trial(u_ff)
             tr = run.last_trial
-    summary = trial_summary(tr)
+    summary = trial_summary(tr, mach.axis_names)
     summary["config"] = {
         "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,
+        "machine": mach.name, "plant": dict(machine_params or {}),
         "Ts": setup.emulator.Ts, "io_tick": setup.emulator.tick, "substeps": setup.emulator.substeps,
-        "n_samples": setup.n_samples, "reference": dict(REFERENCE_BOUNDS, t_start=MOTION_START),
+        "n_samples": setup.n_samples, "reference": ref,
         "sensor": {k: v for k, v in setup.emulator.sensor.__dict__.items()},
         "theta": setup.structure.as_dict(theta),
     }

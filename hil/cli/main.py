@@ -36,6 +36,10 @@ def emit_json(obj) -> None:
 
 
 
+_PARAM_HELP = ("A [plant] parameter of the machine's builder, e.g. --param x_c=0.05 on h_gantry (repeatable; "
+               "scenario key plant.KEY).")
+
+
 def _sensor(quantization: float, noise: float, delay: int, seed: int):
     from hil.plant.io import SensorModel
 
@@ -79,6 +83,44 @@ def main() -> None:
     """
 
 
+def _default_trial(feedforward, structure, differentiator, sensor, profile, plant, secret, machine, mparams) -> dict:
+    """``hil trial`` without --theta-from: the default trial of the machine (the beam's, or another's)."""
+    from hil.campaign.setup import run_default_trial
+    from hil.model.machine import MachineError
+
+    try:
+        summary, _, _ = served_or_local(run_default_trial, plant, secret, feedforward=feedforward, structure=structure,
+                                        differentiator=differentiator, sensor=sensor, profile=profile or "ideal",
+                                        **({} if machine is None and not mparams else
+                                           {"machine": machine, "machine_params": mparams}))
+    except MachineError as exc:
+        raise BadInput(f"--machine: {exc}") from None
+    except (TypeError, ValueError) as exc:  # the builder refused a parameter
+        if not mparams:
+            raise
+        raise BadInput(f"--param: {exc}") from None
+    return summary
+
+
+def _print_trial(summary: dict, with_theta: bool) -> None:
+    """The human-readable output of ``hil trial``: RMS per axis, where theta came from, an abort."""
+    beam = tuple(summary["rms_ek"]) == ("y", "rz")
+    for key, what in (("rms_ek", "RMS e[k] (128 Hz)" if beam else "RMS e[k]"),
+                      ("rms_et", "RMS e(t) measured (1024 Hz)" if beam else "RMS e(t) measured"),
+                      ("rms_et_true", "RMS e(t) true")):
+        if beam and summary.get(key) and summary[key].get("y") is not None:
+            click.echo(f"{what}: y = {summary[key]['y']:.4e} m, rz = {summary[key]['rz']:.4e} rad")
+        elif not beam and summary.get(key) and None not in summary[key].values():
+            click.echo(f"{what}: " + ", ".join(f"{a} = {v:.4e}" for a, v in summary[key].items()))
+    if with_theta:
+        src = summary["theta_from"]
+        click.echo(f"theta from {src['run_dir']} (trial {src['trial']}, learner {src['learner']}): "
+                   f"{src['transfer']}")
+        click.echo(f"run folder: {summary['run_dir']}")
+    if summary["aborted"]:
+        click.echo(f"ABORTED: {summary['abort_reason']}")
+
+
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
@@ -98,9 +140,14 @@ def main() -> None:
                                              "(docs/guide/fmi.md), instead of the in-process emulator (the default "
                                              "trial only).")
 @secret_file_option
+@click.option("--machine", default=None, metavar="NAME|DIR",
+              help="Machine description: a name under models/ or a machine folder [flexible_beam]; another machine "
+                   "runs its own default trial (not with --theta-from: the campaign's machine).")
+@click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
+              help=_PARAM_HELP + " With --theta-from: parameters learned at one carriage position tried at another.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def trial(feedforward, structure, differentiator, quantization, noise, delay, seed, theta_from, out_dir, profile,
-          plant, secret_file, as_json, **reference) -> None:
+          plant, secret_file, machine, params, as_json, **reference) -> None:
     """Run one paper-like trial and report RMS e[k] and e(t) per axis.
 
     The default: the 4th-order y reference, R_z = 0, with the nominal rigid-body
@@ -108,18 +155,14 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
     reference of that campaign changed by the reference options.
     """
     ref_opts = checks.reference_overrides(reference)
+    mparams = _key_values(params, "--param")
     if theta_from is None:
         if ref_opts or out_dir is not None:
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
-        from hil.campaign.setup import run_default_trial
-
         if plant is not None and plant.startswith("fmi://"):
             checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed))
-        summary, tr, _ = served_or_local(run_default_trial, plant, plant_secret(secret_file, plant),
-                                         feedforward=feedforward, structure=structure,
-                                         differentiator=differentiator,
-                                         sensor=_sensor(quantization, noise, delay, seed),
-                                         profile=profile or "ideal")
+        summary = _default_trial(feedforward, structure, differentiator, _sensor(quantization, noise, delay, seed),
+                                 profile, plant, plant_secret(secret_file, plant), machine, mparams)
     else:
         if plant is not None or secret_file is not None:
             raise click.UsageError("--plant / --secret-file run the default trial; with --theta-from the trial runs "
@@ -128,8 +171,11 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
         from hil.campaign.runfolder import RunFolderCorrupt
         from hil.campaign.scenario import ScenarioError
 
+        if machine is not None:
+            raise click.UsageError("--theta-from runs on the campaign's machine; drop --machine (--param changes "
+                                   "its parameters)")
         try:
-            res = run_with_theta(theta_from, ref_opts, out=out_dir, profile=profile)
+            res = run_with_theta(theta_from, ref_opts, out=out_dir, profile=profile, plant=mparams)
         except (RunFolderCorrupt, FileNotFoundError, FileExistsError) as exc:
             raise RunFolderProblem(str(exc)) from None
         except (ScenarioError, ValueError) as exc:
@@ -140,17 +186,7 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
     if as_json:
         emit_json(summary)
     else:
-        for key, what in (("rms_ek", "RMS e[k] (128 Hz)"), ("rms_et", "RMS e(t) measured (1024 Hz)"),
-                          ("rms_et_true", "RMS e(t) true")):
-            if summary.get(key) and summary[key].get("y") is not None:
-                click.echo(f"{what}: y = {summary[key]['y']:.4e} m, rz = {summary[key]['rz']:.4e} rad")
-        if theta_from is not None:
-            src = summary["theta_from"]
-            click.echo(f"theta from {src['run_dir']} (trial {src['trial']}, learner {src['learner']}): "
-                       f"{src['transfer']}")
-            click.echo(f"run folder: {summary['run_dir']}")
-        if summary["aborted"]:
-            click.echo(f"ABORTED: {summary['abort_reason']}")
+        _print_trial(summary, theta_from is not None)
     if summary["aborted"]:
         sys.exit(EXIT_ABORT)
 
@@ -166,14 +202,22 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
               help="Periods per experiment; the first is discarded as transient.")
 @click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects (the FRF gets those that belong in it).")
+@click.option("--machine", default=None, metavar="NAME|DIR",
+              help="Validate another machine of the library against its own linear model (modes, multisine FRF, "
+                   "measured resonances; --period and --periods keep their meaning, the period's default is "
+                   "400 controller samples) [flexible_beam].")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def validate(out_dir, period_s, periods, profile, as_json) -> None:
+@click.pass_context
+def validate(ctx, out_dir, period_s, periods, profile, machine, as_json) -> None:
     """Validate the emulator: modes and 2x2 FRF vs MuJoCo linearization vs Euler-Bernoulli model."""
     import time
 
     from hil.linear.validate import validate as run
 
     t0 = time.monotonic()
+    if machine is not None and machine != "flexible_beam":
+        _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json, t0)
+        return
     res = run(out_dir=out_dir, period_s=period_s, periods=periods, profile=profile,
               progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}", err=True))
     click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
@@ -183,6 +227,56 @@ def validate(out_dir, period_s, periods, profile, as_json) -> None:
     click.echo(_validate_table(res))
     if out_dir is not None:
         click.echo(f"wrote {res['figure']} and {res['frf_file']} (load it with hil.linear.validate.load_frf)", err=True)
+
+
+def _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json, t0) -> None:
+    """``hil validate --machine NAME`` for a machine other than the beam (:mod:`hil.linear.validate_machine`)."""
+    import time
+
+    from hil.linear.validate_machine import validate_machine
+    from hil.model.machine import MachineError, load_machine
+
+    if profile != "ideal" or out_dir is not None:
+        raise click.UsageError("--machine validates the ideal twin and writes no figure; drop --profile / --out")
+    try:
+        mach = load_machine(machine)
+    except MachineError as exc:
+        raise click.BadParameter(str(exc), param_hint="--machine") from None
+    explicit = ctx.get_parameter_source("period_s") == click.core.ParameterSource.COMMANDLINE
+    res = validate_machine(mach, period_s=period_s if explicit else None, periods=periods,
+                           progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}",
+                                                            err=True))
+    click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
+    if as_json:
+        emit_json(res)
+        return
+    click.echo(_validate_machine_table(res))
+
+
+def _validate_machine_table(res: dict) -> str:
+    """Human-readable ``hil validate --machine`` result: modes, measured resonances, FRF errors."""
+    mj, lm = res["modes"]["mujoco"], res["modes"]["linear_model"]
+    lines = [f"machine {res['machine']}: flexible modes (Hz / damping ratio)",
+             f"{'mode':>4}  {'MuJoCo':>16}  {'linear model':>16}  difference"]
+    for i, (a, za, b, zb) in enumerate(zip(mj["hz"], mj["zeta"], lm["hz"], lm["zeta"]), start=1):
+        za, zb = (z if abs(z) > 1e-9 else 0.0 for z in (za, zb))  # round-off of an undamped mode
+        lines.append(f"{i:>4}  {a:9.3f} / {za:5.3f}  {b:9.3f} / {zb:5.3f}  {a / b - 1:+9.3%}")
+    if not lm["hz"]:
+        lines.append("   (none: no lightly damped mode)")
+    for r in res["resonances"]:
+        got = "no peak in the band" if r["measured_hz"] is None else f"{r['measured_hz']:.3f} Hz ({r['rel_diff']:+.3%})"
+        lines.append(f"measured FRF near {r['mode_hz']:.3f} Hz (axis {r['axis']}): {got}")
+    frf = res["frf"]
+    lines += ["", f"{'largest relative FRF error ||Ga - Gb|| / ||Gb||':50s} {'below 0.8 f1':>13} {'all':>10}"]
+    for key, label in (("frf_vs_mujoco_linearization", "FRF data vs MuJoCo linearization"),
+                       ("frf_vs_linear_model", "FRF data vs linear model"),
+                       ("mujoco_linearization_vs_linear_model", "MuJoCo linearization vs linear model")):
+        b = frf["max_rel_error_below_0.8_first_mode"][key]
+        lines.append(f"{label:50s} {'-' if b is None else f'{b:.3g}':>13} {frf['max_rel_error'][key]:10.3g}")
+    lines.append(f"{frf['n_lines']} lines from {frf['f_range_hz'][0]:.3g} to {frf['f_range_hz'][1]:.3g} Hz, "
+                 f"{frf['periods']} periods of {frf['period_s']:g} s; peak displacement "
+                 f"{frf['peak_displacement_m']:.3g} m")
+    return "\n".join(lines)
 
 
 def _validate_table(res: dict) -> str:
@@ -211,19 +305,47 @@ def _fmt(v) -> str:
     return "   -     " if v is None else f"{v:9.3e}"
 
 
+def _key_values(items: tuple[str, ...], flag: str) -> dict[str, float]:
+    """``("x_c=0.05", ...)`` -> ``{"x_c": 0.05}`` (numbers; a bad item is a one-line error naming ``flag``)."""
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        try:
+            if not sep or not key.strip():
+                raise ValueError
+            out[key.strip()] = float(val)
+        except ValueError:
+            raise click.BadParameter(f"must be KEY=NUMBER (e.g. x_c=0.05); got {item!r}", param_hint=flag) from None
+    return out
+
+
+def _axis_units(scenario: dict | None) -> dict:
+    """The units of the axes of a scenario's machine (empty if it cannot be read)."""
+    from hil.model.machine import MachineError, load_machine
+
+    try:
+        m = load_machine((scenario or {}).get("machine"))
+    except (MachineError, TypeError):
+        return {}
+    return dict(zip(m.axis_names, m.axis_units))
+
+
 def _summary_table(summary: dict) -> str:
     """The RMS table (one header line, units in it) and the learned parameters (only when some are non-zero).
 
     An aborted trial's RMS covers only the samples before the abort: it is marked ``*`` and
     the abort reason follows the table.
     """
-    cols = ("e[k] y [m]", "e(t) y [m]", "e[k] rz [rad]", "e(t) rz [rad]")
+    trials = summary["trials"]
+    axes = list(trials[0]["rms_ek"]) if trials else ["y", "rz"]
+    units = {"y": "m", "rz": "rad"} if axes == ["y", "rz"] else _axis_units(summary.get("scenario"))
+    cols = tuple(f"{w} {a} [{units.get(a, '?')}]" for a in axes for w in ("e[k]", "e(t)"))
     lines = ["RMS tracking error per trial (trials numbered from 0)",
              f"{'trial':>5} " + " ".join(f"{c:>13}" for c in cols)]
     notes = []
     for t in summary["trials"]:
         mark = "*" if t["aborted"] else " "
-        vals = (t["rms_ek"]["y"], t["rms_et"]["y"], t["rms_ek"]["rz"], t["rms_et"]["rz"])
+        vals = tuple(t[m][a] for a in axes for m in ("rms_ek", "rms_et"))
         lines.append(f"{t['trial']:5d} " + " ".join(f"{_fmt(v) + mark:>13}" for v in vals))
         if t["aborted"]:
             notes.append(f"  * trial {t['trial']} aborted ({t.get('abort_reason') or 'no reason recorded'}): "
@@ -259,10 +381,12 @@ def _summary_table(summary: dict) -> str:
 @click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu "
                                            "(docs/guide/fmi.md), instead of the in-process emulator.")
 @secret_file_option
+@click.option("--param", "params", multiple=True, metavar="KEY=VALUE", help=_PARAM_HELP)
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file, figures, as_json, **flags) -> None:
+def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file, params, figures, as_json,
+             **flags) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -289,6 +413,7 @@ def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file,
                                      "or --rerun save=PATH.rrd", param_hint="--rerun")
         checks.check_rerun_save(rerun_mode)
     overrides = checks.scenario_overrides(flags)
+    overrides.update({f"plant.{k}": v for k, v in _key_values(params, "--param").items()})
     trials = overrides["trials"]
     if resume_dir is not None:
         if scenario_file is not None or out_dir is not None or any(

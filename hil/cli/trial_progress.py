@@ -21,6 +21,10 @@ def _fmt(x: Any) -> str:
 def trial_line(j: int, n: int, t: dict) -> str:
     """``trial j/n-1: RMS e[k] y ... m, rz ... rad | e(t) ...`` (trials numbered from 0)."""
     ab = "  ABORTED: " + str(t.get("abort_reason") or "") if t.get("aborted") else ""
+    if tuple(t["rms_ek"]) != ("y", "rz"):  # another machine's axes (units in its description)
+        ek = ", ".join(f"{a} {_fmt(v)}" for a, v in t["rms_ek"].items())
+        et = ", ".join(f"{a} {_fmt(v)}" for a, v in t["rms_et"].items())
+        return f"trial {j}/{n - 1}: RMS e[k] {ek} | e(t) {et}{ab}"
     return (f"trial {j}/{n - 1}: RMS e[k] y {_fmt(t['rms_ek']['y'])} m, rz {_fmt(t['rms_ek']['rz'])} rad | "
             f"e(t) y {_fmt(t['rms_et']['y'])} m, rz {_fmt(t['rms_et']['rz'])} rad{ab}")
 

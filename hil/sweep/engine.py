@@ -67,6 +67,16 @@ def _theta_names(points: list[Point]) -> list[str]:
     return names
 
 
+def _axis_names(points: list[Point]) -> list[str]:
+    """The axes of the points' machines (the metric columns), in order of first appearance."""
+    from hil.model.machine import load_machine
+
+    names: list[str] = []
+    for machine in dict.fromkeys(p.scenario.get("machine") for p in points):
+        names += [a for a in load_machine(machine).axis_names if a not in names]
+    return names
+
+
 def _param_cells(cols: list[tuple[str, str, int | None]], p: Point) -> dict[str, Any]:
     out = {}
     for col, key, i in cols:
@@ -241,7 +251,8 @@ def _open_table(spec: SweepSpec, folder: SweepFolder, table: ResultsTable, point
             rows = [r for r in rows if r.get("status") != "failed"]
             table.rewrite(rows)
         return rows
-    columns = table_columns([c for c, _, _ in spec.iter_columns(points)], _theta_names(points))
+    columns = table_columns([c for c, _, _ in spec.iter_columns(points)], _theta_names(points),
+                            _axis_names(points))
     folder.create(spec, columns, spec_text)
     table.create(columns)
     return table.open()
