@@ -339,12 +339,23 @@ def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = 
                        f"matching --quantization/--noise/--delay/--seed); server vs scenario: {diff}")
 
 
-def check_trial_plant(address: str, profile: str, sensor: Any) -> None:
-    """Check ``hil trial --plant fmi://PATH.fmu`` before the trial: the FMU serves the beam (exit 2 otherwise)."""
-    from hil.campaign.scenario import parse_scenario
+def check_trial_plant(address: str, profile: str, sensor: Any, machine: str | None = None,
+                      params: dict | None = None) -> None:
+    """Check ``hil trial --plant fmi://PATH.fmu`` before the trial: the FMU serves the trial's machine
+    and can take its settings (exit 2 otherwise)."""
+    from hil.campaign.scenario import ScenarioError, parse_scenario
 
-    check_plant(address, parse_scenario({"profile": profile, "seed": sensor.seed or 0, "sensor": {
-        "quantization": sensor.resolution, "noise": sensor.noise_std, "delay_ticks": sensor.delay_ticks}}))
+    doc: dict[str, Any] = {"profile": profile, "seed": sensor.seed or 0, "sensor": {
+        "quantization": sensor.resolution, "noise": sensor.noise_std, "delay_ticks": sensor.delay_ticks}}
+    if machine is not None:
+        doc["machine"] = machine
+    if params:
+        doc["plant"] = dict(params)
+    try:
+        scenario = parse_scenario(doc)
+    except ScenarioError as exc:
+        raise BadInput(str(exc)) from None
+    check_plant(address, scenario)
 
 
 def check_rerun_save(rerun_mode: str) -> None:

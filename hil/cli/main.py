@@ -160,7 +160,8 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
         if ref_opts or out_dir is not None:
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         if plant is not None and plant.startswith("fmi://"):
-            checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed))
+            checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed), machine,
+                                     mparams)
         summary = _default_trial(feedforward, structure, differentiator, _sensor(quantization, noise, delay, seed),
                                  profile, plant, plant_secret(secret_file, plant), machine, mparams)
     else:
