@@ -93,3 +93,19 @@ def test_settings_an_fmu_cannot_take_are_refused(beam_fmu, tmp_path):
     assert code == 2 and "[plant] overrides cannot be applied" in output and not (tmp_path / "r").exists()
     code, output = _run(["trial", "--theta-from", str(tmp_path), "--plant", f"fmi://{beam_fmu}"])
     assert code == 2 and "with --theta-from the trial runs in process" in output
+
+
+def test_another_machine_as_an_fmu_runs_its_default_trial_as_in_process(beam_fmu, tmp_path):
+    """The H-gantry exported by ``hil fmu export --machine h_gantry``; the beam's FMU is refused for it."""
+    fmu = tmp_path / "gantry.fmu"
+    code, out = _run(["fmu", "export", "--machine", "h_gantry", "--out", str(fmu)])
+    assert code == 0, out
+    code, inproc = _run(["trial", "--machine", "h_gantry", "--json"])
+    assert code == 0, inproc
+    code, on_fmu = _run(["trial", "--machine", "h_gantry", "--json", "--plant", f"fmi://{fmu}"])
+    assert code == 0, on_fmu
+    assert json.loads(inproc) == json.loads(on_fmu)
+    code, out = _run(["trial", "--machine", "h_gantry", "--plant", f"fmi://{beam_fmu}"])
+    assert code == 2 and "must serve the scenario's machine 'h_gantry'" in out
+    code, out = _run(["trial", "--param", "suspension_stiffness_y=80", "--plant", f"fmi://{beam_fmu}"])
+    assert code == 2 and "[plant] overrides cannot be applied" in out
