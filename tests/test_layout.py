@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from collections import Counter
 from pathlib import Path
 
@@ -71,3 +72,23 @@ def test_sdff_never_imports_hil():
 def test_hil_has_only_packages_at_its_top_level():
     mods = sorted(p.name for p in (ROOT / "hil").glob("*.py"))
     assert mods == ["__init__.py"]
+
+
+#: Code that may name the beam's channel counts: its own parameters and MJCF generator, its linear model,
+#: and the UDP wire format (which carries the beam's 5 sensors and 3 currents, WIRE_SENSORS / WIRE_CURRENTS).
+BEAM_FOLDER = ("hil/model/beam.py", "hil/linear/euler_bernoulli.py", "hil/models/flexible_beam/")
+COUNT_LITERALS = re.compile(r"n_actuators\s*[=!]=?\s*3\b|n_sensors\s*[=!]=?\s*5\b|range\(5\)|\(5,\)|, 5\)\)"
+                            r"|np\.full\(\([^)]*, 5\)|\[0(\.0)?, 0(\.0)?, 0(\.0)?\]|WIRE_SENSORS: int = 5")
+
+
+def test_no_literal_channel_counts_outside_the_beams_own_code():
+    """Channel counts come from the machine description: no 3 actuators / 5 sensors written elsewhere."""
+    hits = []
+    for path in sorted((ROOT / "hil").rglob("*.py")):  # sdff knows no machine
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith(BEAM_FOLDER):
+            continue
+        for k, line in enumerate(path.read_text().splitlines(), 1):
+            if COUNT_LITERALS.search(line) and not (rel == "hil/net/protocol.py" and "WIRE_" in line):
+                hits.append(f"{rel}:{k}: {line.strip()}")
+    assert hits == []

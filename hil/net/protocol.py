@@ -307,8 +307,8 @@ class StatsReply(NamedTuple):
 
 
 #: numpy dtype of one SENSOR_BLOCK row (80 bytes, little-endian).
-BLOCK_ROW_DTYPE = np.dtype([("status", "<u2"), ("pad", "V6"), ("time", "<f8"), ("sensors", "<f8", (5,)),
-                            ("currents", "<f8", (3,))])
+BLOCK_ROW_DTYPE = np.dtype([("status", "<u2"), ("pad", "V6"), ("time", "<f8"), ("sensors", "<f8", (WIRE_SENSORS,)),
+                            ("currents", "<f8", (WIRE_CURRENTS,))])
 assert BLOCK_ROW_DTYPE.itemsize == 80
 
 

@@ -337,7 +337,7 @@ class PlantCore:
         self._trip(fault)
 
     def reading(self) -> tuple[np.ndarray, np.ndarray]:
-        """The current tick's reading: ``(measured, raw)``, each (5,) m (views)."""
+        """The current tick's reading: ``(measured, raw)``, each (n_sensors,) m (views)."""
         tape = self.tape
         if tape is None:
             raise RuntimeError("reading needs a trial; call start() first")

@@ -62,7 +62,7 @@ class SensorModel:
     def noise_generator(self, trial_index: int = 0) -> np.random.Generator | None:
         """The noise generator of a trial, ``default_rng([seed, trial_index])`` (None: no noise).
 
-        Rows of noise are drawn from it tick after tick, ``normal(0, noise_std, (n, 5))``;
+        Rows of noise are drawn from it tick after tick, ``normal(0, noise_std, (n, n_sensors))``;
         drawing in blocks of any size gives the same stream as one big draw.
         """
         if self.noise_std == 0.0:
