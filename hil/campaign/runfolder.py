@@ -769,9 +769,14 @@ class RunFolder:
             _close_all(fds)
             raise
         if background:
-            self._sync = threading.Thread(target=self._sync_group, args=(fds,), name=f"runfolder-sync-{j}",
-                                          daemon=True)
-            self._sync.start()
+            t = threading.Thread(target=self._sync_group, args=(fds,), name=f"runfolder-sync-{j}", daemon=True)
+            try:
+                t.start()
+            finally:  # an interrupt inside start(): the group is synced here if its thread never ran
+                if t.ident is None:
+                    self._sync_group(fds)
+                else:
+                    self._sync = t  # only a started thread is ever waited for
         else:
             self._sync_group(fds)
             self.sync_pending()

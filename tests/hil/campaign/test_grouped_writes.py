@@ -117,3 +117,23 @@ def test_kill_during_the_grouped_write_loses_at_most_that_trial(tmp_path, straig
         a, b = RunFolder(out).read_trial(j), straight.read_trial(j)
         for key in ("theta", "theta_next", "e_fine", "y_fine", "u"):
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"trial {j} {key}")
+
+
+def test_an_interrupt_while_the_sync_thread_starts_leaves_nothing_to_wait_for(tmp_path, monkeypatch):
+    """Ctrl-C inside ``Thread.start`` (a race seen under load): the group is synced in place and the
+    campaign's last ``sync_pending`` does not try to join a thread that never started."""
+    import threading
+
+    rf = RunFolder(tmp_path / "run")
+    with rf.lock():
+        rf.create(resolve_scenario(overrides={"trials": 2}))
+
+        def interrupted(self):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(threading.Thread, "start", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            rf.write_trial_group(0, {"e": np.zeros((4, 2))}, {"trial": 0})
+        monkeypatch.undo()
+        rf.sync_pending()  # nothing pending, no RuntimeError
+        assert np.array_equal(rf.read_trial(0)["e"], np.zeros((4, 2)))
