@@ -17,6 +17,11 @@ markdown_extensions:
   - admonition
   - attr_list
   - mkdocs-click
+  # generated fragments (docs/generated/, written by scripts through scripts/_docgen.py):
+  #   --8<-- "generated/<name>.md"
+  - pymdownx.snippets:
+      base_path: [docs]
+      check_paths: true
 plugins:
   - search
   - gen-files:
@@ -47,4 +52,5 @@ validation:
     unrecognized_links: warn
 exclude_docs: |
   gen_api.py
+  generated/
   sweep.toml
