@@ -17,15 +17,24 @@ The registries are :data:`DIFFERENTIATORS` (``sdff.differentiators``), :data:`ST
 (``sdff.structure``), :data:`LEARNERS` (``sdff.ilc``, ``sdff.lifted_ilc``, ``sdff.rational``)
 and :data:`INITIAL` (the initial parameters of a campaign; entries without a factory, the
 campaign builder knows what each means).
+
+Other packages add entries without editing this project, through entry points (as
+:mod:`sdff.plugins` does for Table 1's plants and Gymnasium's ``entry_point="module:attr"``):
+a registry made with ``entry_points="group"`` lists every entry point of that group by name,
+without importing it, and loads it on first use. The entry point names either a factory
+(``name = "pkg.mod:Factory"``: registered under the entry point's name, its summary the first
+line of its docstring) or a module that registers the entry itself with the decorator
+(``name = "pkg.mod"``). The groups are :data:`ENTRY_POINT_GROUPS`.
 """
 
 from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
+from importlib import metadata
 from typing import Any, Callable, Iterator, TypeVar
 
-__all__ = ["Choice", "Registry", "DIFFERENTIATORS", "STRUCTURES", "LEARNERS", "INITIAL", "REGISTRIES", "names",
+__all__ = ["Choice", "Registry", "ENTRY_POINT_GROUPS", "DIFFERENTIATORS", "STRUCTURES", "LEARNERS", "INITIAL", "REGISTRIES", "names",
            "describe", "check_choice", "registry"]
 
 T = TypeVar("T")
@@ -70,14 +79,20 @@ class Registry:
         Entries known by name before their module is imported (Gymnasium's
         ``entry_point``): name -> the module that registers it, imported when the entry is
         first used (a heavy dependency, e.g. the Rerun SDK, loads only then).
+    entry_points : str, optional
+        An entry-point group whose entries other packages provide (``name = "module:attr"``
+        or ``name = "module"``): listed by name at the first look-up, loaded on first use.
     """
 
-    def __init__(self, kind: str, providers: tuple[str, ...] = (), *, lazy: dict[str, str] | None = None) -> None:
+    def __init__(self, kind: str, providers: tuple[str, ...] = (), *, lazy: dict[str, str] | None = None,
+                 entry_points: str | None = None) -> None:
         self.kind = kind
         self.providers = tuple(providers)
         self.lazy = dict(lazy or {})
+        self.entry_point_group = entry_points
+        self._plugins: dict[str, metadata.EntryPoint] = {}
         self._entries: dict[str, Choice] = {}
-        self._loaded = not self.providers
+        self._loaded = not self.providers and entry_points is None
 
     def add(self, name: str, summary: str, *, equation: str = "", campaign: bool = True
             ) -> Callable[[T], T]:
@@ -102,15 +117,46 @@ class Registry:
             self._loaded = True
             for mod in self.providers:
                 importlib.import_module(mod)
+            if self.entry_point_group:
+                for ep in metadata.entry_points(group=self.entry_point_group):
+                    if ep.name not in self._entries and ep.name not in self.lazy:
+                        self._plugins[ep.name] = ep
+
+    def reload_entry_points(self) -> None:
+        """Look the entry-point group up again (after a package was installed in this process)."""
+        self._plugins.clear()
+        if self.entry_point_group:
+            for ep in metadata.entry_points(group=self.entry_point_group):
+                if ep.name not in self._entries and ep.name not in self.lazy:
+                    self._plugins[ep.name] = ep
+
+    def _load_plugin(self, name: str) -> None:
+        ep = self._plugins.get(name)
+        if ep is None or name in self._entries:
+            return
+        try:
+            obj = ep.load()
+        except Exception as exc:  # a broken plug-in names itself, never a bare traceback from importlib
+            raise LookupError(f"{self.kind} {name!r} (entry point {ep.value!r} of group {ep.group!r}) "
+                              f"could not be loaded: {type(exc).__name__}: {exc}") from exc
+        if name not in self._entries:  # a factory, not a module that registered itself
+            if not callable(obj):
+                raise LookupError(f"{self.kind} {name!r}: entry point {ep.value!r} of group {ep.group!r} must name "
+                                  f"a factory (module:attr) or a module that registers {name!r}; got {obj!r}")
+            doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
+            self.register(Choice(name, doc[0] if doc else f"{self.kind} from {ep.value}", factory=obj))
 
     def entries(self) -> dict[str, Choice]:
         """Name -> :class:`Choice`, in the order of :meth:`names` (lazy entries imported)."""
         self._load()
-        for name in self.lazy:
+        for name in [*self.lazy, *self._plugins]:
             self._load_lazy(name)
         return {c.name: c for c in self._ordered()}
 
     def _load_lazy(self, name: str) -> None:
+        if name in self._plugins:
+            self._load_plugin(name)
+            return
         if name in self.lazy and name not in self._entries:
             importlib.import_module(self.lazy[name])
             if name not in self._entries:
@@ -136,7 +182,7 @@ class Registry:
         are listed without importing them."""
         self._load()
         out = [c.name for c in self._ordered() if c.campaign or not campaign]
-        return out + [n for n in self.lazy if n not in self._entries]
+        return out + [n for n in [*self.lazy, *self._plugins] if n not in self._entries]
 
     def get(self, name: str, *, campaign: bool = False, key: str | None = None) -> Choice:
         """The entry ``name``; a ValueError naming ``key`` (default the kind) and the choices."""
@@ -154,9 +200,15 @@ class Registry:
         return choice.factory(*args, **kwargs)
 
 
-DIFFERENTIATORS = Registry("differentiator", ("sdff.differentiators",))
-STRUCTURES = Registry("structure", ("sdff.structure",))
-LEARNERS = Registry("learner", ("sdff.ilc", "sdff.lifted_ilc", "sdff.rational"))
+#: Kind -> the entry-point group through which other packages add entries of that kind
+#: (``[project.entry-points."sdff.learners"]`` in their ``pyproject.toml``). ``hil`` uses the
+#: same mechanism for ``hil.sinks`` and ``hil.transports``.
+ENTRY_POINT_GROUPS: dict[str, str] = {"differentiator": "sdff.differentiators", "structure": "sdff.structures",
+                                      "learner": "sdff.learners"}
+
+DIFFERENTIATORS = Registry("differentiator", ("sdff.differentiators",), entry_points="sdff.differentiators")
+STRUCTURES = Registry("structure", ("sdff.structure",), entry_points="sdff.structures")
+LEARNERS = Registry("learner", ("sdff.ilc", "sdff.lifted_ilc", "sdff.rational"), entry_points="sdff.learners")
 INITIAL = Registry("initial")
 INITIAL.register(Choice("zero", "Start learning from theta = 0."))
 INITIAL.register(Choice("model", "Start from the nominal rigid-body parameters (mass, inertia, stiffness, damping)."))
