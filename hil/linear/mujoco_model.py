@@ -3,9 +3,9 @@
 Two views of the same MuJoCo model, both about the rest state (``qpos0``, zero velocity,
 zero control):
 
-* :func:`linearize` -- the *discrete-time* transition of one physics step, from
-  :func:`mujoco.mjd_transitionFD` (centred finite differences), which includes the
-  integrator (``implicitfast``) exactly as the emulator runs it:
+* :func:`linearize` -- the *discrete-time* transition of one physics step: centred finite
+  differences of one ``mj_step`` (what :func:`mujoco.mjd_transitionFD` computes, which refuses
+  RK4), so it includes the model's integrator (RK4 included) exactly as the emulator runs it:
   ``x[k+1] = A x[k] + B u[k]``, ``s[k] = C x[k] + D u[k]`` with the state
   ``x = (dqpos, qvel)`` and ``s = sensordata``.
 * :func:`continuous_linearization` -- the continuous-time ODE from the joint-space mass
@@ -43,6 +43,7 @@ __all__ = [
     "undamped_modes",
     "highest_frequency",
     "linearize",
+    "rk4_transition",
     "continuous_linearization",
     "state_space",
     "modal_frequencies",
@@ -237,19 +238,40 @@ def _sensor_rows(model: mujoco.MjModel) -> np.ndarray:
     return sensor_y_indices(model)
 
 
+def _step_state(m: mujoco.MjModel, d: mujoco.MjData, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The state ``(qpos - qpos0, qvel)`` after one ``mj_step`` from state ``x`` with the control ``u`` held."""
+    nv = m.nv
+    mujoco.mj_resetData(m, d)
+    d.qpos[:] = m.qpos0 + x[:nv]
+    d.qvel[:] = x[nv:]
+    d.ctrl[:] = u
+    mujoco.mj_step(m, d)
+    return np.concatenate([d.qpos - m.qpos0, d.qvel])
+
+
 def linearize(
     model: mujoco.MjModel, *, eps: float = 1e-6, centered: bool = True
 ) -> Linearization:
-    """Discrete-time linearisation of one physics step at rest (:func:`mujoco.mjd_transitionFD`).
+    r"""Discrete-time linearisation of one physics step at rest, for any integrator (RK4 included).
+
+    Finite differences of one :func:`mujoco.mj_step` of the model's own integrator about the
+    rest state: column j of A is :math:`(x^+(x_0 + \epsilon e_j) - x^+(x_0 - \epsilon e_j)) / 2\epsilon`
+    (forward differences when ``centered`` is False), B the same in the controls, C the derivative of
+    the sensor readings at the state, D their derivative in the controls. The state is
+    ``(qpos - qpos0, qvel)`` (every joint a hinge or a slide, so a position perturbation is a
+    coordinate's). This is what :func:`mujoco.mjd_transitionFD` computes, which refuses RK4; for a
+    linear ODE :math:`\dot x = A_c x + B_c u` RK4's step is the closed form
+    :math:`A = \sum_{k \le 4} (h A_c)^k / k!`, :math:`B = h \sum_{k \le 3} (h A_c)^k / (k + 1)!\, B_c`
+    (the tests compare the two).
 
     Parameters
     ----------
     model : mujoco.MjModel
-        A beam model (:func:`hil.model.beam.load_model`).
+        A beam model (:func:`hil.model.beam.load_model`) or any model with hinge/slide joints only.
     eps : float, optional
         Finite-difference step, > 0.
     centered : bool, optional
-        Centred differences (``flg_centered``). Default True.
+        Centred differences. Default True.
 
     Returns
     -------
@@ -258,15 +280,78 @@ def linearize(
     """
     m = _check_model(model)
     eps = _check_eps(eps)
-    d = rest_data(m)
-    nx = 2 * m.nv + m.na
-    A = np.zeros((nx, nx))
-    B = np.zeros((nx, m.nu))
-    C = np.zeros((m.nsensordata, nx))
-    D = np.zeros((m.nsensordata, m.nu))
-    mujoco.mjd_transitionFD(m, d, eps, bool(centered), A, B, C, D)
+    nv, nu = m.nv, m.nu
+    if m.na:
+        raise ValueError(f"model must have no actuator activations (stateless actuators); got na={m.na}")
+    nx = 2 * nv
+    d = mujoco.MjData(m)
+    x0, u0 = np.zeros(nx), np.zeros(nu)
+
+    def diff(fun, n: int) -> np.ndarray:
+        cols = []
+        for j in range(n):
+            e = np.zeros(n)
+            e[j] = eps
+            fp = fun(e)
+            cols.append((fp - fun(-e)) / (2 * eps) if centered else (fp - fun(np.zeros(n))) / eps)
+        return np.column_stack(cols) if cols else np.zeros((0, 0))
+
+    A = diff(lambda e: _step_state(m, d, x0 + e, u0), nx)
+    B = diff(lambda e: _step_state(m, d, x0, u0 + e), nu).reshape(nx, nu)
+
+    def sense(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = m.qpos0 + x[:nv]
+        d.qvel[:] = x[nv:]
+        d.ctrl[:] = u
+        mujoco.mj_forward(m, d)
+        return d.sensordata.copy()
+
+    C = diff(lambda e: sense(x0 + e, u0), nx)
+    D = diff(lambda e: sense(x0, u0 + e), nu).reshape(m.nsensordata, nu)
     rows = _sensor_rows(m)
     return Linearization(A=A, B=B, C=C[rows], D=D[rows], dt=float(m.opt.timestep))
+
+
+def rk4_transition(A_c: np.ndarray, B_c: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""RK4's one-step transition of the linear ODE :math:`\dot x = A_c x + B_c u` with u held over the step.
+
+    .. math::
+        A = \sum_{k=0}^{4} \frac{(h A_c)^k}{k!}, \qquad
+        B = h \sum_{k=0}^{3} \frac{(h A_c)^k}{(k + 1)!} B_c
+
+    (the Taylor polynomial of the exact ZOH transition to fourth order). The closed form against
+    which :func:`linearize` is checked for an RK4 model.
+
+    Parameters
+    ----------
+    A_c, B_c : ndarray
+        Continuous-time matrices (:func:`continuous_linearization`).
+    h : float
+        The step, s (> 0).
+
+    Returns
+    -------
+    A, B : ndarray
+    """
+    h = check_positive("h", h)
+    A_c = check_finite_array("A_c", A_c, ndim=2)
+    B_c = check_finite_array("B_c", B_c, ndim=2)
+    n = A_c.shape[0]
+    if A_c.shape != (n, n) or B_c.shape[0] != n:
+        raise ValueError(f"A_c must be square and B_c have as many rows; got A_c {A_c.shape}, B_c {B_c.shape}")
+    hA = h * A_c
+    P = np.eye(n)
+    A = np.eye(n)
+    Bsum = np.eye(n)
+    fact = 1.0
+    for k in range(1, 5):
+        P = P @ hA
+        fact *= k
+        A = A + P / fact
+        if k <= 3:
+            Bsum = Bsum + P / (fact * (k + 1))
+    return A, h * Bsum @ B_c
 
 
 def continuous_linearization(model: mujoco.MjModel, *, eps: float = 1e-6,

@@ -69,9 +69,9 @@ __all__ = [
 #: divide it exactly.
 IO_TICK: float = 1.0 / 1024.0
 
-#: MuJoCo integrators accepted by :class:`BeamParameters` (MJCF spelling). RK4 is left out
-#: on purpose: ``mujoco.mjd_transitionFD`` (used by :mod:`hil.linear.mujoco_model`) rejects it.
-INTEGRATORS: tuple[str, ...] = ("Euler", "implicit", "implicitfast")
+#: MuJoCo integrators accepted by :class:`BeamParameters` (MJCF spelling); the linearisation
+#: of :mod:`hil.linear.mujoco_model` differences ``mj_step`` itself, so it takes each of them.
+INTEGRATORS: tuple[str, ...] = ("Euler", "implicit", "implicitfast", "RK4")
 
 _MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "flexible_beam"  # package data (models/ links here)
 
@@ -112,8 +112,8 @@ class BeamParameters:
         Number of rigid segments of the MuJoCo bar chain (>= 4). Default 7: the first
         three bending modes (with the coil masses, suspended or free-free) are within
         0.6 % of the Euler-Bernoulli finite-element model, the static and low-frequency
-        response within 1.5 %, and the stiffest chain mode stays at omega_max * dt ~ 0.89
-        for dt = 1/4096 s (README). An odd count puts a rigid centre segment under the
+        response within 1.5 %, and the stiffest chain mode stays at omega_max * dt ~ 1.78
+        for dt = 1/2048 s, inside RK4's stability limit 2.83 (README). An odd count puts a rigid centre segment under the
         leaf-spring clamp.
     kelvin_voigt_time : float
         Structural (Kelvin-Voigt) damping time tau, s: the hinge damping is
@@ -173,13 +173,13 @@ class BeamParameters:
         the outermost sensors s1 and s5.
     timestep : float
         MuJoCo physics timestep, s; must divide the 1024 Hz I/O tick exactly.
-        Default 1/4096 (4 substeps per tick): omega_max * dt = 0.89 for the stiffest chain
-        mode (stable below 2), and the modes up to bending 3 move by < 0.1 % against
-        1/8192 s, at half the cost (the emulator's real-time factor, scripts/bench_emulator.py).
+        Default 1/2048 (2 substeps per tick): the cheapest setting of the accuracy study
+        (``scripts/accuracy_study.py``; README, "Integrator and timestep") whose errors against a
+        converged reference stay below 1 % of the ideal-profile residual.
     integrator : str
-        MuJoCo integrator, one of :data:`INTEGRATORS`. Default ``"implicitfast"``: joint
-        damping (here large for the stiff chain modes) is integrated implicitly at the cost
-        of the Euler integrator.
+        MuJoCo integrator, one of :data:`INTEGRATORS`. Default ``"RK4"`` (the accuracy study:
+        the semi-implicit Euler family errs first order in the step, by more than the residual
+        a campaign reaches).
     gravity : float
         Gravitational acceleration along -z, m/s^2. Default 9.81 (has no effect on the
         in-plane dynamics).
@@ -228,8 +228,8 @@ class BeamParameters:
     )
     mimo_actuators: tuple[int, int] = (0, 1)
     mimo_sensors: tuple[int, int] = (0, 4)
-    timestep: float = 1.0 / 4096.0
-    integrator: str = "implicitfast"
+    timestep: float = 1.0 / 2048.0
+    integrator: str = "RK4"
     gravity: float = 9.81
 
     def __post_init__(self) -> None:

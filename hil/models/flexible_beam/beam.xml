@@ -4,7 +4,7 @@
        L=0.5 m, b=0.02 m, h=0.002 m, E=210000000000.0 Pa, rho=7850.0 kg/m^3,
        EI=2.8000000000000003 N m^2, n_segments=7, hinge stiffness EI/l=39.2 N m/rad. -->
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.000244140625" integrator="implicitfast" gravity="0 0 -9.81">
+  <option timestep="0.00048828125" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
   <default>

@@ -88,11 +88,53 @@ def test_suspension_modes_vs_rigid_closed_form(model: mujoco.MjModel) -> None:
 # ------------------------------------------------------------- time step / integrator
 def test_timestep_is_well_inside_the_stability_region(model: mujoco.MjModel,
                                                       lin: ml.Linearization) -> None:
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     w_max = ml.highest_frequency(model)
-    # semi-implicit Euler on the springs is stable for omega*dt < 2; keep a wide margin
-    assert w_max * model.opt.timestep < 1.0
+    # RK4 on an undamped oscillator is stable for omega*dt < 2 sqrt(2) = 2.83; keep a margin
+    assert w_max * model.opt.timestep < 2.0
     rho = np.abs(np.linalg.eigvals(lin.A)).max()
     assert rho < 1.0
+
+
+def test_rk4_linearization_is_the_closed_form_of_rk4_on_the_ode(model: mujoco.MjModel,
+                                                                lin: ml.Linearization) -> None:
+    """Finite differences of one RK4 mj_step = RK4's polynomial of the continuous linearisation."""
+    c = ml.continuous_linearization(model)
+    A, B = ml.rk4_transition(c.A, c.B, model.opt.timestep)
+    np.testing.assert_allclose(lin.A, A, rtol=0, atol=1e-9 * np.abs(A).max())
+    np.testing.assert_allclose(lin.B, B, rtol=0, atol=1e-9 * np.abs(B).max())
+    np.testing.assert_allclose(lin.C, c.C, rtol=0, atol=1e-9)
+
+
+def test_rk4_closed_form_is_exact_to_fourth_order_for_a_scalar_ode() -> None:
+    a, b, h = -3.0, 2.0, 0.1
+    A, B = ml.rk4_transition(np.array([[a]]), np.array([[b]]), h)
+    z = a * h
+    assert A[0, 0] == pytest.approx(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24, rel=1e-15)
+    assert B[0, 0] == pytest.approx(b * h * (1 + z / 2 + z**2 / 6 + z**3 / 24), rel=1e-15)
+    assert abs(A[0, 0] - math.exp(z)) < abs(z) ** 5 / 100  # the fifth-order remainder
+    with pytest.raises(ValueError, match="h must be"):
+        ml.rk4_transition(np.eye(1), np.eye(1), 0.0)
+
+
+@pytest.mark.parametrize("integrator", ["Euler", "implicitfast", "implicit"])
+def test_linearization_equals_mujoco_transition_fd_where_it_applies(integrator: str) -> None:
+    """For the integrators mjd_transitionFD accepts, the own differences of mj_step are its result."""
+    m = load_model(BeamParameters(integrator=integrator, timestep=1 / 4096))
+    own = ml.linearize(m)
+    nx = 2 * m.nv
+    A, B = np.zeros((nx, nx)), np.zeros((nx, m.nu))
+    C, D = np.zeros((m.nsensordata, nx)), np.zeros((m.nsensordata, m.nu))
+    mujoco.mjd_transitionFD(m, ml.rest_data(m), 1e-6, True, A, B, C, D)
+    np.testing.assert_allclose(own.A, A, rtol=0, atol=1e-10 * np.abs(A).max())
+    np.testing.assert_allclose(own.B, B, rtol=0, atol=1e-10 * np.abs(B).max())
+    np.testing.assert_allclose(own.C, C[ml.sensor_y_indices(m)], rtol=0, atol=1e-10)
+
+
+def test_forward_differences_agree_with_centred_ones(model: mujoco.MjModel, lin: ml.Linearization) -> None:
+    fwd = ml.linearize(model, centered=False)
+    np.testing.assert_allclose(fwd.A, lin.A, rtol=0, atol=1e-4 * np.abs(lin.A).max())
+    np.testing.assert_allclose(fwd.B, lin.B, rtol=0, atol=1e-4 * np.abs(lin.B).max())
 
 
 def test_discrete_modes_agree_with_the_continuous_ones(model: mujoco.MjModel) -> None:
@@ -100,9 +142,8 @@ def test_discrete_modes_agree_with_the_continuous_ones(model: mujoco.MjModel) ->
     lam = np.linalg.eigvals(ml.continuous_linearization(model).A)
     lam = lam[lam.imag > 0]
     lam = lam[np.argsort(np.abs(lam))]
-    # the integrator's error on the modes that matter (< 150 Hz) grows like (omega dt)^2:
-    # at dt = 1/4096 s it is 0.01 % for the first bending mode and 0.22 % for the second
-    # (0.06 % at 1/8192 s); the budget is 0.3 %, far inside the 2 % Euler-Bernoulli one
+    # RK4's error on the modes that matter (< 150 Hz) grows like (omega dt)^4 (relative):
+    # at dt = 1/2048 s the budget of 0.05 % / 0.3 % is far inside the 2 % Euler-Bernoulli one
     np.testing.assert_allclose(w_d[:3], np.abs(lam[:3]), rtol=5e-4)
     np.testing.assert_allclose(w_d[3], np.abs(lam[3]), rtol=3e-3)
     np.testing.assert_allclose(z_d[:4], -lam[:4].real / np.abs(lam[:4]), rtol=0.05, atol=2e-3)
@@ -135,7 +176,9 @@ def test_frf_matches_the_euler_bernoulli_model(model: mujoco.MjModel,
     g_mj = ml.mujoco_frf(model, f)
     assert g_mj.shape == (3, 5, 3) and np.iscomplexobj(g_mj)
     g_ct = ml.mujoco_frf(model, f, kind="continuous")
-    np.testing.assert_allclose(g_mj, g_ct, rtol=0.01)  # one physics step of delay is tiny
+    # a control held over each physics step (ZOH) lags by half a step: exp(-j w dt / 2)
+    half_step = np.exp(-1j * np.pi * f * model.opt.timestep)[:, None, None]
+    np.testing.assert_allclose(g_mj, g_ct * half_step, rtol=1e-3)
     sys_fe = lm.linear_model(params, n_modes=20)
     g_fe = np.stack([sys_fe(2j * np.pi * fk) for fk in f])
     iy, iu = list(params.mimo_sensors), list(params.mimo_actuators)

@@ -41,7 +41,7 @@ def test_default_parameters_are_the_papers_beam() -> None:
     assert p.joint_damping == pytest.approx(p.kelvin_voigt_time * p.joint_stiffness, rel=1e-12)
     assert p.force_limit == pytest.approx(p.force_constant * p.current_limit, rel=1e-12)
     assert 3.0 <= p.force_constant <= 10.0 and 1.0 <= p.current_limit <= 2.0
-    assert p.substeps_per_tick == 4 and p.timestep * 4 == IO_TICK
+    assert p.substeps_per_tick == 2 and p.timestep * 2 == IO_TICK and p.integrator == "RK4"
 
 
 def test_suspension_modes_are_a_few_hz_and_stroke_needs_little_force() -> None:
@@ -131,7 +131,7 @@ def test_model_structure_and_mass_distribution() -> None:
     assert m.nbody == 1 + p.n_segments  # coils are welded into the segment inertials
     assert m.nv == 2 + (p.n_segments - 1)
     assert m.opt.timestep == p.timestep
-    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     assert float(m.body_mass.sum()) == pytest.approx(p.total_mass, rel=1e-12)
     np.testing.assert_allclose(m.actuator_ctrlrange, [[-p.force_limit, p.force_limit]] * 3)
     # joint-space inertia of the two suspension coordinates = rigid-body closed form
