@@ -11,10 +11,18 @@
     level (mean of trials 11-20), per profile and variant; with ``--model-gain g`` the
     learning model G_d is g x the nominal rigid-body model (an identification error).
 
+The ``offset alone`` rows keep everything symmetric (``BeamParameters.symmetric``) but the
+suspension's x offset: their full-structure R_z residual against the as-built one is the share of
+the as-built residual that a rigid coupling leaves; the rest is the flexible share.
+
 Usage::
 
-    python scripts/realism_probes.py candidates [--trials 6]
+    python scripts/realism_probes.py candidates [--trials 10] [--write-docs | --docs-dir DIR] [--small]
     python scripts/realism_probes.py convergence [--model-gain 1 1.5 2 3]
+
+``--write-docs`` writes the fragments ``realism-candidates`` (the table of docs/realism.md
+section 4) and ``realism-shares`` (the rigid and flexible shares) into ``docs/generated``;
+``--docs-dir DIR`` into DIR; ``--small`` runs two rows of 4 trials (the tests).
 """
 
 from __future__ import annotations
@@ -31,8 +39,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 import hil.campaign.learn as learn  # noqa: E402
 import hil.campaign.scenario as scen  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docgen import markdown_table, write_fragment  # noqa: E402
+
 Q0 = {"sensor": {"quantization": 0.0}}
 SYM = {"suspension_x_offset": 0.0, "coil_mass": [0.0125] * 3}
+FULL_SYM = {**SYM, "actuator_x_offset": [0.0] * 3, "sensor_x_offset": [0.0] * 5}
 CANDIDATES = {
     "as built": {},
     "+ coupling masses": {"effects": {"coupling": True}},
@@ -44,8 +56,10 @@ CANDIDATES = {
     "40 g coils": {"plant": {"coil_mass": [0.04, 0.042, 0.04]}},
     "symmetric suspension and coils": {"plant": SYM},
     "symmetric + coupling masses": {"plant": SYM, "effects": {"coupling": True}},
-    "fully symmetric + coupling masses": {"plant": {**SYM, "actuator_x_offset": [0.0] * 3,
-                                                    "sensor_x_offset": [0.0] * 5}, "effects": {"coupling": True}},
+    "fully symmetric + coupling masses": {"plant": FULL_SYM, "effects": {"coupling": True}},
+    "suspension offset 2 mm alone": {"plant": {**FULL_SYM, "suspension_x_offset": 2e-3}},
+    "suspension offset 4 mm alone (as built)": {"plant": {**FULL_SYM, "suspension_x_offset": 4e-3}},
+    "suspension offset 8 mm alone": {"plant": {**FULL_SYM, "suspension_x_offset": 8e-3}},
     "sensors s1 / s4": {"plant": {"mimo_sensors": [0, 3]}},
     "delay 1 + 1 tick": {"effects": {"delay": True}},
     "DAC 16 bit": {"effects": {"dac": True}},
@@ -55,41 +69,88 @@ _PROBE_FIELDS = ("actuator_x_offset", "sensor_x_offset", "mimo_sensors")
 
 
 def _open_plant_table() -> None:
-    """Let the probe's extra BeamParameters fields through the scenario's [plant] check."""
+    """Let the probe's extra BeamParameters fields (offset vectors, the sensor pair) through ``[plant]``."""
+    if getattr(scen._plant, "probe", False):
+        return
     orig = scen._plant
 
-    def _plant(plant: dict) -> dict:
-        extra = {k: plant[k] for k in _PROBE_FIELDS if k in plant}
-        out = orig({k: v for k, v in plant.items() if k not in _PROBE_FIELDS})
-        if "mimo_sensors" in extra:
-            extra["mimo_sensors"] = [int(i) for i in extra["mimo_sensors"]]
-        return {**out, **extra}
+    def _plant(flat):
+        return tuple((k, tuple(int(i) for i in v) if k == "mimo_sensors" else v) for k, v in orig(flat))
 
+    _plant.probe = True
     scen._plant = _plant
-    for k in _PROBE_FIELDS:
-        scen.PLANT_RANGES.setdefault(k, (-0.01, 0.01, 0))
+    scen.PLANT_RANGES.setdefault("actuator_x_offset", (-0.01, 0.01, 3))
+    scen.PLANT_RANGES.setdefault("sensor_x_offset", (-0.01, 0.01, 5))
+    scen.PLANT_RANGES.setdefault("mimo_sensors", (0, 4, 2))
 
 
 def _campaign(overrides: dict, root: Path, tag: str) -> list[dict]:
     sc = scen.resolve_scenario(None, overrides)
-    return learn.run_campaign(sc, root / tag, figures=False)["trials"]
+    return learn.run_campaign(sc, root / tag, figures=False, rerun="off")["trials"]
 
 
-def candidates(trials: int) -> None:
+def _final(ov: dict, trials: int, root: Path, tag: str) -> dict:
+    """Final true RMS e(t) per axis (mean of the last 3 trials) of the three variants."""
+    fin = {}
+    for st, df in VARIANTS:
+        tr = [t for t in _campaign({**Q0, **ov, "structure": st, "differentiator": df, "trials": trials},
+                                   root, f"{tag}_{st}_{df}") if not t["aborted"]]
+        if len(tr) < 3:
+            raise RuntimeError(f"{tag}: fewer than 3 trials completed ({st}, {df})")
+        fin[st, df] = {a: float(np.mean([t["rms_et_true"][a] for t in tr[-3:]])) for a in ("y", "rz")}
+    return fin
+
+
+def candidates(trials: int, rows: list[str]) -> dict[str, dict]:
+    """The final residuals of each candidate row (module docstring); prints one line per row."""
     _open_plant_table()
     root = Path(tempfile.mkdtemp(prefix="paper_sim_"))
-    print(f"{'build (ideal, no quantiser)':36s}{'R_z gain':>10s}{'y gain':>8s}{'full-mr y nm':>14s}"
+    print(f"{'build (ideal, no quantiser)':40s}{'R_z gain':>10s}{'y gain':>8s}{'full-mr y nm':>14s}"
           f"{'full-mr rz nrad':>17s}{'diag rz nrad':>14s}")
-    for i, (name, ov) in enumerate(CANDIDATES.items()):
-        fin = {}
-        for st, df in VARIANTS:
-            tr = [t for t in _campaign({**Q0, **ov, "structure": st, "differentiator": df, "trials": trials},
-                                       root, f"{i}_{st}_{df}") if not t["aborted"]]
-            fin[st, df] = {a: float(np.mean([t["rms_et_true"][a] for t in tr[-3:]])) for a in ("y", "rz")}
-        fm = fin["full", "multirate"]
-        print(f"{name:36s}{fin['diagonal', 'multirate']['rz'] / fm['rz']:10.3g}"
-              f"{fin['full', 'backward']['y'] / fm['y']:8.3g}{fm['y'] * 1e9:14.3g}{fm['rz'] * 1e9:17.3g}"
-              f"{fin['diagonal', 'multirate']['rz'] * 1e9:14.3g}", flush=True)
+    out = {}
+    for i, name in enumerate(rows):
+        fin = _final(CANDIDATES[name], trials, root, str(i))
+        out[name] = fin
+        fm, dm = fin["full", "multirate"], fin["diagonal", "multirate"]
+        print(f"{name:40s}{dm['rz'] / fm['rz']:10.3g}{fin['full', 'backward']['y'] / fm['y']:8.3g}"
+              f"{fm['y'] * 1e9:14.3g}{fm['rz'] * 1e9:17.3g}{dm['rz'] * 1e9:14.3g}", flush=True)
+    return out
+
+
+def candidates_table(res: dict[str, dict], trials: int) -> str:
+    """The Markdown table of docs/realism.md section 4."""
+    rows = []
+    for name, fin in res.items():
+        fm, dm, fb = fin["full", "multirate"], fin["diagonal", "multirate"], fin["full", "backward"]
+        rows.append([name, f"{dm['rz'] / fm['rz']:,.3g}", f"{fb['y'] / fm['y']:.3g}", f"{fm['y'] * 1e9:.3g}",
+                     f"{fm['rz'] * 1e9:.3g}", f"{dm['rz'] * 1e9:.3g}"])
+    head = ["build (ideal profile, `[sensor] quantization = 0`, plus ...)", "R_z gain (a)", "y gain (b)",
+            "full, multirate: y [nm]", "full, multirate: R_z [nrad]", "diagonal, multirate: R_z [nrad]"]
+    return (f"True RMS e(t), mean of the last 3 of {trials} trials per campaign.\n\n"
+            + markdown_table(head, rows))
+
+
+def shares_text(res: dict[str, dict]) -> str:
+    """The rigid and flexible shares of the as-built full-structure R_z residual (module docstring)."""
+    asb = res.get("as built")
+    if asb is None:
+        return "(the as-built row was not run)"
+    lines = []
+    r0 = asb["full", "multirate"]["rz"]
+    for name, fin in res.items():
+        if "alone" not in name:
+            continue
+        r, d = fin["full", "multirate"]["rz"], fin["diagonal", "multirate"]["rz"]
+        lines.append(f"- {name}: full-structure R_z residual {r * 1e9:.3g} nrad = 1/{d / r:,.0f} of its diagonal "
+                     f"error, {100 * r / r0:.0f} % of the as-built residual ({r0 * 1e9:.3g} nrad).")
+    if "suspension offset 4 mm alone (as built)" in res:
+        r = res["suspension offset 4 mm alone (as built)"]["full", "multirate"]["rz"]
+        d0 = asb["diagonal", "multirate"]["rz"]
+        flex = max(r0 - r, 0.0)
+        lines.append(f"- So the rigid coupling of the as-built suspension offset leaves {100 * r / r0:.0f} % of the "
+                     f"as-built full-structure R_z residual; what is left for the flexible coupling is at most "
+                     f"{100 * flex / r0:.0f} % of it, i.e. {100 * flex / d0:.2g} % of the diagonal error.")
+    return "\n".join(lines) if lines else "(no offset-alone rows were run)"
 
 
 def _converged_at(v: np.ndarray) -> int:
@@ -114,18 +175,31 @@ def convergence(gains: list[float]) -> None:
     learn.nominal_rigid_body_model = orig
 
 
+SMALL_ROWS = ["as built", "suspension offset 4 mm alone (as built)"]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("candidates", help="paper-sim candidate builds (section 4)")
-    c.add_argument("--trials", type=int, default=6)
+    c.add_argument("--trials", type=int, default=10)
+    c.add_argument("--small", action="store_true", help="two rows of 4 trials (a quick check)")
+    c.add_argument("--write-docs", action="store_true", help="write docs/generated/realism-*.md")
+    c.add_argument("--docs-dir", default=None, help="write the fragments into this folder")
     v = sub.add_parser("convergence", help="trials to converge per profile (section 5)")
     v.add_argument("--model-gain", type=float, nargs="+", default=[1.0])
     args = ap.parse_args(argv)
     if args.cmd == "candidates":
+        if args.small:
+            args.trials = 4
         if args.trials < 4:
             ap.error(f"--trials must be >= 4 (final = mean of the last 3); got --trials {args.trials}")
-        candidates(args.trials)
+        if args.docs_dir is not None and Path(args.docs_dir).exists() and not Path(args.docs_dir).is_dir():
+            ap.error(f"--docs-dir must be a folder; got --docs-dir {args.docs_dir}")
+        res = candidates(args.trials, SMALL_ROWS if args.small else list(CANDIDATES))
+        if args.write_docs or args.docs_dir:
+            write_fragment("realism-candidates", candidates_table(res, args.trials), docs_dir=args.docs_dir)
+            write_fragment("realism-shares", shares_text(res), docs_dir=args.docs_dir)
     else:
         if not all(g > 0 for g in args.model_gain):
             ap.error(f"--model-gain values must be > 0; got {args.model_gain}")

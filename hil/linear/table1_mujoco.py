@@ -22,8 +22,8 @@ What is compared (section 4.2: open loop, Ts = 5 ms, e(t) every 0.5 ms):
   nothing but the rounding; the machine's limits (stroke, current) stay active, and a run
   that trips or saturates is an error.
 
-The integrator settings are the machines' own (their MJCF): RK4 with a 1/8000 s timestep (4 steps
-per tick); :attr:`MujocoTable1Plant.description` states them.
+The integrator settings are the machines' own (their MJCF: RK4, the step of
+``scripts/accuracy_study.py``'s choice); :attr:`MujocoTable1Plant.description` states them.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
        x_c=0.0 m, span=0.5 m, EI=10989.458133333339 N m^2, n_segments=7,
        hinge stiffness EI/l=153852.41386666676 N m/rad; README.md derives every number. -->
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="1.5625e-05" integrator="RK4" gravity="0 0 -9.81">
+  <option timestep="3.125e-05" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
   <default>

@@ -65,7 +65,8 @@ class GantryParameters:
     force_constant, current_limit : float
         Of each linear motor, N/A, and the amplifier's peak current, A.
     timestep : float
-        Physics timestep, s (RK4; divides the 1/8000 s tick).
+        Physics timestep, s (RK4; divides the 1/8000 s tick). Default 1/32000 s: the cheapest setting of
+        ``scripts/accuracy_study.py`` below 1 % of the ideal-profile residual (README).
     """
 
     x_c: float = 0.0
@@ -87,7 +88,7 @@ class GantryParameters:
     connection_damping: float = 120.0
     force_constant: float = 20.0
     current_limit: float = 8.0
-    timestep: float = 1.0 / 64000.0
+    timestep: float = 1.0 / 32000.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -5,8 +5,8 @@
        See README.md for every number and the integrator choice. -->
   <compiler angle="radian" autolimits="true"/>
   <!-- RK4: 4th-order explicit; exact for the piecewise-constant (ZOH) force on a rigid mass.
-       timestep 1/8000 s: 4 physics steps per 1/2000 s I/O tick. -->
-  <option timestep="0.000125" integrator="RK4" gravity="0 0 -9.81">
+       timestep 1/2000 s: 1 physics step per 1/2000 s I/O tick (scripts/accuracy_study.py, README). -->
+  <option timestep="0.0005" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
   <default>

@@ -4,8 +4,8 @@
        the position of m2 (non-collocated). m2 rides on m1 with a slide joint q2 = x2 - x1 whose
        stiffness is the spring k; no damping (as in the paper). See README.md. -->
   <compiler angle="radian" autolimits="true"/>
-  <!-- RK4, timestep 1/8000 s: 4 physics steps per 1/2000 s I/O tick -->
-  <option timestep="0.000125" integrator="RK4" gravity="0 0 -9.81">
+  <!-- RK4, timestep 1/4000 s: 2 physics steps per 1/2000 s I/O tick (scripts/accuracy_study.py, README) -->
+  <option timestep="0.00025" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
   <default>

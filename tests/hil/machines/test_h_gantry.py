@@ -37,7 +37,7 @@ def test_description_of_the_nominal_build_matches_the_builder():
     assert abs(base.feedback["notch_hz"][0] / natural_frequencies(p)[2] - 1) < 0.01
     m = base.load_mujoco()
     assert m.opt.timestep == p.timestep and m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
-    assert base.ticks_per_sample == 4 and round(base.tick / m.opt.timestep) == 8
+    assert base.ticks_per_sample == 4 and round(base.tick / m.opt.timestep) == 4
 
 
 @pytest.mark.parametrize("x_c", [-0.075, 0.0, 0.075])

@@ -34,7 +34,9 @@ def test_two_mass_resonance_against_the_closed_form(two_mass):
 def test_g2_frf_equals_eq_26():
     res = validate_machine("mass_damper_spring", periods=2)
     assert res["modes"]["linear_model"]["hz"] == [] and res["resonances"] == []  # critically damped
-    assert res["frf"]["max_rel_error"]["frf_vs_linear_model"] < 1e-6
+    # RK4 at one step per 0.5 ms tick (scripts/accuracy_study.py's choice for G2) errs by 4.6e-6 here;
+    # the error is fourth order in the step (it was below 1e-6 at 1/8000 s), Euler's would be ~1e-2
+    assert res["frf"]["max_rel_error"]["frf_vs_linear_model"] < 1e-5
     json.dumps(res, allow_nan=False)
 
 

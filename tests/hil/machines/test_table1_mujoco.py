@@ -19,9 +19,9 @@ from support import ROOT
 
 #: The issue's requirement: every entry within 1 % of the exact table.
 REQUIRED = 1e-2
-#: What RK4 at 1/8000 s (the machines' MJCF) reaches: the largest deviation is 2.5e-6 (G4, LPFF
-#: with model parameters); 1e-4 leaves a margin of 40, and Euler misses it by far (8.2 at 1/8000 s, 1.2 at
-#: 1/40000 s: scripts/table1_integrators.py).
+#: What RK4 at the machines' steps (1/2000 s for G2, 1/4000 s for G4: scripts/accuracy_study.py) reaches:
+#: the largest deviation is 4.6e-5 (G4, LPFF with model parameters; 2.5e-6 at 1/8000 s, fourth order in the
+#: step); Euler misses 1e-4 by far (8.2 at 1/8000 s, 1.2 at 1/40000 s: scripts/table1_integrators.py).
 RK4_SETTINGS = 1e-4
 
 
