@@ -494,12 +494,16 @@ def _effect_entry(dotted: str, v: Any, *, switch: bool) -> Any:
     return tuple(items) if isinstance(v, (list, tuple)) else v
 
 
-def _check_effect_values(profile: str, effects: Mapping[str, Any]) -> None:
-    """The effects' values against the effects module's own checks (ranges, lengths)."""
-    from hil.plant.effects import profile_effects
+def _check_effect_values(profile: str, effects: Mapping[str, Any], machine: str | None = None) -> None:
+    """The effects' values against the effects module's own checks (ranges, lengths, physical ranges
+    with the machine's current limit)."""
+    from hil.model.machine import load_machine
+    from hil.plant.effects import check_physical, profile_effects
 
     try:
-        profile_effects(profile, effects)
+        fx = profile_effects(profile, effects)
+        if machine is not None:
+            check_physical(fx, current_limit=load_machine(machine).current_limit)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"effects: {exc}", "effects") from None
 
@@ -644,7 +648,7 @@ def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
                   effects=tuple((k[len("effects."):], b) for k, b in flat.items() if k.startswith("effects.")),
                   plant=_plant(flat) if mach is None else _machine_plant(mach, flat), machine=v["machine"])
     _check_machine_plant(sc.machine, sc.plant)
-    _check_effect_values(sc.profile, sc.effects_dict)
+    _check_effect_values(sc.profile, sc.effects_dict, sc.machine)
     _check_motion_fits(ref)
     return sc
 

@@ -3,9 +3,10 @@
 Two views of the same MuJoCo model, both about the rest state (``qpos0``, zero velocity,
 zero control):
 
-* :func:`linearize` -- the *discrete-time* transition of one physics step: centred finite
-  differences of one ``mj_step`` (what :func:`mujoco.mjd_transitionFD` computes, which refuses
-  RK4), so it includes the model's integrator (RK4 included) exactly as the emulator runs it:
+* :func:`linearize` -- the *discrete-time* transition of one physics step, the model's
+  integrator included as the emulator runs it: :func:`mujoco.mjd_transitionFD` for the Euler
+  family, RK4's closed-form step of the continuous linearisation for RK4 (which
+  ``mjd_transitionFD`` refuses):
   ``x[k+1] = A x[k] + B u[k]``, ``s[k] = C x[k] + D u[k]`` with the state
   ``x = (dqpos, qvel)`` and ``s = sensordata``.
 * :func:`continuous_linearization` -- the continuous-time ODE from the joint-space mass
@@ -238,31 +239,19 @@ def _sensor_rows(model: mujoco.MjModel) -> np.ndarray:
     return sensor_y_indices(model)
 
 
-def _step_state(m: mujoco.MjModel, d: mujoco.MjData, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The state ``(qpos - qpos0, qvel)`` after one ``mj_step`` from state ``x`` with the control ``u`` held."""
-    nv = m.nv
-    mujoco.mj_resetData(m, d)
-    d.qpos[:] = m.qpos0 + x[:nv]
-    d.qvel[:] = x[nv:]
-    d.ctrl[:] = u
-    mujoco.mj_step(m, d)
-    return np.concatenate([d.qpos - m.qpos0, d.qvel])
-
-
 def linearize(
     model: mujoco.MjModel, *, eps: float = 1e-6, centered: bool = True
 ) -> Linearization:
     r"""Discrete-time linearisation of one physics step at rest, for any integrator (RK4 included).
 
-    Finite differences of one :func:`mujoco.mj_step` of the model's own integrator about the
-    rest state: column j of A is :math:`(x^+(x_0 + \epsilon e_j) - x^+(x_0 - \epsilon e_j)) / 2\epsilon`
-    (forward differences when ``centered`` is False), B the same in the controls, C the derivative of
-    the sensor readings at the state, D their derivative in the controls. The state is
-    ``(qpos - qpos0, qvel)`` (every joint a hinge or a slide, so a position perturbation is a
-    coordinate's). This is what :func:`mujoco.mjd_transitionFD` computes, which refuses RK4; for a
-    linear ODE :math:`\dot x = A_c x + B_c u` RK4's step is the closed form
-    :math:`A = \sum_{k \le 4} (h A_c)^k / k!`, :math:`B = h \sum_{k \le 3} (h A_c)^k / (k + 1)!\, B_c`
-    (the tests compare the two).
+    For ``Euler``, ``implicit`` and ``implicitfast``: :func:`mujoco.mjd_transitionFD` (finite
+    differences of one physics step, the integrator included). For RK4, which that function
+    refuses: RK4's one-step transition of the continuous linearisation
+    (:func:`continuous_linearization`: mass matrix, finite-difference stiffness and damping), in
+    closed form (:func:`rk4_transition`). RK4 applied to the beam's equations is RK4 applied to
+    their linearisation up to the (second-order) geometric nonlinearity, so the two agree with
+    finite differences of one RK4 physics step (the tests compare them to 1e-9). The state is
+    ``(qpos - qpos0, qvel)`` in both cases.
 
     Parameters
     ----------
@@ -271,7 +260,7 @@ def linearize(
     eps : float, optional
         Finite-difference step, > 0.
     centered : bool, optional
-        Centred differences. Default True.
+        Centred differences (``flg_centered`` of mjd_transitionFD; the RK4 route is always centred).
 
     Returns
     -------
@@ -280,37 +269,22 @@ def linearize(
     """
     m = _check_model(model)
     eps = _check_eps(eps)
-    nv, nu = m.nv, m.nu
-    if m.na:
-        raise ValueError(f"model must have no actuator activations (stateless actuators); got na={m.na}")
-    nx = 2 * nv
-    d = mujoco.MjData(m)
-    x0, u0 = np.zeros(nx), np.zeros(nu)
-
-    def diff(fun, n: int) -> np.ndarray:
-        cols = []
-        for j in range(n):
-            e = np.zeros(n)
-            e[j] = eps
-            fp = fun(e)
-            cols.append((fp - fun(-e)) / (2 * eps) if centered else (fp - fun(np.zeros(n))) / eps)
-        return np.column_stack(cols) if cols else np.zeros((0, 0))
-
-    A = diff(lambda e: _step_state(m, d, x0 + e, u0), nx)
-    B = diff(lambda e: _step_state(m, d, x0, u0 + e), nu).reshape(nx, nu)
-
-    def sense(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        mujoco.mj_resetData(m, d)
-        d.qpos[:] = m.qpos0 + x[:nv]
-        d.qvel[:] = x[nv:]
-        d.ctrl[:] = u
-        mujoco.mj_forward(m, d)
-        return d.sensordata.copy()
-
-    C = diff(lambda e: sense(x0 + e, u0), nx)
-    D = diff(lambda e: sense(x0, u0 + e), nu).reshape(m.nsensordata, nu)
+    dt = float(m.opt.timestep)
+    if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+        if m.na:
+            raise ValueError(f"model must have no actuator activations for the RK4 route; got na={m.na}")
+        c = continuous_linearization(m, eps=eps)
+        A, B = rk4_transition(c.A, c.B, dt)
+        return Linearization(A=A, B=B, C=c.C, D=c.D, dt=dt)
+    d = rest_data(m)
+    nx = 2 * m.nv + m.na
+    A = np.zeros((nx, nx))
+    B = np.zeros((nx, m.nu))
+    C = np.zeros((m.nsensordata, nx))
+    D = np.zeros((m.nsensordata, m.nu))
+    mujoco.mjd_transitionFD(m, d, eps, bool(centered), A, B, C, D)
     rows = _sensor_rows(m)
-    return Linearization(A=A, B=B, C=C[rows], D=D[rows], dt=float(m.opt.timestep))
+    return Linearization(A=A, B=B, C=C[rows], D=D[rows], dt=dt)
 
 
 def rk4_transition(A_c: np.ndarray, B_c: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -320,8 +294,8 @@ def rk4_transition(A_c: np.ndarray, B_c: np.ndarray, h: float) -> tuple[np.ndarr
         A = \sum_{k=0}^{4} \frac{(h A_c)^k}{k!}, \qquad
         B = h \sum_{k=0}^{3} \frac{(h A_c)^k}{(k + 1)!} B_c
 
-    (the Taylor polynomial of the exact ZOH transition to fourth order). The closed form against
-    which :func:`linearize` is checked for an RK4 model.
+    (the Taylor polynomial of the exact ZOH transition to fourth order): the closed form of
+    which :func:`linearize` builds an RK4 model's transition.
 
     Parameters
     ----------

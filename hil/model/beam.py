@@ -70,7 +70,7 @@ __all__ = [
 IO_TICK: float = 1.0 / 1024.0
 
 #: MuJoCo integrators accepted by :class:`BeamParameters` (MJCF spelling); the linearisation
-#: of :mod:`hil.linear.mujoco_model` differences ``mj_step`` itself, so it takes each of them.
+#: of :mod:`hil.linear.mujoco_model` takes each of them (RK4 through its closed-form step).
 INTEGRATORS: tuple[str, ...] = ("Euler", "implicit", "implicitfast", "RK4")
 
 _MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "flexible_beam"  # package data (models/ links here)

@@ -52,7 +52,7 @@ from sdff._validation import check_int, check_integer_ratio, check_positive
 
 from hil.model.beam import BeamParameters
 from hil.model.machine import Machine, load_machine
-from hil.plant.effects import EFFECT_IDS, Effects, FloorStream, NoiseStream, model_with_masses
+from hil.plant.effects import EFFECT_IDS, Effects, FloorStream, NoiseStream, check_physical, model_with_masses
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.plant.safety import (Fault, SafetyLimits, non_finite_reason, overcurrent_reason,
                      stroke_reason)
@@ -219,6 +219,7 @@ class PlantCore:
         fx = Effects() if effects is None else effects
         if not isinstance(fx, Effects):
             raise TypeError(f"effects must be an Effects or None; got effects={effects!r}")
+        check_physical(fx, current_limit=mach.current_limit)
         if fx.dac_resolution and not actuator.current_resolution:
             actuator = replace(actuator, current_resolution=fx.dac_resolution)
         if fx.sensor_quantization is not None:  # the ADC is the sensors' one quantiser (effects module)

@@ -52,7 +52,7 @@ import numpy as np
 
 from sdff._validation import check_int, check_nonnegative
 
-__all__ = ["Effects", "EffectRange", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES",
+__all__ = ["Effects", "EffectRange", "PhysicalLimit", "PHYSICAL_LIMITS", "check_physical", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES",
            "PROFILES", "NOMINAL", "EXPERIMENT", "profile_effects", "range_table", "NoiseStream", "FloorStream",
            "model_with_masses"]
 
@@ -153,6 +153,7 @@ class Effects:
                 raise ValueError(f"added_masses must be (mass >= 0 kg, finite x m) pairs; "
                                  f"got added_masses={self.added_masses!r}")
         set_(self, "added_masses", masses)
+        check_physical(self)
 
     # ------------------------------------------------------------------ which parts are on
     @property
@@ -212,6 +213,77 @@ class EffectRange:
     high: Any
     unit: str
     source: str
+
+
+@dataclass(frozen=True)
+class PhysicalLimit:
+    """The physical range of one :class:`Effects` value (not a draw's range: :data:`RANGES`).
+
+    A value outside it describes no machine of the kind (an amplifier that is not a current
+    loop, a delay of many controller samples, a DAC of a few levels), so it is refused before
+    anything runs. ``low`` and ``high`` bound every non-zero value; zero (the effect off) is
+    always accepted.
+    """
+
+    field: str
+    low: float
+    high: float
+    unit: str
+    why: str
+
+
+#: DAC resolution bound: at least an 8-bit converter over the amplifier's +-current limit.
+MIN_DAC_BITS: int = 8
+#: The physical range of every scalar :class:`Effects` value (:func:`check_physical`).
+PHYSICAL_LIMITS: tuple[PhysicalLimit, ...] = (
+    PhysicalLimit("actuation_delay_ticks", 0, 16, "ticks",
+                  "a real-time fieldbus loop delays a command by a few cycles"),
+    PhysicalLimit("measurement_delay_ticks", 0, 16, "ticks",
+                  "a real-time fieldbus loop delays a reading by a few cycles"),
+    PhysicalLimit("amplifier_bandwidth_hz", 100.0, 1e5, "Hz",
+                  "a current loop is at least 100 Hz (else it is not a current amplifier) and below its "
+                  "PWM frequency (at most ~100 kHz)"),
+    PhysicalLimit("dac_resolution", 0.0, 2 * 10.0 / 2**MIN_DAC_BITS, "A",
+                  f"a DAC has at least {MIN_DAC_BITS} bits over the amplifier's current range (here +-10 A; "
+                  "the machine's own limit when known)"),
+    PhysicalLimit("sensor_quantization", 0.0, 1e-5, "m",
+                  "an ADC step above 10 um would be a coarser sensor than any of these machines' (0.1-1 um)"),
+    PhysicalLimit("noise_white_std", 0.0, 1e-5, "m", "sensor noise above 10 um RMS is a broken sensor"),
+    PhysicalLimit("noise_drift_std", 0.0, 1e-5, "m", "sensor drift above 10 um RMS is a broken sensor"),
+    PhysicalLimit("noise_drift_corner_hz", 1e-3, 100.0, "Hz", "a drift is slow: its corner below 100 Hz"),
+    PhysicalLimit("floor_velocity_rms", 0.0, 8e-4, "m/s",
+                  "ISO 2631-2 / ISO 10137's workshop curve (800 um/s) bounds the floors of buildings"),
+    PhysicalLimit("kf_curvature", 0.0, 1e5, "1/m^2", "a force-stroke loss above 10 % at 1 mm stroke"),
+)
+
+
+def check_physical(fx: "Effects", *, current_limit: float | None = None) -> None:
+    """Refuse a value of ``fx`` outside its physical range (:data:`PHYSICAL_LIMITS`).
+
+    Parameters
+    ----------
+    fx : Effects
+    current_limit : float, optional
+        The machine's amplifier limit, A: the DAC's step must then be at most
+        ``2 current_limit / 2**MIN_DAC_BITS``.
+
+    Raises
+    ------
+    ValueError
+        One line naming the value, its physical range and the value received.
+    """
+    for lim in PHYSICAL_LIMITS:
+        v = getattr(fx, lim.field)
+        if v is None or v == 0 or (lim.field == "noise_drift_corner_hz" and not fx.noise_drift_std):
+            continue
+        high = lim.high
+        why = lim.why
+        if lim.field == "dac_resolution" and current_limit is not None:
+            high = 2 * float(current_limit) / 2**MIN_DAC_BITS
+            why = f"a DAC has at least {MIN_DAC_BITS} bits over the amplifier's +-{float(current_limit):g} A"
+        if not lim.low <= v <= high:
+            raise ValueError(f"{lim.field} must be 0 (off) or in [{lim.low:g}, {high:g}] {lim.unit} ({why}); "
+                             f"got {lim.field}={v!r}")
 
 
 _V16 = 3.0 / 2**16  # 16 bit over the amplifier's +-1.5 A input range
