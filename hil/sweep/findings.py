@@ -17,6 +17,13 @@ the last ``last`` trials of a campaign (measured e(t) unless said otherwise):
 
 and the fraction of draws in which each qualitative finding holds: (a) > 1, (b) > 1,
 (d) within :data:`INTERSAMPLE_TOLERANCE` of 1 on both axes, and (c) > 1 on both axes.
+
+**Per DAC class.** The DAC's word length decides the qualitative findings (docs/realism.md), so
+every fraction and median is also given per class of the draws' DAC step (:func:`dac_class`:
+"16-bit", "12-bit", "no DAC" over the machine's +-current limit). The fraction over all draws
+weights each class by its share of the draws, which is the sweep's own choice (its ``[random]``
+table's distribution of ``effects.dac_resolution``), not a property of the machine: the
+weights are reported next to it.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 __all__ = ["PAPER", "INTERSAMPLE_TOLERANCE", "FindingsError", "Finding", "load_finals", "compute_findings",
-           "findings_table", "findings_figure"]
+           "findings_table", "findings_figure", "dac_class"]
 
 #: The paper's numbers (sections 6.4-6.5); None where it gives no number.
 PAPER: dict[str, dict[str, float | None]] = {
@@ -93,6 +100,39 @@ def _final(trials: Sequence[Mapping[str, Any]], last: int) -> dict[str, dict[str
             for view in ("rms_et", "rms_et_true", "rms_ek")}
 
 
+def dac_class(step: float, current_limit: float) -> str:
+    """The class of a DAC step over the amplifier's +-``current_limit``: ``"N-bit"`` when the step is
+    ``2 current_limit / 2**N`` for an integer N (to 1 %), ``"no DAC"`` for 0, else the step in A."""
+    if not step:
+        return "no DAC"
+    bits = math.log2(2.0 * current_limit / step)
+    n = round(bits)
+    return f"{n}-bit" if abs(2.0**(bits - n) - 1.0) < 0.01 else f"DAC step {step:.3g} A"
+
+
+def _draw_dac(sc: Mapping[str, Any]) -> str:
+    """The DAC class of a point's scenario (its profile and effects, its machine's current limit)."""
+    from hil.model.machine import load_machine
+    from hil.plant.effects import profile_effects
+
+    fx = profile_effects(sc.get("profile", "ideal"), sc.get("effects") or {})
+    return dac_class(fx.dac_resolution, load_machine(sc.get("machine")).current_limit)
+
+
+def _holds(vals: Mapping[str, np.ndarray], simulation: bool) -> dict[str, float]:
+    """The fraction of draws in which each qualitative finding holds (module docstring)."""
+    holds = {"full beats diagonal in R_z (a > 1)": float(np.mean(vals["a_rz_gain"] > 1)),
+             "multirate beats backward in y (b > 1)": float(np.mean(vals["b_y_gain"] > 1)),
+             f"e(t) ~ e[k] with multirate (|ratio - 1| <= {INTERSAMPLE_TOLERANCE:g}, both axes)": float(np.mean(
+                 (np.abs(vals["d_et_over_ek_y"] - 1) <= INTERSAMPLE_TOLERANCE)
+                 & (np.abs(vals["d_et_over_ek_rz"] - 1) <= INTERSAMPLE_TOLERANCE)))}
+    if simulation:
+        for sec in ("6.4", "6.5"):
+            holds[f"experiment errors above the simulation's ({sec}, both axes)"] = float(np.mean(
+                (vals[f"c_scale_y_{sec}"] > 1) & (vals[f"c_scale_rz_{sec}"] > 1)))
+    return holds
+
+
 def _sweep_rows(root: Path) -> list[dict[str, str]]:
     from hil.sweep.table import ResultsTable
 
@@ -138,8 +178,10 @@ def load_finals(sweep_dirs: str | Path | Sequence[str | Path], last: int) -> dic
             if key is None:
                 continue
             summary = json.loads((run / "summary.json").read_text())
-            out.setdefault(int(r["sample"]), {})[key] = _final(summary["trials"], last)
-    return {s: v for s, v in sorted(out.items()) if len(v) == len(_VARIANTS)}
+            draw = out.setdefault(int(r["sample"]), {})
+            draw[key] = _final(summary["trials"], last)
+            draw.setdefault("dac", _draw_dac(sc))
+    return {s: v for s, v in sorted(out.items()) if all(k in v for k in _VARIANTS)}
 
 
 def _ratio_findings(draws: list[dict[str, Any]], view: str) -> dict[str, np.ndarray]:
@@ -192,16 +234,16 @@ def compute_findings(finals: Mapping[int, Any], simulation: Mapping[int, Any] | 
         if not np.all(np.isfinite(v)):
             raise FindingsError(f"finding {k} is not finite in every draw (a zero RMS?)")
     findings = {k: Finding(k, v, PAPER[k]["simulation"], PAPER[k]["experiment"]) for k, v in vals.items()}
-    holds = {"full beats diagonal in R_z (a > 1)": float(np.mean(vals["a_rz_gain"] > 1)),
-             "multirate beats backward in y (b > 1)": float(np.mean(vals["b_y_gain"] > 1)),
-             f"e(t) ~ e[k] with multirate (|ratio - 1| <= {INTERSAMPLE_TOLERANCE:g}, both axes)": float(np.mean(
-                 (np.abs(vals["d_et_over_ek_y"] - 1) <= INTERSAMPLE_TOLERANCE)
-                 & (np.abs(vals["d_et_over_ek_rz"] - 1) <= INTERSAMPLE_TOLERANCE)))}
-    if simulation:
-        for sec in ("6.4", "6.5"):
-            holds[f"experiment errors above the simulation's ({sec}, both axes)"] = float(np.mean(
-                (vals[f"c_scale_y_{sec}"] > 1) & (vals[f"c_scale_rz_{sec}"] > 1)))
-    return {"findings": findings, "holds": holds, "n_draws": len(draws), "view": view, "simulation": sim_out}
+    labels = np.array([d.get("dac", "no DAC") for d in draws])
+    by_dac = {}
+    for lab in sorted(set(labels), key=lambda s: (len(s), s)):
+        sel = labels == lab
+        sub = {k: v[sel] for k, v in vals.items()}
+        by_dac[str(lab)] = {"n_draws": int(sel.sum()), "weight": float(sel.mean()),
+                            "holds": _holds(sub, bool(simulation)),
+                            "median": {k: float(np.median(v)) for k, v in sub.items()}}
+    return {"findings": findings, "holds": _holds(vals, bool(simulation)), "n_draws": len(draws), "view": view,
+            "simulation": sim_out, "by_dac": by_dac}
 
 
 def _num(v: float | None) -> str:
@@ -223,6 +265,15 @@ def findings_table(result: Mapping[str, Any]) -> str:
         lines.append(f"simulation sweep: (a) {sim['a_rz_gain']:.3g}, (b) {sim['b_y_gain']:.3g}")
     lines.append("fraction of draws in which a qualitative finding holds:")
     lines += [f"  {v:6.1%}  {k}" for k, v in result["holds"].items()]
+    by = result.get("by_dac") or {}
+    if by:
+        mix = ", ".join(f"{lab} {c['weight']:.0%}" for lab, c in by.items())
+        lines.append(f"per DAC class (the all-draws fraction above weights the classes by their share of the draws, "
+                     f"the sweep's choice: {mix}):")
+        for lab, c in by.items():
+            lines.append(f"  {lab} ({c['n_draws']} draws): median (a) {c['median']['a_rz_gain']:.3g}, "
+                         f"(b) {c['median']['b_y_gain']:.3g}")
+            lines += [f"    {v:6.1%}  {k}" for k, v in c["holds"].items()]
     return "\n".join(lines)
 
 
@@ -295,6 +346,7 @@ def report(sweep_dirs: Sequence[str | Path], *, simulation: str | Path | None = 
         res = compute_findings(finals, sim, view=view)
         texts.append(findings_table(res))
         obj[label] = {"n_draws": res["n_draws"], "holds": res["holds"], "simulation": res["simulation"],
+                      "by_dac": res["by_dac"],
                       "findings": {k: f.summary() for k, f in res["findings"].items()}}
         if figure is not None and view == "rms_et":
             obj["figure"] = str(findings_figure(res, figure))

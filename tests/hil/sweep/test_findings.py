@@ -150,3 +150,34 @@ def test_cli_findings(tmp_path):
     assert len(bad.output.strip().splitlines()) == 1
     zero = CliRunner().invoke(hil.cli.main.main, ["findings", str(exp), "--last", "0"])
     assert zero.exit_code == 2
+
+
+def test_findings_per_dac_class_and_the_weighting_is_the_sweeps_share(tmp_path):
+    """4 draws with a 16-bit DAC where (a) = 10, 2 with a 12-bit DAC where (a) = 0.5: per class 100 % and
+    0 %; all draws 4/6, the 16-bit class weighted 2/3 (the sweep's choice of the DAC's distribution)."""
+    from hil.sweep.findings import dac_class
+
+    n16, n12 = 4, 2
+    vals = _values(n16 + n12, a=10.0)
+    for s in range(n16, n16 + n12):
+        vals[("diagonal", "multirate")][s] = _rms(1e-6, 0.5e-6)
+    root = write_sweep(tmp_path / "sw", vals)
+    steps = {16: 3.0 / 2**16, 12: 3.0 / 2**12}
+    rows = list(csv.DictReader(open(root / "results.csv")))
+    for r in rows:
+        sc_path = root / r["run_dir"] / "scenario.json"
+        sc = json.loads(sc_path.read_text())
+        bits = 16 if int(r["sample"]) < n16 else 12
+        sc.update(profile="ideal", effects={"dac_resolution": steps[bits]})
+        sc_path.write_text(json.dumps(sc))
+    res = compute_findings(load_finals(root, last=3))
+    by = res["by_dac"]
+    assert set(by) == {"16-bit", "12-bit"}
+    assert by["16-bit"]["n_draws"] == n16 and by["12-bit"]["n_draws"] == n12
+    assert by["16-bit"]["weight"] == pytest.approx(n16 / (n16 + n12))
+    key = "full beats diagonal in R_z (a > 1)"
+    assert by["16-bit"]["holds"][key] == 1.0 and by["12-bit"]["holds"][key] == 0.0
+    assert res["holds"][key] == pytest.approx(n16 / (n16 + n12))
+    assert by["12-bit"]["median"]["a_rz_gain"] == pytest.approx(0.5)
+    assert dac_class(0.0, 1.5) == "no DAC" and dac_class(3.0 / 2**12, 1.5) == "12-bit"
+    assert dac_class(1e-3, 1.5).startswith("DAC step")
