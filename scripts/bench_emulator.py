@@ -17,7 +17,13 @@ ratios, not the seconds, are the result):
   ``--workers`` threads, alternating; speed-up = sequential / batched wall time. The
   trials are checked to be bit-identical.
 
-Usage: ``python scripts/bench_emulator.py [--repeats 7] [--batch 8] [--workers 2] [--json]``
+* ``machines``: every machine folder's default trial (its ``[reference]``, rigid-body
+  feedforward, its committed integrator and step) on one core: simulated time over the median
+  wall time of ``emulator.run``, the real-time factor at the machine's tick.
+
+Usage: ``python scripts/bench_emulator.py [--repeats 7] [--batch 8] [--workers 2] [--only ...] [--json]
+[--write-docs | --docs-dir DIR] [--small]``; ``--write-docs`` writes ``docs/generated/bench-emulator.md``
+(``--docs-dir``: into DIR), ``--small`` is a quick check (2 repeats, a batch of 2).
 """
 
 from __future__ import annotations
@@ -28,8 +34,14 @@ import os
 import statistics
 import time
 
+import sys
+from pathlib import Path
+
 import mujoco
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docgen import markdown_table, write_fragment  # noqa: E402
 
 
 def _setup(noise: float = 0.0):
@@ -134,14 +146,87 @@ def bench_batched(repeats: int, batch: int, workers: int) -> dict:
             "repeats": repeats}
 
 
+def bench_machines(repeats: int) -> dict:
+    """Each machine's default trial on one core: the real-time factor at its tick (module docstring)."""
+    from hil.campaign.setup import TrialSetup, nominal_theta
+    from hil.model.machine import load_machine
+
+    root = Path(__file__).resolve().parents[1] / "hil" / "models"
+    out = {}
+    for folder in sorted(d for d in root.iterdir() if (d / "machine.toml").is_file()):
+        mach = load_machine(folder.name)
+        ref = {k: float(v) for k, v in mach.reference.items()}
+        st = TrialSetup.build(machine=mach, bounds={k: ref[k] for k in ("distance", "v_max", "a_max", "j_max", "s_max")
+                                                    if k in ref},
+                              duration=ref.get("duration", 2.0), t_start=ref.get("t_start", 0.25))
+        u_ff = st.structure.feedforward(st.Psi, nominal_theta(st.structure, mach))
+        m = st.emulator.machine.load_mujoco()
+        d = mujoco.MjData(m)
+        n_steps = int(round(st.n_samples * st.emulator.Ts / m.opt.timestep))
+        walls, raws = [], []
+        for _ in range(repeats + 1):  # interleaved: the trial, then raw mj_step for its number of steps
+            t0 = time.perf_counter()
+            st.emulator.run(st.reference, st.n_samples, u_ff=u_ff, controller=st.feedback.K)
+            walls.append(time.perf_counter() - t0)
+            mujoco.mj_resetData(m, d)
+            t0 = time.perf_counter()
+            mujoco.mj_step(m, d, n_steps)
+            raws.append(time.perf_counter() - t0)
+        sim = st.n_samples * st.emulator.Ts
+        integ = {int(v): k for k, v in mujoco.mjtIntegrator.__members__.items()}[int(m.opt.integrator)]
+        out[folder.name] = {"tick_hz": 1.0 / mach.tick, "integrator": integ.removeprefix("mjINT_"),
+                            "timestep_s": float(m.opt.timestep), "simulated_s": sim,
+                            "wall_s_median": statistics.median(walls[1:]),
+                            "real_time_factor": sim / statistics.median(walls[1:]),
+                            "raw_physics_share": statistics.median(r / w for r, w in zip(raws[1:], walls[1:])),
+                            "raw_real_time_factor": sim / statistics.median(raws[1:]), "nv": int(m.nv),
+                            "repeats": repeats}
+    return out
+
+
+def docs_body(res: dict) -> str:
+    """The Markdown of ``docs/generated/bench-emulator.md`` from a result (:func:`main`)."""
+    rows = []
+    if "overhead" in res:
+        o = res["overhead"]
+        rows.append(["in-process default beam trial over one raw `mj_step` call (same steps)",
+                     f"+{100 * o['loop_overhead_median']:.1f} % wall; {o['real_time_factor']:.1f}x real time; "
+                     f"{o['us_per_physics_step_raw']:.2f} us per raw step", "`--only overhead`"])
+        rows.append(["in-process trial / the loop a user would write (same model, integrator and step)",
+                     f"{o['loop_over_user_loop_median']:.2f}x the wall time (below 1: faster)", "`--only overhead`"])
+    if "batched" in res:
+        b = res["batched"]
+        rows.append([f"batched runner, {b['batch']} trials, {b['workers']} workers, over in-process",
+                     f"{b['speedup_median']:.2f}x the trials per second; bit-identical: {b['bit_identical']}",
+                     "`--only batched`"])
+    for name, m in res.get("machines", {}).items():
+        rows.append([f"`{name}` default trial on one core ({m['integrator']} at {m['timestep_s']:.4g} s, "
+                     f"tick {m['tick_hz']:g} Hz, {m['nv']} dof)",
+                     f"{m['real_time_factor']:.1f}x real time; the raw physics (mj_step alone) is "
+                     f"{100 * m['raw_physics_share']:.0f} % of it ({m['raw_real_time_factor']:.1f}x real time alone)",
+                     "`--only machines`"])
+    return (markdown_table(["what", "measured (medians of interleaved runs)", "`python scripts/bench_emulator.py`"],
+                           rows)
+            + f"\n\n1-min load {res['load_average_1min_start']:.1f} at the start, "
+              f"{res['load_average_1min_end']:.1f} at the end (a shared machine: quote the ratios).")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--only", choices=["overhead", "batched"], default=None)
+    ap.add_argument("--only", choices=["overhead", "batched", "machines"], default=None)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--write-docs", action="store_true", help="write docs/generated/bench-emulator.md")
+    ap.add_argument("--docs-dir", default=None, help="write the fragment into this folder")
+    ap.add_argument("--small", action="store_true", help="a quick check: 2 repeats, a batch of 2")
     args = ap.parse_args()
+    for flag, v in (("--repeats", args.repeats), ("--batch", args.batch), ("--workers", args.workers)):
+        if v < 1:
+            ap.error(f"{flag} must be >= 1; got {flag} {v}")
+    if args.small:
+        args.repeats, args.batch = min(args.repeats, 2), min(args.batch, 2)
     res: dict = {"load_average_1min_start": os.getloadavg()[0]}
     if args.only in (None, "batched"):
         res["batched"] = bench_batched(max(3, args.repeats // 2), args.batch, args.workers)
@@ -149,10 +234,19 @@ def main() -> None:
         if hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
         res["overhead"] = bench_overhead(args.repeats)
+    if args.only in (None, "machines"):
+        if hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
+        res["machines"] = bench_machines(args.repeats)
     res["load_average_1min_end"] = os.getloadavg()[0]
+    if args.write_docs or args.docs_dir:
+        write_fragment("bench-emulator", docs_body(res), docs_dir=args.docs_dir)
     if args.json:
         print(json.dumps(res, indent=2))
         return
+    for name, m in res.get("machines", {}).items():
+        print(f"{name}: {m['real_time_factor']:.1f}x real time at its {m['tick_hz']:g} Hz tick, one core "
+              f"({m['integrator']} at {m['timestep_s']:.4g} s)")
     if "overhead" in res:
         o = res["overhead"]
         print(f"in-process trial: {o['real_time_factor']:.1f}x real time; loop overhead over raw mj_step "

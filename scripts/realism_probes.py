@@ -18,6 +18,7 @@ the as-built residual that a rigid coupling leaves; the rest is the flexible sha
 Usage::
 
     python scripts/realism_probes.py candidates [--trials 10] [--write-docs | --docs-dir DIR] [--small]
+    python scripts/realism_probes.py ranges [--write-docs | --docs-dir DIR]
     python scripts/realism_probes.py convergence [--model-gain 1 1.5 2 3]
 
 ``--write-docs`` writes the fragments ``realism-candidates`` (the table of docs/realism.md
@@ -147,10 +148,35 @@ def shares_text(res: dict[str, dict]) -> str:
         r = res["suspension offset 4 mm alone (as built)"]["full", "multirate"]["rz"]
         d0 = asb["diagonal", "multirate"]["rz"]
         flex = max(r0 - r, 0.0)
-        lines.append(f"- So the rigid coupling of the as-built suspension offset leaves {100 * r / r0:.0f} % of the "
-                     f"as-built full-structure R_z residual; what is left for the flexible coupling is at most "
-                     f"{100 * flex / r0:.0f} % of it, i.e. {100 * flex / d0:.2g} % of the diagonal error.")
+        line = (f"- So the rigid coupling of the as-built suspension offset leaves {100 * r / r0:.0f} % of the "
+                f"as-built full-structure R_z residual; the flexible coupling leaves at most the rest, "
+                f"{100 * flex / r0:.0f} % ({flex * 1e9:.2g} nrad, {flex / d0:.2g} of the diagonal error)")
+        fs = res.get("fully symmetric + coupling masses")
+        if fs is not None:
+            g = fs["diagonal", "multirate"]["rz"] / fs["full", "multirate"]["rz"]
+            line += (f". A purely flexible coupling (the fully symmetric beam with coupling masses) leaves 1/{g:.3g} "
+                     f"of its diagonal error, so the flexible part of the as-built coupling is about "
+                     f"{g:.3g} x {flex / d0:.2g} = {100 * g * flex / d0:.2g} % of it")
+        lines.append(line + ".")
     return "\n".join(lines) if lines else "(no offset-alone rows were run)"
+
+
+def _val(v) -> str:
+    return " / ".join(f"{x:g}" for x in v) if isinstance(v, (list, tuple)) else f"{v:g}"
+
+
+def ranges_table() -> str:
+    """The range table of docs/realism.md section 2 from hil.plant.effects.RANGES (no computation)."""
+    from hil.plant.effects import PHYSICAL_LIMITS, range_table
+
+    rows = [[r["effect"], f"`{r['key']}`", _val(r["low"]), _val(r["nominal"]), _val(r["high"]), r["unit"],
+             "yes" if r["named_by_paper"] else "**no: off**", "**assumption**" if r["assumption"] else "source",
+             r["source"]] for r in range_table()]
+    head = ["effect", "value (key)", "low", "nominal", "high", "unit", "named by the paper", "basis", "source"]
+    lim = [[f"`{x.field}`", f"{x.low:g}", f"{x.high:g}", x.unit, x.why] for x in PHYSICAL_LIMITS]
+    return (markdown_table(head, rows) + "\n\nPhysical ranges (`hil.plant.effects.PHYSICAL_LIMITS`): a non-zero value "
+            "outside them is refused before anything runs.\n\n"
+            + markdown_table(["value", "low", "high", "unit", "why"], lim))
 
 
 def _converged_at(v: np.ndarray) -> int:
@@ -186,6 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--small", action="store_true", help="two rows of 4 trials (a quick check)")
     c.add_argument("--write-docs", action="store_true", help="write docs/generated/realism-*.md")
     c.add_argument("--docs-dir", default=None, help="write the fragments into this folder")
+    r = sub.add_parser("ranges", help="the range table of section 2 (from hil.plant.effects.RANGES)")
+    r.add_argument("--write-docs", action="store_true", help="write docs/generated/realism-ranges.md")
+    r.add_argument("--docs-dir", default=None, help="write the fragment into this folder")
     v = sub.add_parser("convergence", help="trials to converge per profile (section 5)")
     v.add_argument("--model-gain", type=float, nargs="+", default=[1.0])
     args = ap.parse_args(argv)
@@ -200,6 +229,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.write_docs or args.docs_dir:
             write_fragment("realism-candidates", candidates_table(res, args.trials), docs_dir=args.docs_dir)
             write_fragment("realism-shares", shares_text(res), docs_dir=args.docs_dir)
+    elif args.cmd == "ranges":
+        table = ranges_table()
+        print(table)
+        if args.write_docs or args.docs_dir:
+            write_fragment("realism-ranges", table, docs_dir=args.docs_dir)
     else:
         if not all(g > 0 for g in args.model_gain):
             ap.error(f"--model-gain values must be > 0; got {args.model_gain}")

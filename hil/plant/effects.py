@@ -52,7 +52,7 @@ import numpy as np
 
 from sdff._validation import check_int, check_nonnegative
 
-__all__ = ["Effects", "EffectRange", "PhysicalLimit", "PHYSICAL_LIMITS", "check_physical", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES",
+__all__ = ["Effects", "EffectRange", "PhysicalLimit", "PHYSICAL_LIMITS", "check_physical", "is_assumption", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES",
            "PROFILES", "NOMINAL", "EXPERIMENT", "profile_effects", "range_table", "NoiseStream", "FloorStream",
            "model_with_masses"]
 
@@ -203,7 +203,8 @@ class EffectRange:
         The range and the value of :data:`NOMINAL`, in ``unit``.
     unit : str
     source : str
-        Datasheet class, standard, or the paper's text; "assumption" where none gives a number.
+        Datasheet class, standard, or the paper's text; "assumption" where none gives a number
+        (:func:`is_assumption`).
     """
 
     effect: str
@@ -296,11 +297,13 @@ RANGES: tuple[EffectRange, ...] = (
     EffectRange("delay", "measurement_delay_ticks", 1, 1, 1, "tick (1/1024 s)",
                 "paper 6.1: EtherCAT inputs are latched at the start of the cycle that uses them (one cycle)"),
     EffectRange("amplifier", "amplifier_bandwidth_hz", 1000.0, 2000.0, 5000.0, "Hz",
-                "datasheet class: current-loop bandwidth of servo current amplifiers for low-inductance voice "
-                "coils (AVM19-5 class), 1-5 kHz; first order (assumption)"),
+                "assumption (a class range, no datasheet read): the paper names no amplifier (the AVM19-5 is the "
+                "voice coil); servo current amplifiers for low-inductance voice coils close their current loop "
+                "at 1-5 kHz; first order"),
     EffectRange("dac", "dac_resolution", _V16, _V16, 3.0 / 2**12, "A",
-                "datasheet class: EtherCAT analog output terminals have 12 or 16 bit over +-10 V (for the "
-                "amplifier's +-1.5 A command); 16 bit nominal (assumption)"),
+                "datasheet class: EtherCAT analog output terminals have 12 or 16 bit over +-10 V; assumption: "
+                "+-10 V commands +-1.5 A (the project's own current limit; the paper names neither), 16 bit "
+                "nominal; a sweep's weighting of 12 against 16 bit is its own choice"),
     EffectRange("adc", "sensor_quantization", 0.03e-6, 0.1e-6, 0.3e-6, "m",
                 "datasheet class: a 16-bit +-10 V EtherCAT analog input (0.31 mV) over a fibre-optic sensor "
                 "slope of 1-10 mV/um; the D64-NQ's slope is not in the paper (assumption)"),
@@ -311,7 +314,9 @@ RANGES: tuple[EffectRange, ...] = (
                 "assumption: slow drift of a reflectance sensor (source intensity, temperature)"),
     EffectRange("floor", "floor_velocity_rms", 3.12e-6, 12.5e-6, 50e-6, "m/s RMS, 2-40 Hz",
                 "not named by the paper (off): vibration criteria VC-E / VC-C / VC-A (3.12 / 12.5 / 50 um/s) "
-                "of precision laboratory floors (Ungar and Gordon; IEST-RP-CC012)"),
+                "of precision laboratory floors (Ungar and Gordon; IEST-RP-CC012) are one-third-octave band "
+                "limits; used here as the broadband 2-40 Hz RMS (assumption: a floor at the limit in every "
+                "band would be about 3.7x more)"),
     EffectRange("force_constant", "kf_curvature", 0.0, 1.0e4, 4.0e4, "1/m^2",
                 "not named by the paper (off): a voice coil's force-stroke curve, k_f(x) = k_f0 (1 - c x^2), "
                 "-1 % (nominal) to -4 % (high) at the 1 mm stroke (assumption; AVM19-5 stroke 5 mm)"),
@@ -362,9 +367,15 @@ EXPERIMENT: Effects = dataclasses.replace(
 _PROFILE_EFFECTS: dict[str, Effects] = {"ideal": Effects(), "experiment": EXPERIMENT}
 
 
+def is_assumption(r: EffectRange) -> bool:
+    """Whether a range rests, at least in part, on an assumption (its source says so) rather than a source."""
+    return "assumption" in r.source
+
+
 def range_table() -> list[dict[str, Any]]:
-    """:data:`RANGES` as rows (effect, key, low, nominal, high, unit, named by the paper, source)."""
-    return [{**dataclasses.asdict(r), "named_by_paper": r.effect in PAPER_NAMED} for r in RANGES]
+    """:data:`RANGES` as rows (effect, key, low, nominal, high, unit, named by the paper, assumption, source)."""
+    return [{**dataclasses.asdict(r), "named_by_paper": r.effect in PAPER_NAMED, "assumption": is_assumption(r)}
+            for r in RANGES]
 
 
 def profile_effects(profile: str = "ideal", switches: Mapping[str, Any] | None = None) -> Effects:
