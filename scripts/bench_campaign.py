@@ -3,7 +3,9 @@
 the emulator, and the campaign's wall time with and without Rerun streaming.
 
 Usage: ``python scripts/bench_campaign.py [--trials 20] [--repeats 3] [--out runs/bench] [--json]``
-or ``python scripts/bench_campaign.py --startup [--repeats 5] [--before /work/main] [--json]``
+or ``python scripts/bench_campaign.py --startup [--repeats 5] [--before /work/main] [--json]``;
+``--write-docs`` writes ``docs/generated/bench-campaign.md`` (the matrix) or, with ``--startup``,
+``docs/generated/bench-startup.md``; ``--docs-dir DIR`` writes into DIR.
 
 ``--startup``: the default 20-trial campaign from the shell (``python -m hil.cli campaign``),
 wall time over its own physics time (``summary.json`` ``timing.physics_s``), and the
@@ -36,6 +38,9 @@ from pathlib import Path
 from hil.campaign.learn import run_campaign
 from hil.campaign.figures import compare_figure
 from hil.campaign.scenario import resolve_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docgen import markdown_table, write_fragment  # noqa: E402
 
 
 # a campaign in a child process: wall of the whole process (imports included) is measured by
@@ -120,6 +125,7 @@ def startup(args: argparse.Namespace) -> None:
            "in_process_writes": {k: {"wall_s": med(r["wall_s"] for r in v), "writes_s": med(r["writes_s"] for r in v),
                                      "writes_fraction": med(r["writes_fraction"] for r in v),
                                      "load1": [r["load1"] for r in v]} for k, v in inproc.items()}}
+    _write_docs(args, "bench-startup", docs_startup(res))
     if args.json:
         print(json.dumps(res, indent=2))
         return
@@ -132,6 +138,51 @@ def startup(args: argparse.Namespace) -> None:
               f"= {v['writes_fraction']:.1%}; 1-min load {v['load1']}")
 
 
+# ---------------------------------------------------------------------- docs (generated fragments)
+_RUN_LABELS = {("diagonal", "multirate"): "diagonal structure (57), multirate ZOH",
+               ("full", "multirate"): "full structure (58), multirate ZOH",
+               ("full", "backward"): "full structure (58), backward"}
+
+
+def docs_matrix(res: dict) -> str:
+    """``bench-campaign.md``: the final-trial matrix and the two gains (the main mode's result)."""
+    rows = [[_RUN_LABELS[r["structure"], r["differentiator"]],
+             f"{r['quantization'] * 1e6:g} um quantization" if r["quantization"] else "ideal",
+             f"{r['rms_et']['y']:.2g}", f"{r['rms_et']['rz']:.2g}"] for r in res["matrix"]]
+    q1, q0 = res.get("ratios_q1e-06", {}), res.get("ratios_q0", {})
+    text = markdown_table(["run", "sensor", "RMS e(t) y [m]", "RMS e(t) R_z [rad]"], rows)
+    if q1 and q0:
+        text += (f"\n\nInteraction compensation lowers the final R_z error "
+                 f"{q1['rz_diagonal_over_full_et']:,.0f}x with 1 um quantization and "
+                 f"{q0['rz_diagonal_over_full_et']:,.0f}x without; the multirate ZOH differentiator lowers the y "
+                 f"error {q1['y_backward_over_multirate_et']:.2g}x with quantization and "
+                 f"{q0['y_backward_over_multirate_et']:.2g}x without (final trial of {res['trials']}).")
+    w = res.get("wall_s_median")
+    if w:
+        text += (f" Campaign wall time in process (median of the repeats, {res['trials']} trials): rerun off "
+                 f"{w['off']:.2f} s, rerun save {w['save']:.2f} s; sinks {100 * res['rerun_over_physics_median']:.1f} "
+                 f"% of the physics time (every sink: the Rerun stream and the run folder).")
+    return text
+
+
+def docs_startup(res: dict) -> str:
+    """``bench-startup.md``: the shell campaign's wall time over its physics (the ``--startup`` result)."""
+    rows = [[k, f"{v['wall_s']:.2f}", f"{v['physics_s']:.2f}", f"{v['wall_over_physics']:.2f}x",
+             ", ".join(f"{x:.1f}" for x in v["load1"])] for k, v in res["shell"].items()]
+    text = (f"`hil campaign` from the shell, {res['trials']} trials, medians of {res['repeats']} interleaved "
+            "rounds:\n\n" + markdown_table(["variant", "wall [s]", "physics [s]", "wall / physics", "1-min load"],
+                                              rows))
+    for k, v in res["in_process_writes"].items():
+        text += (f"\n\nRun-folder writes in process ({k}): {v['writes_s'] * 1e3:.1f} ms of {v['wall_s']:.2f} s "
+                 f"({v['writes_fraction']:.1%}).")
+    return text
+
+
+def _write_docs(args: argparse.Namespace, name: str, body: str) -> None:
+    if args.write_docs or args.docs_dir:
+        write_fragment(name, body, docs_dir=args.docs_dir)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=20)
@@ -140,7 +191,11 @@ def main() -> None:
     ap.add_argument("--startup", action="store_true", help="the start-up and run-folder-write benchmark only")
     ap.add_argument("--before", type=Path, default=None, help="with --startup: a checkout to compare against")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--write-docs", action="store_true", help="write the docs fragment (docs/generated)")
+    ap.add_argument("--docs-dir", default=None, help="write the docs fragment into this folder")
     args = ap.parse_args()
+    if args.trials < 1 or args.repeats < 1:
+        ap.error(f"--trials and --repeats must be >= 1; got --trials {args.trials} --repeats {args.repeats}")
     if args.startup:
         if args.out.exists():
             shutil.rmtree(args.out)
@@ -173,7 +228,7 @@ def main() -> None:
                              rerun="off" if mode == "off" else f"save={d / 'campaign.rrd'}")
             walls[mode].append(time.perf_counter() - t0)
             if mode == "save":
-                fractions.append(s["timing"]["rerun_s"] / s["timing"]["physics_s"])
+                fractions.append(s["timing"]["sinks_s"] / s["timing"]["physics_s"])  # every sink
     res = {
         "matrix": matrix,
         "figure": str(fig),
@@ -188,6 +243,7 @@ def main() -> None:
             "rz_diagonal_over_full_et": d["rms_et"]["rz"] / f["rms_et"]["rz"],
             "y_backward_over_multirate_et": b["rms_et"]["y"] / f["rms_et"]["y"],
         }
+    _write_docs(args, "bench-campaign", docs_matrix(res))
     if args.json:
         print(json.dumps(res, indent=2))
         return
