@@ -1,7 +1,8 @@
 # The documentation site: `mkdocs build --strict` (scripts/test runs it; a warning fails).
-# Navigation is automatic (folders are sections, files in name order, index.md first), so a
-# new page under docs/ needs no edit here. The API reference is generated from the
-# docstrings at build time (docs/gen_api.py), the CLI reference from the click commands.
+# Navigation: docs/SUMMARY.md (mkdocs-literate-nav), in a newcomer's order; a page missing there
+# fails the strict build. The API reference is generated from the docstrings at build time
+# (docs/gen_api.py; docs/griffe_rst.py renders their reST roles and math), the CLI reference
+# from the click commands (docs/gen_cli.py). scripts/check_site.py then checks the built HTML.
 site_name: sdff-hil
 site_description: Fixed-structure sampled-data feedforward with ILC, and a MuJoCo HIL emulator of a flexible-beam machine
 docs_dir: docs
@@ -13,10 +14,11 @@ markdown_extensions:
   - toc:
       permalink: true
   - tables
-  - fenced_code
+  - pymdownx.superfences   # fences inside list items too
   - admonition
   - attr_list
-  - mkdocs-click
+  - pymdownx.arithmatex:
+      generic: true
   # generated fragments (docs/generated/, written by scripts through scripts/_docgen.py):
   #   --8<-- "generated/<name>.md"
   - pymdownx.snippets:
@@ -27,12 +29,17 @@ plugins:
   - gen-files:
       scripts:
         - docs/gen_api.py
+        - docs/gen_cli.py
+  - literate-nav:
+      nav_file: SUMMARY.md
   - mkdocstrings:
       default_handler: python
       handlers:
         python:
           paths: [.]
           options:
+            extensions:
+              - docs/griffe_rst.py:RstToMarkdown
             docstring_style: numpy
             show_source: false
             show_root_heading: true
@@ -50,7 +57,13 @@ validation:
     anchors: warn
     absolute_links: warn
     unrecognized_links: warn
+extra_javascript:
+  - js/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
 exclude_docs: |
   gen_api.py
+  gen_cli.py
+  griffe_rst.py
+  SUMMARY.md
   generated/
   sweep.toml

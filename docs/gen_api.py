@@ -12,6 +12,7 @@ import mkdocs_gen_files
 
 ROOT = Path(__file__).resolve().parents[1]
 
+nav: list[str] = []
 for top in ("sdff", "hil"):
     packages: dict[str, list[str]] = {}
     for path in sorted((ROOT / top).rglob("*.py")):
@@ -29,8 +30,13 @@ for top in ("sdff", "hil"):
         if parts[:2] == ["hil", "models"]:  # machine folders: data and hooks, documented by their READMEs
             continue
         packages.setdefault(pkg, []).append(".".join(parts))
-    for pkg, modules in sorted(packages.items()):
+    for pkg, modules in sorted(packages.items(), key=lambda kv: (kv[0] != top, kv[0])):
+        nav.append(f"* [{pkg}]({pkg}.md)")
         with mkdocs_gen_files.open(f"reference/api/{pkg}.md", "w") as f:
             f.write(f"# `{pkg}`\n\n")
             for m in modules:
                 f.write(f"::: {m}\n\n")
+
+# the API section's order in the navigation (mkdocs-literate-nav): each package, then its subpackages
+with mkdocs_gen_files.open("reference/api/SUMMARY.md", "w") as f:
+    f.write("\n".join(nav) + "\n")

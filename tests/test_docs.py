@@ -19,7 +19,7 @@ def test_readme_links_resolve_and_it_stays_short():
 
 def test_every_docs_page_has_one_title():
     for page in sorted((ROOT / "docs").rglob("*.md")):
-        if "generated" in page.relative_to(ROOT / "docs").parts:
+        if "generated" in page.relative_to(ROOT / "docs").parts or page.name == "SUMMARY.md":
             continue  # fragments included by pages (scripts/_docgen.py), not pages
         lines = page.read_text().splitlines()
         assert lines and lines[0].startswith("# "), f"{page} must start with a '# ' title"

@@ -460,7 +460,13 @@ def rerun_hint(path: str | Path) -> str:
     if has_display():
         return f"open the recording: .venv/bin/rerun {path}"
     return (f"open the recording (no display here): .venv/bin/rerun --serve-web {path}, then browse "
-            f"http://127.0.0.1:9090 (from another machine: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST)")
+            f"{WEB_VIEWER_URL} (from another machine: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST)")
+
+
+#: The address that opens a recording served by ``rerun --serve-web FILE`` (the web viewer on
+#: 9090 told where the data is: its gRPC proxy on 9876); the bare http://127.0.0.1:9090 shows
+#: Rerun's welcome page without the data.
+WEB_VIEWER_URL = "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A9876%2Fproxy"
 
 
 def _closing_lines(summary: dict, rerun_mode: str) -> None:
@@ -590,7 +596,7 @@ SERVE_MAX_DURATION = 30 * 86400.0
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, progress, transfer,
           as_json) -> None:
-    """Run one ILC campaign per point of SPEC.toml on a Dask cluster (format: README, "Sweeps").
+    """Run one ILC campaign per point of SPEC.toml on a Dask cluster (format: docs/tutorials/sweep.md).
 
     Exit status: 0 every point done, 3 some points failed (their reasons are in
     results.csv), 130 interrupted (continue with --resume --out SWEEP_DIR).
@@ -708,7 +714,7 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
     Prints 'hil serve: listening on udp://HOST:PORT (MODE)' on stderr when ready and, at
     exit (SIGINT / SIGTERM / --duration), the statistics as one JSON object on stdout.
     Every mistake in the options ends in one error line and exit code 2 before anything
-    is bound or computed. Protocol: README.md (section "Hardware in the loop").
+    is bound or computed. Protocol: docs/guide/udp-protocol.md.
     """
     import math
     import os

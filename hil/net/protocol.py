@@ -4,7 +4,7 @@ Every packet starts with the four ASCII bytes ``b"HILB"`` (the magic), a protoco
 byte and a packet type byte. All multi-byte fields are **little-endian**; sensor values,
 times and currents are IEEE-754 float64 so that a lockstep trial through the server
 equals the in-process emulator bit for bit. Layouts (``struct`` formats, byte offsets)
-are tabulated in the README (section "Hardware in the loop"); this module is the single
+are tabulated in docs/guide/udp-protocol.md; this module is the single
 implementation used by the server (:mod:`hil.net.server`) and the client (:mod:`hil.net.client`).
 
 Versions

@@ -1,7 +1,7 @@
 """The emulated machine as a plant process on UDP (``hil serve``): hardware-in-the-loop.
 
 An external controller drives the MuJoCo beam over the binary protocol of
-:mod:`hil.net.protocol` (documented in the README (section "Hardware in the loop")). One server
+:mod:`hil.net.protocol` (documented in docs/guide/udp-protocol.md). One server
 process runs many trials: a RESET packet starts a new trial from rest.
 
 Modes
