@@ -43,7 +43,7 @@
               <geom name="end_block1" type="box" size="0.02 0.04 0.025" rgba="0.4 0.4 0.45 1"/>
               <body name="slider1" pos="0 0 -0.05">
                 <joint name="connection1" type="slide" axis="0 1 0" stiffness="2000000.0" damping="120.0"/>
-                <inertial pos="0 0 0" mass="0.8" diaginertia="0.001 0.001 0.001"/>
+                <inertial pos="0 0 0" mass="0.8" diaginertia="0.001 0.001 1e-12"/>
                 <geom name="slider1" type="box" size="0.04 0.05 0.015" rgba="0.8 0.45 0.2 1"/>
                 <site name="slider1" pos="0 0 0"/>
               </body>
@@ -68,7 +68,7 @@
               <geom name="end_block2" type="box" size="0.02 0.04 0.025" rgba="0.4 0.4 0.45 1"/>
               <body name="slider2" pos="0 0 -0.05">
                 <joint name="connection2" type="slide" axis="0 1 0" stiffness="2000000.0" damping="120.0"/>
-                <inertial pos="0 0 0" mass="0.8" diaginertia="0.001 0.001 0.001"/>
+                <inertial pos="0 0 0" mass="0.8" diaginertia="0.001 0.001 1e-12"/>
                 <geom name="slider2" type="box" size="0.04 0.05 0.015" rgba="0.8 0.45 0.2 1"/>
                 <site name="slider2" pos="0 0 0"/>
               </body>

@@ -70,7 +70,7 @@ def fe_matrices(p: GantryParameters | None = None, *, n_elements: int = 12) -> d
     for j, (node, u) in enumerate(((0, nb), (x.size - 1, nb + 1))):
         w, th = 2 * node, 2 * node + 1
         M[w, w] += p.end_block_mass
-        M[th, th] += p.end_block_inertia + p.slider_inertia  # both turn with the beam's end (as the MJCF)
+        M[th, th] += p.end_block_inertia  # the slider's yaw is held by its rail (a moment-free pivot)
         M[u, u] += p.slider_mass
         for (a, b), sign in (((w, w), 1), ((u, u), 1), ((w, u), -1), ((u, w), -1)):
             K[a, b] += sign * p.connection_stiffness

@@ -27,7 +27,12 @@ from typing import Any, Mapping
 import numpy as np
 
 __all__ = ["GantryParameters", "generate_mjcf", "decoupling_matrices", "machine_from_parameters",
-           "parameters_from", "X_C_LIMIT_FRACTION"]
+           "parameters_from", "X_C_LIMIT_FRACTION", "HELD_YAW_INERTIA"]
+
+#: The slider's z inertia in the MJCF, kg m^2: numerically zero. A slider whose yaw the rail holds,
+#: joined by a moment-free pivot, takes no part in the crossbeam's rotation; a joint-less slider
+#: without z inertia that turns with the crossbeam's end has the same equations of motion.
+HELD_YAW_INERTIA: float = 1e-12
 
 #: The carriage's parking range, as a fraction of the crossbeam's half-length (the issue: about +-0.3).
 X_C_LIMIT_FRACTION: float = 0.3
@@ -57,7 +62,10 @@ class GantryParameters:
         its inertia about its own z axis, kg m^2.
     slider_mass, slider_inertia : float
         Each motor slider (moving coil, guide carriage, plate, encoder read head), kg, and its
-        inertia about its own z axis, kg m^2 (it turns with the crossbeam's end).
+        inertia about its own z axis, kg m^2. The profile rail holds the slider's yaw and the end
+        block's pivot lets the crossbeam's end turn against it, so the slider's rotary inertia
+        adds nothing to the crossbeam (the MJCF gives it a numerically zero z inertia:
+        :data:`HELD_YAW_INERTIA`).
     carriage_mass, carriage_inertia : float
         The parked x-carriage (with its head), kg, and its inertia about its own z axis, kg m^2.
     connection_stiffness, connection_damping : float
@@ -154,7 +162,7 @@ class GantryParameters:
         L = self.span
         beam = self.mass_per_length * L * ((L**2 + self.tube_y**2) / 12.0 + x**2)  # the segments' I_zz summed
         ends = (2 * (self.end_block_mass + self.slider_mass) * ((L / 2) ** 2 + x**2)
-                + 2 * (self.end_block_inertia + self.slider_inertia))
+                + 2 * (self.end_block_inertia + HELD_YAW_INERTIA))  # the sliders' own yaw is held by the rails
         return beam + ends + self.carriage_inertia + self.carriage_mass * (self.x_c - x) ** 2
 
     @property
@@ -237,7 +245,7 @@ def _segment_contents(p: GantryParameters, k: int, x_mid: float, ind: str, m: fl
                 f'{ind}    <joint name="connection{side}" type="slide" axis="0 1 0" '
                 f'stiffness="{_f(p.connection_stiffness)}" damping="{_f(p.connection_damping)}"/>',
                 f'{ind}    <inertial pos="0 0 0" mass="{_f(p.slider_mass)}" diaginertia="{_f(p.slider_inertia)} '
-                f'{_f(p.slider_inertia)} {_f(p.slider_inertia)}"/>',
+                f'{_f(p.slider_inertia)} {_f(HELD_YAW_INERTIA)}"/>',
                 f'{ind}    <geom name="slider{side}" type="box" size="0.04 0.05 0.015" rgba="0.8 0.45 0.2 1"/>',
                 f'{ind}    <site name="slider{side}" pos="0 0 0"/>',
                 f"{ind}  </body>",
