@@ -41,7 +41,10 @@ def test_zoh_holds_each_command_exactly_8_ticks(emu):
         mujoco.mj_step1(m, d)  # the reading of tick i: the state at t_i, before its command acts
         np.testing.assert_array_equal(d.sensordata[emu.sensor_index], tr.sensors_true_fine[i])
         d.ctrl[:] = kf * applied[i]
-        mujoco.mj_step2(m, d)
+        if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:  # mj_step2 would integrate with Euler:
+            mujoco.mj_step(m, d)  # a whole step from the state mj_step1 evaluated (hil/plant/core.py)
+        else:
+            mujoco.mj_step2(m, d)
         mujoco.mj_step(m, d, emu.substeps - 1)
     assert emu.ticks_per_sample == 8 and emu.substeps * emu.model.opt.timestep == pytest.approx(1 / 1024)
 
