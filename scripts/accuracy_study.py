@@ -11,8 +11,10 @@ steps per I/O tick), the machine's MJCF ``<option>`` is changed in a copy of its
   machine's default structure (58) and multirate differentiator (23)) is run; its final
   residual is the mean true RMS e(t) of the last (up to) three trials, its error the
   difference to the reference setting's final residual, per axis;
-* **cost**: the wall time of one trial's ``emulator.run`` (median of ``--repeats`` after one
-  warm-up, one thread) per simulated second; ``x real time`` is its inverse.
+* **cost**: the CPU time of this thread for one trial's ``emulator.run`` (median of ``--repeats``
+  after one warm-up) per simulated second; ``x real time`` is its inverse, what one free core
+  would reach. CPU time, not wall time, so that a shared, loaded machine does not decide the
+  choice (wall time on such a machine is several times the CPU time).
 
 The **reference** is RK4 at a step ``--ref-factor`` (16) times finer than the finest setting of
 the machine's grid. A setting **passes** when, on every judged axis, both errors are below
@@ -107,9 +109,9 @@ def nominal_trial(folder: str, repeats: int) -> dict:
     u_ff = st.structure.feedforward(st.Psi, nominal_theta(st.structure, mach))
     times, tr = [], None
     for _ in range(repeats + 1):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         tr = st.emulator.run(st.reference, st.n_samples, u_ff=u_ff, controller=st.feedback.K)
-        times.append(time.perf_counter() - t0)
+        times.append(time.thread_time() - t0)
     sim = st.n_samples * st.emulator.Ts
     e = np.asarray(tr.e_fine_true, dtype=float)
     return {"e": e, "aborted": bool(tr.aborted) or not np.isfinite(e).all(),
@@ -184,7 +186,7 @@ def machine_table(res: dict) -> str:
     axes, units = res["axes"], res["units"]
     header = ["integrator", "timestep [s]", "steps / tick",
               "nominal-trial error (RMS, " + ", ".join(f"{a} [{u}]" for a, u in zip(axes, units)) + ")",
-              "final-residual error", "max error / residual", "cost [s per simulated s]", "x real time", "passes"]
+              "final-residual error", "max error / residual", "cost [CPU s per simulated s]", "x real time (one core)", "passes"]
     rows = []
     for r in res["rows"]:
         if not r["stable"]:

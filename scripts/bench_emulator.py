@@ -163,22 +163,24 @@ def bench_machines(repeats: int) -> dict:
         m = st.emulator.machine.load_mujoco()
         d = mujoco.MjData(m)
         n_steps = int(round(st.n_samples * st.emulator.Ts / m.opt.timestep))
-        walls, raws = [], []
+        walls, raws, cpus = [], [], []
         for _ in range(repeats + 1):  # interleaved: the trial, then raw mj_step for its number of steps
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             st.emulator.run(st.reference, st.n_samples, u_ff=u_ff, controller=st.feedback.K)
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.thread_time() - c0)
             mujoco.mj_resetData(m, d)
-            t0 = time.perf_counter()
+            c0 = time.thread_time()
             mujoco.mj_step(m, d, n_steps)
-            raws.append(time.perf_counter() - t0)
+            raws.append(time.thread_time() - c0)
         sim = st.n_samples * st.emulator.Ts
         integ = {int(v): k for k, v in mujoco.mjtIntegrator.__members__.items()}[int(m.opt.integrator)]
         out[folder.name] = {"tick_hz": 1.0 / mach.tick, "integrator": integ.removeprefix("mjINT_"),
                             "timestep_s": float(m.opt.timestep), "simulated_s": sim,
                             "wall_s_median": statistics.median(walls[1:]),
                             "real_time_factor": sim / statistics.median(walls[1:]),
-                            "raw_physics_share": statistics.median(r / w for r, w in zip(raws[1:], walls[1:])),
+                            "cpu_real_time_factor": sim / statistics.median(cpus[1:]),
+                            "raw_physics_share": statistics.median(r / c for r, c in zip(raws[1:], cpus[1:])),
                             "raw_real_time_factor": sim / statistics.median(raws[1:]), "nv": int(m.nv),
                             "repeats": repeats}
     return out
@@ -202,8 +204,9 @@ def docs_body(res: dict) -> str:
     for name, m in res.get("machines", {}).items():
         rows.append([f"`{name}` default trial on one core ({m['integrator']} at {m['timestep_s']:.4g} s, "
                      f"tick {m['tick_hz']:g} Hz, {m['nv']} dof)",
-                     f"{m['real_time_factor']:.1f}x real time; the raw physics (mj_step alone) is "
-                     f"{100 * m['raw_physics_share']:.0f} % of it ({m['raw_real_time_factor']:.1f}x real time alone)",
+                     f"{m['real_time_factor']:.1f}x real time (wall), {m['cpu_real_time_factor']:.1f}x in CPU time; "
+                     f"the raw physics (mj_step alone) is {100 * m['raw_physics_share']:.0f} % of the CPU time "
+                     f"({m['raw_real_time_factor']:.1f}x real time alone)",
                      "`--only machines`"])
     return (markdown_table(["what", "measured (medians of interleaved runs)", "`python scripts/bench_emulator.py`"],
                            rows)
@@ -245,7 +248,8 @@ def main() -> None:
         print(json.dumps(res, indent=2))
         return
     for name, m in res.get("machines", {}).items():
-        print(f"{name}: {m['real_time_factor']:.1f}x real time at its {m['tick_hz']:g} Hz tick, one core "
+        print(f"{name}: {m['real_time_factor']:.1f}x real time (wall; {m['cpu_real_time_factor']:.1f}x in CPU time) "
+              f"at its {m['tick_hz']:g} Hz tick, one core "
               f"({m['integrator']} at {m['timestep_s']:.4g} s)")
     if "overhead" in res:
         o = res["overhead"]
