@@ -85,15 +85,17 @@ def bench_overhead(repeats: int) -> dict:
     Tu, Ty = decoupling_matrices(setup.emulator.params)
     K = controller_matrices(setup.feedback.K, runner.Ts)
     r = setup.reference(np.arange(setup.n_samples) * runner.Ts)
-    loop, raw, user = [], [], []
+    loop, raw, user, loop_cpu, user_cpu = [], [], [], [], []
     runner.run_emulator_trial(u_ff)  # warm-up
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         runner.run_emulator_trial(u_ff)
         loop.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        loop_cpu.append(time.thread_time() - c0)
+        t0, c0 = time.perf_counter(), time.thread_time()
         _user_loop(core.model, K, r, u_ff, runner.fine, core.substeps, Tu, Ty, core.sensor_index)
         user.append(time.perf_counter() - t0)
+        user_cpu.append(time.thread_time() - c0)
         core.start(0)
         core.data.ctrl[:] = 0.01
         t0 = time.perf_counter()
@@ -108,6 +110,7 @@ def bench_overhead(repeats: int) -> dict:
         "loop_overhead_of_medians": statistics.median(loop) / statistics.median(raw) - 1.0,
         "user_loop_wall_s_median": statistics.median(user),
         "loop_over_user_loop_median": statistics.median(a / b for a, b in zip(loop, user)),
+        "loop_over_user_loop_cpu_median": statistics.median(a / b for a, b in zip(loop_cpu, user_cpu)),
         "real_time_factor": sim / statistics.median(loop),
         "us_per_physics_step_raw": 1e6 * statistics.median(raw) / n_steps, "repeats": repeats,
     }
@@ -195,7 +198,8 @@ def docs_body(res: dict) -> str:
                      f"+{100 * o['loop_overhead_median']:.1f} % wall; {o['real_time_factor']:.1f}x real time; "
                      f"{o['us_per_physics_step_raw']:.2f} us per raw step", "`--only overhead`"])
         rows.append(["in-process trial / the loop a user would write (same model, integrator and step)",
-                     f"{o['loop_over_user_loop_median']:.2f}x the wall time (below 1: faster)", "`--only overhead`"])
+                     f"{o['loop_over_user_loop_median']:.2f}x the wall time, {o['loop_over_user_loop_cpu_median']:.2f}x "
+                     "the CPU time (below 1: faster)", "`--only overhead`"])
     if "batched" in res:
         b = res["batched"]
         rows.append([f"batched runner, {b['batch']} trials, {b['workers']} workers, over in-process",
@@ -257,7 +261,8 @@ def main() -> None:
               f"{100 * o['loop_overhead_median']:.1f} % (median of {o['repeats']} interleaved pairs; "
               f"{o['us_per_physics_step_raw']:.2f} us per raw physics step)")
         print(f"in-process trial / the loop a user would write (same model, numpy controller at 128 Hz, ZOH): "
-              f"{o['loop_over_user_loop_median']:.2f}x (median of {o['repeats']} interleaved pairs)")
+              f"{o['loop_over_user_loop_median']:.2f}x wall, {o['loop_over_user_loop_cpu_median']:.2f}x CPU time "
+              f"(median of {o['repeats']} interleaved pairs)")
     if "batched" in res:
         b = res["batched"]
         print(f"batched runner: {b['speedup_median']:.2f}x the trials per second of in-process "

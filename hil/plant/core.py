@@ -68,9 +68,19 @@ _ROLL_ROWS = 4096  # open-ended trials: tape rows before the tape is rolled over
 # the served plant allocates it at every RESET, inside its real-time loop)
 
 
+_STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL
+
+
 def _rk4_step2(m: Any, d: Any) -> None:
-    """``mj_step2`` for an RK4 model: one whole RK4 step (``mj_step2`` alone would use Euler)."""
-    mujoco.mj_step(m, d)
+    """``mj_step2`` for an RK4 model: the rest of one whole RK4 step (``mj_step2`` alone would use Euler).
+
+    ``mj_step1`` has computed the position and velocity stages of the state; ``mj_step`` would
+    compute them again. The acceleration stage, the check and the RK4 update are what is left
+    (the same calls as ``mj_step``, so the same state bit for bit, tested).
+    """
+    mujoco.mj_forwardSkip(m, d, _STAGE_VEL, 0)
+    mujoco.mj_checkAcc(m, d)
+    mujoco.mj_RungeKutta(m, d, 4)
 
 
 class Block(NamedTuple):
