@@ -6,7 +6,7 @@ Three views of the same 2x2 decoupled plant (F_y, T_z) -> (y, R_z):
    feedback, two experiments, one per input), nonparametric estimate
    ``G(f_k) = Y(f_k) U(f_k)^{-1}`` at the excited DFT bins of the 128 Hz samples, averaged
    over steady-state periods;
-2. **MuJoCo linearisation** (``mjd_transitionFD`` at rest), one physics step lifted to the
+2. **MuJoCo linearisation** (:func:`hil.linear.mujoco_model.linearize` at rest: RK4's closed-form step), one physics step lifted to the
    controller period: ``(A^n, sum_j A^j B)`` for the ``n`` physics steps in Ts, which is the
    exact ZOH-at-Ts equivalent of the linearised physics;
 3. **Linear model** from Euler-Bernoulli finite elements (:mod:`hil.linear.euler_bernoulli`),
