@@ -654,6 +654,42 @@ def findings(sweep_dirs, sim_dir, last, figure, as_json) -> None:
     emit_json(obj) if as_json else click.echo(text)
 
 
+def _check_cpus(ctx, param, value):
+    from hil.net.realtime import parse_cpus
+
+    if value is None:
+        return None
+    try:
+        return parse_cpus(value, option="--cpu")
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+
+
+def realtime_options(f):
+    """The real-time options of a loop (hil.net.realtime.RealtimeOptions): class, memory, CPUs, gc, margin."""
+    from hil.net.realtime import DEFAULT_MIN_MARGIN
+
+    for opt in reversed((
+        click.option("--rt-priority", type=click.IntRange(1, 99), default=None,
+                     help="Run under a real-time scheduling class at this priority (needs CAP_SYS_NICE or "
+                          "ulimit -r of at least it) [the ordinary class]."),
+        click.option("--rt-policy", type=click.Choice(["fifo", "rr"]), default="fifo", show_default=True,
+                     help="The real-time class of --rt-priority: SCHED_FIFO or SCHED_RR."),
+        click.option("--mlock", is_flag=True,
+                     help="Lock the process's memory (mlockall; needs CAP_IPC_LOCK or a large ulimit -l)."),
+        click.option("--cpu", "cpus", default=None, metavar="LIST", callback=_check_cpus,
+                     help="Run only on these CPUs, e.g. 1 or 2-3 (an isolated CPU is best) [any]."),
+        click.option("--gc-freeze/--no-gc-freeze", default=True, show_default=True,
+                     help="Keep Python's cyclic garbage collector out of the loop (collected and frozen "
+                          "before it, off during it)."),
+        click.option("--min-margin", type=FiniteFloat(0, 1e6), default=DEFAULT_MIN_MARGIN, show_default=True,
+                     help="Realtime: refuse a machine whose physics runs less than this many times faster "
+                          "than its tick (measured at start); 0 never refuses."),
+    )):
+        f = opt(f)
+    return f
+
+
 def _check_bind(ctx, param, value):
     from hil.net.protocol import resolve_host
 
@@ -701,14 +737,22 @@ def _check_bind(ctx, param, value):
               help="Clipped for more than this many consecutive ticks trips OVERCURRENT.")
 @click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects.")
+@realtime_options
 def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command_window_ms, spin_us, duration,
-          quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile) -> None:
+          quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile, rt_priority,
+          rt_policy, mlock, cpus, gc_freeze, min_margin) -> None:
     """Serve the emulated machine over UDP for an external controller (hardware in the loop).
 
     Prints 'hil serve: listening on udp://HOST:PORT (MODE)' on stderr when ready and, at
     exit (SIGINT / SIGTERM / --duration), the statistics as one JSON object on stdout.
     Every mistake in the options ends in one error line and exit code 2 before anything
     is bound or computed. Protocol: README.md (section "Hardware in the loop").
+
+    Real time (docs/guide/real-time.md): in realtime mode the server first times the
+    machine's physics and refuses (exit 2) a machine whose margin (tick period / physics
+    cost per tick) is below --min-margin; --rt-priority, --mlock and --cpu ask the kernel
+    for a real-time class, locked memory and CPUs, each refused in one line naming the
+    missing permission (exit 2); the line 'hil serve: real time: ...' states what it got.
     """
     import math
     import os
@@ -766,8 +810,14 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
                                               current_limit=p.current_limit if current_limit is None else current_limit,
                                               max_saturated_ticks=max_saturated_ticks),
                        effects=profile_effects(profile))
+    from hil.net.realtime import MarginRefused, RealtimeOptions, RealtimeRefused
+
+    rt = RealtimeOptions(rt_priority=rt_priority, rt_policy=rt_policy, mlock=mlock, cpus=cpus,
+                         gc_freeze=gc_freeze, min_margin=min_margin)
     try:
-        run_server(config, emu)
+        run_server(config, emu, realtime=rt)
+    except (RealtimeRefused, MarginRefused) as exc:
+        raise BadInput(str(exc)) from None
     except OSError as exc:
         raise click.ClickException(str(exc)) from None
 

@@ -512,11 +512,17 @@ class UdpPort:
     period_lockstep : bool or None
         Lockstep: one HOLD per :meth:`hold` (``None``: whenever the server offers it;
         ``True``: require it; ``False``: one COMMAND per tick).
+    realtime : hil.net.realtime.RealtimeOptions, optional
+        What the client's loop asks of the kernel (real-time class, locked memory, CPUs:
+        :func:`hil.net.realtime.apply_realtime`, undone by :meth:`close`) and whether each
+        trial runs with the garbage collector quiet (``gc_freeze``); a refusal is a
+        :class:`hil.net.realtime.RealtimeRefused` naming the missing permission. What it got:
+        :attr:`realtime_report`.
     """
 
     def __init__(self, address: str, *, machine: Machine | None = None, timeout: float = 1.0,
                  secret: bytes | str | None = None, sensor: SensorModel | None = None,
-                 period_lockstep: bool | None = None) -> None:
+                 period_lockstep: bool | None = None, realtime: Any = None) -> None:
         if period_lockstep not in (None, True, False):
             raise TypeError(f"period_lockstep must be None, True or False; got period_lockstep={period_lockstep!r}")
         if sensor is not None and not isinstance(sensor, SensorModel):
@@ -543,6 +549,17 @@ class UdpPort:
         self.epoch: int | None = None
         self._meas = self._applied = np.zeros((0, 0))
         self._i = 0
+        self._rt = self.realtime_report = None
+        if realtime is not None:  # the client's own real-time requests (hil.net.realtime)
+            from hil.net.realtime import apply_realtime
+
+            try:
+                self._rt = apply_realtime(realtime)
+            except BaseException:
+                self.client.close()
+                raise
+            self.realtime_report = self._rt.report
+        self.quiet_gc = bool(realtime is not None and realtime.gc_freeze)
 
     def _check_server(self, cfg: dict, sensor: SensorModel | None) -> None:
         m = self.machine
@@ -628,7 +645,10 @@ class UdpPort:
         return {"substeps": cfg["substeps"], "sensor": cfg["sensor"], "actuator": cfg["actuator"]}
 
     def close(self) -> None:
-        """Release the session and close the socket."""
+        """Release the session and close the socket (and give back the real-time requests)."""
+        if self._rt is not None:
+            self._rt.restore()
+            self._rt = None
         self.client.close()
 
 
@@ -666,6 +686,9 @@ class UdpPlantRunner:
         The server's shared secret (protocol version 2), see :class:`PlantClient`.
     period_lockstep : bool or None
         See :class:`UdpPort`.
+    realtime : hil.net.realtime.RealtimeOptions, optional
+        See :class:`UdpPort`; with ``gc_freeze`` each trial runs under
+        :func:`hil.net.realtime.quiet_gc`.
 
     Raises
     ------
@@ -678,7 +701,8 @@ class UdpPlantRunner:
     def __init__(self, address: str, reference: Any, n_samples: int, *, controller: Any = None,
                  params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float = CONTROL_TS,
                  first_trial_index: int = 0, sensor: SensorModel | None = None,
-                 secret: bytes | str | None = None, period_lockstep: bool | None = None) -> None:
+                 secret: bytes | str | None = None, period_lockstep: bool | None = None,
+                 realtime: Any = None) -> None:
         if params is not None and not isinstance(params, (Machine, BeamParameters)):
             raise TypeError(f"params must be a Machine, a BeamParameters or None; got params={params!r}")
         machine = params if isinstance(params, Machine) else load_machine(None, params)
@@ -688,7 +712,7 @@ class UdpPlantRunner:
         self.reference = reference
         self.controller = controller
         self.port = UdpPort(address, machine=machine, timeout=timeout, secret=secret, sensor=sensor,
-                            period_lockstep=period_lockstep)
+                            period_lockstep=period_lockstep, realtime=realtime)
         try:
             self.tick = self.port.tick
             self.fine = check_integer_ratio("Ts", self.Ts, "tick", self.tick)
@@ -727,7 +751,10 @@ class UdpPlantRunner:
         """
         uff = check_u_ff(u_ff, self.n_samples, self.port.machine.n_axes)
         ti = self.trial_index
-        tr = run_trial(self.port, self.controller_block, self._r, self._r_fine, uff, trial_index=ti)
+        from hil.net.realtime import quiet_gc
+
+        with quiet_gc(self.port.quiet_gc):
+            tr = run_trial(self.port, self.controller_block, self._r, self._r_fine, uff, trial_index=ti)
         tr.info.update(plant=self.address, epoch=self.port.epoch, server_mode=self.port.mode,
                        period_lockstep=self.period_lockstep)
         self.trial_index += 1

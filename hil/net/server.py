@@ -269,6 +269,8 @@ class PlantServer:
         self._t_start = clock()
         self._stop = False
         self.stopped_by: str | None = None
+        #: What the process got for real time and the machine's margin (:func:`serve` fills it in).
+        self.realtime_setup: dict | None = None
         self._budget = cfg.drain_budget
         self._stats_bucket = [S.TokenBucket(cfg.stats_rate, 10.0, clock) for _ in range(2)]  # owner, others
         self._pending_stats: list[tuple[int, Any, int]] = []
@@ -802,6 +804,7 @@ class PlantServer:
             "kernel_drops": self.kernel_drops(),
             "faults": dict(self.faults),
             "current_limited_ticks": st.current_limited_ticks,
+            "realtime_setup": self.realtime_setup,
             "realtime": None if self.lockstep else {
                 **st.rt_stats(False),
                 "resyncs": st.resyncs,
@@ -830,22 +833,56 @@ class PlantServer:
         }
 
 
-def serve(config: ServerConfig, emulator: BeamEmulator | None = None, *,
-          out: TextIO | None = None, err: TextIO | None = None) -> dict:
+def serve(config: ServerConfig, emulator: BeamEmulator | PlantCore | None = None, *,
+          out: TextIO | None = None, err: TextIO | None = None, realtime: Any = None,
+          measure: Callable[[PlantCore], Any] | None = None) -> dict:
     """Run a :class:`PlantServer` until SIGINT / SIGTERM (or ``config.duration``).
 
-    Prints a ready line (``hil serve: listening on udp://HOST:PORT (MODE)``) on ``err``,
-    and at exit the statistics as one JSON object on ``out`` and a one-line summary on
-    ``err``.
+    Real time first (:mod:`hil.net.realtime`): in realtime mode the machine's physics is
+    timed (``measure``, default :func:`hil.net.realtime.measure_physics`) and a margin below
+    ``realtime.min_margin`` is refused (:class:`~hil.net.realtime.MarginRefused`); then the
+    scheduling class, locked memory and CPUs of ``realtime`` are asked for
+    (:class:`~hil.net.realtime.RealtimeRefused` if refused), all before the port is bound.
+    Prints a ready line (``hil serve: listening on udp://HOST:PORT (MODE)``) and a line of
+    what the process got (``hil serve: real time: ...``) on ``err``; the loop runs with the
+    garbage collector quiet (:func:`~hil.net.realtime.quiet_gc`); at exit the requests are
+    undone, and the statistics (with ``realtime_setup`` and, in realtime, the lateness
+    histogram ``realtime.histogram``) are printed as one JSON object on ``out`` and a
+    one-line summary on ``err``.
+
+    Parameters
+    ----------
+    realtime : RealtimeOptions, optional
+        Default ``RealtimeOptions()``: no class, no lock, no CPUs, the collector quiet, the
+        default least margin.
+    measure : callable, optional
+        ``measure(core) -> PhysicsCost`` (tests pass one that returns a fixed cost).
 
     Returns
     -------
     dict
         The final statistics.
     """
+    from hil.net import realtime as R
+
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
-    server = PlantServer(emulator, config)
+    opts = R.RealtimeOptions() if realtime is None else realtime
+    if not isinstance(opts, R.RealtimeOptions):
+        raise TypeError(f"realtime must be a RealtimeOptions or None; got {type(realtime).__name__}")
+    core = emulator.core if isinstance(emulator, BeamEmulator) else emulator
+    if core is None:
+        core = BeamEmulator().core
+    margin = None
+    if config.mode == "realtime":  # lockstep needs no margin: the plant waits for its controller
+        margin = R.check_margin((measure or R.measure_physics)(core), opts.min_margin)
+    granted = R.apply_realtime(opts)
+    try:
+        server = PlantServer(core, config)
+    except BaseException:
+        granted.restore()
+        raise
+    server.realtime_setup = {**granted.report, "margin": None if margin is None else margin.as_dict()}
 
     def on_signal(signum: int, frame: Any) -> None:
         server.stop(signal.Signals(signum).name)
@@ -853,13 +890,19 @@ def serve(config: ServerConfig, emulator: BeamEmulator | None = None, *,
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     auth = ", authenticated (protocol v2)" if server.secret is not None else ""
     print(f"hil serve: listening on {server.address} ({config.mode}){auth}", file=err, flush=True)
+    print(f"hil serve: real time: {granted.summary()}; "
+          + (margin.line() if margin is not None else "no margin needed (lockstep)"), file=err, flush=True)
     try:
-        server.serve_forever()
+        with R.quiet_gc(opts.gc_freeze):
+            server.serve_forever()
     finally:
+        granted.restore()
         for s, h in old.items():
             signal.signal(s, h)
         stats = server.stats()
         server.close()
+        if stats["realtime"] is not None:
+            stats["realtime"]["histogram"] = server.stats_rec.histogram()
         print(json.dumps(P._json_safe(stats), indent=2, allow_nan=False), file=out, flush=True)
         rt = stats["realtime"]
         kd = stats["kernel_drops"]

@@ -102,3 +102,11 @@ class ServerStats:
                 "missed_deadline_fraction": missed / ticks if ticks else None,
                 "commands_missing": missing,
                 "command_missing_fraction": missing / ticks if ticks else None}
+
+    def histogram(self) -> dict:
+        """The lateness histogram of every realtime tick, sparse: ``{"bin_us": 1.0, "overflow_us":
+        range, "counts": [[bin, n], ...]}`` (bin b holds lateness in [b, b + 1) us; the last
+        bin, ``overflow_us``, everything later)."""
+        nz = np.flatnonzero(self.jit_hist)
+        return {"bin_us": 1.0, "overflow_us": float(self.jit_bins),
+                "counts": [[int(b), int(self.jit_hist[b])] for b in nz]}
