@@ -32,6 +32,13 @@ if [ "${SDFF_SETUP_BROWSER:-}" = 1 ] || [ "$(basename "${BASH_SOURCE[1]:-}")" = 
       echo "[setup] warning: apt-get could not install chromium; tests/test_rerun_web.py will fail" >&2
     fi
   fi
+  # scripts/bench_soak.py's smoke test measures the kernel's latency floor with cyclictest
+  # (Debian's rt-tests); without it the test reports "cyclictest unavailable" and passes.
+  if ! command -v cyclictest >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+    echo "[setup] installing rt-tests (apt-get: cyclictest) for scripts/bench_soak.py" >&2
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q rt-tests >&2 ||
+      echo "[setup] warning: apt-get could not install rt-tests; bench_soak reports cyclictest unavailable" >&2
+  fi
   if ! .venv/bin/python -c "import playwright.sync_api" 2>/dev/null; then
     echo "[setup] installing playwright (pip) for the Rerun web viewer test" >&2
     .venv/bin/python -m pip install -q playwright >&2 ||

@@ -472,7 +472,7 @@ class PhysicsCost:
         return b[n // 2] if n % 2 else 0.5 * (b[n // 2 - 1] + b[n // 2])
 
 
-def measure_physics(core: Any, *, bursts: int = 15, ticks: int = 32, warmup: int = 64,
+def measure_physics(core: Any, *, bursts: int = 40, ticks: int = 8, warmup: int = 64,
                     clock: Callable[[], int] = time.perf_counter_ns) -> PhysicsCost:
     """Step the machine's plant core in short bursts and time them (the server does it at start).
 
