@@ -65,8 +65,21 @@ def table(rows: list[dict], command: str) -> str:
         [[f"`{r['machine']}`", f"{1 / r['tick_s']:g} Hz ({r['tick_s'] * 1e6:.1f} us)", r["substeps"],
           f"{r['cost_s'] * 1e6:.1f} us ({r['cost_median_s'] * 1e6:.1f})",
           f"{r['margin']:.2f}x", "served" if r["serves_realtime"] else "refused (lockstep only)"] for r in rows])
-    return body + (f"\n\nCommand: `{command}` (the fastest of the repeats of the server's start-up measurement; "
+    from hil.net.realtime import MarginRefused, PhysicsCost, check_margin
+
+    refusals = []
+    for r in rows:
+        if not r["serves_realtime"]:
+            try:
+                check_margin(PhysicsCost(r["machine"], r["tick_s"], 8, (r["cost_s"],)), r["min_margin"])
+            except MarginRefused as exc:
+                refusals.append(f"Error: {exc}")
+    text = body + (f"\n\nCommand: `{command}` (the fastest of the repeats of the server's start-up measurement; "
                    "the margin is the tick over it).")
+    if refusals:
+        text += ("\n\nWhat `hil serve` answers for the refused machines, with these costs:\n\n```text\n"
+                 + "\n".join(refusals) + "\n```")
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -430,17 +430,38 @@ def table(results: list[dict], command: str) -> str:
             "1024 Hz, commands missing <= 0.01 %, p99 jitter within 2x cyclictest's. Command: `" + command + "`.")
 
 
+#: Bytes an Ethernet link carries per UDP datagram beyond its payload: UDP 8 + IPv4 20 + Ethernet
+#: header 14 + FCS 4, plus preamble / start delimiter 8 and the inter-frame gap 12.
+WIRE_OVERHEAD = 8 + 20 + 14 + 4 + 8 + 12
+
+
+def wire_time_us(payload: int, bits_per_s: float) -> float:
+    """Serialization time of one UDP datagram of ``payload`` bytes on an Ethernet link, us."""
+    return (max(payload + 28, 46) - 28 + WIRE_OVERHEAD) * 8 / bits_per_s * 1e6
+
+
 def network_table(net: dict, cfg: dict) -> str:
     from _docgen import markdown_table
 
     cls = f"SCHED_FIFO {cfg['rt_priority']}" if cfg["rt_priority"] is not None else "SCHED_OTHER"
-    return markdown_table(
+    measured = markdown_table(
         ["probe", "round trips", "RTT p50 / p99 / max", "one way (RTT / 2), p50"],
         [[f"{net['bytes'][0]}-byte datagram answered by a {net['bytes'][1]}-byte one over loopback, "
           f"one per 1/{TICK_HZ} s, both processes {cls}",
           f"{net['n']} ({net['lost']} lost)",
           f"{_f(net['rtt_p50_us'])} / {_f(net['rtt_p99_us'])} / {_f(net['rtt_max_us'])} us",
           f"{_f(None if net['rtt_p50_us'] is None else net['rtt_p50_us'] / 2)} us"]])
+    from hil.net import protocol as P
+
+    rows = []
+    for name, extra in (("v1", 0), ("v2 (authenticated)", P.TRAILER_SIZE)):
+        sb, cb = SENSOR_BYTES + extra, COMMAND_BYTES + extra
+        rows.append([f"{name}: SENSOR {sb} B + COMMAND {cb} B"]
+                    + [f"{wire_time_us(sb, r) + wire_time_us(cb, r):.2f} us" for r in (1e8, 1e9, 1e10)])
+    wire = markdown_table(["one tick's two datagrams", "100 Mbit/s", "1 Gbit/s", "10 Gbit/s"], rows)
+    return (measured + "\n\nOn a wire, the time the two datagrams of a tick spend being serialized "
+            f"(computed: payload + {WIRE_OVERHEAD} bytes of UDP, IPv4 and Ethernet framing, preamble and gap):\n\n"
+            + wire)
 
 
 def figure(results: list[dict], path: Path) -> None:
@@ -489,6 +510,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--network-seconds", type=float, default=None,
                     help="length of the loopback probe, s [min(30, --seconds)]")
     ap.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")
+    ap.add_argument("--network-only", action="store_true",
+                    help="only the loopback probe (with --config's first class): the soak-network fragment")
     ap.add_argument("--docs-dir", default=None, help="where the fragments go [docs/generated]")
     ap.add_argument("--figure", default=None, help="the histogram figure [docs/img/soak_jitter.png, or in --docs-dir]")
     ap.add_argument("--json", default=None, help="write every number here")
@@ -515,14 +538,18 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--network-seconds must be in (0, 3600]; got {net_s}")
     from _docgen import write_fragment
 
-    cyclictest = None if args.no_cyclictest else ensure_cyclictest()
-    if cyclictest is None:
-        print("bench_soak: cyclictest unavailable" + (" (--no-cyclictest)" if args.no_cyclictest else
-                                                      " (apt-get install -y rt-tests failed)"), file=sys.stderr)
     base = {"server_cpu": args.server_cpu, "client_cpu": args.client_cpu}
     cfgs = {"rt": {**base, "rt_priority": args.rt_priority, "mlock": True},
             "plain": {**base, "rt_priority": None, "mlock": False}}
     order = ["rt", "plain"] if args.config == "both" else [args.config]
+    if args.network_only:
+        net = network_probe(cfgs[order[0]], net_s)
+        write_fragment("soak-network", network_table(net, cfgs[order[0]]), docs_dir=args.docs_dir)
+        return 0
+    cyclictest = None if args.no_cyclictest else ensure_cyclictest()
+    if cyclictest is None:
+        print("bench_soak: cyclictest unavailable" + (" (--no-cyclictest)" if args.no_cyclictest else
+                                                      " (apt-get install -y rt-tests failed)"), file=sys.stderr)
     results = []
     for name in order:
         print(f"bench_soak: {name}: {args.seconds:g} s ...", file=sys.stderr, flush=True)
