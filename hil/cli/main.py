@@ -20,7 +20,8 @@ from sdff.cli.usererrors import (EXIT_ABORT, EXIT_INTERRUPTED, BadInput, FiniteF
 
 from hil.campaign.scenario import DEFAULT_SCENARIO as _DEFAULT
 from hil.cli import checks
-from hil.cli.plant_options import plant_secret, secret_file_option, served_or_local
+from hil.cli.plant_options import (client_realtime_options, cpu_list_option, plant_secret, secret_file_option,
+                                   served_or_local)
 from hil.cli.cache import cache as _cache_command
 
 __all__ = ["main"]
@@ -140,6 +141,7 @@ def _print_trial(summary: dict, with_theta: bool) -> None:
                                              "(docs/guide/fmi.md), instead of the in-process emulator (the default "
                                              "trial only).")
 @secret_file_option
+@client_realtime_options
 @click.option("--machine", default=None, metavar="NAME|DIR",
               help="Machine description: a name under models/ or a machine folder [flexible_beam]; another machine "
                    "runs its own default trial (not with --theta-from: the campaign's machine).")
@@ -382,6 +384,7 @@ def _summary_table(summary: dict) -> str:
 @click.option("--plant", default=None, help="Served plant udp://HOST:PORT, or an FMU fmi://PATH.fmu "
                                            "(docs/guide/fmi.md), instead of the in-process emulator.")
 @secret_file_option
+@client_realtime_options
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE", help=_PARAM_HELP)
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
@@ -654,17 +657,6 @@ def findings(sweep_dirs, sim_dir, last, figure, as_json) -> None:
     emit_json(obj) if as_json else click.echo(text)
 
 
-def _check_cpus(ctx, param, value):
-    from hil.net.realtime import parse_cpus
-
-    if value is None:
-        return None
-    try:
-        return parse_cpus(value, option="--cpu")
-    except ValueError as exc:
-        raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
-
-
 def realtime_options(f):
     """The real-time options of a loop (hil.net.realtime.RealtimeOptions): class, memory, CPUs, gc, margin."""
     from hil.net.realtime import DEFAULT_MIN_MARGIN
@@ -677,7 +669,7 @@ def realtime_options(f):
                      help="The real-time class of --rt-priority: SCHED_FIFO or SCHED_RR."),
         click.option("--mlock", is_flag=True,
                      help="Lock the process's memory (mlockall; needs CAP_IPC_LOCK or a large ulimit -l)."),
-        click.option("--cpu", "cpus", default=None, metavar="LIST", callback=_check_cpus,
+        click.option("--cpu", "cpus", default=None, metavar="LIST", callback=cpu_list_option,
                      help="Run only on these CPUs, e.g. 1 or 2-3 (an isolated CPU is best) [any]."),
         click.option("--gc-freeze/--no-gc-freeze", default=True, show_default=True,
                      help="Keep Python's cyclic garbage collector out of the loop (collected and frozen "

@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 import click
 
-__all__ = ["secret_file_option", "plant_secret", "served_or_local"]
+__all__ = ["secret_file_option", "plant_secret", "served_or_local", "client_realtime_options", "cpu_list_option"]
 
 
 def secret_file_option(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -61,3 +61,59 @@ def served_or_local(run: Callable[..., Any], plant: str | None, secret: bytes | 
         return run(plant=plant, plant_secret=secret, **kwargs)
     except ValueError as exc:
         raise BadInput(f"--plant {plant}: {exc}") from None
+
+
+def cpu_list_option(ctx: Any, param: Any, value: Any) -> Any:
+    """Click callback of ``--cpu LIST``: a tuple of CPU numbers (None if not given)."""
+    if value is None:
+        return None
+    from hil.net.realtime import parse_cpus
+
+    try:
+        return parse_cpus(value, option="--cpu")
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+
+
+def client_realtime_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorator: the client's real-time options (``--rt-priority``, ``--rt-policy``, ``--mlock``,
+    ``--cpu``; :mod:`hil.net.realtime`) for a command with ``--plant``.
+
+    The command itself never sees them: before it runs they are asked of the kernel for this
+    process (the client's loop runs in it), refused in one line naming the missing permission
+    (exit 2), stated on stderr (``real time: ...``) and given back when the command ends. They
+    go with ``--plant udp://HOST:PORT`` only (exit 2 otherwise).
+    """
+    import functools
+
+    @functools.wraps(f)
+    def wrapper(*args: Any, rt_priority: int | None, rt_policy: str, mlock: bool, cpus: Any, **kwargs: Any) -> Any:
+        if rt_priority is not None or mlock or cpus is not None:
+            from hil.net.realtime import RealtimeOptions, RealtimeRefused, apply_realtime
+            from sdff.cli.usererrors import BadInput
+
+            plant = kwargs.get("plant")
+            if plant is None or plant.startswith("fmi://"):
+                raise click.UsageError("--rt-priority, --mlock and --cpu go with --plant udp://HOST:PORT "
+                                       "(the client's loop of a served plant)")
+            try:
+                granted = apply_realtime(RealtimeOptions(rt_priority=rt_priority, rt_policy=rt_policy, mlock=mlock,
+                                                         cpus=cpus, gc_freeze=False))
+            except RealtimeRefused as exc:
+                raise BadInput(str(exc)) from None
+            click.get_current_context().call_on_close(granted.restore)
+            click.echo(f"real time (client): {granted.summary()}", err=True)
+        return f(*args, **kwargs)
+
+    for opt in reversed((
+        click.option("--rt-priority", type=click.IntRange(1, 99), default=None,
+                     help="With --plant udp://: run the client's loop under a real-time scheduling class at this "
+                          "priority (needs CAP_SYS_NICE or ulimit -r of at least it)."),
+        click.option("--rt-policy", type=click.Choice(["fifo", "rr"]), default="fifo", show_default=True,
+                     help="The real-time class of --rt-priority: SCHED_FIFO or SCHED_RR."),
+        click.option("--mlock", is_flag=True, help="With --plant udp://: lock the client's memory (mlockall)."),
+        click.option("--cpu", "cpus", default=None, metavar="LIST", callback=cpu_list_option,
+                     help="With --plant udp://: run the client only on these CPUs, e.g. 2 or 2-3."),
+    )):
+        wrapper = opt(wrapper)
+    return wrapper

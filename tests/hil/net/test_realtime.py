@@ -455,3 +455,34 @@ def test_the_realtime_tick_loop_keeps_nothing_per_tick(monkeypatch):
     _, (c0, m0), (c1, m1) = got
     assert c1 - c0 <= 2  # net GC-tracked objects made over 8,000 ticks (the tape rolls over twice)
     assert m1 - m0 < 800  # bytes still allocated over 8,000 ticks: well below one byte per tick
+
+
+def test_the_client_commands_take_the_real_time_options(monkeypatch, tmp_path):
+    """hil trial --plant udp://... --rt-priority: asked before the trial, stated, given back; refused
+    in one line (exit 2) before the plant is contacted; refused without a served plant."""
+    import threading
+
+    from hil.cli.main import main
+
+    res = CliRunner().invoke(main, ["trial", "--rt-priority", "40"])
+    assert res.exit_code == 2 and "--rt-priority, --mlock and --cpu go with --plant udp://HOST:PORT" in res.output
+    Kernel(monkeypatch, sched=_eperm())
+    res = CliRunner().invoke(main, ["campaign", "--plant", "udp://127.0.0.1:9", "--rt-priority", "40",
+                                    "--out", str(tmp_path / "run")])
+    assert res.exit_code == 2 and res.output.strip().splitlines()[-1].startswith(
+        "Error: --rt-priority 40 needs CAP_SYS_NICE") and not (tmp_path / "run").exists()
+    k = Kernel(monkeypatch)
+    srv = PlantServer(PlantCore(), ServerConfig(mode="lockstep", port=0))
+    t = threading.Thread(target=srv.serve_forever, daemon=True)
+    t.start()
+    try:
+        res = CliRunner().invoke(main, ["trial", "--plant", srv.address, "--rt-priority", "40", "--cpu", "0",
+                                        "--json"])
+    finally:
+        srv.stop()
+        t.join(5)
+        srv.close()
+    assert res.exit_code == 0, res.output
+    assert "real time (client): SCHED_FIFO 40, memory not locked, CPU 0 (" in res.stderr
+    json.loads(res.stdout)  # stdout stays one JSON object
+    assert ("sched", os.SCHED_FIFO, 40) in k.calls and k.policy == os.SCHED_OTHER and k.cpus == {0, 1}
