@@ -32,6 +32,7 @@ _EXPORTS = {
     "final_theta": "campaign.reuse", "run_with_theta": "campaign.reuse",
     "PlantClient": "net.client", "UdpPlantRunner": "net.client", "UdpPort": "net.client",
     "PlantServer": "net.server", "ServerConfig": "net.server",
+    "RealtimeOptions": "net.realtime", "RealtimeRefused": "net.realtime", "MarginRefused": "net.realtime",
 }
 
 __all__ = sorted(_EXPORTS)

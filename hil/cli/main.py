@@ -740,11 +740,10 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
     Every mistake in the options ends in one error line and exit code 2 before anything
     is bound or computed. Protocol: README.md (section "Hardware in the loop").
 
-    Real time (docs/guide/real-time.md): in realtime mode the server first times the
-    machine's physics and refuses (exit 2) a machine whose margin (tick period / physics
-    cost per tick) is below --min-margin; --rt-priority, --mlock and --cpu ask the kernel
-    for a real-time class, locked memory and CPUs, each refused in one line naming the
-    missing permission (exit 2); the line 'hil serve: real time: ...' states what it got.
+    Real time (docs/guide/real-time.md): a machine whose physics margin (tick / cost per
+    tick, timed at start) is below --min-margin is refused; --rt-priority, --mlock and --cpu
+    are each refused in one line naming the missing permission (exit 2); the line
+    'hil serve: real time: ...' states what the server got.
     """
     import math
     import os
@@ -804,10 +803,9 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
                        effects=profile_effects(profile))
     from hil.net.realtime import MarginRefused, RealtimeOptions, RealtimeRefused
 
-    rt = RealtimeOptions(rt_priority=rt_priority, rt_policy=rt_policy, mlock=mlock, cpus=cpus,
-                         gc_freeze=gc_freeze, min_margin=min_margin)
     try:
-        run_server(config, emu, realtime=rt)
+        run_server(config, emu, realtime=RealtimeOptions(rt_priority=rt_priority, rt_policy=rt_policy, mlock=mlock,
+                                                         cpus=cpus, gc_freeze=gc_freeze, min_margin=min_margin))
     except (RealtimeRefused, MarginRefused) as exc:
         raise BadInput(str(exc)) from None
     except OSError as exc:

@@ -162,11 +162,6 @@ class RealtimeOptions:
             raise ValueError(f"min_margin must be a finite number >= 0; got min_margin={m!r}")
         object.__setattr__(self, "min_margin", float(m))
 
-    @property
-    def asks_anything(self) -> bool:
-        """Whether any request needs the kernel (a class, locked memory or CPUs)."""
-        return self.rt_priority is not None or self.mlock or self.cpus is not None
-
 
 def _priority_range(policy: str) -> tuple[int, int]:
     pol = getattr(os, POLICIES[policy], None)

@@ -904,14 +904,19 @@ def serve(config: ServerConfig, emulator: BeamEmulator | PlantCore | None = None
         if stats["realtime"] is not None:
             stats["realtime"]["histogram"] = server.stats_rec.histogram()
         print(json.dumps(P._json_safe(stats), indent=2, allow_nan=False), file=out, flush=True)
-        rt = stats["realtime"]
-        kd = stats["kernel_drops"]
-        msg = (f"hil serve: stopped ({stats['stopped_by']}); {stats['ticks']} ticks, "
-               f"{stats['packets']['received']} packets in, {stats['drops_total']} dropped"
-               + (f" (+{kd['total']} by the kernel)" if kd and kd["total"] else ""))
-        if rt and rt["jitter"]:
-            msg += (f"; jitter p50 {rt['jitter']['p50_us']:.1f} us, p99 {rt['jitter']['p99_us']:.1f} us, "
-                    f"max {rt['jitter']['max_us']:.1f} us; missed deadlines {rt['missed_deadlines']} "
-                    f"({100 * rt['missed_deadline_fraction']:.3f} %)")
-        print(msg, file=err, flush=True)
+        print(_summary_line(stats), file=err, flush=True)
     return stats
+
+
+def _summary_line(stats: dict) -> str:
+    """The one line ``hil serve`` prints at exit."""
+    rt = stats["realtime"]
+    kd = stats["kernel_drops"]
+    msg = (f"hil serve: stopped ({stats['stopped_by']}); {stats['ticks']} ticks, "
+           f"{stats['packets']['received']} packets in, {stats['drops_total']} dropped"
+           + (f" (+{kd['total']} by the kernel)" if kd and kd["total"] else ""))
+    if rt and rt["jitter"]:
+        msg += (f"; jitter p50 {rt['jitter']['p50_us']:.1f} us, p99 {rt['jitter']['p99_us']:.1f} us, "
+                f"max {rt['jitter']['max_us']:.1f} us; missed deadlines {rt['missed_deadlines']} "
+                f"({100 * rt['missed_deadline_fraction']:.3f} %)")
+    return msg
