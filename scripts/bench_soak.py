@@ -73,14 +73,15 @@ def percentile_from_hist(counts: dict[int, int], q: float) -> float | None:
     return max(counts) + 0.5  # pragma: no cover
 
 
-def cpu_busy() -> tuple[int, int]:
-    """(busy, total) jiffies of the whole machine (/proc/stat)."""
+def cpu_busy() -> tuple[int, int, int]:
+    """(busy, steal, total) jiffies of the whole machine (/proc/stat; steal: time the
+    hypervisor gave another guest while this one had work)."""
     try:
         f = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
     except (OSError, ValueError, IndexError):
-        return 0, 0
+        return 0, 0, 0
     idle = f[3] + (f[4] if len(f) > 4 else 0)
-    return sum(f) - idle, sum(f)
+    return sum(f) - idle, f[7] if len(f) > 7 else 0, sum(f)
 
 
 def ensure_cyclictest() -> str | None:
@@ -381,7 +382,8 @@ def _soak(cfg: dict, seconds: float, cyclictest: str | None) -> dict:
         "resyncs": rt["resyncs"], "client": {k: v for k, v in client.items() if k != "server_stats"},
         "histogram": sorted(hist.items()), "cyclictest": ct,
         "load_before": load0, "load_after": load1,
-        "cpu_busy_fraction": ((busy1[0] - busy0[0]) / (busy1[1] - busy0[1]) if busy1[1] > busy0[1] else None),
+        "cpu_busy_fraction": ((busy1[0] - busy0[0]) / (busy1[2] - busy0[2]) if busy1[2] > busy0[2] else None),
+        "cpu_steal_fraction": ((busy1[1] - busy0[1]) / (busy1[2] - busy0[2]) if busy1[2] > busy0[2] else None),
     }
     if ct and "p99_us" in ct and ct["p99_us"] and res["jitter_p99_us"] is not None:
         res["ratio_p99"] = res["jitter_p99_us"] / ct["p99_us"]
@@ -421,7 +423,8 @@ def table(results: list[dict], command: str) -> str:
                else ""),
             ct_txt,
             f"{_f(r.get('ratio_p99'), '{:.2f}')}x / {_f(r.get('ratio_max'), '{:.2f}')}x",
-            f"{r['load_before']:.1f} -> {r['load_after']:.1f}; CPU busy {_f(100 * (r['cpu_busy_fraction'] or 0), '{:.0f}')} %",
+            f"{r['load_before']:.1f} -> {r['load_after']:.1f}; CPU busy {_f(100 * (r['cpu_busy_fraction'] or 0), '{:.0f}')} %"
+            + (f", steal {100 * r['cpu_steal_fraction']:.1f} %" if r.get("cpu_steal_fraction") else ""),
         ])
     body = markdown_table(["server", "run", "tick jitter p50 / p99 / max", "missed deadlines", "commands",
                            "cyclictest p50 / p99 / max", "server / cyclictest p99, max", "load (1 min), machine"],
