@@ -26,8 +26,8 @@ cyclictest's; this script reports them, it asserts nothing.
 Writes the jitter histogram figure (``--figure``, default ``docs/img/soak_jitter.png``) and two
 doc fragments (scripts/_docgen.py): ``soak`` (the table) and ``soak-network`` (the loopback
 round trip), into ``--docs-dir`` (default docs/generated). ``--smoke`` runs a few seconds (the
-suite runs it into a temporary folder); a missing cyclictest is then reported as
-"cyclictest unavailable", never an error.
+suite runs it into a temporary folder, with ``--no-install``: scripts/test's set-up installs
+rt-tests); a missing cyclictest is reported as "cyclictest unavailable", never an error.
 
 Usage: ``python scripts/bench_soak.py [--seconds 600] [--config both|rt|plain] [--rt-priority 50]
 [--server-cpu N] [--client-cpu N] [--smoke] [--docs-dir DIR] [--figure PNG] [--json OUT]``
@@ -84,10 +84,10 @@ def cpu_busy() -> tuple[int, int, int]:
     return sum(f) - idle, f[7] if len(f) > 7 else 0, sum(f)
 
 
-def ensure_cyclictest() -> str | None:
-    """The path of cyclictest, installing Debian's rt-tests if apt can; None if unavailable."""
+def ensure_cyclictest(install: bool = True) -> str | None:
+    """The path of cyclictest, installing Debian's rt-tests if ``install`` and apt can; None if unavailable."""
     path = shutil.which("cyclictest")
-    if path or not shutil.which("apt-get"):
+    if path or not install or not shutil.which("apt-get"):
         return path
     env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
     for cmd in (["apt-get", "install", "-y", "-q", "rt-tests"], ["apt-get", "update", "-q"],
@@ -513,6 +513,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--network-seconds", type=float, default=None,
                     help="length of the loopback probe, s [min(30, --seconds)]")
     ap.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")
+    ap.add_argument("--no-install", action="store_true",
+                    help="never run apt-get for a missing cyclictest (the suite: scripts/test's set-up installs it)")
     ap.add_argument("--network-only", action="store_true",
                     help="only the loopback probe (with --config's first class): the soak-network fragment")
     ap.add_argument("--docs-dir", default=None, help="where the fragments go [docs/generated]")
@@ -549,10 +551,11 @@ def main(argv: list[str] | None = None) -> int:
         net = network_probe(cfgs[order[0]], net_s)
         write_fragment("soak-network", network_table(net, cfgs[order[0]]), docs_dir=args.docs_dir)
         return 0
-    cyclictest = None if args.no_cyclictest else ensure_cyclictest()
+    cyclictest = None if args.no_cyclictest else ensure_cyclictest(not args.no_install)
     if cyclictest is None:
-        print("bench_soak: cyclictest unavailable" + (" (--no-cyclictest)" if args.no_cyclictest else
-                                                      " (apt-get install -y rt-tests failed)"), file=sys.stderr)
+        why = (" (--no-cyclictest)" if args.no_cyclictest else " (--no-install)" if args.no_install
+               else " (apt-get install -y rt-tests failed)")
+        print(f"bench_soak: cyclictest unavailable{why}", file=sys.stderr)
     results = []
     for name in order:
         print(f"bench_soak: {name}: {args.seconds:g} s ...", file=sys.stderr, flush=True)

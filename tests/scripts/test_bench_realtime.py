@@ -21,7 +21,8 @@ def _load(name):
 def test_soak_smoke_writes_its_table_figure_and_network_probe(tmp_path):
     soak = _load("bench_soak")
     out = tmp_path / "soak.json"
-    assert soak.main(["--smoke", "--docs-dir", str(tmp_path), "--json", str(out), "--network-seconds", "0.5"]) == 0
+    assert soak.main(["--smoke", "--no-install", "--docs-dir", str(tmp_path), "--json", str(out),
+                      "--network-seconds", "0.5"]) == 0
     res = json.loads(out.read_text())
     assert [r["config"]["rt_priority"] for r in res["results"]] == [50, None]
     text = (tmp_path / "soak.md").read_text()
