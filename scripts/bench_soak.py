@@ -49,6 +49,7 @@ import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this tree's hil, not an installed one
@@ -373,7 +374,7 @@ def _soak(cfg: dict, seconds: float, cyclictest: str | None) -> dict:
         "config": cfg, "seconds": seconds, "address": address, "server_line": start_line,
         "setup": stats["realtime_setup"], "ticks": ticks,
         "jitter_p50_us": j.get("p50_us"), "jitter_p99_us": j.get("p99_us"), "jitter_max_us": j.get("max_us"),
-        "jitter_n": j.get("n"),
+        "jitter_n": j.get("n"), "histogram_range_us": rt["histogram"]["overflow_us"],
         "missed_deadlines": since.get("missed_deadlines"),
         "commands_missing": since.get("commands_missing"),
         # of the ticks of the client's trials (the server counts a missing command only with a session)
@@ -396,6 +397,13 @@ def _f(v, fmt="{:.1f}"):
     return "n/a" if v is None else fmt.format(v)
 
 
+def _default_range_us() -> float:
+    """The server's default histogram range, us (for results written before they carried it)."""
+    from hil.net.server import ServerConfig
+
+    return ServerConfig().jitter_range * 1e6
+
+
 def _label(cfg: dict) -> str:
     return (f"SCHED_FIFO {cfg['rt_priority']}, mlock" if cfg["rt_priority"] is not None
             else "ordinary class (SCHED_OTHER)")
@@ -413,16 +421,22 @@ def table(results: list[dict], command: str) -> str:
         ct_txt = ("cyclictest unavailable" if ct is None else
                   f"cyclictest failed: {ct['error'][0]}" if "error" in ct else
                   f"{_f(ct['p50_us'])} / {_f(ct['p99_us'])} / {_f(ct['max_us'])} us")
+        rng = r.get("histogram_range_us") or _default_range_us()
+
+        def lat(v: float | None) -> str:  # a percentile at the histogram's range reads "beyond it"
+            return f">= {rng:g}" if v is not None and v >= rng else _f(v)
+
         rows.append([
             _label(r["config"]), f"{r['seconds']:g} s ({r['ticks']} ticks)",
-            f"{_f(r['jitter_p50_us'])} / {_f(r['jitter_p99_us'])} / {_f(r['jitter_max_us'])} us",
+            f"{lat(r['jitter_p50_us'])} / {lat(r['jitter_p99_us'])} / {_f(r['jitter_max_us'])} us",
             f"{r['missed_deadlines']} ({_f(100 * r['missed_deadlines'] / r['ticks'] if r['ticks'] else None, '{:.3f}')} %)",
             f"{r['commands_late']} late, {r['commands_missing']} missing "
             f"({_f(100 * (r['commands_missing_fraction'] or 0), '{:.3f}')} %)"
             + (f"; {r['client']['trips']} trips ({', '.join(r['client']['trip_kinds'])})" if r["client"]["trips"]
                else ""),
             ct_txt,
-            f"{_f(r.get('ratio_p99'), '{:.2f}')}x / {_f(r.get('ratio_max'), '{:.2f}')}x",
+            ((">= " if r["jitter_p99_us"] is not None and r["jitter_p99_us"] >= rng else "")
+             + f"{_f(r.get('ratio_p99'), '{:.2f}')}x / {_f(r.get('ratio_max'), '{:.2f}')}x"),
             f"{r['load_before']:.1f} -> {r['load_after']:.1f}; CPU busy {_f(100 * (r['cpu_busy_fraction'] or 0), '{:.0f}')} %"
             + (f", steal {100 * r['cpu_steal_fraction']:.1f} %" if r.get("cpu_steal_fraction") else ""),
         ])
@@ -467,8 +481,20 @@ def network_table(net: dict, cfg: dict) -> str:
             + wire)
 
 
+def _rebinned(counts: list, edges: Any) -> Any:
+    """Fractions of the ticks per display bin [edges[k], edges[k + 1]) from 1 us bins [[bin, n], ...]."""
+    import numpy as np
+
+    b = np.array([c[0] for c in counts], dtype=float)
+    n = np.array([c[1] for c in counts], dtype=float)
+    h, _ = np.histogram(b, bins=edges, weights=n)
+    return h / max(1.0, n.sum())
+
+
 def figure(results: list[dict], path: Path) -> None:
+    """Tick lateness of the server and cyclictest's wake-up latency, per configuration (log bins)."""
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -478,21 +504,25 @@ def figure(results: list[dict], path: Path) -> None:
         return
     fig, axes = plt.subplots(1, len(results), figsize=(6.5 * len(results), 4.2), squeeze=False)
     for ax, r in zip(axes[0], results):
-        h = r["histogram"]
-        if h:
-            b, n = zip(*h)
-            ax.step(b, n, where="post", label=f"hil serve: tick lateness (p99 {_f(r['jitter_p99_us'])} us)")
+        rng = r.get("histogram_range_us") or _default_range_us()
+        edges = np.concatenate([np.arange(0.0, 10.0), np.geomspace(10.0, rng, 60), [rng + 1.0]])
+        p99 = r["jitter_p99_us"]
+        p99_txt = f">= {rng:g}" if p99 is not None and p99 >= rng else _f(p99)
+        if r["histogram"]:
+            ax.stairs(_rebinned(r["histogram"], edges), edges, label=f"hil serve: tick lateness (p99 {p99_txt} us; "
+                      f"the last bin: >= {rng / 1000:g} ms)", linewidth=1.5)
         ct = r["cyclictest"]
         if ct and "counts" in ct:
-            b, n = zip(*ct["counts"])
-            ax.step(b, n, where="post", label=f"cyclictest (p99 {_f(ct['p99_us'])} us)", alpha=0.8)
-        ax.set_xscale("symlog", linthresh=100)
+            ax.stairs(_rebinned(ct["counts"], edges), edges, label=f"cyclictest wake-up latency (p99 "
+                      f"{_f(ct['p99_us'])} us)", linewidth=1.5, alpha=0.85)
+        ax.set_xscale("symlog", linthresh=10)
         ax.set_yscale("log")
-        ax.set_xlabel("lateness after the deadline [us] (1 us bins)")
-        ax.set_ylabel("ticks")
+        ax.set_xlabel("lateness after the deadline [us]")
+        ax.set_ylabel("fraction of ticks per bin")
         cfg = r["config"]
         cls = f"SCHED_FIFO {cfg['rt_priority']} + mlock" if cfg["rt_priority"] is not None else "SCHED_OTHER"
-        ax.set_title(f"{cls}: {r['seconds']:g} s at {TICK_HZ} Hz, load {r['load_before']:.1f}")
+        ax.set_title(f"{cls}: {r['seconds']:g} s at {TICK_HZ} Hz, 1-min load {r['load_before']:.1f}-"
+                     f"{r['load_after']:.1f}", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -520,6 +550,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--docs-dir", default=None, help="where the fragments go [docs/generated]")
     ap.add_argument("--figure", default=None, help="the histogram figure [docs/img/soak_jitter.png, or in --docs-dir]")
     ap.add_argument("--json", default=None, help="write every number here")
+    ap.add_argument("--from-json", default=None,
+                    help="write the fragments and the figure again from a --json file of an earlier run")
     ap.add_argument("--client", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--echo", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -527,6 +559,20 @@ def main(argv: list[str] | None = None) -> int:
         return client_main(args)
     if args.echo:
         return echo_main(args)
+    if args.from_json:
+        from _docgen import write_fragment
+
+        d = json.loads(Path(args.from_json).read_text())
+        res, net = d["results"], d["network"]
+        sec = res[0]["seconds"]
+        cmd = "python scripts/bench_soak.py" + ("" if sec == 600 else f" --seconds {sec:g}") + \
+            ("" if len(res) == 2 else f" --config {'rt' if res[0]['config']['rt_priority'] else 'plain'}")
+        write_fragment("soak", table(res, cmd), docs_dir=args.docs_dir)
+        write_fragment("soak-network", network_table(net, res[0]["config"]), docs_dir=args.docs_dir)
+        fig = Path(args.figure) if args.figure else (Path(args.docs_dir) / "soak_jitter.png" if args.docs_dir
+                                                     else ROOT / "docs" / "img" / "soak_jitter.png")
+        figure(res, fig)
+        return 0
     if args.smoke:
         args.seconds = 3.0
     if not (math.isfinite(args.seconds) and 0 < args.seconds <= 86400):
