@@ -21,7 +21,8 @@ busy fraction of the whole machine during the run). Then the network's share of 
 round trip of a SENSOR-sized datagram answered by a COMMAND-sized one between two processes
 over loopback, paced at the tick. Targets (issue 35, an idle machine with the real-time class):
 0 missed deadlines in 10 minutes at 1024 Hz, commands missing <= 0.01 %, p99 jitter within 2x
-cyclictest's; this script reports them, it asserts nothing.
+cyclictest's; this script reports them, it asserts nothing. ``--busy-loops N`` adds N busy-loop
+processes for the length of each soak (the issue's "under two busy loops").
 
 Writes the jitter histogram figure (``--figure``, default ``docs/img/soak_jitter.png``) and two
 doc fragments (scripts/_docgen.py): ``soak`` (the table) and ``soak-network`` (the loopback
@@ -30,7 +31,7 @@ suite runs it into a temporary folder, with ``--no-install``: scripts/test's set
 rt-tests); a missing cyclictest is reported as "cyclictest unavailable", never an error.
 
 Usage: ``python scripts/bench_soak.py [--seconds 600] [--config both|rt|plain] [--rt-priority 50]
-[--server-cpu N] [--client-cpu N] [--smoke] [--docs-dir DIR] [--figure PNG] [--json OUT]``
+[--server-cpu N] [--client-cpu N] [--busy-loops N] [--smoke] [--docs-dir DIR] [--figure PNG] [--json OUT]``
 """
 
 from __future__ import annotations
@@ -348,12 +349,16 @@ def _soak(cfg: dict, seconds: float, cyclictest: str | None) -> dict:
             + ([] if cfg["client_cpu"] is None else ["--client-cpu", str(cfg["client_cpu"])]),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         ct_proc, ct_hist = run_cyclictest(cyclictest, cfg, seconds)
+        busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cfg.get("busy_loops", 0))]
         try:
             cout, cerr = cproc.communicate(timeout=seconds + 300)
         except subprocess.TimeoutExpired:
             cproc.kill()
             cout, cerr = cproc.communicate()
         ct = read_cyclictest(ct_proc, ct_hist)
+        for b in busy:  # the busy loops end with the soak
+            b.kill()
+            b.wait(10)
         proc.send_signal(signal.SIGTERM)
         proc.wait(60)
         stats = json.loads(out.read_text())
@@ -405,8 +410,9 @@ def _default_range_us() -> float:
 
 
 def _label(cfg: dict) -> str:
-    return (f"SCHED_FIFO {cfg['rt_priority']}, mlock" if cfg["rt_priority"] is not None
-            else "ordinary class (SCHED_OTHER)")
+    busy = cfg.get("busy_loops", 0)
+    return ((f"SCHED_FIFO {cfg['rt_priority']}, mlock" if cfg["rt_priority"] is not None
+             else "ordinary class (SCHED_OTHER)") + (f", {busy} busy loops" if busy else ""))
 
 
 def table(results: list[dict], command: str) -> str:
@@ -531,6 +537,27 @@ def figure(results: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _check_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> float:
+    """Check the soak's arguments (one line and exit 2 on a mistake); the network probe's length, s."""
+    if args.smoke:
+        args.seconds = 3.0
+    if not (math.isfinite(args.seconds) and 0 < args.seconds <= 86400):
+        ap.error(f"--seconds must be in (0, 86400]; got {args.seconds}")
+    if not 0 <= args.busy_loops <= 64:
+        ap.error(f"--busy-loops must be in 0..64; got {args.busy_loops}")
+    if not 1 <= args.rt_priority <= 99:
+        ap.error(f"--rt-priority must be in 1..99; got {args.rt_priority}")
+    for name in ("server_cpu", "client_cpu"):
+        v = getattr(args, name)
+        if v is not None and v not in os.sched_getaffinity(0):
+            ap.error(f"--{name.replace('_', '-')} must be a CPU this process may use "
+                     f"({sorted(os.sched_getaffinity(0))}); got {v}")
+    net_s = args.network_seconds if args.network_seconds is not None else min(30.0, args.seconds)
+    if not (math.isfinite(net_s) and 0 < net_s <= 3600):
+        ap.error(f"--network-seconds must be in (0, 3600]; got {net_s}")
+    return net_s
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0, help="length of each soak, s [600]")
@@ -540,6 +567,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mlock", action="store_true", help=argparse.SUPPRESS)  # (client / echo processes)
     ap.add_argument("--server-cpu", type=int, default=None, help="pin the server (and cyclictest) to this CPU")
     ap.add_argument("--client-cpu", type=int, default=None, help="pin the client to this CPU")
+    ap.add_argument("--busy-loops", type=int, default=0,
+                    help="run this many busy-loop processes (the ordinary class) during each soak [0]")
     ap.add_argument("--network-seconds", type=float, default=None,
                     help="length of the loopback probe, s [min(30, --seconds)]")
     ap.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")
@@ -573,23 +602,10 @@ def main(argv: list[str] | None = None) -> int:
                                                      else ROOT / "docs" / "img" / "soak_jitter.png")
         figure(res, fig)
         return 0
-    if args.smoke:
-        args.seconds = 3.0
-    if not (math.isfinite(args.seconds) and 0 < args.seconds <= 86400):
-        ap.error(f"--seconds must be in (0, 86400]; got {args.seconds}")
-    if not 1 <= args.rt_priority <= 99:
-        ap.error(f"--rt-priority must be in 1..99; got {args.rt_priority}")
-    for name in ("server_cpu", "client_cpu"):
-        v = getattr(args, name)
-        if v is not None and v not in os.sched_getaffinity(0):
-            ap.error(f"--{name.replace('_', '-')} must be a CPU this process may use "
-                     f"({sorted(os.sched_getaffinity(0))}); got {v}")
-    net_s = args.network_seconds if args.network_seconds is not None else min(30.0, args.seconds)
-    if not (math.isfinite(net_s) and 0 < net_s <= 3600):
-        ap.error(f"--network-seconds must be in (0, 3600]; got {net_s}")
+    net_s = _check_args(ap, args)
     from _docgen import write_fragment
 
-    base = {"server_cpu": args.server_cpu, "client_cpu": args.client_cpu}
+    base = {"server_cpu": args.server_cpu, "client_cpu": args.client_cpu, "busy_loops": args.busy_loops}
     cfgs = {"rt": {**base, "rt_priority": args.rt_priority, "mlock": True},
             "plain": {**base, "rt_priority": None, "mlock": False}}
     order = ["rt", "plain"] if args.config == "both" else [args.config]
@@ -621,7 +637,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bench_soak: loopback round trip p50 {_f(net['rtt_p50_us'])} p99 {_f(net['rtt_p99_us'])} max "
           f"{_f(net['rtt_max_us'])} us ({net['n']} round trips)", file=sys.stderr)
     command = "python scripts/bench_soak.py" + ("" if args.seconds == 600 else f" --seconds {args.seconds:g}") + \
-        ("" if args.config == "both" else f" --config {args.config}")
+        ("" if args.config == "both" else f" --config {args.config}") + \
+        (f" --busy-loops {args.busy_loops}" if args.busy_loops else "")
     write_fragment("soak", table(results, command), docs_dir=args.docs_dir)
     write_fragment("soak-network", network_table(net, cfgs[order[0]]), docs_dir=args.docs_dir)
     fig = Path(args.figure) if args.figure else (Path(args.docs_dir) / "soak_jitter.png" if args.docs_dir
