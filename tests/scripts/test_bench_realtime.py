@@ -49,6 +49,7 @@ def test_soak_bad_arguments_are_one_line(capsys):
     soak = _load("bench_soak")
     for argv, needle in ((["--seconds", "0"], "--seconds must be in (0, 86400]"),
                          (["--rt-priority", "0"], "--rt-priority must be in 1..99"),
+                         (["--busy-loops", "-1"], "--busy-loops must be in 0..64"),
                          (["--server-cpu", "4096"], "--server-cpu must be a CPU this process may use")):
         try:
             soak.main(argv)
