@@ -205,7 +205,7 @@ def host_facts() -> dict[str, Any]:
         tasks may take), ``rtprio_limit`` and ``memlock_limit_kb`` (soft ``ulimit -r`` /
         ``-l``; None: unlimited), and ``allowed_cpus`` (the CPU list this process may run on).
     """
-    uname = os.uname()
+    uname = platform.uname()
     version = uname.version
     rt_flag = _read("/sys/kernel/realtime")
     preemption = next((w for w in ("PREEMPT_RT", "PREEMPT_DYNAMIC", "PREEMPT") if w in version.split()), "none")
@@ -222,7 +222,7 @@ def host_facts() -> dict[str, Any]:
     except (AttributeError, OSError):  # pragma: no cover
         allowed = list(range(os.cpu_count() or 1))
     return {
-        "kernel": f"{platform.system()} {uname.release} {version}",
+        "kernel": f"{uname.system} {uname.release} {version}",
         "preempt_rt": rt_flag == "1" or "PREEMPT_RT" in version,
         "preemption": preemption,
         "isolated_cpus": format_cpus(parse_cpus(iso)) if iso else "none",
@@ -364,7 +364,13 @@ def apply_realtime(options: RealtimeOptions) -> Granted:
     return granted
 
 
+def _unsupported(option: str, call: str) -> RealtimeRefused:
+    return RealtimeRefused(f"{option} needs {call}, which this platform ({platform.system()}) does not offer")
+
+
 def _set_cpus(cpus: tuple[int, ...], granted: Granted) -> None:
+    if not hasattr(os, "sched_setaffinity"):
+        raise _unsupported(f"--cpu {format_cpus(cpus)}", "os.sched_setaffinity")
     before = os.sched_getaffinity(0)
     want = format_cpus(cpus)
     try:
@@ -391,6 +397,8 @@ def _lock_memory(granted: Granted) -> None:
 
 
 def _set_class(policy: str, priority: int, granted: Granted) -> None:
+    if not hasattr(os, "sched_setscheduler"):
+        raise _unsupported(f"--rt-priority {priority}", "os.sched_setscheduler")
     pol = getattr(os, POLICIES[policy])
     old_pol, old_prio = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
     try:

@@ -838,11 +838,12 @@ def serve(config: ServerConfig, emulator: BeamEmulator | PlantCore | None = None
           measure: Callable[[PlantCore], Any] | None = None) -> dict:
     """Run a :class:`PlantServer` until SIGINT / SIGTERM (or ``config.duration``).
 
-    Real time first (:mod:`hil.net.realtime`): in realtime mode the machine's physics is
-    timed (``measure``, default :func:`hil.net.realtime.measure_physics`) and a margin below
-    ``realtime.min_margin`` is refused (:class:`~hil.net.realtime.MarginRefused`); then the
-    scheduling class, locked memory and CPUs of ``realtime`` are asked for
-    (:class:`~hil.net.realtime.RealtimeRefused` if refused), all before the port is bound.
+    Real time first (:mod:`hil.net.realtime`): the scheduling class, locked memory and CPUs
+    of ``realtime`` are asked for (:class:`~hil.net.realtime.RealtimeRefused` if refused);
+    then, in realtime mode, the machine's physics is timed in that class (``measure``,
+    default :func:`hil.net.realtime.measure_physics`) and a margin below
+    ``realtime.min_margin`` is refused (:class:`~hil.net.realtime.MarginRefused`, the
+    requests given back), all before the port is bound.
     Prints a ready line (``hil serve: listening on udp://HOST:PORT (MODE)``) and a line of
     what the process got (``hil serve: real time: ...``) on ``err``; the loop runs with the
     garbage collector quiet (:func:`~hil.net.realtime.quiet_gc`); at exit the requests are
@@ -873,11 +874,11 @@ def serve(config: ServerConfig, emulator: BeamEmulator | PlantCore | None = None
     core = emulator.core if isinstance(emulator, BeamEmulator) else emulator
     if core is None:
         core = BeamEmulator().core
+    granted = R.apply_realtime(opts)  # first: the physics is then timed in the class it will run in
     margin = None
-    if config.mode == "realtime":  # lockstep needs no margin: the plant waits for its controller
-        margin = R.check_margin((measure or R.measure_physics)(core), opts.min_margin)
-    granted = R.apply_realtime(opts)
     try:
+        if config.mode == "realtime":  # lockstep needs no margin: the plant waits for its controller
+            margin = R.check_margin((measure or R.measure_physics)(core), opts.min_margin)
         server = PlantServer(core, config)
     except BaseException:
         granted.restore()

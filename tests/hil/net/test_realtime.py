@@ -293,7 +293,7 @@ def _serve(monkeypatch, mode, opts, cost_us=30.0, during=None):
     calls = []
 
     def measure(core):
-        calls.append(core)
+        calls.append(os.sched_getscheduler(0))  # the class the physics is timed in
         return _cost(cost_us, tick_s=core.tick_s, machine=core.machine.name)
 
     def loop(self):
@@ -312,7 +312,7 @@ def test_serve_reports_what_it_got_and_the_margin(monkeypatch):
     stats, calls, out, err = _serve(monkeypatch, "realtime", R.RealtimeOptions(rt_priority=50, mlock=True, cpus=(1,)),
                                     during=lambda s: seen.update(gc=gc.isenabled(), policy=k.policy,
                                                                  setup=s.stats()["realtime_setup"]))
-    assert len(calls) == 1
+    assert calls == [os.SCHED_FIFO]  # timed in the real-time class
     assert seen["gc"] is False and seen["policy"] == os.SCHED_FIFO  # inside the loop
     assert gc.isenabled() and k.policy == os.SCHED_OTHER and k.cpus == {0, 1}  # given back after it
     setup = stats["realtime_setup"]
@@ -339,7 +339,8 @@ def test_serve_refuses_a_slow_machine_before_it_binds(monkeypatch):
     monkeypatch.setattr(PlantServer, "_open_socket", lambda *a: pytest.fail("bound a port"))
     with pytest.raises(R.MarginRefused, match="2.05x missing"):
         _serve(monkeypatch, "realtime", R.RealtimeOptions(rt_priority=50), cost_us=1000.0)
-    assert k.calls == []  # nothing asked of the kernel either
+    # the physics was timed in the real-time class, which is given back with the refusal
+    assert k.calls == [("sched", os.SCHED_FIFO, 50), ("sched", os.SCHED_OTHER, 0)] and k.policy == os.SCHED_OTHER
 
 
 # ---------------------------------------------------------------------- the command line
@@ -486,3 +487,12 @@ def test_the_client_commands_take_the_real_time_options(monkeypatch, tmp_path):
     assert "real time (client): SCHED_FIFO 40, memory not locked, CPU 0 (" in res.stderr
     json.loads(res.stdout)  # stdout stays one JSON object
     assert ("sched", os.SCHED_FIFO, 40) in k.calls and k.policy == os.SCHED_OTHER and k.cpus == {0, 1}
+
+
+def test_a_platform_without_the_calls_is_refused_in_one_line(monkeypatch):
+    monkeypatch.delattr(os, "sched_setscheduler")
+    monkeypatch.delattr(os, "sched_setaffinity")
+    with pytest.raises(R.RealtimeRefused, match=r"^--rt-priority 5 needs os.sched_setscheduler, which this platform"):
+        R.apply_realtime(R.RealtimeOptions(rt_priority=5))
+    with pytest.raises(R.RealtimeRefused, match=r"^--cpu 0 needs os.sched_setaffinity"):
+        R.apply_realtime(R.RealtimeOptions(cpus=(0,)))
