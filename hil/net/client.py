@@ -34,7 +34,7 @@ import math
 import os
 import socket
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -51,6 +51,9 @@ from hil.loop.trial import EmulatorTrial, run_trial, to_trial_result
 from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel
 from hil.plant.safety import FAULT_KINDS, Fault
+
+if TYPE_CHECKING:  # annotations only (hil.net.realtime is imported where it is used)
+    from hil.net.realtime import RealtimeOptions
 
 __all__ = ["PlantClient", "UdpPort", "UdpPlantRunner", "PlantBusy", "PlantProtocolError", "check_config",
            "MAX_READING"]
@@ -522,7 +525,7 @@ class UdpPort:
 
     def __init__(self, address: str, *, machine: Machine | None = None, timeout: float = 1.0,
                  secret: bytes | str | None = None, sensor: SensorModel | None = None,
-                 period_lockstep: bool | None = None, realtime: Any = None) -> None:
+                 period_lockstep: bool | None = None, realtime: RealtimeOptions | None = None) -> None:
         if period_lockstep not in (None, True, False):
             raise TypeError(f"period_lockstep must be None, True or False; got period_lockstep={period_lockstep!r}")
         if sensor is not None and not isinstance(sensor, SensorModel):
@@ -702,7 +705,7 @@ class UdpPlantRunner:
                  params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float = CONTROL_TS,
                  first_trial_index: int = 0, sensor: SensorModel | None = None,
                  secret: bytes | str | None = None, period_lockstep: bool | None = None,
-                 realtime: Any = None) -> None:
+                 realtime: RealtimeOptions | None = None) -> None:
         if params is not None and not isinstance(params, (Machine, BeamParameters)):
             raise TypeError(f"params must be a Machine, a BeamParameters or None; got params={params!r}")
         machine = params if isinstance(params, Machine) else load_machine(None, params)

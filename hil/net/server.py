@@ -82,7 +82,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, Callable, TextIO
+from typing import TYPE_CHECKING, Any, Callable, TextIO
 
 
 from sdff._validation import check_int, check_nonnegative, check_positive
@@ -93,6 +93,9 @@ from hil.net.stats import DROP_CAUSES, ServerStats
 from hil.loop.emulator import BeamEmulator
 from hil.plant.core import PlantCore
 from hil.plant.safety import CoilHeat, Fault, heat_reason, watchdog_reason
+
+if TYPE_CHECKING:  # annotations only (hil.net.realtime is imported where it is used)
+    from hil.net.realtime import PhysicsCost, RealtimeOptions
 
 __all__ = ["ServerConfig", "PlantServer", "serve", "MODES", "DROP_CAUSES"]
 
@@ -834,8 +837,9 @@ class PlantServer:
 
 
 def serve(config: ServerConfig, emulator: BeamEmulator | PlantCore | None = None, *,
-          out: TextIO | None = None, err: TextIO | None = None, realtime: Any = None,
-          measure: Callable[[PlantCore], Any] | None = None) -> dict:
+          out: TextIO | None = None, err: TextIO | None = None,
+          realtime: RealtimeOptions | None = None,
+          measure: Callable[[PlantCore], PhysicsCost] | None = None) -> dict:
     """Run a :class:`PlantServer` until SIGINT / SIGTERM (or ``config.duration``).
 
     Real time first (:mod:`hil.net.realtime`): the scheduling class, locked memory and CPUs
