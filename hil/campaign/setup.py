@@ -238,18 +238,18 @@ class Setup:
 
             return EmulatorRunner(t.emulator, t.reference, t.n_samples, controller=self.controller,
                                   first_trial_index=first_trial, record_points=record_points)
-        if self.plant.startswith("fmi://"):  # an FMU (hil.fmi.plant): the scenario's plant settings as parameters
-            from hil.fmi.plant import open_fmi_plant
-            from hil.loop.batch import EmulatorRunner
+        from hil.loop.batch import EmulatorRunner
+        from hil.loop.ports import open_plant
 
-            port = open_fmi_plant(self.plant, self.scenario, t.emulator.machine)
+        # any transport of the registry (udp://, fmi://, a plug-in's scheme): the scenario's
+        # plant settings go with it, the one loop runs on its port
+        port = open_plant(self.plant, machine=t.emulator.machine, scenario=self.scenario, secret=self.plant_secret)
+        try:
             return EmulatorRunner(port, t.reference, t.n_samples, controller=self.controller, Ts=t.emulator.Ts,
                                   first_trial_index=first_trial)
-        from hil.net.client import UdpPlantRunner
-
-        return UdpPlantRunner(self.plant, t.reference, t.n_samples, controller=self.controller,
-                              params=t.emulator.machine, first_trial_index=first_trial, sensor=t.emulator.sensor,
-                              secret=self.plant_secret)
+        except BaseException:
+            port.close()
+            raise
 
 
 def _trial_setup(sc: Scenario) -> TrialSetup:
@@ -345,22 +345,18 @@ def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None 
     u_ff = setup.structure.feedforward(setup.Psi, theta)
     if plant is None:
         tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
-    elif plant.startswith("fmi://"):  # an FMU, with the profile and the sensor model as its parameters
-        from hil.fmi.plant import open_fmi_plant
+    else:  # any transport of the registry, with the profile and the sensor model as its plant settings
+        from hil.loop.ports import open_plant
 
         s = setup.emulator.sensor
         scen = {"profile": profile, "seed": s.seed or 0,
                 "sensor": {"quantization": s.resolution, "noise": s.noise_std, "delay_ticks": s.delay_ticks}}
-        with open_fmi_plant(plant, scen, setup.emulator.machine) as port:
+        port = open_plant(plant, machine=setup.emulator.machine, scenario=scen, secret=plant_secret)
+        try:
             tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K,
                                     port=port)
-    else:
-        from hil.net.client import UdpPlantRunner
-
-        with UdpPlantRunner(plant, setup.reference, setup.n_samples, controller=setup.feedback.K,
-                            params=setup.emulator.machine, sensor=setup.emulator.sensor, secret=plant_secret) as run:
-            run.run_trial(u_ff)
-            tr = run.last_trial
+        finally:
+            port.close()
     summary = trial_summary(tr, mach.axis_names)
     summary["config"] = {
         "feedforward": feedforward, "structure": structure, "differentiator": differentiator, "profile": profile,

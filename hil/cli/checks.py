@@ -64,6 +64,10 @@ def translate(exc: Exception) -> UserError | None:
         if cls is not None and isinstance(exc, cls):
             return user(str(exc))
     if isinstance(exc, (ConnectionError, TimeoutError)) and "hil.net.client" in sys.modules:
+        ctx = click.get_current_context(silent=True)
+        if ctx is not None and ctx.invoked_subcommand == "trial":  # a trial keeps no run folder
+            return PlantUnreachable(f"the served plant must keep answering; {exc} (hil trial writes no run "
+                                    "folder: run it again once the plant answers)")
         return PlantUnreachable(f"the served plant must keep answering; {exc} (the completed trials are in "
                                 "the run folder: continue with hil campaign --resume RUN_DIR)")
     return None
@@ -281,68 +285,55 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
 
 
 def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = None) -> None:
-    """Check ``--plant``: the address parses and a ``hil serve`` answers there with a matching sensor.
+    """Check ``--plant`` before anything is written: its transport (:data:`hil.loop.ports.TRANSPORTS`)
+    reaches a plant that serves the scenario's machine with its plant settings.
 
     Parameters
     ----------
     address : str or None
-        ``udp://HOST:PORT``, or ``fmi://PATH.fmu`` (an FMU: checked by :func:`hil.fmi.plant.check_fmi_plant`);
-        ``None`` (the in-process emulator) passes.
+        ``udp://HOST:PORT``, ``fmi://PATH.fmu`` or another registered scheme; ``None`` (the
+        in-process emulator) passes.
     scenario : Scenario
-        The resolved scenario (its sensor model must be the server's).
+        The resolved scenario (its machine, profile, effects and sensor model must be the plant's).
+    secret : bytes, optional
+        The served plant's secret.
 
     Raises
     ------
     BadInput
-        Exit 2: a malformed address, or a server whose sensor model differs.
+        Exit 2: a malformed address, or a plant that serves another machine, other effects or
+        another sensor model (the machine named first: it is the likelier mistake).
     PlantUnreachable
-        Exit 5: no answer within a few seconds.
+        Exit 5: no answer within a few seconds, or a busy plant.
     """
     if address is None:
         return
-    if address.startswith("fmi://"):
-        from hil.fmi.plant import FmiError, check_fmi_plant
-        from hil.model.machine import MachineError, load_machine
-
-        try:
-            check_fmi_plant(address, scenario, load_machine(scenario.machine))
-        except (FmiError, MachineError) as exc:
-            raise BadInput(str(exc)) from None
-        return
-    import dataclasses
-
-    from hil.net.protocol import parse_address
+    from hil.loop.ports import transport
+    from hil.model.machine import MachineError, load_machine
 
     try:
-        parse_address(address, "--plant")
-    except ValueError as exc:
+        t = transport(address)
+        machine = load_machine(scenario.machine)
+    except (ValueError, LookupError) as exc:
+        raise BadInput(f"--plant: {exc}") from None
+    try:
+        t.check(address, machine=machine, scenario=scenario, secret=secret)
+    except MachineError as exc:
         raise BadInput(str(exc)) from None
-    from hil.net.client import PlantBusy, PlantClient
-    from hil.plant.io import SensorModel
-
-    try:
-        with PlantClient(address, timeout=1.0, retries=2, secret=secret) as client:
-            info = client.connect()
-    except PlantBusy as exc:
-        raise PlantUnreachable(f"--plant {address} must be free: {exc}", EXIT_PLANT) from None
-    except (ConnectionError, TimeoutError, OSError) as exc:
-        raise PlantUnreachable(f"--plant must name a running plant server (hil serve); got --plant={address!r}, "
-                               f"which does not answer ({exc})", EXIT_PLANT) from None
-    sen = scenario.sensor
-    want = dataclasses.asdict(SensorModel(resolution=sen.quantization, noise_std=sen.noise,
-                                          delay_ticks=sen.delay_ticks, seed=scenario.seed))
-    got = dict((info.get("config") or {}).get("sensor") or {})
-    if got and want != got:
-        diff = ", ".join(f"{k} {got.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(want) | set(got))
-                         if got.get(k) != want.get(k))
-        raise BadInput(f"the scenario's sensor model must match the server's at {address} (start hil serve with "
-                       f"matching --quantization/--noise/--delay/--seed); server vs scenario: {diff}")
+    except (ConnectionError, TimeoutError) as exc:
+        busy = type(exc).__name__ == "PlantBusy"
+        what = "must be free" if busy else "must name a plant that answers"
+        raise PlantUnreachable(f"--plant {address} {what}: {exc}", EXIT_PLANT) from None
+    except OSError as exc:
+        raise PlantUnreachable(f"--plant {address} must name a plant that answers: {exc}", EXIT_PLANT) from None
+    except ValueError as exc:
+        raise BadInput(f"--plant {address}: {exc}") from None
 
 
 def check_trial_plant(address: str, profile: str, sensor: Any, machine: str | None = None,
-                      params: dict | None = None) -> None:
-    """Check ``hil trial --plant fmi://PATH.fmu`` before the trial: the FMU serves the trial's machine
-    and can take its settings (exit 2 otherwise)."""
+                      params: dict | None = None, secret: bytes | None = None) -> None:
+    """Check ``hil trial --plant ADDRESS`` before the trial: the plant serves the trial's machine
+    and can take its settings (exit 2 otherwise, 5 if it does not answer)."""
     from hil.campaign.scenario import ScenarioError, parse_scenario
 
     doc: dict[str, Any] = {"profile": profile, "seed": sensor.seed or 0, "sensor": {
@@ -355,7 +346,7 @@ def check_trial_plant(address: str, profile: str, sensor: Any, machine: str | No
         scenario = parse_scenario(doc)
     except ScenarioError as exc:
         raise BadInput(str(exc)) from None
-    check_plant(address, scenario)
+    check_plant(address, scenario, secret)
 
 
 def check_rerun_save(rerun_mode: str) -> None:

@@ -159,11 +159,12 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
     if theta_from is None:
         if ref_opts or out_dir is not None:
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
-        if plant is not None and plant.startswith("fmi://"):
+        secret = plant_secret(secret_file, plant)
+        if plant is not None:
             checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed), machine,
-                                     mparams)
+                                     mparams, secret)
         summary = _default_trial(feedforward, structure, differentiator, _sensor(quantization, noise, delay, seed),
-                                 profile, plant, plant_secret(secret_file, plant), machine, mparams)
+                                 profile, plant, secret, machine, mparams)
     else:
         if plant is not None or secret_file is not None:
             raise click.UsageError("--plant / --secret-file run the default trial; with --theta-from the trial runs "
@@ -664,92 +665,146 @@ def _check_bind(ctx, param, value):
     return value
 
 
+def _bad(option: str, message: str):
+    raise click.BadParameter(message, param_hint=f"'{option}'")
+
+
+def _serve_machine(machine):
+    """``hil serve --machine``: the machine description (exit 2 naming the option)."""
+    from hil.model.machine import MachineError, load_machine
+
+    try:
+        return load_machine(machine)
+    except MachineError as exc:
+        _bad("--machine", str(exc))
+
+
+def _serve_secret(secret_file):
+    """``hil serve``'s secret: from ``--secret-file`` (env HIL_SECRET_FILE), else env HIL_SECRET (with a warning:
+    a process's environment is readable by every process of its user), else None."""
+    import os
+
+    from hil.net.protocol import MIN_SECRET
+
+    if secret_file is not None:
+        from hil.net.secret import SecretFileError, read_secret_file
+
+        try:
+            return read_secret_file(secret_file)
+        except SecretFileError as exc:
+            _bad("--secret-file", str(exc))
+    if not os.environ.get("HIL_SECRET"):
+        return None
+    secret = os.environ["HIL_SECRET"].encode()
+    if len(secret) < MIN_SECRET:
+        raise click.UsageError(f"env HIL_SECRET must hold a secret of at least {MIN_SECRET} bytes; "
+                               f"got {len(secret)} bytes")
+    click.echo("hil serve: warning: the secret comes from env HIL_SECRET, which every process of this user can "
+               "read (/proc/PID/environ); prefer --secret-file PATH (mode 600)", err=True)
+    return secret
+
+
+def _serve_plant(mach, sensor, stroke, current_limit, max_saturated_ticks, profile):
+    """``hil serve``'s plant core: the machine with the options' sensor, amplifier, stroke and profile
+    (exit 2 naming ``--profile`` for effects the machine cannot take)."""
+    from hil.loop.emulator import SafetyLimits
+    from hil.plant.core import PlantCore
+    from hil.plant.effects import profile_effects
+    from hil.plant.io import ActuatorModel
+
+    actuator = None  # the machine's amplifier (its own force constant per coil), as a campaign builds it
+    if current_limit is not None or max_saturated_ticks is not None:
+        actuator = ActuatorModel(force_constant=mach.force_constants[0],
+                                 current_limit=mach.current_limit if current_limit is None else current_limit,
+                                 **({} if max_saturated_ticks is None else {"max_saturated_ticks": max_saturated_ticks}))
+    try:
+        return PlantCore(machine=mach, sensor=sensor, actuator=actuator,
+                         safety=None if stroke is None else SafetyLimits(stroke=stroke),
+                         effects=profile_effects(profile))
+    except ValueError as exc:  # e.g. a profile whose effects do not fit this machine
+        _bad("--profile", f"--profile {profile} cannot be served for machine {mach.name!r}: {exc}")
+
+
 @main.command(short_help="Serve the emulated machine over UDP (hardware in the loop).")
+@click.option("--machine", default=None, metavar="NAME|DIR",
+              help="The machine to serve: a name under hil/models/ or a machine folder [flexible_beam]. Its "
+                   "channel counts and names, tick and control rate set the protocol's row layout.")
 @click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
-              help="realtime: 1024 Hz ticks paced to the wall clock; lockstep: one tick per command packet "
-                   "(or one controller period per HOLD packet).")
+              help="realtime: ticks paced to the wall clock at the machine's I/O tick; lockstep: one tick per "
+                   "command packet (or one controller period per HOLD packet).")
 @click.option("--bind", default="127.0.0.1", show_default=True, callback=_check_bind,
               help="Bind address (IPv4/IPv6 literal or host name); loopback by default. Beyond loopback a "
                    "shared secret is required (or --insecure).")
 @click.option("--port", type=click.IntRange(0, 65535), default=5555, show_default=True,
               help="UDP port; 0 picks a free one (printed in the ready line).")
 @click.option("--secret-file", type=click.Path(path_type=Path), default=None, envvar="HIL_SECRET_FILE",
-              help="File holding the shared secret (>= 16 bytes; a final newline is ignored): every packet "
-                   "then carries an HMAC-SHA256 tag (protocol v2). Env HIL_SECRET_FILE, or the secret "
-                   "itself in env HIL_SECRET.")
+              help="File holding the shared secret (>= 16 bytes, mode 600; a final newline is ignored): clients "
+                   "must then open authenticated sessions (sealed packets). Env HIL_SECRET_FILE. The secret "
+                   "itself in env HIL_SECRET is accepted too, but any process of the same user can read a "
+                   "process's environment (/proc/PID/environ): prefer the file.")
 @click.option("--insecure", is_flag=True,
               help="Allow a non-loopback --bind without a secret (protocol v1, unauthenticated).")
 @click.option("--lease-s", type=FiniteFloat(0, 3600, min_open=True), default=2.0, show_default=True,
               help="A session whose owner is silent this long may be taken over by another client's RESET.")
 @click.option("--watchdog-ms", type=FiniteFloat(0, 60_000, min_open=True), default=10.0, show_default=True,
               help="Realtime: no valid command for longer than this trips the watchdog (actuators off).")
-@click.option("--command-window-ms", type=FiniteFloat(0, 1000 / 1024, min_open=True, max_open=True),
-              default=0.6, show_default=True,
-              help="Realtime: how long after each tick the server waits for that tick's command.")
-@click.option("--spin-us", type=FiniteFloat(0, 1e6 / 1024, max_open=True, why="less than one 1024 Hz tick"),
-              default=0.0, show_default=True,
-              help="Realtime: busy-wait this long before each tick (less jitter, more CPU).")
+@click.option("--command-window-ms", type=FiniteFloat(0, 1000.0, min_open=True, max_open=True),
+              default=None,
+              help="Realtime: how long after each tick the server waits for that tick's command (less than the "
+                   "machine's tick) [60 % of the tick].")
+@click.option("--spin-us", type=FiniteFloat(0, 1e6, max_open=True), default=0.0, show_default=True,
+              help="Realtime: busy-wait this long before each tick (less jitter, more CPU; less than the tick).")
 @click.option("--duration", type=FiniteFloat(0, SERVE_MAX_DURATION, min_open=True,
                                              why="30 days; omit --duration to serve until a signal"),
               default=None, help="Stop after this many seconds [until SIGINT/SIGTERM].")
 @with_sensor_options
-@click.option("--stroke", type=FiniteFloat(0, 1.0, min_open=True), default=1.2e-3, show_default=True,
-              help="Stroke limit in m: beyond it at any sensor trips the amplifier.")
+@click.option("--stroke", type=FiniteFloat(0, 1.0, min_open=True), default=None,
+              help="Stroke limit in m: beyond it at any sensor trips the amplifier [the machine's].")
 @click.option("--current-limit", type=FiniteFloat(0, 1000.0, min_open=True), default=None,
-              help="Amplifier current limit in A [the beam parameters', 1.5].")
-@click.option("--max-saturated-ticks", type=click.IntRange(min=1), default=102, show_default=True,
-              help="Clipped for more than this many consecutive ticks trips OVERCURRENT.")
+              help="Amplifier current limit in A [the machine's].")
+@click.option("--max-saturated-ticks", type=click.IntRange(min=1), default=None,
+              help="Clipped for more than this many consecutive ticks trips OVERCURRENT [102].")
 @click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects.")
-def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command_window_ms, spin_us, duration,
-          quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile) -> None:
-    """Serve the emulated machine over UDP for an external controller (hardware in the loop).
+def serve(machine, mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command_window_ms, spin_us,
+          duration, quantization, noise, delay, seed, stroke, current_limit, max_saturated_ticks, profile) -> None:
+    """Serve an emulated machine over UDP for an external controller (hardware in the loop).
 
     Prints 'hil serve: listening on udp://HOST:PORT (MODE)' on stderr when ready and, at
     exit (SIGINT / SIGTERM / --duration), the statistics as one JSON object on stdout.
     Every mistake in the options ends in one error line and exit code 2 before anything
-    is bound or computed. Protocol: README.md (section "Hardware in the loop").
+    is bound or computed. Protocol: docs/guide/udp-protocol.md.
     """
     import math
-    import os
 
-    from hil.net.protocol import MIN_SECRET, is_loopback, resolve_host
+    from hil.net.protocol import is_loopback, resolve_host
 
-    def bad(option: str, message: str):
-        raise click.BadParameter(message, param_hint=f"'{option}'")
-
+    mach = _serve_machine(machine)
+    tick_ms = mach.tick * 1e3
+    if command_window_ms is None:
+        command_window_ms = 0.6 * tick_ms
+    elif not command_window_ms < tick_ms:
+        _bad("--command-window-ms", f"--command-window-ms must be shorter than the machine's tick ({tick_ms:g} ms, "
+                                    f"{mach.name}); got {command_window_ms!r}")
+    if not spin_us < tick_ms * 1e3:
+        _bad("--spin-us", f"--spin-us must be shorter than the machine's tick ({tick_ms * 1e3:g} us, {mach.name}); "
+                          f"got {spin_us!r}")
     for option, value in (("--watchdog-ms", watchdog_ms), ("--command-window-ms", command_window_ms),
                           ("--spin-us", spin_us), ("--duration", duration), ("--quantization", quantization),
                           ("--noise", noise), ("--stroke", stroke), ("--current-limit", current_limit),
                           ("--lease-s", lease_s)):
         if value is not None and not math.isfinite(value):
-            bad(option, f"{option} must be a finite number; got {value!r}")
+            _bad(option, f"{option} must be a finite number; got {value!r}")
     if not lease_s > 0:
-        bad("--lease-s", f"--lease-s must be > 0; got {lease_s!r}")
+        _bad("--lease-s", f"--lease-s must be > 0; got {lease_s!r}")
     if duration is not None and duration > 1e7:
-        bad("--duration", f"--duration must be at most 1e7 s (omit it to run until a signal); got {duration!r}")
-    secret = None
-    if secret_file is not None:
-        from hil.net.secret import SecretFileError, read_secret_file
-
-        try:
-            secret = read_secret_file(secret_file)
-        except SecretFileError as exc:
-            bad("--secret-file", str(exc))
-    elif os.environ.get("HIL_SECRET"):
-        secret = os.environ["HIL_SECRET"].encode()
-        if len(secret) < MIN_SECRET:
-            raise click.UsageError(f"env HIL_SECRET must hold a secret of at least {MIN_SECRET} bytes; "
-                                   f"got {len(secret)} bytes")
+        _bad("--duration", f"--duration must be at most 1e7 s (omit it to run until a signal); got {duration!r}")
+    secret = _serve_secret(secret_file)
     ip, _ = resolve_host("--bind", bind)
     if secret is None and not insecure and not is_loopback(ip):
-        bad("--bind", f"--bind {bind} ({ip}) is not a loopback address: give a shared secret "
-                      "(--secret-file PATH, or env HIL_SECRET) or allow unauthenticated packets with --insecure")
+        _bad("--bind", f"--bind {bind} ({ip}) is not a loopback address: give a shared secret "
+                       "(--secret-file PATH) or allow unauthenticated packets with --insecure")
 
-    from hil.model.beam import BeamParameters
-    from hil.loop.emulator import BeamEmulator, SafetyLimits
-    from hil.plant.effects import profile_effects
-    from hil.plant.io import ActuatorModel
     from hil.net.server import ServerConfig
     from hil.net.server import serve as run_server
 
@@ -759,13 +814,9 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
                               duration=duration, secret=secret, insecure=insecure, lease=lease_s)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
+    emu = _serve_plant(mach, _sensor(quantization, noise, delay, seed), stroke, current_limit, max_saturated_ticks,
+                       profile)
     checks.check_udp_port_free(ip, port)
-    p = BeamParameters()
-    emu = BeamEmulator(sensor=_sensor(quantization, noise, delay, seed), safety=SafetyLimits(stroke=stroke),
-                       actuator=ActuatorModel(force_constant=p.force_constant,
-                                              current_limit=p.current_limit if current_limit is None else current_limit,
-                                              max_saturated_ticks=max_saturated_ticks),
-                       effects=profile_effects(profile))
     try:
         run_server(config, emu)
     except OSError as exc:

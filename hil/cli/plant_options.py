@@ -19,33 +19,52 @@ def secret_file_option(f: Callable[..., Any]) -> Callable[..., Any]:
     """Decorator: the ``--secret-file`` option (env ``HIL_SECRET_FILE``) of a client command."""
     return click.option(
         "--secret-file", "secret_file", type=click.Path(path_type=Path), default=None, envvar="HIL_SECRET_FILE",
+        callback=_remember_source,
         help="File holding the served plant's shared secret (>= 16 bytes, mode 600): the client then opens an "
-             "authenticated session (protocol v2). Env HIL_SECRET_FILE.")(f)
+             "authenticated session. Env HIL_SECRET_FILE (used only with a --plant that takes a secret).")(f)
+
+
+def _remember_source(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """Remember whether ``--secret-file`` came from the environment (an exported
+    ``HIL_SECRET_FILE`` applies only where a plant takes a secret)."""
+    src = ctx.get_parameter_source(param.name) if param.name else None
+    ctx.meta["hil.secret_file_from_env"] = src == click.core.ParameterSource.ENVIRONMENT
+    return value
 
 
 def plant_secret(secret_file: Path | None, plant: str | None) -> bytes | None:
-    """Check ``--plant`` (an address) and read ``--secret-file`` (None without one); a bad
-    address or file is exit 2 naming it."""
-    if plant is not None and plant.startswith("fmi://"):  # an FMU (hil.fmi): no secret, checked by its port
-        if secret_file is not None:
-            raise click.UsageError("--secret-file goes with --plant udp://HOST:PORT (the served plant's secret)")
-        return None
+    """Check ``--plant`` (an address of a registered transport, :data:`hil.loop.ports.TRANSPORTS`)
+    and read ``--secret-file`` (None without one); a bad address or file is exit 2 naming it.
+
+    A secret file named by the environment (``HIL_SECRET_FILE``) is ignored where no plant
+    takes a secret (the in-process plant, an FMU); given on the command line it is refused there.
+    """
+    from sdff.cli.usererrors import BadInput
+
+    ctx = click.get_current_context(silent=True)
+    from_env = bool(ctx is not None and ctx.meta.get("hil.secret_file_from_env"))
+    takes = False
     if plant is not None:
-        from hil.net.protocol import parse_address
-        from sdff.cli.usererrors import BadInput
+        from hil.loop.ports import transport
 
         try:
-            parse_address(plant, "--plant")
-        except ValueError as exc:
-            raise BadInput(str(exc)) from None
+            t = transport(plant)
+            t.check_address(plant)
+        except (ValueError, LookupError) as exc:
+            raise BadInput(f"--plant: {exc}") from None
+        takes = t.takes_secret
     if secret_file is None:
         return None
+    if not takes:
+        if from_env:
+            return None
+        where = "the in-process plant" if plant is None else f"--plant {plant}"
+        raise click.UsageError(f"--secret-file goes with a --plant that takes the served plant's secret "
+                               f"(udp://HOST:PORT); {where} takes none")
     from hil.net.secret import SecretFileError, read_secret_file
 
-    if plant is None:
-        raise click.UsageError("--secret-file goes with --plant udp://HOST:PORT (the served plant's secret)")
     try:
-        return read_secret_file(secret_file)
+        return read_secret_file(secret_file, "env HIL_SECRET_FILE" if from_env else "--secret-file")
     except SecretFileError as exc:
         raise click.BadParameter(str(exc), param_hint="'--secret-file'") from None
 

@@ -50,10 +50,10 @@ from typing import Any
 import numpy as np
 
 from hil.fmi.variables import APPLIED_SUFFIX, FAULT_KINDS_BY_CODE, TRUE_SUFFIX, tick_name
-from hil.loop.ports import PortRecord, register_transport
+from hil.loop.ports import PortRecord, Transport, register_transport
 from hil.plant.safety import Fault, non_finite_reason, stroke_reason
 
-__all__ = ["FmiPort", "FmiError", "open_fmi_port", "fmu_path"]
+__all__ = ["FmiPort", "FmiError", "FmiTransport", "open_fmi_port", "fmu_path"]
 
 
 _PY_ERROR = re.compile(r"(\w+)\((['\"])(.*)\2\)\s*$")
@@ -477,6 +477,10 @@ class FmiPort:
                 "parameters": dict(self.parameters), "machine": self.machine.describe(),
                 "true_readings": self.has_true, "applied_currents": self.has_applied, "fault_output": self.has_fault}
 
+    def points(self) -> np.ndarray:
+        """Not observable through an FMU's outputs (the port contract's answer)."""
+        raise NotImplementedError("an FMU port does not observe the machine's points")
+
     def close(self) -> None:
         """Terminate and free the instance, unload the binary, remove the extracted FMU."""
         fmu = getattr(self, "_fmu", None)
@@ -502,7 +506,29 @@ class FmiPort:
         self.close()
 
 
-@register_transport("fmi")
 def open_fmi_port(address: str, **options: Any) -> FmiPort:
     """The port of ``fmi://PATH.fmu`` (options: those of :class:`FmiPort`)."""
     return FmiPort(fmu_path(address), **options)
+
+
+@register_transport("fmi", "An FMI 2.0 co-simulation FMU (fmi://PATH.fmu), stepped with FMPy.")
+class FmiTransport(Transport):
+    """The transport ``fmi://PATH.fmu``: an FMU as the plant (:class:`FmiPort`)."""
+
+    def check_address(self, address: str) -> None:
+        fmu_path(address)
+
+    def port(self, address: str, **options: Any) -> FmiPort:
+        return open_fmi_port(address, **options)
+
+    def open(self, address: str, *, machine: Any, scenario: Any = None, secret: bytes | None = None) -> FmiPort:
+        """The FMU with the scenario's plant settings as its parameters (:func:`hil.fmi.plant.open_fmi_plant`)."""
+        from hil.fmi.plant import open_fmi_plant
+
+        return open_fmi_plant(address, scenario or {}, machine)
+
+    def check(self, address: str, *, machine: Any, scenario: Any = None, secret: bytes | None = None) -> None:
+        """One controller period from rest (:func:`hil.fmi.plant.check_fmi_plant`)."""
+        from hil.fmi.plant import check_fmi_plant
+
+        check_fmi_plant(address, scenario or {}, machine)

@@ -179,14 +179,20 @@ def run_trial(port: Any, ctrl: ControllerBlock, r: np.ndarray, r_fine: np.ndarra
     trial_index : int
         Selects the trial's sensor noise stream.
     record_points : bool
-        Record the machine's points at every sample (``EmulatorTrial.beam_points``); the port
-        must offer ``points()`` (the in-process one does).
+        Record the machine's points at every sample (``EmulatorTrial.beam_points``); the port's
+        ``points()`` must observe them (the in-process one does; a ValueError otherwise).
     """
     port = as_port(port)
     N, F = r.shape[0], ctrl.ticks_per_sample
     meas, fault = port.start(trial_index, capacity=N * F)
     ctrl.start(r, u_ff)
-    P = np.full((N,) + port.points().shape, np.nan) if record_points else None
+    P = None
+    if record_points:
+        try:
+            P = np.full((N,) + port.points().shape, np.nan)
+        except NotImplementedError:
+            raise ValueError(f"record_points needs a port that observes the machine's points; "
+                             f"{type(port).__name__} does not (record_points=False)") from None
     hold, sample = port.hold, ctrl.sample
     if fault is None:
         for k in range(N):
@@ -202,7 +208,7 @@ def run_trial(port: Any, ctrl: ControllerBlock, r: np.ndarray, r_fine: np.ndarra
     if P is not None and tr.abort_tick is not None:
         P[abort_sample(tr.abort_tick, F, N):] = np.nan
     tr.beam_points = P
-    desc = port.describe() if hasattr(port, "describe") else {}
+    desc = port.describe()
     tr.info = {"substeps": desc.get("substeps"), "ticks_per_sample": F, "trial_index": trial_index,
                **{k: v for k, v in desc.items() if k in ("sensor", "actuator")}}
     return tr

@@ -1,23 +1,28 @@
 """Controllers for the served plant (``hil serve``): a protocol client and a PlantRunner.
 
-* :class:`PlantClient` speaks the UDP protocol of :mod:`hil.net.protocol`: connect (fetch the
-  server's statistics and configuration), reset (a new trial from rest), exchange one
-  tick (send the COMMAND of tick i, receive the SENSOR packet of tick i + 1), hold a
-  command for a controller period (lockstep: one HOLD, a SENSOR_BLOCK of its readings),
-  clear faults, request statistics, release the session, close. With a ``secret`` it
-  opens an authenticated session (protocol version 2, :mod:`hil.net.session`): it checks
-  that the server holds the secret (the CHALLENGE answers its fresh nonce), seals every
-  packet and accepts only answers sealed for its session, once each (anti-replay).
-  Everything received is validated (types, ranges, finiteness, lengths): a server that
-  sends nonsense ends the run with :class:`PlantProtocolError`, a plant owned by somebody
-  else with :class:`PlantBusy` (both :class:`ConnectionError`: exit 5 on the CLI).
-* :class:`UdpPlantRunner` implements sdff's :class:`~sdff.runner.PlantRunner` against a
-  served plant: it runs the controller block :class:`hil.loop.controller.ControllerBlock`
-  (the one the in-process runner runs) on the client side and assembles the trial with
-  :func:`hil.loop.trial.assemble_trial`. With a lockstep server the trial equals the
-  in-process one bit for bit (the true, noise-free positions are not observable over the
-  wire: ``e_fine_true`` is NaN); it sends one HOLD per controller period when the server
-  offers it (``period_lockstep``), else one COMMAND per tick (always in real time).
+* :class:`PlantClient` speaks the UDP protocol of :mod:`hil.net.protocol` (version 3):
+  connect (fetch the server's statistics and configuration, whose channel counts give the
+  session's row layout, :class:`hil.net.protocol.Layout`), reset (a new trial from rest),
+  exchange one tick (send the COMMAND of tick i, receive the SENSOR packet of tick i + 1),
+  hold a command for a controller period (lockstep: one HOLD, a SENSOR_BLOCK of its
+  readings), clear faults, request statistics, release the session, close. With a
+  ``secret`` it opens an authenticated session (:mod:`hil.net.session`): it checks that the
+  server holds the secret (the CHALLENGE answers its fresh nonce), seals every packet and
+  accepts only answers sealed for its session, once each (anti-replay). Everything
+  received is validated (types, ranges, finiteness, lengths): a server that sends nonsense
+  ends the run with :class:`PlantProtocolError`, a plant owned by somebody else with
+  :class:`PlantBusy`, a server of another protocol version with :class:`PlantVersionError`
+  (all :class:`ConnectionError`: exit 5 on the CLI).
+* :class:`UdpPort` is the served plant as a plant port (:class:`hil.loop.ports.PlantPort`),
+  registered as the transport ``udp`` (:data:`hil.loop.ports.TRANSPORTS`); it checks that
+  the server serves the caller's machine (name, channels, tick, control rate, force
+  constants) and sensor model.
+* :class:`UdpPlantRunner` is :class:`hil.loop.batch.EmulatorRunner` on a :class:`UdpPort`:
+  the one trial loop, the controller block on the client side. With a lockstep server the
+  trial equals the in-process one bit for bit (the true, noise-free positions are not
+  observable over the wire: ``e_fine_true`` is NaN); it sends one HOLD per controller period
+  when the server offers it (``period_lockstep``), else one COMMAND per tick (always in
+  real time).
 
 Example
 -------
@@ -30,6 +35,7 @@ Example
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import socket
@@ -38,22 +44,20 @@ from typing import Any
 
 import numpy as np
 
-from sdff._validation import check_int, check_integer_ratio, check_positive
-from sdff.runner import TrialResult, check_u_ff
+from sdff._validation import check_int, check_positive
 
 from hil.net import protocol as P
 from hil.net import session as S
 from hil.model.beam import BeamParameters
-from hil.model.conditions import CONTROL_TS
-from hil.loop.controller import ControllerBlock
-from hil.loop.ports import PortRecord, register_transport
-from hil.loop.trial import EmulatorTrial, run_trial, to_trial_result
+from hil.loop.batch import EmulatorRunner
+from hil.loop.ports import PortRecord, Transport, register_transport
+from hil.loop.trial import EmulatorTrial
 from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel
 from hil.plant.safety import FAULT_KINDS, Fault
 
-__all__ = ["PlantClient", "UdpPort", "UdpPlantRunner", "PlantBusy", "PlantProtocolError", "check_config",
-           "MAX_READING"]
+__all__ = ["PlantClient", "UdpPort", "UdpPlantRunner", "UdpTransport", "PlantBusy", "PlantProtocolError",
+           "PlantVersionError", "check_config", "scenario_plant", "MAX_READING"]
 
 
 class PlantBusy(ConnectionError):
@@ -62,6 +66,10 @@ class PlantBusy(ConnectionError):
 
 class PlantProtocolError(ConnectionError):
     """The server sent something a plant server must not (a bad type, range, length, non-finite value)."""
+
+
+class PlantVersionError(ConnectionError):
+    """The server speaks another protocol version (its REFUSED answer, one line)."""
 
 
 #: Largest |sensor reading| a client accepts, m: far beyond the stroke of any machine this
@@ -96,13 +104,30 @@ def check_config(cfg: Any, address: str) -> dict:
             raise _bad(address, f"config.{key} must be an integer in 1..{hi}; got {v!r}")
         return v
 
-    num("tick_s", 1e-6, 1.0)
-    count("n_actuators", 64)
-    count("n_sensors", 64)
+    tick = num("tick_s", 1e-6, 1.0)
+    num("control_ts", 1e-6, 10.0)
+    na = count("n_actuators", P.MAX_CHANNELS)
+    ns = count("n_sensors", P.MAX_CHANNELS)
     count("substeps", 10**6)
+    count("ticks_per_sample", 10**6)
+    if not math.isclose(cfg["ticks_per_sample"] * tick, cfg["control_ts"], rel_tol=1e-9):
+        raise _bad(address, f"config.control_ts must be ticks_per_sample x tick_s; got {cfg['control_ts']!r} vs "
+                            f"{cfg['ticks_per_sample']} x {tick!r}")
+    layout = P.Layout(ns, na)
     mh = cfg.get("max_hold_ticks")
-    if mh is not None and (isinstance(mh, bool) or not isinstance(mh, int) or not 1 <= mh <= P.MAX_HOLD):
-        raise _bad(address, f"config.max_hold_ticks must be null or an integer in 1..{P.MAX_HOLD}; got {mh!r}")
+    if mh is not None and (isinstance(mh, bool) or not isinstance(mh, int) or not 1 <= mh <= layout.max_hold):
+        raise _bad(address, f"config.max_hold_ticks must be null or an integer in 1..{layout.max_hold}; got {mh!r}")
+    for key, n in (("sensor_names", ns), ("actuator_names", na)):
+        names = cfg.get(key)
+        if (not isinstance(names, list) or len(names) != n
+                or not all(isinstance(x, str) and 0 < len(x) <= 64 for x in names)):
+            raise _bad(address, f"config.{key} must be a list of {n} names; got {names!r}")
+    kf = cfg.get("force_constants")
+    if (not isinstance(kf, list) or len(kf) != na or any(isinstance(x, bool) or not isinstance(x, (int, float))
+                                                          or not math.isfinite(x) for x in kf)):
+        raise _bad(address, f"config.force_constants must be a list of {na} finite numbers; got {kf!r}")
+    if not isinstance(cfg.get("machine"), str):
+        raise _bad(address, f"config.machine must be a name; got {cfg.get('machine')!r}")
     for key in ("actuator", "sensor"):
         if not isinstance(cfg.get(key), dict):
             raise _bad(address, f"config.{key} must be a JSON object; got {cfg.get(key)!r}")
@@ -123,13 +148,15 @@ class PlantClient:
     retries : int
         Retries after a timeout (lockstep exchange, reset, stats) before giving up.
     secret : bytes or str, optional
-        The server's shared secret (>= 16 bytes): packets are then protocol version 2,
-        and answers whose tag does not verify are ignored.
+        The server's shared secret (>= 16 bytes): the client then opens an authenticated
+        session and seals every packet; answers whose tag does not verify are ignored.
 
     Attributes
     ----------
     info : dict or None
         The server's statistics / configuration from :meth:`connect`.
+    layout : Layout or None
+        The session's row layout (from :meth:`connect`).
     last : SensorPacket or None
         The last SENSOR packet received (the current tick).
     ignored : int
@@ -143,7 +170,8 @@ class PlantClient:
         self.timeout = check_positive("timeout", timeout)
         self.retries = check_int("retries", retries, minimum=0)
         self.secret = P.check_secret("secret", secret)
-        self.ch: S.Channel | None = None  # the authenticated session (version 2)
+        self.ch: S.Channel | None = None  # the authenticated session
+        self.layout: P.Layout | None = None
         self._i_max = math.inf  # the amplifier's current limit once known (connect)
         self._loopback = P.is_loopback(ip)
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
@@ -186,8 +214,9 @@ class PlantClient:
                 raise ConnectionError(f"no plant server at {self.address}: connection refused "
                                       "(is `hil serve` running there?)") from None
             try:
-                pkt = P.decode(data, self.ch)
+                pkt = P.decode(data, self.ch, self.layout)
             except P.ProtocolError:
+                self._check_refused(data)
                 self.ignored += 1
                 continue
             if pkt.__class__ is P.SensorPacket and not _sane_packet(pkt, self._i_max):
@@ -195,6 +224,16 @@ class PlantClient:
                                          f"(|sensor| <= {MAX_READING} m, |current| <= {self._i_max} A); got "
                                          f"time={pkt.time!r}, sensors={pkt.sensors}, currents={pkt.currents}")
             return pkt
+
+    def _check_refused(self, data: bytes) -> None:
+        """A REFUSED answer (the server speaks another protocol version) ends the session."""
+        if len(data) > 5 and data[5] == P.REFUSED:
+            try:
+                ref = P.decode_refused(data)
+            except P.ProtocolError:
+                return
+            raise PlantVersionError(f"the plant server at {self.address} {ref.message()} (this client speaks "
+                                    f"protocol {P.VERSION}: use the same hil release on both sides)")
 
     def _flush(self) -> None:
         """Drop whatever is queued (e.g. realtime SENSOR packets of a finished trial)."""
@@ -252,6 +291,7 @@ class PlantClient:
                 try:
                     ch = P.decode_challenge(data, k_hs)
                 except P.ProtocolError:
+                    self._check_refused(data)
                     self.ignored += 1  # not the server we expect (or not a CHALLENGE)
                     continue
                 if ch.cn != cn:
@@ -261,14 +301,16 @@ class PlantClient:
                 self.ch = S.Channel(ch.sid, k_c2s, k_s2c)
                 return
         raise TimeoutError(f"no valid CHALLENGE from the plant server at {self.address} within "
-                           f"timeout={self.timeout} s ({deadline_tries} tries): it is not running, or does not "
-                           "hold this secret (or runs without one)")
+                           f"timeout={self.timeout} s ({deadline_tries} tries): it is not running, does not "
+                           f"hold this secret (or runs without one), or speaks another protocol than version "
+                           f"{P.VERSION}")
 
     def _request(self, data: Any, accept: Any, what: str, nonce: int | None = None) -> Any:
         pkt = self._retry(data, accept, nonce)
         if pkt is not None:
             return pkt
-        hint = ""
+        hint = (f"; a server of an older hil release (protocol version < {P.VERSION}) does not answer this "
+                "client" if what == "STATS_REQUEST" else "")
         if not self._loopback and self.secret is None:
             hint = ("; a server beyond loopback needs the shared secret (secret=...), and answers "
                     "STATS_REQUESTs without it only to its session's owner")
@@ -285,11 +327,15 @@ class PlantClient:
         """
         self.handshake()
         info = self.stats()
+        if info.get("protocol_version") != P.VERSION:
+            raise PlantVersionError(f"the plant server at {self.address} must speak protocol {P.VERSION}; it "
+                                    f"reports protocol_version={info.get('protocol_version')!r}")
         mode = info.get("mode")
         if mode not in ("realtime", "lockstep"):
             raise _bad(self.address, f"STATS mode must be 'realtime' or 'lockstep'; got {mode!r}")
-        check_config(info.get("config"), self.address)
-        self._i_max = float(info["config"]["actuator"]["current_limit"])
+        cfg = check_config(info.get("config"), self.address)
+        self._i_max = float(cfg["actuator"]["current_limit"])
+        self.layout = P.Layout(cfg["n_sensors"], cfg["n_actuators"])
         self.info, self.mode = info, mode
         return info
 
@@ -305,7 +351,8 @@ class PlantClient:
         return rep.stats
 
     def reset(self, trial_index: int = 0) -> P.SensorPacket:
-        """Start a new trial from rest; returns the SENSOR packet of tick 0.
+        """Start a new trial from rest; returns the SENSOR packet of tick 0 (connects first if
+        :meth:`connect` was not called: the readings' layout is the server's).
 
         Parameters
         ----------
@@ -315,7 +362,8 @@ class PlantClient:
         ti = check_int("trial_index", trial_index, minimum=0)
         if ti > 0xFFFFFFFF:
             raise ValueError(f"trial_index must fit in 32 bits (<= {0xFFFFFFFF}); got trial_index={trial_index!r}")
-        self.handshake()
+        if self.layout is None:  # the session's row layout comes with the server's configuration
+            self.connect()
         self._flush()
         nonce = self._next_nonce()
         pkt = self._request(lambda: P.pack_reset(ti, nonce, ch=self.ch),
@@ -344,9 +392,7 @@ class PlantClient:
         """Send the COMMAND for ``tick`` (default: the current tick, ``self.last.tick``)."""
         if self.last is None:
             raise RuntimeError("send_command needs a trial; call reset() first")
-        c = [float(x) for x in currents]
-        if len(c) != P.WIRE_CURRENTS:
-            raise ValueError(f"currents must hold {P.WIRE_CURRENTS} values (A, one per actuator); got {len(c)}")
+        c = self._currents(currents)
         self._send(P.pack_command(self.epoch, self.last.tick if tick is None else tick, c, self.ch))
 
     def receive(self, timeout: float | None = None) -> P.SensorPacket | None:
@@ -389,14 +435,24 @@ class PlantClient:
         n = check_int("n", n, minimum=1)
         if n > P.MAX_HOLD:
             raise ValueError(f"n must be at most {P.MAX_HOLD} ticks per HOLD; got n={n}")
-        c = [float(x) for x in currents]
-        if len(c) != P.WIRE_CURRENTS:
-            raise ValueError(f"currents must hold {P.WIRE_CURRENTS} values (A, one per actuator); got {len(c)}")
+        c = self._currents(currents)
+        if n > self.layout.max_hold:  # type: ignore[union-attr]
+            raise ValueError(f"n must be at most {self.layout.max_hold} ticks per HOLD for this machine's "  # type: ignore[union-attr]
+                             f"layout; got n={n}")
         return self._hold_period(c, n)
 
+    def _currents(self, currents: Any) -> list[float]:
+        """``currents`` as a list of one float per actuator of the session's layout."""
+        c = [float(x) for x in currents]
+        na = self.layout.n_currents if self.layout is not None else None
+        if len(c) != na:
+            raise ValueError(f"currents must hold {na} values (A, one per actuator of the served machine); "
+                             f"got {len(c)}")
+        return c
+
     def _hold_period(self, c: list, n: int) -> P.SensorBlock:
-        """:meth:`hold_block` for checked arguments (``c`` three floats, ``1 <= n <= MAX_HOLD``):
-        the runner's once-per-period call."""
+        """:meth:`hold_block` for checked arguments (``c`` one float per actuator, ``1 <= n <=
+        layout.max_hold``): the runner's once-per-period call."""
         i = self.last.tick
         epoch = self.epoch
         first = i + 1
@@ -410,8 +466,9 @@ class PlantClient:
                     and (np.abs(rows["currents"]) <= self._i_max).all()):
                 raise _bad(self.address, f"SENSOR_BLOCK after tick {i} must hold finite readings within range "
                                          f"(|sensor| <= {MAX_READING} m, |current| <= {self._i_max} A)")
-            f = P.BLOCK_ROW_UNPACK(pkt.rows, (pkt.n - 1) * P.BLOCK_ROW_DTYPE.itemsize)
-            self.last = P.SensorPacket(f[0], epoch, pkt.nonce, i + pkt.n, f[1], f[2:7], f[7:10])
+            f = pkt.layout.unpack_row(pkt.rows, pkt.n - 1)
+            ns = pkt.layout.n_sensors
+            self.last = P.SensorPacket(f[0], epoch, pkt.nonce, i + pkt.n, f[1], f[2:2 + ns], f[2 + ns:])
             return pkt
         raise TimeoutError(f"no SENSOR_BLOCK after tick {i} from the plant server at {self.address} within "
                            f"timeout={self.timeout} s ({self.retries + 1} tries)")
@@ -431,6 +488,7 @@ class PlantClient:
         if self.last is None:
             raise RuntimeError("exchange needs a trial; call reset() first")
         epoch, tick = self.epoch, self.last.tick
+        currents = self._currents(currents)
         tries = self.retries + 1 if self.mode == "lockstep" else 1
         for _ in range(tries):
             self._send(P.pack_command(epoch, tick, currents, self.ch))
@@ -484,31 +542,34 @@ def _server_fault(client: PlantClient, epoch: int, status: int, tick: int) -> Fa
     return Fault("unknown", tick, f"plant tripped: {P.status_names(status & P.TRIP_MASK)} at tick {tick}")
 
 
-@register_transport("udp")
 class UdpPort:
     """A served plant (``hil serve``) as a plant port (:class:`hil.loop.ports.PlantPort`).
 
     An adapter, not a loop: :func:`hil.loop.trial.run_trial` drives it like the in-process
     core. :meth:`start` sends a RESET, :meth:`hold` one HOLD of ``n`` ticks (lockstep, one
-    SENSOR_BLOCK back) or ``n`` COMMANDs (per tick; always in real time); the readings are
-    kept for :meth:`record`. A reading with trip bits ends the hold with the server's fault
-    (its tick and reason, as in process); in real time a lost tick ends it with a
-    ``lost_packets`` fault. The true positions are not observable over the wire
-    (:attr:`PortRecord.raw` is None).
+    SENSOR_BLOCK back, in blocks of the layout's ``max_hold_ticks``) or ``n`` COMMANDs (per
+    tick; always in real time); the readings are kept for :meth:`record`. A reading with trip
+    bits ends the hold with the server's fault (its tick and reason, as in process); in real
+    time a lost tick ends it with a ``lost_packets`` fault. The true positions are not
+    observable over the wire (:attr:`PortRecord.raw` is None, :meth:`points` raises).
 
     Parameters
     ----------
     address : str
         ``"udp://HOST:PORT"``.
     machine : Machine, optional
-        What the caller expects the server to serve (default the beam): channel counts,
-        tick and force constants are checked against the server's configuration.
+        What the caller expects the server to serve (default: the machine the server names,
+        when it is one of the library's): its name, channel names, tick, control rate and
+        force constants are checked against the server's configuration.
     timeout : float
         Seconds to wait for each answer.
     secret : bytes or str, optional
-        The server's shared secret (protocol version 2), see :class:`PlantClient`.
+        The server's shared secret, see :class:`PlantClient`.
     sensor : SensorModel, optional
         The sensor model the caller expects; checked against the server's.
+    effects : dict, optional
+        The realism effects the caller expects (:meth:`hil.plant.effects.Effects.describe`);
+        checked against the server's.
     period_lockstep : bool or None
         Lockstep: one HOLD per :meth:`hold` (``None``: whenever the server offers it;
         ``True``: require it; ``False``: one COMMAND per tick).
@@ -516,18 +577,20 @@ class UdpPort:
 
     def __init__(self, address: str, *, machine: Machine | None = None, timeout: float = 1.0,
                  secret: bytes | str | None = None, sensor: SensorModel | None = None,
-                 period_lockstep: bool | None = None) -> None:
+                 effects: dict | None = None, period_lockstep: bool | None = None) -> None:
         if period_lockstep not in (None, True, False):
             raise TypeError(f"period_lockstep must be None, True or False; got period_lockstep={period_lockstep!r}")
         if sensor is not None and not isinstance(sensor, SensorModel):
             raise TypeError(f"sensor must be a SensorModel or None; got sensor={sensor!r}")
-        self.machine = load_machine(machine)
+        if machine is not None and not isinstance(machine, Machine):
+            raise TypeError(f"machine must be a Machine or None; got machine={machine!r}")
         self.address = address
         self.client = PlantClient(address, timeout=timeout, secret=secret)
         try:
             self.info = self.client.connect()
-            self._check_server(self.info["config"], sensor)
             cfg = self.info["config"]
+            self.machine = load_machine(cfg["machine"]) if machine is None else machine
+            self._check_server(cfg, sensor, effects)
             self.mode = self.info["mode"]
             offered = self.mode == "lockstep" and cfg.get("max_hold_ticks") is not None
             if period_lockstep and not offered:
@@ -544,27 +607,40 @@ class UdpPort:
         self._meas = self._applied = np.zeros((0, 0))
         self._i = 0
 
-    def _check_server(self, cfg: dict, sensor: SensorModel | None) -> None:
-        m = self.machine
-        for name, got, want in (("n_actuators", cfg["n_actuators"], m.n_actuators),
-                                ("n_sensors", cfg["n_sensors"], m.n_sensors)):
+    def _check_server(self, cfg: dict, sensor: SensorModel | None, effects: dict | None) -> None:
+        """The server must serve this machine (first: a machine mismatch is named as such), with
+        the expected realism effects, then the expected sensor model."""
+        m, a = self.machine, self.address
+        served = (f"the server at {a} serves the machine {cfg['machine']!r} ({cfg['n_sensors']} sensors "
+                  f"{cfg['sensor_names']}, {cfg['n_actuators']} actuators {cfg['actuator_names']})")
+        fix = f"start hil serve --machine {m.folder if m.folder is not None else m.name}"
+        if cfg["machine"] != m.name:
+            raise ValueError(f"{served}; the machine here is {m.name!r}: {fix}")
+        for key, got, want in (("sensor_names", cfg["sensor_names"], list(m.sensor_names)),
+                               ("actuator_names", cfg["actuator_names"], list(m.actuator_names))):
             if got != want:
-                raise ValueError(f"the server at {self.address} must serve the machine {m.name!r} with {want} "
-                                 f"{name[2:]}; it reports {name}={got}")
-        if (m.n_actuators, m.n_sensors) != (P.WIRE_CURRENTS, P.WIRE_SENSORS):
-            raise ValueError(f"the UDP protocol carries {P.WIRE_SENSORS} sensors and {P.WIRE_CURRENTS} currents "
-                             f"per reading; machine {m.name!r} has {m.n_sensors} and {m.n_actuators}")
-        if not math.isclose(float(cfg["tick_s"]), m.tick, rel_tol=1e-12):
-            raise ValueError(f"the server's tick {cfg['tick_s']!r} s must be the machine's {m.tick!r} s")
-        kf = float(cfg["actuator"]["force_constant"])
-        if not np.allclose(m.force_constants, kf, rtol=1e-12, atol=0):
-            raise ValueError(f"the machine's force constants {m.force_constants} must equal the server's force "
-                             f"constant {kf!r} N/A")
+                raise ValueError(f"{served}; machine {m.name!r} here has {key} {want}: {fix} (the same folder)")
+        for key, got, want in (("tick_s", cfg["tick_s"], m.tick), ("control_ts", cfg["control_ts"], m.control_ts)):
+            if not math.isclose(float(got), want, rel_tol=1e-12):
+                raise ValueError(f"{served} with {key}={got!r} s; machine {m.name!r} here has {want!r} s: {fix} "
+                                 "(the same folder)")
+        if not np.allclose(m.force_constants, cfg["force_constants"], rtol=1e-12, atol=0):
+            raise ValueError(f"the machine's force constants {list(m.force_constants)} N/A must equal those of the "
+                             f"server at {a} {cfg['force_constants']}")
+        if effects is not None:
+            want_fx, got_fx = _plain(effects), _plain(cfg.get("effects"))
+            if want_fx != got_fx:
+                diff = ", ".join(f"{k} {got_fx.get(k)!r} vs {want_fx.get(k)!r}" for k in sorted(set(want_fx) | set(got_fx))
+                                 if got_fx.get(k) != want_fx.get(k))
+                raise ValueError(f"the realism effects must match those of the server at {a} (start hil serve with "
+                                 f"the same --profile); server vs here: {diff}")
         if sensor is not None:
             want, got = dataclasses.asdict(sensor), dict(cfg["sensor"])
             if want != got:
-                raise ValueError(f"sensor must match the server's sensor model {got} (start hil serve with "
-                                 f"matching --quantization/--noise/--delay/--seed); got sensor={want}")
+                diff = ", ".join(f"{k} {got.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(want) | set(got))
+                                 if got.get(k) != want.get(k))
+                raise ValueError(f"the sensor model must match that of the server at {a} (start hil serve with "
+                                 f"matching --quantization/--noise/--delay/--seed); server vs here: {diff}")
 
     def start(self, trial_index: int, *, capacity: int) -> tuple[list[float], Fault | None]:
         """RESET: trial ``trial_index`` from rest; the reading of tick 0 (and a fault, if any)."""
@@ -581,6 +657,9 @@ class UdpPort:
     def hold(self, currents: Any, n: int) -> tuple[list[float], Fault | None]:
         """Hold ``currents`` for ``n`` ticks (HOLD blocks of at most the server's maximum, or COMMANDs)."""
         c = currents.tolist() if isinstance(currents, np.ndarray) else [float(x) for x in currents]
+        if len(c) != self.machine.n_actuators:
+            raise ValueError(f"currents must hold {self.machine.n_actuators} values (A, one per actuator); "
+                             f"got {len(c)}")
         fault = None
         done = 0
         while done < n and fault is None:
@@ -627,16 +706,66 @@ class UdpPort:
         cfg = self.info["config"]
         return {"substeps": cfg["substeps"], "sensor": cfg["sensor"], "actuator": cfg["actuator"]}
 
+    def points(self) -> np.ndarray:
+        """Not observable over the wire (the port contract's answer)."""
+        raise NotImplementedError("a served plant does not send the machine's points")
+
     def close(self) -> None:
         """Release the session and close the socket."""
         self.client.close()
 
 
-class UdpPlantRunner:
-    """sdff :class:`~sdff.runner.PlantRunner` for a served plant (``hil serve``).
+def _plain(obj: Any) -> dict:
+    """A JSON-like dict as it crosses the wire (tuples as lists, non-finite floats as None)."""
+    return json.loads(json.dumps(P._json_safe(obj or {})))
 
-    The one trial loop (:func:`hil.loop.trial.run_trial`) drives a :class:`UdpPort`: the
-    controller block runs on the client side, the server's amplifier clips the currents.
+
+def scenario_plant(scenario: Any) -> tuple[SensorModel, dict]:
+    """The sensor model and the realism effects (described) a scenario asks of its plant: those a
+    served plant must have (the sensor's resolution is the ADC's when the effects set one, as
+    in :class:`hil.plant.core.PlantCore`)."""
+    from hil.plant.effects import profile_effects
+
+    sc = scenario.to_dict() if hasattr(scenario, "to_dict") else dict(scenario or {})
+    sen = sc.get("sensor") or {}
+    sensor = SensorModel(resolution=sen.get("quantization", SensorModel.resolution),
+                         noise_std=sen.get("noise", SensorModel.noise_std),
+                         delay_ticks=sen.get("delay_ticks", SensorModel.delay_ticks), seed=sc.get("seed", 0))
+    fx = profile_effects(sc.get("profile", "ideal"), sc.get("effects") or None)
+    if fx.sensor_quantization is not None:
+        sensor = dataclasses.replace(sensor, resolution=fx.sensor_quantization)
+    return sensor, fx.describe()
+
+
+@register_transport("udp", "A served plant (hil serve) over the UDP protocol, lockstep or real time.")
+class UdpTransport(Transport):
+    """The transport ``udp://HOST:PORT``: a served plant (``hil serve``), :class:`UdpPort`."""
+
+    takes_secret = True
+
+    def check_address(self, address: str) -> None:
+        P.parse_address(address, "plant")
+
+    def port(self, address: str, **options: Any) -> UdpPort:
+        return UdpPort(address, **options)
+
+    def open(self, address: str, *, machine: Machine, scenario: Any = None, secret: bytes | None = None) -> UdpPort:
+        """The served plant, checked to be ``machine`` with the scenario's sensor model and effects."""
+        sensor, effects = scenario_plant(scenario) if scenario is not None else (None, None)
+        return UdpPort(address, machine=machine, secret=secret, sensor=sensor, effects=effects)
+
+    def check(self, address: str, *, machine: Machine, scenario: Any = None, secret: bytes | None = None) -> None:
+        """Connect (a few tries), check the machine, effects and sensor, release."""
+        self.check_address(address)
+        sensor, effects = scenario_plant(scenario) if scenario is not None else (None, None)
+        port = UdpPort(address, machine=machine, secret=secret, sensor=sensor, effects=effects, timeout=1.0)
+        port.close()
+
+
+class UdpPlantRunner(EmulatorRunner):
+    """sdff :class:`~sdff.runner.PlantRunner` for a served plant (``hil serve``): the
+    in-process runner (:class:`hil.loop.batch.EmulatorRunner`) on a :class:`UdpPort`.
+
     Use a lockstep server for deterministic trials (equal to the in-process emulator bit
     for bit; the true positions are not observable over the wire: ``e_fine_true`` is NaN);
     a realtime server works too, as long as the client keeps up (a lost tick aborts).
@@ -652,18 +781,18 @@ class UdpPlantRunner:
     controller : control.StateSpace, optional
         Discrete feedback, dt = Ts, from the axes' errors to the decoupled inputs.
     params : Machine or BeamParameters, optional
-        The machine (default the beam); its channel counts, tick and force constants must
-        be the server's.
+        The machine (default: the one the server serves); its name, channels, tick and
+        force constants must be the server's.
     timeout : float
         Seconds to wait for each answer of the server.
-    Ts : float
-        Controller sampling time; an integer multiple of the server's tick.
+    Ts : float, optional
+        Controller sampling time (default the machine's); an integer multiple of the tick.
     first_trial_index : int
         Index of the next trial (seeds the server's sensor noise).
     sensor : SensorModel, optional
         The sensor model the caller expects; checked against the server's.
     secret : bytes or str, optional
-        The server's shared secret (protocol version 2), see :class:`PlantClient`.
+        The server's shared secret, see :class:`PlantClient`.
     period_lockstep : bool or None
         See :class:`UdpPort`.
 
@@ -676,37 +805,30 @@ class UdpPlantRunner:
     """
 
     def __init__(self, address: str, reference: Any, n_samples: int, *, controller: Any = None,
-                 params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float = CONTROL_TS,
+                 params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float | None = None,
                  first_trial_index: int = 0, sensor: SensorModel | None = None,
                  secret: bytes | str | None = None, period_lockstep: bool | None = None) -> None:
         if params is not None and not isinstance(params, (Machine, BeamParameters)):
             raise TypeError(f"params must be a Machine, a BeamParameters or None; got params={params!r}")
-        machine = params if isinstance(params, Machine) else load_machine(None, params)
-        self.n_samples = check_int("n_samples", n_samples, minimum=1)
-        self.Ts = check_positive("Ts", Ts)
-        self.trial_index = check_int("first_trial_index", first_trial_index, minimum=0)
-        self.reference = reference
-        self.controller = controller
-        self.port = UdpPort(address, machine=machine, timeout=timeout, secret=secret, sensor=sensor,
-                            period_lockstep=period_lockstep)
+        machine = params if isinstance(params, Machine) or params is None else load_machine(None, params)
+        check_int("n_samples", n_samples, minimum=1)
+        check_int("first_trial_index", first_trial_index, minimum=0)
+        if Ts is not None:
+            check_positive("Ts", Ts)
+        port = UdpPort(address, machine=machine, timeout=timeout, secret=secret, sensor=sensor,
+                       period_lockstep=period_lockstep)
         try:
-            self.tick = self.port.tick
-            self.fine = check_integer_ratio("Ts", self.Ts, "tick", self.tick)
-            self.controller_block = ControllerBlock(controller, machine, Ts=self.Ts, tick=self.tick)
-            self._r, self._r_fine = self.controller_block.reference_samples(reference, self.n_samples)
+            super().__init__(port, reference, n_samples, controller=controller, Ts=Ts,
+                             first_trial_index=first_trial_index)
         except BaseException:
-            self.port.close()
+            port.close()
             raise
-        self.params = machine.params
+        self.params = port.machine.params
         self.address = address
-        self.client = self.port.client
-        self.server_info = self.port.info
-        self.period_lockstep = self.port.period_lockstep
-        self.last_trial: EmulatorTrial | None = None
-
-    def close(self) -> None:
-        """Close the connection to the server."""
-        self.port.close()
+        self.client = port.client
+        self.tick = port.tick
+        self.server_info = port.info
+        self.period_lockstep = port.period_lockstep
 
     def __enter__(self) -> "UdpPlantRunner":
         return self
@@ -714,22 +836,10 @@ class UdpPlantRunner:
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
-    def run_trial(self, u_ff: np.ndarray) -> TrialResult:
-        """Run one trial from rest on the served plant with ``u_ff`` (n_samples, n_axes).
-
-        Returns
-        -------
-        TrialResult
-            As :func:`hil.loop.trial.to_trial_result`; ``aborted`` / ``abort_reason`` (the
-            server's trip reason) when the plant tripped or a realtime tick was lost.
-            ``info`` adds ``plant`` (the address), ``epoch``, ``trial_index``,
-            ``server_mode`` and ``period_lockstep``.
-        """
-        uff = check_u_ff(u_ff, self.n_samples, self.port.machine.n_axes)
-        ti = self.trial_index
-        tr = run_trial(self.port, self.controller_block, self._r, self._r_fine, uff, trial_index=ti)
+    def run_emulator_trial(self, u_ff: np.ndarray) -> EmulatorTrial:
+        """Run one trial from rest on the served plant; ``info`` adds ``plant`` (the address),
+        ``epoch``, ``server_mode`` and ``period_lockstep``."""
+        tr = super().run_emulator_trial(u_ff)
         tr.info.update(plant=self.address, epoch=self.port.epoch, server_mode=self.port.mode,
                        period_lockstep=self.period_lockstep)
-        self.trial_index += 1
-        self.last_trial = tr
-        return to_trial_result(tr)
+        return tr

@@ -99,7 +99,6 @@ __all__ = ["ServerConfig", "PlantServer", "serve", "MODES", "DROP_CAUSES"]
 
 MODES: tuple[str, ...] = ("realtime", "lockstep")
 
-_MAX_SESSIONS = 8         # authenticated sessions kept (the owner's is never evicted)
 _MAX_PENDING_STATS = 4
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
 _CMSG = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
@@ -211,6 +210,16 @@ class ServerConfig:
                              f"({ip})")
 
 
+def _nominal_force_constants(core: PlantCore) -> tuple[float, ...]:
+    """The coils' nominal force constants, N/A, as the plant core uses them (the machine's own,
+    or the amplifier model's for every coil when one is given; the realism effects' mismatch,
+    which a controller cannot know, left out)."""
+    own = tuple(float(k) for k in core.machine.force_constants)
+    if core.spec.get("actuator") is not None or all(k == own[0] for k in own):
+        return (float(core.actuator.force_constant),) * core.n_actuators
+    return own
+
+
 class PlantServer:
     """Serve a :class:`BeamEmulator` over UDP (see the module docstring).
 
@@ -255,13 +264,16 @@ class PlantServer:
         self._clear_ns = round(cfg.clear_interval * 1e9)
         self.secret: bytes | None = cfg.secret  # type: ignore[assignment]
         self._k_hs = None if self.secret is None else S.handshake_key(self.secret)
-        self.sessions: dict[int, S.Channel] = {}  # authenticated sessions by id (version 2)
-        self._sizes = P.request_sizes(P.VERSION_AUTH if self.secret is not None else P.VERSION)
-        self._open_socket(cfg)
+        self.sessions = S.SessionTable(clock)  # authenticated sessions: pending and established
         self.n_act = self.core.n_actuators
+        #: the session's row layout: the machine's sensors and actuators (hil.net.protocol.Layout)
+        self.layout = P.Layout(self.core.n_sensors, self.n_act)
+        self._sizes = P.request_sizes(self.layout, self.secret is not None)
+        self._open_socket(cfg)
         self._zeros = [0.0] * self.n_act
         self._mode_bit = P.Status.LOCKSTEP if self.lockstep else 0
         self._desc = self.core.describe()  # static: the machine's configuration
+        self._desc_kf = _nominal_force_constants(self.core)
         self.heat = CoilHeat(cfg.cooling, self.core.actuator.max_saturated_ticks, self._tick_ns, clock)
         self.lease = S.Lease(round(cfg.lease * 1e9), clock)
         self.stats_rec = ServerStats(cfg.jitter_range)
@@ -271,6 +283,7 @@ class PlantServer:
         self.stopped_by: str | None = None
         self._budget = cfg.drain_budget
         self._stats_bucket = [S.TokenBucket(cfg.stats_rate, 10.0, clock) for _ in range(2)]  # owner, others
+        self._refuse_bucket = S.TokenBucket(cfg.stats_rate, 10.0, clock)  # version messages to old clients
         self._pending_stats: list[tuple[int, Any, int]] = []
         # trial state
         self.epoch = 0
@@ -530,17 +543,27 @@ class PlantServer:
         counted and dropped."""
         self.counts["received"] += 1
         if len(data) not in self._sizes or data[:4] != P.MAGIC:  # cheap first filter
-            self.drops["unauthenticated" if self.secret is not None and data[4:5] == b"\x01" else "malformed"] += 1
+            self.drops["unauthenticated" if self.secret is not None and len(data) > 5 and not data[5] & P.SEALED
+                       and data[4] == P.VERSION else "malformed"] += 1
+            return
+        if data[4] != P.VERSION:
+            self.drops["bad_version"] += 1
+            if data[4] in P.OLD_VERSIONS and data[5] in (P.HELLO, P.RESET, P.STATS_REQUEST):
+                self._refuse_version(data, addr)
             return
         try:
             if self.secret is None:
-                sid, ch, pkt = 0, None, P.decode(data)
+                sid, ch, pkt = 0, None, P.decode(data, None, self.layout)
             elif len(data) == P.HANDSHAKE_SIZE and data[5] == P.HELLO:
                 self._on_hello(data, addr)
                 return
             else:
                 sid, ch = self._channel(data, addr)
-                pkt = P.decode(data, ch)
+                pkt = P.decode(data, ch, self.layout)
+                if sid not in self.sessions.established:
+                    self.sessions.establish(ch, None if self.lease.owner is None else self.lease.owner[1])
+                else:
+                    self.sessions.touch(sid)
         except P.ProtocolError as exc:
             self.drops[exc.cause] += 1
             return
@@ -563,32 +586,40 @@ class PlantServer:
             self.drops["unexpected_type"] += 1
 
     def _channel(self, data: bytes, addr: Any) -> tuple[int, S.Channel]:
-        """The session a version-2 packet claims, if it is known and bound to ``addr``."""
-        if data[4] != P.VERSION_AUTH:
-            raise P.ProtocolError("unauthenticated" if data[4] == P.VERSION else "bad_version",
-                                  f"protocol version must be {P.VERSION_AUTH}; got {data[4]}")
+        """The session a sealed packet claims, if it is known and bound to ``addr`` (a pending
+        session's keys are derived here, on its first sealed packet)."""
+        if not data[5] & P.SEALED:
+            raise P.ProtocolError("unauthenticated", "packets must be sealed (a secret is configured)")
         sid = P.sealed_sid(data)
-        ch = self.sessions.get(sid)
-        if ch is None:
+        ses = self.sessions.get(sid)
+        if ses is None:
             raise P.ProtocolError("unknown_session", f"no session {sid}")
-        if ch.peer != addr:  # a session is bound to its peer's address
+        if ses.__class__ is S.Pending:
+            if ses.addr != addr:
+                raise P.ProtocolError("unknown_session", f"session {sid} belongs to another address")
+            k_c2s, k_s2c = S.session_keys(self.secret, ses.cn, ses.sn, sid, ses.peer)  # type: ignore[arg-type]
+            return sid, S.Channel(sid, k_s2c, k_c2s, addr)
+        if ses.peer != addr:  # a session is bound to its peer's address
             raise P.ProtocolError("unknown_session", f"session {sid} belongs to another address")
-        return sid, ch
+        return sid, ses
 
     def _on_hello(self, data: bytes, addr: Any) -> None:
-        """Handshake: a fresh session (keys from both nonces, bound to ``addr``), answered CHALLENGE."""
+        """Handshake: a pending session bound to ``addr`` (:class:`hil.net.session.SessionTable`:
+        bounded per address, evicted by inactivity), answered CHALLENGE."""
         cn = P.decode_hello(data)
-        sn = S.fresh_nonce()
-        sid = int.from_bytes(S.fresh_nonce()[:4], "little") or 1
         peer = P.format_address(*addr[:2])
-        k_c2s, k_s2c = S.session_keys(self.secret, cn, sn, sid, peer)  # type: ignore[arg-type]
-        owner_sid = None if self.lease.owner is None else self.lease.owner[1]
-        while len(self.sessions) >= _MAX_SESSIONS:  # evict the oldest session that does not own the plant
-            old = next(k for k in self.sessions if k != owner_sid)
-            del self.sessions[old]
-        self.sessions[sid] = S.Channel(sid, k_s2c, k_c2s, addr)
+        p = self.sessions.add_pending(cn, S.fresh_nonce(), peer, addr)
         self.counts["handshakes"] += 1
-        self._send(P.pack_challenge(sid, cn, sn, peer, self._k_hs), addr)  # type: ignore[arg-type]
+        self._send(P.pack_challenge(p.sid, cn, p.sn, peer, self._k_hs), addr)  # type: ignore[arg-type]
+
+    def _refuse_version(self, data: bytes, addr: Any) -> None:
+        """A HELLO, RESET or STATS_REQUEST of an older protocol version: a REFUSED answer (never
+        larger than the request, rate-limited), so that its client can say why."""
+        if not self._refuse_bucket.take():
+            return
+        self.counts["version_refusals"] += 1
+        self._send(P.pack_refused(f"hil serve speaks protocol {P.VERSION}, got {data[4]}; upgrade the client",
+                                  len(data)), addr)
 
     def _owner(self, who: Any, what: str) -> bool:
         """Whether ``who`` owns the session; counts the drop otherwise."""
@@ -610,7 +641,7 @@ class PlantServer:
         self._send(P.pack_busy(nonce, *self.lease.busy(), ch), who[0])
 
     def _on_command(self, pkt: Any, who: Any, c: tuple, n: int, hold: bool) -> None:
-        if not (math.isfinite(c[0]) and math.isfinite(c[1]) and math.isfinite(c[2])):
+        if not all(map(math.isfinite, c)):
             self.drops["non_finite"] += 1
             return
         if not self._owner(who, "commands"):
@@ -618,7 +649,7 @@ class PlantServer:
         if pkt.epoch != self.epoch:
             self.drops["stale_epoch"] += 1
             return
-        if hold and (not self.lockstep or not 1 <= n <= P.MAX_HOLD):
+        if hold and (not self.lockstep or not 1 <= n <= self.layout.max_hold):
             self.drops["bad_hold"] += 1
             return
         self.lease.renew(who)  # the owner's control traffic
@@ -724,7 +755,7 @@ class PlantServer:
             self._pending_stats.append((pkt.nonce, who, full, self.clock()))
 
     def _reply_stats(self, nonce: int, who: Any, full: bool) -> None:
-        ch = self.sessions.get(who[1]) if who[1] else None
+        ch = self.sessions.channel(who[1]) if who[1] else None
         reply = P.pack_stats_reply(self._status(), self.epoch, nonce, self.stats() if full else self.public_stats(), ch)
         if full and ch is None and who != self.lease.owner and len(reply) > 3 * P.STATS_PADDED:
             reply = P.pack_stats_reply(self._status(), self.epoch, nonce, self.public_stats(), ch)
@@ -734,7 +765,7 @@ class PlantServer:
     def public_stats(self) -> dict:
         """The small answer to an unpadded STATS_REQUEST of a non-owner (version 1)."""
         return {"protocol_version": P.VERSION, "mode": self.config.mode, "owned": self.lease.owner is not None,
-                "public": True}
+                "authenticated": self.secret is not None, "public": True}
 
     # ------------------------------------------------------------------ loops
     def serve_forever(self) -> None:
@@ -777,7 +808,7 @@ class PlantServer:
         cfg = self.config
         now = self.clock()
         return {
-            "protocol_version": P.VERSION_AUTH if self.secret is not None else P.VERSION,
+            "protocol_version": P.VERSION,
             "mode": cfg.mode,
             "address": self.address,
             "uptime_s": (now - self._t_start) * 1e-9,
@@ -789,7 +820,10 @@ class PlantServer:
             "peer": None if self.peer is None else P.format_address(*self.peer[:2]),
             "session": {"live": self.lease.live(now), "expired": self.lease.expired,
                         "idle_s": None if self.peer is None else (now - self.lease.renewed_ns) * 1e-9,
-                        "sessions": len(self.sessions)},
+                        "sessions": len(self.sessions.established), "pending": len(self.sessions.pending),
+                        "evicted_pending": self.sessions.evicted_pending,
+                        "evicted_established": self.sessions.evicted_established,
+                        "sid_collisions": self.sessions.collisions},
             "status": self._status(),
             "status_names": P.status_names(self._status()),
             "trip": self.trip,
@@ -808,12 +842,15 @@ class PlantServer:
                 "since_reset": st.rt_stats(True) if self.epoch else None,
             },
             "config": {
+                "machine": desc["machine"],
                 "tick_s": self.tick_s,
+                "control_ts": self.core.machine.control_ts,
+                "ticks_per_sample": self.core.machine.ticks_per_sample,
                 "substeps": desc["substeps"],
                 "watchdog_s": cfg.watchdog if not self.lockstep else None,
                 "command_window_s": cfg.command_window if not self.lockstep else None,
                 "spin_s": cfg.spin,
-                "max_hold_ticks": P.MAX_HOLD if self.lockstep else None,
+                "max_hold_ticks": self.layout.max_hold if self.lockstep else None,
                 "authenticated": self.secret is not None,
                 "lease_s": cfg.lease,
                 "clear_interval_s": cfg.clear_interval,
@@ -822,10 +859,14 @@ class PlantServer:
                 "drain_budget": cfg.drain_budget,
                 "stats_rate": cfg.stats_rate,
                 "n_actuators": self.n_act,
-                "n_sensors": int(self.core.reading()[0].shape[0]),
+                "n_sensors": self.layout.n_sensors,
+                "actuator_names": list(self.core.machine.actuator_names),
+                "sensor_names": list(self.core.machine.sensor_names),
+                "force_constants": list(self._desc_kf),
                 "actuator": desc["actuator"],
                 "sensor": desc["sensor"],
                 "stroke_m": desc["stroke_m"],
+                "effects": desc["effects"],
             },
         }
 

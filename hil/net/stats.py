@@ -18,7 +18,7 @@ __all__ = ["ServerStats", "DROP_CAUSES", "PACKET_COUNTS"]
 DROP_CAUSES: tuple[str, ...] = (
     "malformed", "bad_version", "unauthenticated", "unknown_session", "bad_auth", "replay", "unknown_type",
     "unexpected_type", "non_finite", "no_session", "foreign_peer", "stale_epoch", "bad_hold", "duplicate", "late",
-    "future", "rate_limited", "locked_out", "stats_refused",
+    "future", "rate_limited", "locked_out",
 )
 
 #: Packet counters.
@@ -26,7 +26,7 @@ PACKET_COUNTS: tuple[str, ...] = (
     "received", "sent", "sensor_sent", "commands_applied", "holds_applied", "commands_overridden", "resets",
     "duplicate_resets", "clears", "foreign_resets", "foreign_clears", "foreign_commands", "releases",
     "leases_expired", "takeovers", "lockouts", "heat_trips", "stats_requests", "stats_replies", "busy_replies",
-    "busy_suppressed",
+    "busy_suppressed", "version_refusals",
     "handshakes", "retransmissions", "send_errors", "recv_errors", "budget_exhausted_ticks")
 
 

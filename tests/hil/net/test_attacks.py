@@ -14,11 +14,14 @@ import numpy as np
 import pytest
 
 from hil.net import protocol as P
+
 from hil.net import session as S
 from hil.net.server import PlantServer, ServerConfig
 from hil.plant.core import PlantCore
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.plant.safety import SafetyLimits
+
+BEAM = P.Layout(5, 3)  # the beam's row layout: 5 sensors, 3 currents
 
 SECRET = b"0123456789abcdef-attack-secret"
 OWNER, EVIL = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
@@ -53,7 +56,7 @@ def answers(srv, addr, ch=None):
     srv.out[:] = [(d, a) for d, a in srv.out if a != addr]
     out = []
     for d in got:
-        out.append(P.decode_challenge(d, S.handshake_key(SECRET)) if d[5] == P.CHALLENGE else P.decode(d, ch))
+        out.append(P.decode_challenge(d, S.handshake_key(SECRET)) if d[5] == P.CHALLENGE else P.decode(d, ch, BEAM))
     return out
 
 
@@ -174,7 +177,7 @@ def test_a_busy_plant_is_a_one_line_exit_5(tmp_path):
         squat = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         squat.sendto(P.pack_reset(0, 1), (host, int(port)))
         squat.settimeout(5.0)
-        assert isinstance(P.decode(squat.recv(2048)), P.SensorPacket)
+        assert isinstance(P.decode(squat.recv(2048), layout=BEAM), P.SensorPacket)
         res = CliRunner().invoke(main, ["campaign", "--trials", "1", "--plant", srv.address,
                                         "--out", str(tmp_path / "run"), "--no-figures"])
         squat.close()
@@ -289,7 +292,7 @@ def test_clear_spam_cannot_keep_current_flowing_on_a_controlled_clock():
 # ---------------------------------------------------------------------- 8. minor
 def test_hold_of_zero_ticks_is_refused_and_stats_do_not_amplify():
     """Before: HOLD n=0 was applied as a COMMAND, and any loopback sender got 1.9 kB of
-    statistics for 16 bytes. After: n must be 1..16; a stranger's small request gets at most
+    statistics for 16 bytes. After: n must be 1..max_hold_ticks (the layout's); a stranger's small request gets at most
     a 32-byte BUSY or a small JSON answer; the full statistics cost a padded request."""
     srv, clock = make_server()
     srv.handle(P.pack_stats_request(1), EVIL)  # nobody owns the plant: a small answer
@@ -300,17 +303,17 @@ def test_hold_of_zero_ticks_is_refused_and_stats_do_not_amplify():
     answers(srv, OWNER)
     srv.handle(P.pack_hold(srv.epoch, 0, 0, [0.1, 0.0, 0.0]), OWNER)
     assert srv.drops["bad_hold"] == 1 and srv.tick == 0 and answers(srv, OWNER) == []
-    srv.handle(P.pack_hold(srv.epoch, 0, 17, [0.1, 0.0, 0.0]), OWNER)
+    srv.handle(P.pack_hold(srv.epoch, 0, BEAM.max_hold + 1, [0.1, 0.0, 0.0]), OWNER)
     assert srv.drops["bad_hold"] == 2 and srv.tick == 0
     for padded in (False, True):  # the plant is owned: BUSY, whatever the request's size
         srv.handle(P.pack_stats_request(2, padded=padded), EVIL)
         (busy,) = [d for d, a in srv.out if a == EVIL]
-        assert len(busy) == 32 and isinstance(P.decode(busy), P.BusyPacket)
+        assert len(busy) == 32 and isinstance(P.decode(busy, layout=BEAM), P.BusyPacket)
         srv.out.clear()
     srv.handle(P.pack_release(srv.epoch, 3), OWNER)
     srv.handle(P.pack_stats_request(3, padded=True), EVIL)  # free: padded requests get the full statistics
     (full,) = [d for d, a in srv.out if a == EVIL]
-    assert len(full) <= 3 * P.STATS_PADDED and "config" in P.decode(full).stats
+    assert len(full) <= 3 * P.STATS_PADDED and "config" in P.decode(full, layout=BEAM).stats
 
 
 def test_secret_files_readable_by_others_are_refused(tmp_path):

@@ -16,6 +16,9 @@ from support import served
 from hil.cli.main import main
 from hil.net import protocol as P
 
+BEAM = P.Layout(5, 3)  # the beam's row layout: 5 sensors, 3 currents
+
+
 SECRET = b"0123456789abcdef-campaign-secret"
 
 
@@ -82,7 +85,7 @@ class FakeServer:
         while not self.stop:
             try:
                 data, addr = self.sock.recvfrom(2048)
-                pkt = P.decode(data)
+                pkt = P.decode(data, layout=BEAM)
             except (OSError, P.ProtocolError):
                 continue
             if isinstance(pkt, P.StatsRequest):

@@ -20,44 +20,47 @@ import pytest
 from support import ZERO_REF, served
 
 from hil.net import protocol as P
+
 from hil.net.client import PlantClient, UdpPlantRunner
 from hil.loop.emulator import BeamEmulator, SafetyLimits
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.loop import EmulatorRunner
 from sdff.runner import PlantRunner
 
+BEAM = P.Layout(5, 3)  # the beam's row layout: 5 sensors, 3 currents
+
 # ---------------------------------------------------------------------- protocol
 def test_packet_layouts_round_trip_and_sizes():
     b = P.pack_sensor(P.Status.WATCHDOG | P.Status.LOCKSTEP, 7, 99, 2**40, 0.5, [1e-6, -2e-6, 0, 3.5, -1],
                       [0.1, -0.2, 1.5])
-    assert len(b) == 96 and b[:4] == b"HILB" and b[4] == 1 and b[5] == P.SENSOR
+    assert len(b) == 96 and b[:4] == b"HILB" and b[4] == P.VERSION == 3 and b[5] == P.SENSOR
     assert struct.unpack_from("<Q", b, 16)[0] == 2**40 and struct.unpack_from("<d", b, 24)[0] == 0.5
-    pkt = P.decode(b)
+    pkt = P.decode(b, layout=BEAM)
     assert pkt == P.SensorPacket(0x0101, 7, 99, 2**40, 0.5, (1e-6, -2e-6, 0.0, 3.5, -1.0), (0.1, -0.2, 1.5))
     assert P.status_names(pkt.status) == ["watchdog", "lockstep"]
     c = P.pack_command(3, 12, [0.25, -1e-9, 0.0])
-    assert len(c) == 48 and P.decode(c) == P.CommandPacket(3, 12, (0.25, -1e-9, 0.0))
+    assert len(c) == 48 and P.decode(c, layout=BEAM) == P.CommandPacket(3, 12, (0.25, -1e-9, 0.0))
     assert struct.unpack_from("<3d", c, 24) == (0.25, -1e-9, 0.0)
     r = P.pack_reset(5, 42, options=P.RESET_CLEAR_FAULTS_ONLY)
-    assert len(r) == 16 and P.decode(r) == P.ResetPacket(1, 5, 42)
-    assert P.decode(P.pack_stats_request(8)) == P.StatsRequest(8)
-    rep = P.decode(P.pack_stats_reply(1, 2, 3, {"x": float("nan"), "y": [1, 2]}))
+    assert len(r) == 16 and P.decode(r, layout=BEAM) == P.ResetPacket(1, 5, 42)
+    assert P.decode(P.pack_stats_request(8), layout=BEAM) == P.StatsRequest(8)
+    rep = P.decode(P.pack_stats_reply(1, 2, 3, {"x": float("nan"), "y": [1, 2]}), layout=BEAM)
     assert rep == P.StatsReply(1, 2, 3, {"x": None, "y": [1, 2]})
 
 
 @pytest.mark.parametrize("data, cause", [
     (b"", "malformed"),
-    (b"HILB\x01", "malformed"),
+    (b"HILB\x03", "malformed"),
     (b"XXXX" + P.pack_command(1, 1, [0, 0, 0])[4:], "malformed"),
     (P.pack_command(1, 1, [0, 0, 0])[:-1], "malformed"),
     (P.pack_command(1, 1, [0, 0, 0]) + b"\x00", "malformed"),
     (b"HILB\x02" + P.pack_command(1, 1, [0, 0, 0])[5:], "bad_version"),
-    (b"HILB\x01\x09" + bytes(42), "unknown_type"),
+    (b"HILB\x03\x09" + bytes(42), "unknown_type"),
     (P.pack_stats_reply(0, 0, 0, {})[:16] + b"{not json", "malformed"),
 ])
 def test_decode_names_the_drop_cause(data, cause):
     with pytest.raises(P.ProtocolError) as exc:
-        P.decode(data)
+        P.decode(data, layout=BEAM)
     assert exc.value.cause == cause
 
 
@@ -94,13 +97,20 @@ def test_client_ignores_a_sensor_block_of_the_wrong_length():
     srv.settimeout(5.0)
     port = srv.getsockname()[1]
     row = (P.Status.LOCKSTEP, 0.0, [0.0] * 5, [0.0] * 3)
+    from hil.net.server import PlantServer, ServerConfig
+
+    real = PlantServer(None, ServerConfig(mode="lockstep", port=0))
+    stats = real.stats()
+    real.close()
 
     def fake() -> None:  # RESET -> SENSOR of tick 0; every HOLD -> a block one reading short
         try:
             while True:
                 data, addr = srv.recvfrom(2048)
-                pkt = P.decode(data)
-                if isinstance(pkt, P.ResetPacket):
+                pkt = P.decode(data, layout=BEAM)
+                if isinstance(pkt, P.StatsRequest):
+                    srv.sendto(P.pack_stats_reply(P.Status.LOCKSTEP, 0, pkt.nonce, stats), addr)
+                elif isinstance(pkt, P.ResetPacket):
                     srv.sendto(P.pack_sensor(P.Status.LOCKSTEP, 7, pkt.nonce, 0, 0.0, [0.0] * 5, [0.0] * 3), addr)
                 elif isinstance(pkt, P.HoldPacket):
                     srv.sendto(P.pack_sensor_block(7, 0, pkt.tick + 1, [row] * (pkt.n - 1)), addr)
@@ -191,7 +201,7 @@ def test_lockstep_noise_delay_seeding_and_overcurrent_trip(tmp_path, paper):
         runner.close()  # release the session: only its owner may use the plant meanwhile
         with UdpPlantRunner(srv.address, ZERO_REF, 8, sensor=sensor) as ok:
             assert ok.server_info["config"]["sensor"]["seed"] == 5
-        with pytest.raises(ValueError, match="sensor must match the server's sensor model"):
+        with pytest.raises(ValueError, match="the sensor model must match that of the server"):
             UdpPlantRunner(srv.address, ZERO_REF, 8, sensor=SensorModel())
         # amplifier: clipped currents are flagged; clipped > 40 ticks trips OVERCURRENT
         big = np.zeros((20, 2))
@@ -303,7 +313,7 @@ def test_malformed_and_hostile_packets_are_counted_and_dropped(tmp_path):
                 sent["malformed"] += 2
                 evil.sendto(b"HILB\x07" + P.pack_command(e, t, cur)[5:], target)
                 sent["bad_version"] += 1
-                evil.sendto(b"HILB\x01\xee" + bytes(42), target)
+                evil.sendto(b"HILB\x03\x6e" + bytes(42), target)
                 sent["unknown_type"] += 1
                 evil.sendto(P.pack_sensor(0, e, 0, t, 0.0, [0] * 5, [0] * 3), target)
                 sent["unexpected_type"] += 1

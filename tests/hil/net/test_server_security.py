@@ -16,9 +16,12 @@ import numpy as np
 import pytest
 
 from hil.net import protocol as P
+
 from hil.net.client import PlantClient
 
 from support import served
+
+BEAM = P.Layout(5, 3)  # the beam's row layout: 5 sensors, 3 currents
 
 LIMIT = 1.5  # A, the default current limit
 SECRET = b"0123456789abcdef-test-secret"
@@ -42,13 +45,13 @@ def _pair(sid: int = 7, peer: str = "udp://127.0.0.1:4000"):
 def test_v2_sessions_verify_refuse_replays_and_name_the_drop_cause():
     client, server = _pair()
     c = P.pack_command(3, 12, [0.25, -1e-9, 0.0], client)
-    assert len(c) == 48 + P.TRAILER_SIZE and c[4] == 2 and P.sealed_sid(c) == 7
-    assert P.decode(c, server) == P.CommandPacket(3, 12, (0.25, -1e-9, 0.0))
+    assert len(c) == 48 + P.TRAILER_SIZE and c[4] == 3 and c[5] == P.COMMAND | P.SEALED and P.sealed_sid(c) == 7
+    assert P.decode(c, server, BEAM) == P.CommandPacket(3, 12, (0.25, -1e-9, 0.0))
     h = P.pack_hold(3, 16, 8, [1.0, 2.0, 3.0], client)
-    assert P.decode(h, server) == P.HoldPacket(8, 3, 16, (1.0, 2.0, 3.0))
-    assert P.decode(P.pack_release(4, 9, client), server) == P.ReleasePacket(4, 9)
+    assert P.decode(h, server, BEAM) == P.HoldPacket(8, 3, 16, (1.0, 2.0, 3.0))
+    assert P.decode(P.pack_release(4, 9, client), server, BEAM) == P.ReleasePacket(4, 9)
     rows = [(P.Status.CURRENT_LIMITED, 0.5, [1, 2, 3, 4, 5], [0.1, 0.2, 0.3]), (0, 0.6, [0] * 5, [0] * 3)]
-    blk = P.decode(P.pack_sensor_block(2, 7, 100, rows, server), client)
+    blk = P.decode(P.pack_sensor_block(2, 7, 100, rows, server), client, BEAM)
     assert blk.first == 100 and blk.status == 0 and len(blk.packets) == 2
     assert blk.packets[0] == P.SensorPacket(0x10, 2, 7, 100, 0.5, (1.0, 2.0, 3.0, 4.0, 5.0), (0.1, 0.2, 0.3))
     other_session, _ = _pair(sid=8)
@@ -61,15 +64,16 @@ def test_v2_sessions_verify_refuse_replays_and_name_the_drop_cause():
         (P.pack_command(3, 12, [0, 0, 0], other_peer), server, "bad_auth"),
         (P.pack_command(3, 12, [0, 0, 0], other_session), server, "unknown_session"),
         (P.pack_command(3, 12, [0, 0, 0], server), server, "bad_auth"),  # reflected: the other direction's key
-        (P.pack_command(3, 12, [0, 0, 0]), server, "unauthenticated"),  # v1 to a keyed end
-        (c, None, "bad_version"),                                     # v2 to an end without a key
+        (P.pack_command(3, 12, [0, 0, 0]), server, "unauthenticated"),  # plain to a keyed end
+        (c, None, "malformed"),                                       # sealed to an end without a key
+        (b"HILB\x02" + c[5:], server, "bad_version"),                 # an older version's byte
         (c[:20], server, "malformed"),
     ]
     for data, ch, cause in cases:
         with pytest.raises(P.ProtocolError) as exc:
-            P.decode(data, ch)
+            P.decode(data, ch, BEAM)
         assert exc.value.cause == cause, cause
-    assert P.decode(fresh, server).tick == 13  # the refusals above did not consume its counter
+    assert P.decode(fresh, server, BEAM).tick == 13  # the refusals above did not consume its counter
     with pytest.raises(ValueError, match="secret must hold at least 16 bytes; got 5 bytes"):
         P.check_secret("secret", "short")
 
@@ -136,7 +140,7 @@ def test_non_loopback_bind_needs_a_secret_and_v2_works_end_to_end(tmp_path):
                 plain.connect()
         with PlantClient(srv.address, secret=SECRET) as c:
             info = c.connect()
-            assert info["protocol_version"] == 2 and info["config"]["authenticated"]
+            assert info["protocol_version"] == 3 and info["config"]["authenticated"]
             pkt = c.reset(0)
             for _ in range(5):
                 pkt = c.exchange([0.01, 0.0, 0.0])
@@ -196,10 +200,10 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
             time.sleep(0.1)
             evil.settimeout(1.0)
             evil.sendto(P.pack_stats_request(76), target)   # a stranger's small request: BUSY, 32 bytes
-            busy = P.decode(evil.recv(65536))
+            busy = P.decode(evil.recv(65536), layout=BEAM)
             while busy.nonce != 76:  # (the BUSY answers to its RESETs came first)
                 assert isinstance(busy, P.BusyPacket) and busy.nonce >= 1234
-                busy = P.decode(evil.recv(65536))
+                busy = P.decode(evil.recv(65536), layout=BEAM)
             assert isinstance(busy, P.BusyPacket) and busy.nonce == 76 and 0 < busy.lease_left_s <= 0.5
             stats = c.stats()  # the owner's
             # a released session may be taken over at once; an expired one after the lease
@@ -212,7 +216,7 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
             for _ in range(4):
                 evil.sendto(P.pack_reset(3, 4242), target)
                 try:
-                    got = P.decode(evil.recv(65536))
+                    got = P.decode(evil.recv(65536), layout=BEAM)
                     break
                 except TimeoutError:
                     continue
