@@ -121,9 +121,10 @@ class ServerConfig:
     watchdog : float
         Realtime: a trip when no valid command came for longer than this, s (> 0).
         Default 0.010.
-    command_window : float
+    command_window : float or None
         Realtime: how long after the deadline t_i the server waits for the COMMAND of
-        tick i before holding the previous current, s; in (0, tick). Default 0.0006.
+        tick i before holding the previous current, s; in (0, tick). Default (None) 60 % of
+        the machine's tick.
     spin : float
         Realtime: busy-wait this long before each deadline instead of sleeping, s (>= 0).
         Lowers the jitter at the cost of CPU. Default 0.
@@ -165,7 +166,7 @@ class ServerConfig:
     host: str = "127.0.0.1"
     port: int = 5555
     watchdog: float = 0.010
-    command_window: float = 0.0006
+    command_window: float | None = None
     spin: float = 0.0
     duration: float | None = None
     jitter_range: float = 0.02
@@ -187,7 +188,8 @@ class ServerConfig:
             raise ValueError(f"port must be an integer in 0..65535; got port={self.port!r}")
         object.__setattr__(self, "port", port)
         object.__setattr__(self, "watchdog", check_positive("watchdog", self.watchdog))
-        object.__setattr__(self, "command_window", check_positive("command_window", self.command_window))
+        if self.command_window is not None:
+            object.__setattr__(self, "command_window", check_positive("command_window", self.command_window))
         object.__setattr__(self, "spin", check_nonnegative("spin", self.spin))
         if self.duration is not None:
             d = check_positive("duration", self.duration)
@@ -256,10 +258,12 @@ class PlantServer:
         frac = Fraction(self.tick_s).limit_denominator(10**9)
         self._tick_num, self._tick_den = frac.numerator * 10**9, frac.denominator
         self._tick_ns = self._ns(1)
-        if not cfg.command_window < self.tick_s:
+        #: realtime: how long the server waits for a tick's command, s
+        self.command_window = 0.6 * self.tick_s if cfg.command_window is None else cfg.command_window
+        if not self.command_window < self.tick_s:
             raise ValueError(f"command_window must be shorter than the tick ({self.tick_s!r} s); "
                              f"got command_window={cfg.command_window!r}")
-        self._window_ns = round(cfg.command_window * 1e9)
+        self._window_ns = round(self.command_window * 1e9)
         self._spin_ns = round(cfg.spin * 1e9)
         self._clear_ns = round(cfg.clear_interval * 1e9)
         self.secret: bytes | None = cfg.secret  # type: ignore[assignment]
@@ -848,7 +852,7 @@ class PlantServer:
                 "ticks_per_sample": self.core.machine.ticks_per_sample,
                 "substeps": desc["substeps"],
                 "watchdog_s": cfg.watchdog if not self.lockstep else None,
-                "command_window_s": cfg.command_window if not self.lockstep else None,
+                "command_window_s": self.command_window if not self.lockstep else None,
                 "spin_s": cfg.spin,
                 "max_hold_ticks": self.layout.max_hold if self.lockstep else None,
                 "authenticated": self.secret is not None,

@@ -1,47 +1,204 @@
-"""One trial, every port: the in-process core, the batched workers, the served plant (UDP) and the
-FMU, all driven by the one ``run_trial``, give the same arrays bit for bit."""
+"""One trial, every port, every machine: the in-process core, the batched workers, the served plant
+(UDP, lockstep) and the FMU, all driven by the one ``run_trial``, give the same arrays bit for bit,
+and each port passes the port contract's conformance check (``check_port``), for every machine of
+the library (``hil/models/*``) and the test-only one-axis stage."""
 
 from __future__ import annotations
+
+import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hil.loop import BatchedRunner, ControllerBlock, TrialJob, run_trial
-from hil.loop.ports import PlantPort, open_port
+from hil.loop.conformance import PortConformanceError, check_port
+from hil.loop.ports import CorePort, PlantPort, open_port
+from hil.model.machine import load_machine
 from hil.plant import PlantCore
 from hil.plant.io import SensorModel
-from support import TRIAL_KEYS, served
+from support import ROOT, TRIAL_KEYS, served
 
 pytest.importorskip("fmpy")
 
-N = 96  # samples: the move has started and the feedback is acting
+N = 48  # samples: the move has started and the feedback is acting
 SENSOR = SensorModel(resolution=1e-6, noise_std=5e-8, seed=3)
+MACHINES = sorted(p.name for p in (ROOT / "hil" / "models").iterdir() if (p / "machine.toml").is_file()) + [
+    str(ROOT / "tests" / "machines" / "one_axis_stage")]
 
 
-def test_the_same_trial_through_each_port_gives_the_same_arrays(tmp_path, paper, beam_fmu):
-    s, u_ff = paper
-    cb = ControllerBlock(s.feedback.K)
-    r, rf = cb.reference_samples(s.reference, N)
-    u = u_ff[:N]
-    trials = {"in-process": run_trial(PlantCore(sensor=SENSOR), cb, r, rf, u, trial_index=5)}
-    with BatchedRunner(1, backend="process") as batch:
-        trials["batched"] = batch.run([TrialJob(PlantCore(sensor=SENSOR), ControllerBlock(s.feedback.K), r, rf, u,
-                                                trial_index=5)])[0]
-    with served(tmp_path, "--mode", "lockstep", "--quantization", "1e-6", "--noise", "5e-8", "--seed", "3") as srv:
-        port = open_port(srv.address, timeout=2.0, sensor=SENSOR)
+#: Machines an FMU cannot be exported for, and why (hil.fmi.variables refuses them in one line):
+#: the mass-damper-spring names its sensor and its axis both ``x``, one FMU variable name twice.
+FMU_REFUSED = {"mass_damper_spring": "must give distinct FMU variables; got ['x'] twice"}
+
+
+def _fmu(tmp_path: Path, machine: str, mach) -> Path | None:
+    """The machine's FMU, or None where the export refuses it (checked to refuse it as documented)."""
+    from hil.fmi.build import build_fmu
+
+    if mach.name in FMU_REFUSED:
+        with pytest.raises(ValueError, match=__import__("re").escape(FMU_REFUSED[mach.name])):
+            build_fmu(tmp_path / f"{mach.name}.fmu", machine=machine)
+        return None
+    return build_fmu(tmp_path / f"{mach.name}.fmu", machine=machine)
+
+
+def _id(m: str) -> str:
+    return Path(m).name
+
+
+@pytest.fixture(scope="module")
+def batch():
+    with BatchedRunner(1, backend="process") as b:
+        yield b
+
+
+class ThreadServer:
+    """A lockstep :class:`PlantServer` of ``core`` in a thread of this process (loopback, port 0)."""
+
+    def __init__(self, core: PlantCore) -> None:
+        from hil.net.server import PlantServer, ServerConfig
+
+        self.srv = PlantServer(core, ServerConfig(mode="lockstep", port=0))
+        self.address = self.srv.address
+        self.th = threading.Thread(target=self.srv.serve_forever, daemon=True)
+        self.th.start()
+
+    def close(self) -> None:
+        self.srv.stop()
+        self.th.join(10)
+        self.srv.close()
+
+
+def _setup(machine: str):
+    from hil.campaign.setup import TrialSetup, nominal_theta
+
+    mach = load_machine(machine)
+    ref = {k: float(v) for k, v in mach.reference.items()}
+    kw = {k: ref[k] for k in ("duration", "t_start") if k in ref}
+    s = TrialSetup.build(machine=mach, **kw)
+    cb = ControllerBlock(s.feedback.K, mach)
+    n = min(N, s.n_samples)
+    r, rf = cb.reference_samples(s.reference, n)
+    u = s.structure.feedforward(s.Psi, nominal_theta(s.structure, mach))[:n]
+    return mach, s, cb, r, rf, u
+
+
+@pytest.mark.parametrize("machine", MACHINES, ids=_id)
+def test_the_same_trial_through_each_port_gives_the_same_arrays(machine, tmp_path, batch):
+    from hil.fmi.port import FmiPort
+
+    mach, s, cb, r, rf, u = _setup(machine)
+    trials = {"in-process": run_trial(PlantCore(machine=mach, sensor=SENSOR), cb, r, rf, u, trial_index=5)}
+    trials["batched"] = batch.run([TrialJob(PlantCore(machine=mach, sensor=SENSOR), ControllerBlock(s.feedback.K, mach),
+                                            r, rf, u, trial_index=5)])[0]
+    srv = ThreadServer(PlantCore(machine=mach, sensor=SENSOR))
+    try:
+        port = open_port(srv.address, timeout=2.0, machine=mach, sensor=SENSOR)
         try:
             assert isinstance(port, PlantPort)
             trials["udp"] = run_trial(port, cb, r, rf, u, trial_index=5)
         finally:
             port.close()
-        srv.stop()
-    from hil.fmi.port import FmiPort
-
-    with FmiPort(beam_fmu, parameters={"noise": 5e-8, "seed": 3}) as port:
-        assert isinstance(port, PlantPort)
-        trials["fmi"] = run_trial(port, cb, r, rf, u, trial_index=5)
+    finally:
+        srv.close()
+    fmu = _fmu(tmp_path, machine, mach)
+    if fmu is not None:
+        with FmiPort(fmu, parameters={"noise": 5e-8, "seed": 3}) as port:
+            assert isinstance(port, PlantPort)
+            trials["fmi"] = run_trial(port, cb, r, rf, u, trial_index=5)
     ref = trials["in-process"]
     assert np.isfinite(ref.e_fine).all() and not ref.aborted
+    assert np.abs(ref.y_fine).max() > 0  # the machine moved: the comparison is not of zeros
     for name, tr in trials.items():
         for key in TRIAL_KEYS:
-            np.testing.assert_array_equal(getattr(tr, key), getattr(ref, key), err_msg=f"{name}: {key}")
+            np.testing.assert_array_equal(getattr(tr, key), getattr(ref, key), err_msg=f"{mach.name} {name}: {key}")
+
+
+@pytest.mark.parametrize("machine", MACHINES, ids=_id)
+def test_every_port_of_every_machine_passes_check_port(machine, tmp_path):
+    from hil.fmi.port import FmiPort
+
+    mach = load_machine(machine)
+    check_port(CorePort(PlantCore(machine=mach, sensor=SENSOR)))
+    srv = ThreadServer(PlantCore(machine=mach, sensor=SENSOR))
+    try:
+        port = open_port(srv.address, timeout=2.0, machine=mach)
+        try:
+            check_port(port)
+        finally:
+            port.close()
+    finally:
+        srv.close()
+    fmu = _fmu(tmp_path, machine, mach)
+    if fmu is not None:
+        with FmiPort(fmu, parameters={"noise": 5e-8, "seed": 3}) as port:
+            check_port(port)
+
+
+def test_the_batched_runner_s_worker_loop_passes_check_port():
+    """The batched runner runs ``run_trial`` on a ``CorePort`` of a worker's own core: the same
+    port as in process (its check is the in-process one); here the core rebuilt from ``spec``."""
+    core = PlantCore(machine="h_gantry", sensor=SENSOR)
+    check_port(CorePort(PlantCore(**core.spec)))
+
+
+class _Broken(CorePort):
+    """A port that breaks one rule at a time."""
+
+    def __init__(self, core, rule):
+        super().__init__(core)
+        self.rule = rule
+        if rule == "hold":
+            self.hold = lambda c, n: (tuple(self._hold(c, n)[0]), None)
+
+    def record(self):
+        rec = super().record()
+        if self.rule == "record":
+            return type(rec)(rec.measured[:-1], rec.raw, rec.applied)
+        return rec
+
+    def start(self, trial_index, *, capacity):
+        self._n = getattr(self, "_n", 0) + 1
+        if self.rule == "from rest" and self._n > 3:  # a fourth start does not start the same trial again
+            trial_index += 1
+        return super().start(trial_index, capacity=capacity)
+
+    def describe(self):
+        return {"bad": object()} if self.rule == "describe" else super().describe()
+
+
+@pytest.mark.parametrize("rule, needle", [
+    ("hold", "must return the reading as a list"),
+    ("record", "record().measured must be an array of shape (17, 5)"),
+    ("from rest", "[from rest]"),
+    ("describe", "describe() must be JSON-friendly"),
+])
+def test_check_port_names_the_rule_a_port_breaks(rule, needle):
+    port = _Broken(PlantCore(sensor=SENSOR), rule)
+    with pytest.raises(PortConformanceError, match=f"check_port .*{__import__('re').escape(needle)}"):
+        check_port(port)
+    check_port(CorePort(PlantCore(sensor=SENSOR)))  # the same core, honest: passes
+
+
+def test_the_served_plant_of_any_machine_from_the_command_line(tmp_path):
+    """``hil serve --machine DIR`` serves a machine folder: its layout (1 actuator, 2 sensors) on the
+    wire, its names in the configuration, a trial equal to the in-process one."""
+    stage = MACHINES[-1]
+    mach, s, cb, r, rf, u = _setup(stage)
+    local = run_trial(PlantCore(machine=mach, sensor=SENSOR), cb, r, rf, u, trial_index=2)
+    with served(tmp_path, "--mode", "lockstep", "--machine", stage, "--noise", "5e-8", "--seed", "3") as srv:
+        port = open_port(srv.address, timeout=2.0, machine=mach, sensor=SENSOR)
+        try:
+            cfg = port.info["config"]
+            assert (cfg["machine"], cfg["sensor_names"], cfg["actuator_names"]) == ("one_axis_stage", ["enc", "tip"],
+                                                                                   ["F"])
+            assert cfg["n_sensors"] == 2 and cfg["n_actuators"] == 1 and cfg["ticks_per_sample"] == 8
+            tr = run_trial(port, cb, r, rf, u, trial_index=2)
+        finally:
+            port.close()
+        with pytest.raises(ValueError, match="serves the machine 'one_axis_stage'.*start hil serve --machine"):
+            open_port(srv.address, timeout=2.0, machine=load_machine("h_gantry"))
+        srv.stop()
+    for key in TRIAL_KEYS:
+        np.testing.assert_array_equal(getattr(tr, key), getattr(local, key), err_msg=key)
