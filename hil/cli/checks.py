@@ -320,12 +320,11 @@ def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = 
         t.check(address, machine=machine, scenario=scenario, secret=secret)
     except MachineError as exc:
         raise BadInput(str(exc)) from None
-    except (ConnectionError, TimeoutError) as exc:
-        busy = type(exc).__name__ == "PlantBusy"
-        what = "must be free" if busy else "must name a plant that answers"
-        raise PlantUnreachable(f"--plant {address} {what}: {exc}", EXIT_PLANT) from None
-    except OSError as exc:
-        raise PlantUnreachable(f"--plant {address} must name a plant that answers: {exc}", EXIT_PLANT) from None
+    except (ConnectionError, TimeoutError, OSError) as exc:
+        if type(exc).__name__ == "PlantBusy":
+            raise PlantUnreachable(f"--plant {address} must be free: {exc}", EXIT_PLANT) from None
+        raise PlantUnreachable(f"--plant must name a running plant (hil serve, for udp://); got --plant={address!r}, "
+                               f"which does not answer ({exc})", EXIT_PLANT) from None
     except ValueError as exc:
         raise BadInput(f"--plant {address}: {exc}") from None
 

@@ -748,11 +748,11 @@ def _serve_plant(mach, sensor, stroke, current_limit, max_saturated_ticks, profi
               help="A session whose owner is silent this long may be taken over by another client's RESET.")
 @click.option("--watchdog-ms", type=FiniteFloat(0, 60_000, min_open=True), default=10.0, show_default=True,
               help="Realtime: no valid command for longer than this trips the watchdog (actuators off).")
-@click.option("--command-window-ms", type=FiniteFloat(0, 1000.0, min_open=True, max_open=True),
+@click.option("--command-window-ms", type=FiniteFloat(0, min_open=True),
               default=None,
               help="Realtime: how long after each tick the server waits for that tick's command (less than the "
                    "machine's tick) [60 % of the tick].")
-@click.option("--spin-us", type=FiniteFloat(0, 1e6, max_open=True), default=0.0, show_default=True,
+@click.option("--spin-us", type=FiniteFloat(0), default=0.0, show_default=True,
               help="Realtime: busy-wait this long before each tick (less jitter, more CPU; less than the tick).")
 @click.option("--duration", type=FiniteFloat(0, SERVE_MAX_DURATION, min_open=True,
                                              why="30 days; omit --duration to serve until a signal"),

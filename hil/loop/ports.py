@@ -281,11 +281,13 @@ def transport_scheme(address: str | None) -> str:
     if address is None or address == "inprocess":
         return "inprocess"
     known = TRANSPORTS.names()
+    forms = ", ".join(f"{k}://..." for k in known)
     if not isinstance(address, str) or "://" not in address:
-        raise ValueError(f"plant must be an address SCHEME://... with SCHEME one of {known}; got plant={address!r}")
+        raise ValueError(f"plant must be an address SCHEME://... ({forms}); got plant={address!r}")
     scheme = address.split("://", 1)[0]
     if scheme not in known:
-        raise ValueError(f"plant address scheme must be one of {known}; got {scheme!r} in plant={address!r}")
+        raise ValueError(f"plant address scheme must be one of {known} ({forms}); got {scheme!r} in "
+                         f"plant={address!r}")
     return scheme
 
 
