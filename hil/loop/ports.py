@@ -280,7 +280,7 @@ def transport_scheme(address: str | None) -> str:
     """The scheme of a plant address (``"inprocess"`` for ``None``); unknown schemes are refused."""
     if address is None or address == "inprocess":
         return "inprocess"
-    known = TRANSPORTS.names()
+    known = sorted(TRANSPORTS.names())
     forms = ", ".join(f"{k}://..." for k in known)
     if not isinstance(address, str) or "://" not in address:
         raise ValueError(f"plant must be an address SCHEME://... ({forms}); got plant={address!r}")
