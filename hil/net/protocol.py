@@ -53,7 +53,7 @@ type   name              direction  size, bytes (sealed: + 44)
 
 Versions 1 and 2 (5 sensors and 3 currents on every reading, an authenticated version
 byte 2) are no longer served: a server answers their HELLO, RESET and STATS_REQUEST with a
-REFUSED packet (at most as large as the request, rate-limited) and counts the drop
+REFUSED packet (at most 3x the size of the request, rate-limited) and counts the drop
 ``bad_version``.
 
 :func:`decode` turns bytes into one of the packet classes or raises :class:`ProtocolError`
@@ -583,8 +583,8 @@ def pack_busy(nonce: int, owner_for_s: float, lease_left_s: float, ch: Any = Non
 
 
 def pack_refused(text: str, limit: int) -> bytes:
-    """Encode a REFUSED answer (never sealed) of at most ``limit`` bytes (the size of the
-    refused request: no amplification); ``text`` is cut to fit."""
+    """Encode a REFUSED answer (never sealed) of at most ``limit`` bytes (the server gives 3x the
+    refused request's size: no amplification beyond that); ``text`` is cut to fit."""
     room = max(0, limit - _REFUSED.size)
     t = text.encode()[:room]
     return _REFUSED.pack(MAGIC, VERSION, REFUSED, VERSION, VERSION, len(t)) + t

@@ -617,13 +617,12 @@ class PlantServer:
         self._send(P.pack_challenge(p.sid, cn, p.sn, peer, self._k_hs), addr)  # type: ignore[arg-type]
 
     def _refuse_version(self, data: bytes, addr: Any) -> None:
-        """A HELLO, RESET or STATS_REQUEST of an older protocol version: a REFUSED answer (never
-        larger than the request, rate-limited), so that its client can say why."""
+        """A HELLO, RESET or STATS_REQUEST of an older protocol version: a REFUSED answer (at most
+        3x the request, rate-limited), so that its client can say why."""
         if not self._refuse_bucket.take():
             return
         self.counts["version_refusals"] += 1
-        self._send(P.pack_refused(f"hil serve speaks protocol {P.VERSION}, got {data[4]}; upgrade the client",
-                                  len(data)), addr)
+        self._send(P.pack_refused(f"protocol {P.VERSION} needed; got {data[4]} (upgrade)", 3 * len(data)), addr)
 
     def _owner(self, who: Any, what: str) -> bool:
         """Whether ``who`` owns the session; counts the drop otherwise."""

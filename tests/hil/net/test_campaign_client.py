@@ -203,3 +203,56 @@ def test_hil_trial_runs_on_a_served_plant_with_a_secret(tmp_path):
     a, b = json.loads(local.output), json.loads(res.output)
     assert a["rms_ek"] == b["rms_ek"] and a["rms_et"] == b["rms_et"]
     assert bad.exit_code == 5 and len(bad.output.strip().splitlines()) == 1 and "CHALLENGE" in bad.output
+
+
+# ---------------------------------------------------------------------- issue 33: mistakes against a served plant
+def test_mistakes_against_a_served_plant_end_in_one_line_and_write_nothing(tmp_path):
+    """Before: ``--machine h_gantry`` against the beam's served plant was blamed on the sensor
+    resolution (with a suggested fix that could not work), and ``--profile experiment`` against an
+    ideal served plant left a half-written run folder. After: one line naming the real mismatch (the
+    machine first, then the effects), exit 2, no run folder."""
+    with served(tmp_path, "--mode", "lockstep") as srv:
+        gantry, g_lines = _campaign(tmp_path / "g", "--plant", srv.address, "--machine", "h_gantry")
+        exp, e_lines = _campaign(tmp_path / "e", "--plant", srv.address, "--profile", "experiment")
+        srv.stop()
+    assert gantry.exit_code == 2 and len(g_lines) == 1, gantry.output
+    assert "serves the machine 'flexible_beam'" in g_lines[0] and "start hil serve --machine" in g_lines[0]
+    assert "h_gantry" in g_lines[0] and "quantization" not in g_lines[0]
+    assert exp.exit_code == 2 and len(e_lines) == 1, exp.output
+    assert "realism effects must match" in e_lines[0] and "--profile" in e_lines[0]
+    assert not (tmp_path / "g" / "run").exists() and not (tmp_path / "e" / "run").exists()
+
+
+def test_an_exported_secret_file_does_not_break_in_process_commands(tmp_path):
+    """Before: with ``HIL_SECRET_FILE`` exported (for the served plant), an ordinary in-process
+    campaign exited 2 ("--secret-file goes with --plant"). After: the environment's file applies
+    only where a plant takes a secret; given on the command line without one, it is still refused."""
+    f = _secret(tmp_path)
+    res, lines = _campaign(tmp_path, env={"HIL_SECRET_FILE": str(f)})
+    assert res.exit_code == 0, res.output
+    bad = CliRunner().invoke(main, ["trial", "--secret-file", str(f)])
+    assert bad.exit_code == 2 and "takes none" in bad.output.strip().splitlines()[-1]
+
+
+def test_a_client_of_an_older_protocol_is_refused_with_a_version_message(tmp_path):
+    """A version-1 request (5 sensors, 3 currents on every reading, whatever the machine) is
+    answered REFUSED, naming the versions: the new client reads it as one line."""
+    with served(tmp_path, "--mode", "lockstep") as srv:
+        host, port = srv.address[len("udp://"):].rsplit(":", 1)
+        old = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        old.settimeout(5.0)
+        v1_stats = b"HILB\x01\x04" + bytes(10)  # a version-1 STATS_REQUEST (16 bytes)
+        old.sendto(v1_stats, (host, int(port)))
+        ans = old.recv(2048)
+        old.close()
+        rc, stats, _ = srv.stop()
+    assert len(ans) <= len(v1_stats) * 3
+    ref = P.decode_refused(ans)
+    assert (ref.lowest, ref.highest) == (3, 3) and ref.text == "protocol 3 needed; got 1 (upgrade)"
+    assert stats["drops"]["bad_version"] == 1 and stats["packets"]["version_refusals"] == 1
+    from hil.net.client import PlantClient, PlantVersionError
+
+    c = PlantClient("udp://127.0.0.1:9")
+    with pytest.raises(PlantVersionError, match="speaks protocol version 3 only"):
+        c._check_refused(P.pack_refused("hil serve speaks protocol 3, got 1; upgrade the client", 64))
+    c.close()
