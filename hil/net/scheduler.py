@@ -30,11 +30,22 @@ _RECV = 2048                 # receive buffer: larger datagrams are truncated (a
 _CMSG = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
 
 
+#: Datagrams dropped at no cost (a flooding address's HELLOs) read per counted datagram at most
+_FREE_PER_BUDGET = 16
+
+
 def drain(srv: Any, budget: int) -> int:
-    """Read and handle up to ``budget`` datagrams of the server's socket; how many."""
-    n = 0
+    """Read and handle up to ``budget`` datagrams of the server's socket; how many were counted.
+
+    Datagrams the server drops at no cost (:meth:`PlantServer.handle` returns True: a HELLO of
+    an address over its rate) are not counted against ``budget``, up to
+    ``_FREE_PER_BUDGET * budget`` of them: a flood from one address is read off the socket (and
+    forgotten) instead of filling the kernel's buffer, where it would crowd out other senders.
+    """
+    n = free = 0
+    free_max = _FREE_PER_BUDGET * budget
     sock, handle, rxq = srv.sock, srv.handle, srv._rxq
-    while n < budget:
+    while n < budget and free < free_max:
         try:
             if rxq:
                 data, anc, _, addr = sock.recvmsg(_RECV, _CMSG)
@@ -47,8 +58,10 @@ def drain(srv: Any, budget: int) -> int:
         except OSError:
             srv.counts["recv_errors"] += 1  # e.g. an ICMP error reported late
             break
-        n += 1
-        handle(data, addr)
+        if handle(data, addr) is True:
+            free += 1
+        else:
+            n += 1
     return n
 
 

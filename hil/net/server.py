@@ -269,6 +269,7 @@ class PlantServer:
         self.secret: bytes | None = cfg.secret  # type: ignore[assignment]
         self._k_hs = None if self.secret is None else S.handshake_key(self.secret)
         self.sessions = S.SessionTable(clock)  # authenticated sessions: pending and established
+        self.hello_gate = S.AddressGate(clock)  # HELLOs per source address, before any work
         self.n_act = self.core.n_actuators
         #: the session's row layout: the machine's sensors and actuators (hil.net.protocol.Layout)
         self.layout = P.Layout(self.core.n_sensors, self.n_act)
@@ -542,25 +543,30 @@ class PlantServer:
         self.counts["sensor_sent"] += 1
 
     # ------------------------------------------------------------------ packets
-    def handle(self, data: bytes, addr: Any) -> None:
+    def handle(self, data: bytes, addr: Any) -> bool:
         """Filter, authenticate, decode, check and act on one datagram; everything invalid is
-        counted and dropped."""
+        counted and dropped. Whether it was dropped at no cost (a HELLO of an address over its
+        rate: the loop need not count it against the tick's budget)."""
         self.counts["received"] += 1
+        if (self.secret is not None and len(data) == P.HANDSHAKE_SIZE and data[5] == P.HELLO
+                and not self.hello_gate.allow(addr)):  # a flooding address: one look-up, no answer
+            self.drops["hello_rate"] += 1
+            return True
         if len(data) not in self._sizes or data[:4] != P.MAGIC:  # cheap first filter
             self.drops["unauthenticated" if self.secret is not None and len(data) > 5 and not data[5] & P.SEALED
                        and data[4] == P.VERSION else "malformed"] += 1
-            return
+            return False
         if data[4] != P.VERSION:
             self.drops["bad_version"] += 1
             if data[4] in P.OLD_VERSIONS and data[5] in (P.HELLO, P.RESET, P.STATS_REQUEST):
                 self._refuse_version(data, addr)
-            return
+            return False
         try:
             if self.secret is None:
                 sid, ch, pkt = 0, None, P.decode(data, None, self.layout)
             elif len(data) == P.HANDSHAKE_SIZE and data[5] == P.HELLO:
                 self._on_hello(data, addr)
-                return
+                return False
             else:
                 sid, ch = self._channel(data, addr)
                 pkt = P.decode(data, ch, self.layout)
@@ -570,7 +576,7 @@ class PlantServer:
                     self.sessions.touch(sid)
         except P.ProtocolError as exc:
             self.drops[exc.cause] += 1
-            return
+            return False
         who = (addr, sid)
         cls = pkt.__class__
         if cls is P.CommandPacket:
@@ -588,6 +594,7 @@ class PlantServer:
             self._on_release(pkt, who)
         else:  # SENSOR / STATS_REPLY / SENSOR_BLOCK / BUSY are server -> client only
             self.drops["unexpected_type"] += 1
+        return False
 
     def _channel(self, data: bytes, addr: Any) -> tuple[int, S.Channel]:
         """The session a sealed packet claims, if it is known and bound to ``addr`` (a pending

@@ -31,6 +31,11 @@ makes it *established* (only a holder of the secret can); at most ``max_establis
 kept, the least recently active non-owner evicted first (the owner's never). Session ids
 are random 32-bit numbers, never 0, unique among the table's sessions.
 
+Before any of that, a HELLO passes an :class:`AddressGate`: a token bucket per source address
+(``rate`` HELLOs per second, a small burst), so that a flooding address costs the server one
+dictionary look-up per datagram (no random nonce, no HMAC, no answer) while other addresses'
+HELLOs are answered.
+
 The owner's lease (:class:`Lease`)
 -----------------------------------
 The sender whose RESET from rest started the trial owns the plant. Only its *control*
@@ -49,7 +54,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 __all__ = ["hkdf", "handshake_key", "session_keys", "ReplayWindow", "Channel", "Lease", "NONCE_SIZE",
-           "REPLAY_WINDOW", "fresh_nonce", "TokenBucket", "Pending", "SessionTable"]
+           "REPLAY_WINDOW", "fresh_nonce", "TokenBucket", "Pending", "SessionTable", "AddressGate"]
 
 #: Size of the handshake nonces, bytes.
 NONCE_SIZE: int = 16
@@ -364,3 +369,43 @@ class SessionTable:
         """A packet of the established session ``sid`` verified: it is active now."""
         if sid in self._last:
             self._last[sid] = self.clock()
+
+
+class AddressGate:
+    """A token bucket per source address, for a bounded number of addresses (module docstring).
+
+    Parameters
+    ----------
+    clock : callable
+        ``() -> int`` nanoseconds.
+    rate : float
+        Tokens per second per address.
+    burst : float
+        Tokens an address may spend at once.
+    max_addresses : int
+        Addresses remembered (the least recently seen forgotten first: it starts again full).
+    """
+
+    def __init__(self, clock: Callable[[], int], *, rate: float = 1.0, burst: float = 3.0,
+                 max_addresses: int = 4096) -> None:
+        self.clock, self.rate, self.burst, self.max_addresses = clock, float(rate), float(burst), max_addresses
+        self._b: OrderedDict[Any, list[float]] = OrderedDict()
+        self.refused = 0
+
+    def allow(self, addr: Any) -> bool:
+        """Whether ``addr`` may send one more now (takes its token)."""
+        now = self.clock()
+        b = self._b.get(addr)
+        if b is None:
+            if len(self._b) >= self.max_addresses:
+                self._b.popitem(last=False)
+            b = self._b[addr] = [self.burst, now]
+        else:
+            self._b.move_to_end(addr)
+            b[0] = min(self.burst, b[0] + (now - b[1]) * 1e-9 * self.rate)
+            b[1] = now
+        if b[0] < 1.0:
+            self.refused += 1
+            return False
+        b[0] -= 1.0
+        return True

@@ -18,7 +18,7 @@ __all__ = ["ServerStats", "DROP_CAUSES", "PACKET_COUNTS"]
 DROP_CAUSES: tuple[str, ...] = (
     "malformed", "bad_version", "unauthenticated", "unknown_session", "bad_auth", "replay", "unknown_type",
     "unexpected_type", "non_finite", "no_session", "foreign_peer", "stale_epoch", "bad_hold", "duplicate", "late",
-    "future", "rate_limited", "locked_out",
+    "future", "rate_limited", "locked_out", "hello_rate",
 )
 
 #: Packet counters.

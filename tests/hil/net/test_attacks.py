@@ -394,3 +394,67 @@ def test_the_realtime_loop_paces_ticks_to_the_clock(monkeypatch):
     assert st.resyncs == 1 and st.missed_deadlines == 3
     assert 819 <= st.rt_ticks <= 820  # (1 s - 0.2 s) * 1024, the re-anchored schedule starting within a tick
     assert st.jit_n == st.rt_ticks and 1_000_000 < st.jit_max < 1_500_000
+
+
+# ---------------------------------------------------------------------- issue 30 item 5: the HELLO flood
+def test_a_hello_flood_cannot_evict_a_connecting_client_s_pending_session():
+    """Before: every HELLO evicted the oldest of 8 sessions, a connecting client's included, so 20k
+    HELLO/s kept a new owner out (0/5). After: pending sessions are bounded per source address and in
+    all, evicted by inactivity; a flood from other addresses churns its own entries. A client whose
+    HELLO came before 10,000 foreign HELLOs (from one address, then from 100 addresses: 200 pending
+    sessions, within the table's bound of 256) still completes its handshake and becomes the owner.
+    (More flooding addresses than the table holds evict the least recently active: a client then has
+    ``max_pending`` foreign HELLOs' time, 12.8 ms at 20k HELLO/s, to answer its CHALLENGE.)"""
+    srv, clock = make_server(secret=SECRET)
+    me = ("127.0.0.1", 40100)
+    cn = S.fresh_nonce()
+    srv.handle(P.pack_hello(cn), me)
+    (chal,) = answers(srv, me)
+    for i in range(5000):  # one flooder
+        clock.advance(50e-6)  # 20k HELLO/s
+        srv.handle(P.pack_hello(S.fresh_nonce()), EVIL)
+    for i in range(5000):  # then 100 flooder addresses, 50 HELLOs each
+        clock.advance(50e-6)
+        srv.handle(P.pack_hello(S.fresh_nonce()), ("127.0.0.1", 50000 + i % 100))
+    srv.out.clear()
+    t = srv.sessions
+    assert len(t.pending) <= t.max_pending and all(len(v) <= t.per_address for v in t._by_addr.values())
+    assert chal.sid in t.pending and t.evicted_pending > 0
+    # the single flooder is stopped at its address's rate (1 HELLO/s, burst 3) before any work
+    assert srv.drops["hello_rate"] >= 5000 - 3 - 1 and srv.counts["handshakes"] < 5000 + 5000
+    c2s, s2c = S.session_keys(SECRET, cn, chal.sn, chal.sid, chal.peer)
+    ch = S.Channel(chal.sid, c2s, s2c)
+    srv.handle(P.pack_reset(0, 7, ch=ch), me)
+    (pkt,) = answers(srv, me, ch)
+    assert isinstance(pkt, P.SensorPacket) and pkt.nonce == 7 and srv.peer == me
+    assert chal.sid in t.established and chal.sid not in t.pending
+
+
+def test_pending_sessions_are_evicted_by_inactivity_and_session_ids_never_collide():
+    """The table's rules on a clock the test controls: an address keeps at most ``per_address``
+    pending sessions (its own least recently active goes); a full table drops its least recently
+    active; a retransmitted HELLO makes its session active again; an id already held is never given
+    twice (the random source forced to collide)."""
+    clock = Clock()
+    draws = iter([5, 5, 0, 5, 6, 7, 8, 9, 10, 11])
+    t = S.SessionTable(clock, per_address=2, max_pending=3, random_sid=lambda: next(draws))
+    a, b, c = ("h", 1), ("h", 2), ("h", 3)
+    p1 = t.add_pending(b"1" * 16, b"s", "p", a)
+    clock.advance(1)
+    p2 = t.add_pending(b"2" * 16, b"s", "p", a)
+    assert (p1.sid, p2.sid) == (5, 6) and t.collisions == 3  # 5 again, 0 and 5: redrawn
+    clock.advance(1)
+    assert t.add_pending(b"1" * 16, b"s", "p", a) is p1  # retransmitted: p1 is now the more recent
+    clock.advance(1)
+    p3 = t.add_pending(b"3" * 16, b"s", "p", a)  # a at its limit: its least recently active (p2) goes
+    assert set(t.pending) == {p1.sid, p3.sid}
+    clock.advance(1)
+    q = t.add_pending(b"4" * 16, b"s", "p", b)
+    clock.advance(1)
+    r = t.add_pending(b"5" * 16, b"s", "p", c)  # full (3): the least recently active of all (p1) goes
+    assert set(t.pending) == {p3.sid, q.sid, r.sid} and t.evicted_pending == 2
+    ch = S.Channel(q.sid, b"k", b"k", b)
+    t.establish(ch, owner_sid=None)
+    assert t.channel(q.sid) is ch and q.sid not in t.pending
+    with pytest.raises(ValueError, match="per_address must be an integer >= 1; got per_address=0"):
+        S.SessionTable(clock, per_address=0)
