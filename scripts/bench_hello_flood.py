@@ -11,8 +11,10 @@ its load (printed with them); nothing is asserted.
 
 Usage::
 
-    python scripts/bench_hello_flood.py [--rates 200,2000,20000] [--attempts 5] [--sources 1]
+    python scripts/bench_hello_flood.py [--rates 200,2000,20000] [--sources 1,64] [--attempts 5]
                                         [--docs-dir DIR] [--small]
+
+Every rate is measured with every number of source addresses (``--sources``).
 
 ``--docs-dir`` writes the table as ``hello_flood.md`` there (default: print only);
 ``--small`` is the suite's quick mode (one rate, two attempts).
@@ -89,7 +91,6 @@ def one_rate(rate: float, attempts: int, sources: int, secret: bytes, tmp: Path)
             flood.wait(10)
         except subprocess.TimeoutExpired:
             flood.kill()
-        sent_rate = None
         proc.send_signal(signal.SIGTERM)
         proc.wait(20)
     stats = json.loads(out.read_text())
@@ -98,7 +99,7 @@ def one_rate(rate: float, attempts: int, sources: int, secret: bytes, tmp: Path)
             "connect_ms_median": 1e3 * statistics.median(times) if times else None,
             "handshakes_per_s": stats["packets"]["handshakes"] / up if up else None,
             "kernel_drops": (stats["kernel_drops"] or {}).get("total"),
-            "evicted_pending": stats["session"]["evicted_pending"], "sent_rate": sent_rate}
+            "evicted_pending": stats["session"]["evicted_pending"]}
 
 
 def table(rows: list[dict]) -> str:
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rates", default="200,2000,20000", help="HELLO rates, per second, comma-separated")
     ap.add_argument("--attempts", type=int, default=5)
-    ap.add_argument("--sources", type=int, default=1, help="source addresses (sockets) of the flood")
+    ap.add_argument("--sources", default="1", help="source addresses (sockets) of the flood, comma-separated")
     ap.add_argument("--docs-dir", default=None, help="write hello_flood.md here")
     ap.add_argument("--small", action="store_true", help="one rate (2000/s), two attempts (the suite's mode)")
     args = ap.parse_args(argv)
@@ -125,16 +126,22 @@ def main(argv: list[str] | None = None) -> int:
         rates = [float(x) for x in args.rates.split(",")]
     except ValueError:
         ap.error(f"--rates must be numbers separated by commas; got {args.rates!r}")
-    if any(not 0 < r <= 1e6 for r in rates) or not 1 <= args.attempts <= 100 or not 1 <= args.sources <= 4096:
+    try:
+        sources = [int(x) for x in args.sources.split(",")]
+    except ValueError:
+        ap.error(f"--sources must be integers separated by commas; got {args.sources!r}")
+    if (any(not 0 < r <= 1e6 for r in rates) or not 1 <= args.attempts <= 100
+            or any(not 1 <= n <= 4096 for n in sources)):
         ap.error("--rates in (0, 1e6], --attempts in 1..100, --sources in 1..4096")
     if args.small:
-        rates, args.attempts = [2000.0], 2
+        rates, sources, args.attempts = [2000.0], [1], 2
     secret = os.urandom(32).hex().encode()
     rows = []
-    for rate in rates:
-        with tempfile.TemporaryDirectory() as d:
-            rows.append(one_rate(rate, args.attempts, args.sources, secret, Path(d)))
-        print(json.dumps(rows[-1]), flush=True)
+    for n in sources:
+        for rate in rates:
+            with tempfile.TemporaryDirectory() as d:
+                rows.append(one_rate(rate, args.attempts, n, secret, Path(d)))
+            print(json.dumps(rows[-1]), flush=True)
     body = table(rows)
     print(body)
     if args.docs_dir is not None:

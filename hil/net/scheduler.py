@@ -1,7 +1,7 @@
 """The served plant's loops: when ticks run and when datagrams are read (:mod:`hil.net.server`).
 
 :func:`run_lockstep` waits for packets (the plant advances only on the owner's COMMAND or
-HOLD); :func:`run_realtime` paces the 1024 Hz tick to the wall clock: at the deadline
+HOLD); :func:`run_realtime` paces the machine's I/O tick to the wall clock: at the deadline
 ``t0 + i * tick`` (integer nanoseconds) tick i begins (:meth:`PlantServer.begin_tick`,
 the SENSOR packet of tick i), the loop waits up to ``command_window`` for the owner's
 COMMAND and ends the tick with it (:meth:`PlantServer.end_tick`). Between ticks it reads

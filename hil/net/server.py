@@ -1,13 +1,14 @@
-"""The emulated machine as a plant process on UDP (``hil serve``): hardware-in-the-loop.
+"""An emulated machine as a plant process on UDP (``hil serve``): hardware-in-the-loop.
 
-An external controller drives the MuJoCo beam over the binary protocol of
-:mod:`hil.net.protocol` (documented in the README (section "Hardware in the loop")). One server
-process runs many trials: a RESET packet starts a new trial from rest.
+An external controller drives the MuJoCo model of any machine (:class:`hil.plant.core.PlantCore`)
+over the binary protocol of :mod:`hil.net.protocol`, version 3, whose row layout is the
+machine's (:class:`hil.net.protocol.Layout`; documented in ``docs/guide/udp-protocol.md``). One
+server process runs many trials: a RESET packet starts a new trial from rest.
 
 Modes
 -----
 ``realtime``
-    The 1024 Hz tick is paced to the wall clock (``time.perf_counter_ns``, integer tick
+    The machine's I/O tick is paced to the wall clock (``time.perf_counter_ns``, integer tick
     deadlines ``t0 + i * tick``). At the deadline of tick i the server reads the sensors
     (state at t_i, computed by the plant core when tick i - 1 ended) and sends the SENSOR
     packet; it then waits up to ``command_window`` for the COMMAND of tick i and integrates
@@ -39,9 +40,11 @@ else is refused and counted (``foreign_peer``). Only the owner's control traffic
 (COMMAND, HOLD, RESET, CLEAR) renews the lease; after ``lease`` seconds without it
 another sender may take over with a RESET. The socket is the server's alone (no
 ``SO_REUSEPORT``: a second bind of the port fails). With a secret, a sender is a session
-(protocol version 2: a HELLO / CHALLENGE handshake with fresh nonces, per-session keys,
-counters under a sliding anti-replay window, bound to the sender's address; see
-:mod:`hil.net.session`), and nothing unauthenticated is answered.
+(sealed packets: a HELLO / CHALLENGE handshake with fresh nonces, per-session keys,
+counters under a sliding anti-replay window, bound to the sender's address; pending sessions
+bounded per address and evicted by inactivity, HELLOs rate-limited per address before any
+work; see :mod:`hil.net.session`), and nothing unauthenticated is answered. A HELLO, RESET
+or STATS_REQUEST of an older protocol version is answered REFUSED (the version spoken).
 
 Safety, as an amplifier would do it
 -----------------------------------
@@ -137,8 +140,8 @@ class ServerConfig:
         exact). Default 0.02.
     secret : bytes or str or None
         Shared secret (>= 16 bytes): every sender must then open an authenticated session
-        (protocol version 2), and the answers are sealed for it. None: version 1
-        (loopback only).
+        (sealed packets), and the answers are sealed for it. None: plain packets (loopback
+        only).
     insecure : bool
         Allow a non-loopback bind without a secret (version 1 on the network).
     lease : float
@@ -223,13 +226,13 @@ def _nominal_force_constants(core: PlantCore) -> tuple[float, ...]:
 
 
 class PlantServer:
-    """Serve a :class:`BeamEmulator` over UDP (see the module docstring).
+    """Serve a machine's :class:`PlantCore` over UDP (see the module docstring).
 
     Parameters
     ----------
-    emulator : BeamEmulator or PlantCore, optional
-        The machine (sensor model, actuator model, safety limits); default
-        ``BeamEmulator()`` (1 um quantisation, no noise).
+    emulator : PlantCore or BeamEmulator, optional
+        The machine (its model, sensor model, actuator model, safety limits, effects); default
+        ``BeamEmulator()`` (the library's default machine, 1 um quantisation, no noise).
     config : ServerConfig, optional
 
     Notes
@@ -902,7 +905,7 @@ def serve(config: ServerConfig, emulator: BeamEmulator | None = None, *,
         server.stop(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    auth = ", authenticated (protocol v2)" if server.secret is not None else ""
+    auth = ", authenticated (sealed sessions)" if server.secret is not None else ""
     print(f"hil serve: listening on {server.address} ({config.mode}){auth}", file=err, flush=True)
     try:
         server.serve_forever()

@@ -169,7 +169,7 @@ class Lease:
     def __init__(self, lease_ns: int, clock: Callable[[], int]) -> None:
         self.lease_ns = lease_ns
         self.clock = clock
-        self.owner: Any = None     # the owner's key: address (v1) or (address, sid) (v2)
+        self.owner: Any = None     # the owner's key: (address, session id), the id 0 without a secret
         self.since_ns = 0
         self.renewed_ns = 0
         self.expired = False
