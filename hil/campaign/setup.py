@@ -239,7 +239,7 @@ class Setup:
             return EmulatorRunner(t.emulator, t.reference, t.n_samples, controller=self.controller,
                                   first_trial_index=first_trial, record_points=record_points)
         from hil.loop.batch import EmulatorRunner
-        from hil.loop.ports import open_plant
+        from hil.loop.transports import open_plant
 
         # any transport of the registry (udp://, fmi://, a plug-in's scheme): the scenario's
         # plant settings go with it, the one loop runs on its port
@@ -346,7 +346,7 @@ def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None 
     if plant is None:
         tr = setup.emulator.run(setup.reference, setup.n_samples, u_ff=u_ff, controller=setup.feedback.K)
     else:  # any transport of the registry, with the profile and the sensor model as its plant settings
-        from hil.loop.ports import open_plant
+        from hil.loop.transports import open_plant
 
         s = setup.emulator.sensor
         scen = {"profile": profile, "seed": s.seed or 0,

@@ -285,7 +285,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
 
 
 def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = None) -> None:
-    """Check ``--plant`` before anything is written: its transport (:data:`hil.loop.ports.TRANSPORTS`)
+    """Check ``--plant`` before anything is written: its transport (:data:`hil.loop.transports.TRANSPORTS`)
     reaches a plant that serves the scenario's machine with its plant settings.
 
     Parameters
@@ -308,7 +308,7 @@ def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = 
     """
     if address is None:
         return
-    from hil.loop.ports import transport
+    from hil.loop.transports import transport
     from hil.model.machine import MachineError, load_machine
 
     try:

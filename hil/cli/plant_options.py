@@ -33,7 +33,7 @@ def _remember_source(ctx: click.Context, param: click.Parameter, value: Any) -> 
 
 
 def plant_secret(secret_file: Path | None, plant: str | None) -> bytes | None:
-    """Check ``--plant`` (an address of a registered transport, :data:`hil.loop.ports.TRANSPORTS`)
+    """Check ``--plant`` (an address of a registered transport, :data:`hil.loop.transports.TRANSPORTS`)
     and read ``--secret-file`` (None without one); a bad address or file is exit 2 naming it.
 
     A secret file named by the environment (``HIL_SECRET_FILE``) is ignored where no plant
@@ -45,7 +45,7 @@ def plant_secret(secret_file: Path | None, plant: str | None) -> bytes | None:
     from_env = bool(ctx is not None and ctx.meta.get("hil.secret_file_from_env"))
     takes = False
     if plant is not None:
-        from hil.loop.ports import transport
+        from hil.loop.transports import transport
 
         try:
             t = transport(plant)

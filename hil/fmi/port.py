@@ -50,7 +50,8 @@ from typing import Any
 import numpy as np
 
 from hil.fmi.variables import APPLIED_SUFFIX, FAULT_KINDS_BY_CODE, TRUE_SUFFIX, tick_name
-from hil.loop.ports import PortRecord, Transport, register_transport
+from hil.loop.ports import PortRecord
+from hil.loop.transports import Transport, register_transport
 from hil.plant.safety import Fault, non_finite_reason, stroke_reason
 
 __all__ = ["FmiPort", "FmiError", "FmiTransport", "open_fmi_port", "fmu_path"]

@@ -14,7 +14,7 @@
   :class:`PlantBusy`, a server of another protocol version with :class:`PlantVersionError`
   (all :class:`ConnectionError`: exit 5 on the CLI).
 * :class:`UdpPort` is the served plant as a plant port (:class:`hil.loop.ports.PlantPort`),
-  registered as the transport ``udp`` (:data:`hil.loop.ports.TRANSPORTS`); it checks that
+  registered as the transport ``udp`` (:data:`hil.loop.transports.TRANSPORTS`); it checks that
   the server serves the caller's machine (name, channels, tick, control rate, force
   constants) and sensor model.
 * :class:`UdpPlantRunner` is :class:`hil.loop.batch.EmulatorRunner` on a :class:`UdpPort`:
@@ -50,7 +50,8 @@ from hil.net import protocol as P
 from hil.net import session as S
 from hil.model.beam import BeamParameters
 from hil.loop.batch import EmulatorRunner
-from hil.loop.ports import PortRecord, Transport, register_transport
+from hil.loop.ports import PortRecord
+from hil.loop.transports import Transport, register_transport
 from hil.loop.trial import EmulatorTrial
 from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel

@@ -13,7 +13,8 @@ import pytest
 
 from hil.loop import BatchedRunner, ControllerBlock, TrialJob, run_trial
 from hil.loop.conformance import PortConformanceError, check_port
-from hil.loop.ports import CorePort, PlantPort, open_port
+from hil.loop.ports import CorePort, PlantPort
+from hil.loop.transports import open_port
 from hil.model.machine import load_machine
 from hil.plant import PlantCore
 from hil.plant.io import SensorModel

@@ -13,7 +13,7 @@ import textwrap
 import pytest
 
 from hil.loop.conformance import check_port
-from hil.loop.ports import TRANSPORTS, Transport, open_port, register_transport, transport, transport_scheme
+from hil.loop.transports import TRANSPORTS, Transport, open_port, register_transport, transport, transport_scheme
 
 PLUGIN = '''
 """A third-party transport: loopcore://MACHINE is the in-process plant core of MACHINE, reached
