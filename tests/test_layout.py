@@ -74,8 +74,8 @@ def test_hil_has_only_packages_at_its_top_level():
     assert mods == ["__init__.py"]
 
 
-#: Code that may name the beam's channel counts: its own parameters and MJCF generator, its linear model,
-#: and the UDP wire format (which carries the beam's 5 sensors and 3 currents, WIRE_SENSORS / WIRE_CURRENTS).
+#: Code that may name the beam's channel counts: its own parameters and MJCF generator, its linear model
+#: (the UDP wire format's rows are the served machine's, hil.net.protocol.Layout).
 BEAM_FOLDER = ("hil/model/beam.py", "hil/linear/euler_bernoulli.py", "hil/models/flexible_beam/")
 COUNT_LITERALS = re.compile(r"n_actuators\s*[=!]=?\s*3\b|n_sensors\s*[=!]=?\s*5\b|range\(5\)|\(5,\)|, 5\)\)"
                             r"|np\.full\(\([^)]*, 5\)|\[0(\.0)?, 0(\.0)?, 0(\.0)?\]|WIRE_SENSORS: int = 5")
@@ -89,6 +89,6 @@ def test_no_literal_channel_counts_outside_the_beams_own_code():
         if rel.startswith(BEAM_FOLDER):
             continue
         for k, line in enumerate(path.read_text().splitlines(), 1):
-            if COUNT_LITERALS.search(line) and not (rel == "hil/net/protocol.py" and "WIRE_" in line):
+            if COUNT_LITERALS.search(line):
                 hits.append(f"{rel}:{k}: {line.strip()}")
     assert hits == []

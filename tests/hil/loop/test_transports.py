@@ -119,3 +119,40 @@ def test_hil_trial_runs_on_a_third_party_transport_as_in_process(plugin_path):
     assert bad.returncode == 2 and "takes none" in bad.stderr.strip().splitlines()[-1]
     missing = _hil(["trial", "--plant", "loopcore://flexible_beam"])  # not installed: one line, exit 2
     assert missing.returncode == 2 and "scheme must be one of" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_a_campaign_runs_on_a_third_party_transport_bit_for_bit(plugin_path, tmp_path):
+    """``hil campaign --plant loopcore://...``: the campaign's set-up opens the plug-in's port through
+    the registry (``Setup.runner``) and its trials equal the in-process campaign's bit for bit."""
+    import numpy as np
+
+    args = ["campaign", "--trials", "2", "--no-figures", "--json"]
+    local = _hil([*args, "--out", str(tmp_path / "local")])
+    plug = _hil([*args, "--out", str(tmp_path / "plug"), "--plant", "loopcore://flexible_beam"], plugin_path)
+    assert local.returncode == 0 and plug.returncode == 0, (local.stderr, plug.stderr)
+    for j in range(2):
+        a = np.load(tmp_path / "local" / "trials" / f"trial_{j:03d}.npz")
+        b = np.load(tmp_path / "plug" / "trials" / f"trial_{j:03d}.npz")
+        for key in ("e", "e_fine", "u_ff", "currents"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    wrong = _hil([*args, "--out", str(tmp_path / "wrong"), "--plant", "loopcore://h_gantry"], plugin_path)
+    assert wrong.returncode == 2 and "must serve the machine 'flexible_beam'" in wrong.stderr
+    assert not (tmp_path / "wrong").exists()
+
+
+def test_hil_trial_s_lost_plant_message_does_not_point_at_a_run_folder():
+    """Before: ``hil trial`` losing its served plant said to continue with ``hil campaign --resume``,
+    but a trial keeps no run folder. After: the trial's message says to run it again; a campaign's
+    still points at --resume."""
+    import click
+
+    from hil.cli.checks import translate
+    from hil.net import client  # noqa: F401 - translate maps ConnectionError once the client is loaded
+
+    for sub, needle, absent in (("trial", "run it again", "--resume"), ("campaign", "hil campaign --resume", None)):
+        ctx = click.Context(click.Group("hil"))
+        ctx.invoked_subcommand = sub
+        with ctx:
+            err = translate(TimeoutError("no answer"))
+        assert err is not None and err.exit_code == 5 and needle in err.message
+        assert absent is None or absent not in err.message
