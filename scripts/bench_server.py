@@ -186,7 +186,7 @@ def main() -> None:
     ap.add_argument("--attack-packets", type=int, default=100_000, help="hostile datagrams per attacked run")
     ap.add_argument("--before", default=None, help="git revision whose server to attack too (before / after)")
     ap.add_argument("--secret", action="store_true",
-                    help="lockstep through an authenticated session (protocol v2; a temporary secret file)")
+                    help="lockstep through an authenticated session (sealed packets; a temporary secret file)")
     ap.add_argument("--skip-lockstep", action="store_true")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--json", action="store_true", help="print only the JSON object")
@@ -259,7 +259,7 @@ def main() -> None:
             "max_abs_diff_e_fine_vs_in_process": {"per_tick": diff[False], "per_period": diff[True]},
             "wall_s": {"in_process": local_t, "per_tick": udp_t[False], "per_period": udp_t[True]},
             "repeats": args.repeats,
-            "protocol_version": 2 if args.secret else 1,
+            "protocol_version": 3, "sealed": bool(args.secret),
         }
 
     # ---------------------------------------------------------------- realtime

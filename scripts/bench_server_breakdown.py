@@ -60,7 +60,7 @@ def main() -> None:
         sent.clear()
         nonce[0] += 1  # a new RESET (the same nonce would be answered as a retransmission)
         srv.handle(P.pack_reset(0, nonce[0]), addr)
-        pkt = P.decode(sent[-1])
+        pkt = P.decode(sent[-1], layout=srv.layout)
         if not isinstance(pkt, P.SensorPacket) or pkt.tick != 0:
             raise RuntimeError(f"the server did not start a trial: {pkt!r}")
         return pkt.epoch
