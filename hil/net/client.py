@@ -40,7 +40,7 @@ import math
 import os
 import socket
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,6 +56,9 @@ from hil.loop.trial import EmulatorTrial
 from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel
 from hil.plant.safety import FAULT_KINDS, Fault
+
+if TYPE_CHECKING:  # annotations only (hil.net.realtime is imported where it is used)
+    from hil.net.realtime import RealtimeOptions
 
 __all__ = ["PlantClient", "UdpPort", "UdpPlantRunner", "UdpTransport", "PlantBusy", "PlantProtocolError",
            "PlantVersionError", "check_config", "scenario_plant", "MAX_READING"]
@@ -574,11 +577,18 @@ class UdpPort:
     period_lockstep : bool or None
         Lockstep: one HOLD per :meth:`hold` (``None``: whenever the server offers it;
         ``True``: require it; ``False``: one COMMAND per tick).
+    realtime : hil.net.realtime.RealtimeOptions, optional
+        What the client's loop asks of the kernel (real-time class, locked memory, CPUs:
+        :func:`hil.net.realtime.apply_realtime`, undone by :meth:`close`) and whether each
+        trial runs with the garbage collector quiet (``gc_freeze``); a refusal is a
+        :class:`hil.net.realtime.RealtimeRefused` naming the missing permission. What it got:
+        :attr:`realtime_report`.
     """
 
     def __init__(self, address: str, *, machine: Machine | None = None, timeout: float = 1.0,
                  secret: bytes | str | None = None, sensor: SensorModel | None = None,
-                 effects: dict | None = None, period_lockstep: bool | None = None) -> None:
+                 effects: dict | None = None, period_lockstep: bool | None = None,
+                 realtime: RealtimeOptions | None = None) -> None:
         if period_lockstep not in (None, True, False):
             raise TypeError(f"period_lockstep must be None, True or False; got period_lockstep={period_lockstep!r}")
         if sensor is not None and not isinstance(sensor, SensorModel):
@@ -607,6 +617,17 @@ class UdpPort:
         self.epoch: int | None = None
         self._meas = self._applied = np.zeros((0, 0))
         self._i = 0
+        self._rt = self.realtime_report = None
+        if realtime is not None:  # the client's own real-time requests (hil.net.realtime)
+            from hil.net.realtime import apply_realtime
+
+            try:
+                self._rt = apply_realtime(realtime)
+            except BaseException:
+                self.client.close()
+                raise
+            self.realtime_report = self._rt.report
+        self.quiet_gc = bool(realtime is not None and realtime.gc_freeze)
 
     def _check_server(self, cfg: dict, sensor: SensorModel | None, effects: dict | None) -> None:
         """The server must serve this machine (first: a machine mismatch is named as such), with
@@ -712,7 +733,10 @@ class UdpPort:
         raise NotImplementedError("a served plant does not send the machine's points")
 
     def close(self) -> None:
-        """Release the session and close the socket."""
+        """Release the session and close the socket (and give back the real-time requests)."""
+        if self._rt is not None:
+            self._rt.restore()
+            self._rt = None
         self.client.close()
 
 
@@ -796,6 +820,9 @@ class UdpPlantRunner(EmulatorRunner):
         The server's shared secret, see :class:`PlantClient`.
     period_lockstep : bool or None
         See :class:`UdpPort`.
+    realtime : hil.net.realtime.RealtimeOptions, optional
+        See :class:`UdpPort`; with ``gc_freeze`` each trial runs under
+        :func:`hil.net.realtime.quiet_gc`.
 
     Raises
     ------
@@ -808,7 +835,8 @@ class UdpPlantRunner(EmulatorRunner):
     def __init__(self, address: str, reference: Any, n_samples: int, *, controller: Any = None,
                  params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float | None = None,
                  first_trial_index: int = 0, sensor: SensorModel | None = None,
-                 secret: bytes | str | None = None, period_lockstep: bool | None = None) -> None:
+                 secret: bytes | str | None = None, period_lockstep: bool | None = None,
+                 realtime: RealtimeOptions | None = None) -> None:
         if params is not None and not isinstance(params, (Machine, BeamParameters)):
             raise TypeError(f"params must be a Machine, a BeamParameters or None; got params={params!r}")
         machine = params if isinstance(params, Machine) or params is None else load_machine(None, params)
@@ -817,7 +845,7 @@ class UdpPlantRunner(EmulatorRunner):
         if Ts is not None:
             check_positive("Ts", Ts)
         port = UdpPort(address, machine=machine, timeout=timeout, secret=secret, sensor=sensor,
-                       period_lockstep=period_lockstep)
+                       period_lockstep=period_lockstep, realtime=realtime)
         try:
             super().__init__(port, reference, n_samples, controller=controller, Ts=Ts,
                              first_trial_index=first_trial_index)
@@ -840,7 +868,10 @@ class UdpPlantRunner(EmulatorRunner):
     def run_emulator_trial(self, u_ff: np.ndarray) -> EmulatorTrial:
         """Run one trial from rest on the served plant; ``info`` adds ``plant`` (the address),
         ``epoch``, ``server_mode`` and ``period_lockstep``."""
-        tr = super().run_emulator_trial(u_ff)
+        from hil.net.realtime import quiet_gc
+
+        with quiet_gc(self.port.quiet_gc):
+            tr = super().run_emulator_trial(u_ff)
         tr.info.update(plant=self.address, epoch=self.port.epoch, server_mode=self.port.mode,
                        period_lockstep=self.period_lockstep)
         return tr
