@@ -57,7 +57,7 @@ sys.path.insert(0, str(ROOT))  # this tree's hil, not an installed one
 sys.path.insert(0, str(ROOT / "scripts"))
 
 TICK_HZ = 1024  # the beam's tick (the served default machine)
-SENSOR_BYTES, COMMAND_BYTES = 96, 48  # the beam's SENSOR and COMMAND datagrams (protocol v1)
+SENSOR_BYTES, COMMAND_BYTES = 96, 48  # the beam's SENSOR and COMMAND datagrams (protocol 3: 32 + 8 (5 + 3), 24 + 8 x 3)
 
 
 # ---------------------------------------------------------------------- helpers
@@ -216,7 +216,7 @@ def client_main(args: argparse.Namespace) -> int:
     try:
         with quiet_gc(True):  # collected and frozen before the first RESET: never inside the loop
             pkt = c.reset()
-            zero = [0.0] * P.WIRE_CURRENTS
+            zero = [0.0] * c.layout.n_currents  # the served machine's actuators (the session's layout)
             t_end = time.perf_counter() + args.seconds
             while time.perf_counter() < t_end:
                 prev = pkt.tick
