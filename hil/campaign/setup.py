@@ -204,7 +204,7 @@ class Setup:
         The port's address: ``None`` for the in-process plant core, ``udp://HOST:PORT`` for a served plant,
         ``fmi://PATH.fmu`` for an FMU (:mod:`hil.fmi.plant`).
     plant_secret : bytes or None
-        The served plant's shared secret (protocol v2 sessions), if it has one.
+        The served plant's shared secret (sealed sessions), if it has one.
     """
 
     scenario: Scenario

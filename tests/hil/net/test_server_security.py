@@ -1,6 +1,6 @@
 """The served plant against careless or hostile neighbours (loopback only, bounded in time).
 
-Ownership of a session, leases, protocol v2 (authenticated sessions), HOLD blocks equal to
+Ownership of a session, leases, sealed packets (authenticated sessions), HOLD blocks equal to
 per-tick lockstep. Each test starts its own ``hil serve --port 0`` process and always stops
 it. The time rules (CLEAR rate limit, watchdog, lockout, the coil's cooling) are tested on
 a controlled clock in ``test_attacks.py``; how well the server keeps real time under a
@@ -32,7 +32,7 @@ def _target(address: str) -> tuple[str, int]:
     return host, int(port)
 
 
-# ---------------------------------------------------------------------- protocol v2
+# ---------------------------------------------------------------------- sealed sessions
 def _pair(sid: int = 7, peer: str = "udp://127.0.0.1:4000"):
     """Both ends of one session: (client channel, server channel)."""
     from hil.net import session as S
