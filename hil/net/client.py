@@ -600,7 +600,7 @@ class UdpPort:
         try:
             self.info = self.client.connect()
             cfg = self.info["config"]
-            self.machine = load_machine(cfg["machine"]) if machine is None else machine
+            self.machine = _served_machine(cfg["machine"], address) if machine is None else machine
             self._check_server(cfg, sensor, effects)
             self.mode = self.info["mode"]
             offered = self.mode == "lockstep" and cfg.get("max_hold_ticks") is not None
@@ -738,6 +738,17 @@ class UdpPort:
             self._rt.restore()
             self._rt = None
         self.client.close()
+
+
+def _served_machine(name: str, address: str) -> Machine:
+    """The library's machine of the name a server reports (a caller without a machine of its own)."""
+    from hil.model.machine import MachineError
+
+    try:
+        return load_machine(name)
+    except MachineError:
+        raise ValueError(f"the server at {address} serves the machine {name!r}, which is not one of the library's: "
+                         f"give the machine it serves (machine=load_machine(FOLDER), or --machine FOLDER)") from None
 
 
 def _plain(obj: Any) -> dict:

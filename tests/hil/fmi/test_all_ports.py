@@ -200,6 +200,8 @@ def test_the_served_plant_of_any_machine_from_the_command_line(tmp_path):
             port.close()
         with pytest.raises(ValueError, match="serves the machine 'one_axis_stage'.*start hil serve --machine"):
             open_port(srv.address, timeout=2.0, machine=load_machine("h_gantry"))
+        with pytest.raises(ValueError, match="not one of the library's: give the machine it serves"):
+            open_port(srv.address, timeout=2.0)
         srv.stop()
     for key in TRIAL_KEYS:
         np.testing.assert_array_equal(getattr(tr, key), getattr(local, key), err_msg=key)
