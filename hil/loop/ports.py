@@ -14,21 +14,31 @@ Sampling semantics (the plant core's, which every port reproduces):
   readings of the hold, and the fault the hold raised (the first one) or ``None``; the ``n``
   readings themselves are kept by the port and returned, for the whole trial, by
   :meth:`PlantPort.record`;
+* :meth:`PlantPort.describe` gives the port's configuration as a JSON-friendly dict (the
+  loop copies its ``substeps``, ``sensor`` and ``actuator`` into the trial's ``info``; an
+  empty dict is a valid answer);
+* :meth:`PlantPort.points` gives the world coordinates of the machine's points at the
+  current tick, an ``(P, 3)`` array, for a 3-D view (the loop calls it only when asked to
+  record them); a port that cannot observe them raises :class:`NotImplementedError`;
 * :meth:`PlantPort.close` releases what the port holds (sockets, an FMU instance).
+
+That is everything :func:`hil.loop.trial.run_trial` calls. :func:`hil.loop.conformance.check_port`
+checks a port against these rules (a transport's author runs it on their port).
 
 The reading is returned as a plain list: the loop's controller reads a few channels of it
 at every controller sample, which a list serves fastest.
 
-Ports are chosen by address through the transport registry (:data:`TRANSPORTS`): ``None``
-or ``"inprocess"`` for the plant core, ``udp://HOST:PORT`` for a served plant,
-``fmi://PATH.fmu`` for an FMU. Each transport registers itself next to its implementation
-with :func:`register_transport`.
+Transports
+----------
+Ports are chosen by address through one registry, :data:`hil.loop.transports.TRANSPORTS`
+(``udp://``, ``fmi://`` and other packages' schemes from the entry-point group
+``hil.transports``); its names are re-exported here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -37,8 +47,20 @@ if TYPE_CHECKING:  # pragma: no cover
     from hil.plant.core import PlantCore
     from hil.plant.safety import Fault
 
-__all__ = ["PlantPort", "PortRecord", "CorePort", "TRANSPORTS", "register_transport", "open_port",
-           "transport_scheme"]
+__all__ = ["PlantPort", "PortRecord", "CorePort"]
+
+#: Names of :mod:`hil.loop.transports`, re-exported here on first use (a port's user, e.g. an FMU's
+#: slave importing :class:`CorePort`, does not load the registry).
+_TRANSPORT_NAMES = ("Transport", "TRANSPORTS", "register_transport", "open_port", "open_plant", "transport",
+                    "transport_scheme", "check_port_machine")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _TRANSPORT_NAMES:
+        from hil.loop import transports
+
+        return getattr(transports, name)
+    raise AttributeError(f"module 'hil.loop.ports' has no attribute {name!r}")
 
 
 @dataclass
@@ -92,6 +114,14 @@ class PlantPort(Protocol):
         """The current trial's readings and currents so far (:class:`PortRecord`)."""
         ...  # pragma: no cover
 
+    def describe(self) -> dict[str, Any]:
+        """The port's configuration, JSON-friendly (``substeps``, ``sensor``, ``actuator`` when known)."""
+        ...  # pragma: no cover
+
+    def points(self) -> np.ndarray:
+        """World coordinates ``(P, 3)`` of the machine's points now; NotImplementedError if not observable."""
+        ...  # pragma: no cover
+
     def close(self) -> None:
         """Release the port's resources; the port cannot be used afterwards."""
         ...  # pragma: no cover
@@ -139,45 +169,3 @@ class CorePort:
 
     def close(self) -> None:
         """Nothing to release (the core stays usable)."""
-
-
-#: Transport scheme -> factory ``(address, **options) -> PlantPort``.
-TRANSPORTS: dict[str, Callable[..., Any]] = {}
-_LAZY_TRANSPORTS = {"udp": "hil.net.client", "fmi": "hil.fmi.port"}
-
-
-def register_transport(scheme: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Decorator: register a port factory for addresses ``SCHEME://...``."""
-
-    def deco(factory: Callable[..., Any]) -> Callable[..., Any]:
-        TRANSPORTS[scheme] = factory
-        return factory
-
-    return deco
-
-
-def transport_scheme(address: str | None) -> str:
-    """The scheme of a plant address (``"inprocess"`` for ``None``); unknown schemes are refused."""
-    if address is None or address == "inprocess":
-        return "inprocess"
-    if not isinstance(address, str) or "://" not in address:
-        raise ValueError(f"plant must be an address SCHEME://... with SCHEME one of "
-                         f"{sorted(set(TRANSPORTS) | set(_LAZY_TRANSPORTS))}; got plant={address!r}")
-    scheme = address.split("://", 1)[0]
-    if scheme not in TRANSPORTS and scheme not in _LAZY_TRANSPORTS:
-        raise ValueError(f"plant address scheme must be one of {sorted(set(TRANSPORTS) | set(_LAZY_TRANSPORTS))}; "
-                         f"got {scheme!r} in plant={address!r}")
-    return scheme
-
-
-def open_port(address: str, **options: Any) -> Any:
-    """Open the port of ``address`` with the factory its scheme registered (imported on demand)."""
-    scheme = transport_scheme(address)
-    if scheme == "inprocess":
-        raise ValueError("open_port needs a transport address (udp://..., fmi://...); the in-process plant is "
-                         "CorePort(PlantCore(...))")
-    if scheme not in TRANSPORTS:
-        import importlib
-
-        importlib.import_module(_LAZY_TRANSPORTS[scheme])
-    return TRANSPORTS[scheme](address, **options)
