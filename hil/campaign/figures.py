@@ -330,8 +330,7 @@ def campaign_figures(run_dir: str | Path) -> list[Path]:
     done = rf.completed_trials()
     if not done:
         return []
-    out = rf.figures_dir
-    out.mkdir(parents=True, exist_ok=True)
+    out = rf.make_dir(rf.figures_dir)  # no link inside the run folder is followed
     s = rf.read_summary()
     paths = [_errors_figure(plt, (done[0], rf.read_trial(done[0])), (done[-1], rf.read_trial(done[-1])),
                             out / "errors.png", _axes(s)),

@@ -62,12 +62,16 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from hil.campaign import safefs
+from hil.campaign.safefs import UnsafePathError
+
 __all__ = [
     "FORMAT_VERSION",
     "REQUIRED_TRIAL_KEYS",
     "RunFolder",
     "RunFolderCorrupt",
     "RunFolderLocked",
+    "UnsafePathError",
     "atomic_write_bytes",
     "atomic_write_json",
     "scenario_hash",
@@ -186,7 +190,7 @@ def scenario_hash(scenario: dict[str, Any]) -> str:
     return "sha256:" + hashlib.sha256(_canonical_json(scenario)).hexdigest()
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+def atomic_write_bytes(path: str | Path, data: bytes, *, root: str | Path | None = None) -> None:
     """Write ``data`` to ``path`` atomically (temp file + fsync + rename).
 
     The temporary ``.NAME.<random>.tmp`` is created in the target's folder with mode
@@ -199,9 +203,13 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         Target file; its folder is created (0777 minus the umask) if needed.
     data : bytes
         The full new content.
+    root : path, optional
+        An untrusted folder the target lies in (a run folder): its folders are created and
+        checked with :func:`hil.campaign.safefs.makedirs`, so no symbolic link below ``root``
+        is followed (:class:`~hil.campaign.safefs.UnsafePathError` otherwise).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path, root)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
     for _ in range(100):
         tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
@@ -236,9 +244,17 @@ def _close_all(fds: list[int]) -> None:
             pass
 
 
-def _write_renamed(path: Path, data: bytes) -> int:
+def _make_parent(path: Path, root: str | Path | None) -> None:
+    if root is None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    else:
+        safefs.makedirs(root, path.parent)
+        safefs.check_path(root, path, kind="file")  # not a link nor a folder: replaced, never followed
+
+
+def _write_renamed(path: Path, data: bytes, *, root: str | Path | None = None) -> int:
     """Write ``data`` to a temporary beside ``path`` and rename it over ``path`` (no sync); return its open descriptor."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path, root)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
     for _ in range(100):
         tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
@@ -262,9 +278,9 @@ def _write_renamed(path: Path, data: bytes) -> int:
     return fd
 
 
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    """Atomically write ``obj`` as indented JSON (NaN/inf are refused)."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+def atomic_write_json(path: str | Path, obj: Any, *, root: str | Path | None = None) -> None:
+    """Atomically write ``obj`` as indented JSON (NaN/inf are refused); ``root`` as for :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode(), root=root)
 
 
 def unique_run_dir(root: str | Path = "runs", label: str | None = None, *, attempts: int = 100) -> Path:
@@ -431,8 +447,9 @@ class RunFolder:
             self.path.mkdir(parents=True, exist_ok=True)
         elif not self.path.is_dir():
             raise FileNotFoundError(f"run folder to lock must exist; got no folder {str(self.path)!r}")
+        self.check_layout()
         for _ in range(10):
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            fd = safefs.open_file(self.path, self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -441,7 +458,7 @@ class RunFolder:
                     raise RunFolderLocked(self.path, self.lock_holder()) from None
                 raise
             try:  # the file we locked must still be the one at the path (not unlinked meanwhile)
-                same = os.path.samestat(os.fstat(fd), os.stat(self.lock_path))
+                same = os.path.samestat(os.fstat(fd), os.lstat(self.lock_path))
             except FileNotFoundError:
                 same = False
             if same:
@@ -488,8 +505,8 @@ class RunFolder:
         :meth:`unlock` but stays behind when the holder is killed.
         """
         try:
-            text = self.lock_path.read_text()
-        except (FileNotFoundError, UnicodeDecodeError):
+            text = safefs.read_bytes(self.lock_path, root=self.path, limit=1 << 20).decode()
+        except (OSError, UnicodeDecodeError):
             return None
         try:
             obj = json.loads(text)
@@ -510,6 +527,32 @@ class RunFolder:
 
     # ---- housekeeping
 
+    def check_layout(self) -> None:
+        """Refuse a folder whose known entries are symbolic links (or of the wrong kind).
+
+        ``run.lock``, ``run.json``, ``scenario.json``, ``trials.jsonl``, ``summary.json`` must be
+        regular files when present, ``trials/`` and ``figures/`` real folders, and so must every
+        ``trials/trial_NNN.npz``: nothing the folder is used for may lead outside it
+        (:mod:`hil.campaign.safefs`). Called by :meth:`lock` before anything is written.
+
+        Raises
+        ------
+        UnsafePathError
+            One line naming the entry.
+        """
+        for name in (self.LOCK_NAME, self.MANIFEST_NAME, self.SCENARIO_NAME, self.RECORDS_NAME, self.SUMMARY_NAME):
+            safefs.check_path(self.path, self.path / name, kind="file")
+        for d in (self.trials_dir, self.figures_dir):
+            safefs.check_path(self.path, d, kind="dir")
+        if self.trials_dir.is_dir():
+            for p in self.trials_dir.iterdir():
+                if _TRIAL_RE.match(p.name):
+                    safefs.check_path(self.path, p, kind="file")
+
+    def make_dir(self, path: str | Path) -> Path:
+        """Create a folder inside the run folder (e.g. :attr:`figures_dir`), following no link."""
+        return safefs.makedirs(self.path, path)
+
     def clean_temporaries(self) -> list[Path]:
         """Remove the ``.NAME.*.tmp`` files left by killed atomic writes (needs the lock).
 
@@ -521,6 +564,7 @@ class RunFolder:
         self._require_lock("clean_temporaries")
         removed = []
         for d in (self.path, self.trials_dir, self.figures_dir):
+            safefs.check_path(self.path, d, kind="dir")
             if not d.is_dir():
                 continue
             for p in d.iterdir():
@@ -563,10 +607,7 @@ class RunFolder:
         self.write_manifest(scenario, tool_version=tool_version)  # first: a crash leaves no unhashed scenario
         self.write_scenario(scenario)
         for p in (self.records_path, self.summary_path):
-            try:
-                p.unlink()
-            except FileNotFoundError:
-                pass
+            safefs.unlink(self.path, p)
         return []
 
     def write_manifest(self, scenario: dict[str, Any], *, tool_version: str | None = None) -> dict[str, Any]:
@@ -578,13 +619,13 @@ class RunFolder:
             "created": _utc_now(),
             "tool_version": tool_version if tool_version is not None else _tool_version(),
         }
-        atomic_write_json(self.manifest_path, manifest)
+        atomic_write_json(self.manifest_path, manifest, root=self.path)
         return manifest
 
     def read_manifest(self) -> dict[str, Any] | None:
         """The manifest, or ``None`` for a folder made before format 1 (no ``run.json``)."""
         p = self.manifest_path
-        if not p.is_file():
+        if not os.path.lexists(p):
             return None
         obj = self._read_json(p, "delete it and recreate it with RunFolder.write_manifest(scenario) if "
                                  "scenario.json is the original, then resume")
@@ -702,20 +743,22 @@ class RunFolder:
 
     def write_scenario(self, scenario: dict[str, Any]) -> None:
         """Atomically write ``scenario.json`` (prefer :meth:`create`, which also hashes it)."""
-        atomic_write_json(self.scenario_path, scenario)
+        atomic_write_json(self.scenario_path, scenario, root=self.path)
 
     def read_scenario(self) -> dict[str, Any]:
         """The stored scenario (:class:`FileNotFoundError` if none, :class:`RunFolderCorrupt` if unreadable)."""
         p = self.scenario_path
-        if not p.is_file():
+        if not os.path.lexists(p):
             raise FileNotFoundError(f"run folder must contain scenario.json; got none in {str(self.path)!r}")
         return self._read_json(p, "restore it (summary.json holds a copy under 'scenario') or start a "
                                   "new run folder")
 
     def _read_json(self, p: Path, recover: str) -> dict[str, Any]:
         try:
-            obj = json.loads(p.read_bytes())
-        except (ValueError, UnicodeDecodeError) as exc:
+            obj = json.loads(safefs.read_bytes(p, root=self.path))
+        except UnsafePathError as exc:
+            raise RunFolderCorrupt(p, f"{exc}: {recover}") from None
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             raise RunFolderCorrupt(p, f"{p} must be a JSON object; it does not parse "
                                       f"({type(exc).__name__}: {exc}): {recover}") from None
         if not isinstance(obj, dict):
@@ -727,7 +770,7 @@ class RunFolder:
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
         path = self.trial_path(j)
-        atomic_write_bytes(path, buf.getvalue())
+        atomic_write_bytes(path, buf.getvalue(), root=self.path)
         return path
 
     def write_trial_group(self, j: int, arrays: dict[str, Any], record: dict[str, Any],
@@ -761,9 +804,9 @@ class RunFolder:
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
         path = self.trial_path(j)
-        fds = [_write_renamed(path, buf.getvalue())]
+        fds = [_write_renamed(path, buf.getvalue(), root=self.path)]
         try:
-            fds.append(os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY))
+            fds.append(os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW))
             fds.append(self._append_line(line))
         except BaseException:
             _close_all(fds)
@@ -805,10 +848,13 @@ class RunFolder:
         """All arrays of trial ``j`` (:class:`FileNotFoundError` if absent, :class:`RunFolderCorrupt` if unreadable)."""
         p = self.trial_path(j)
         try:
-            with np.load(p, allow_pickle=False) as z:
+            fd = safefs.open_file(self.path, p, os.O_RDONLY)
+            with os.fdopen(fd, "rb") as fh, np.load(fh, allow_pickle=False) as z:
                 return {k: z[k] for k in z.files}
         except FileNotFoundError:
             raise
+        except UnsafePathError as exc:
+            raise RunFolderCorrupt(p, str(exc)) from None
         except Exception as exc:  # BadZipFile, zlib.error, ValueError, EOFError, OSError, ...
             raise RunFolderCorrupt(p, f"{p} must be a complete numpy .npz file; reading it failed "
                                       f"({type(exc).__name__}: {exc})") from None
@@ -827,12 +873,12 @@ class RunFolder:
     def write_summary(self, summary: dict[str, Any]) -> None:
         """Atomically write ``summary.json`` (at a campaign's start and end), after the last group's sync."""
         self.sync_pending()
-        atomic_write_json(self.summary_path, summary)
+        atomic_write_json(self.summary_path, summary, root=self.path)
 
     def read_summary(self) -> dict[str, Any]:
         """The summary (:class:`FileNotFoundError` if none, :class:`RunFolderCorrupt` if unreadable)."""
         p = self.summary_path
-        if not p.is_file():
+        if not os.path.lexists(p):
             raise FileNotFoundError(f"run folder must contain summary.json; got none in {str(self.path)!r}")
         recover = "delete it: a resumed campaign rewrites it from the trial files"
         obj = self._read_json(p, recover)
@@ -867,7 +913,7 @@ class RunFolder:
     def _append_line(self, line: bytes) -> int:
         """Append ``line`` to ``trials.jsonl`` (a torn last line cut off first); return the open descriptor."""
         self.path.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.records_path, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_CLOEXEC, 0o666)
+        fd = safefs.open_file(self.path, self.records_path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666)
         try:
             size = os.fstat(fd).st_size
             if size and os.pread(fd, 1, size - 1) != b"\n":
@@ -881,7 +927,7 @@ class RunFolder:
     def reset_records(self, records: Iterable[dict[str, Any]] = ()) -> None:
         """Atomically replace ``trials.jsonl`` with ``records`` (e.g. rebuilt from the trial files on resume)."""
         data = b"".join((json.dumps(r, separators=(",", ":"), allow_nan=False) + "\n").encode() for r in records)
-        atomic_write_bytes(self.records_path, data)
+        atomic_write_bytes(self.records_path, data, root=self.path)
 
     def read_records(self) -> list[dict[str, Any]]:
         """The records of ``trials.jsonl`` in order (``[]`` if none); a torn last line is ignored.
@@ -893,9 +939,12 @@ class RunFolder:
         """
         p = self.records_path
         try:
-            data = p.read_bytes()
+            data = safefs.read_bytes(p, root=self.path)
         except FileNotFoundError:
             return []
+        except UnsafePathError as exc:
+            raise RunFolderCorrupt(p, f"{exc}: delete {p.name}, a resumed campaign rebuilds it from the trial "
+                                      "files") from None
         end = data.rfind(b"\n") + 1  # what follows the last newline is a torn append
         out = []
         for n, raw in enumerate(data[:end].split(b"\n")[:-1], start=1):
@@ -903,7 +952,7 @@ class RunFolder:
                 continue
             try:
                 obj = json.loads(raw)
-            except (ValueError, UnicodeDecodeError) as exc:
+            except (ValueError, UnicodeDecodeError, RecursionError) as exc:
                 obj = exc
             if not isinstance(obj, dict):
                 found = f"{type(obj).__name__}: {obj}" if isinstance(obj, Exception) else type(obj).__name__
@@ -916,7 +965,7 @@ class RunFolder:
         """Cut a torn last line off ``trials.jsonl`` (needs the lock); return the bytes removed."""
         self._require_lock("repair_records")
         try:
-            fd = os.open(self.records_path, os.O_RDWR | os.O_CLOEXEC)
+            fd = safefs.open_file(self.path, self.records_path, os.O_RDWR)
         except FileNotFoundError:
             return 0
         try:

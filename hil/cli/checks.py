@@ -59,6 +59,7 @@ def translate(exc: Exception) -> UserError | None:
     classes = [(_loaded("hil.campaign.scenario", "ScenarioError"), BadInput),
                (_loaded("hil.campaign.runfolder", "RunFolderCorrupt"), RunFolderProblem),
                (_loaded("hil.campaign.runfolder", "RunFolderLocked"), RunFolderProblem),
+               (_loaded("hil.campaign.safefs", "UnsafePathError"), RunFolderProblem),
                (_loaded("hil.campaign.learn", "CampaignError"), RunFolderProblem)]
     for cls, user in classes:
         if cls is not None and isinstance(exc, cls):
@@ -257,10 +258,13 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
     if not rf.exists():
         raise RunFolderProblem(f"--resume must name a campaign's run folder (with scenario.json); got "
                                f"{str(resume_dir)!r}, which has none")
+    from hil.campaign.safefs import UnsafePathError
+
     try:
+        rf.check_layout()  # no link inside the folder may lead a write, lock or delete outside it
         done = rf.verify()
         scenario = parse_scenario(rf.read_scenario())
-    except RunFolderCorrupt as exc:
+    except (RunFolderCorrupt, UnsafePathError) as exc:
         raise RunFolderProblem(str(exc)) from None
     except ScenarioError as exc:
         raise RunFolderProblem(f"{rf.scenario_path} must hold a valid scenario; {exc}: restore it (summary.json "

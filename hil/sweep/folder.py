@@ -16,6 +16,11 @@ names it), so two sweeps started in the same microsecond get two folders. Inside
 point folders have fixed names (``points/p{index:05d}``): the folder is locked by one sweep
 client, and a point that runs again (its worker died, or the sweep is resumed) must find
 its own campaign to resume it.
+
+A sweep folder given to ``--resume`` is untrusted input (:mod:`hil.campaign.safefs`): no
+symbolic link inside it is followed for anything written, created, locked or deleted;
+:meth:`SweepFolder.check_layout` refuses, in one line naming the entry, a ``sweep.lock``,
+``results.csv``, ... or ``points/`` (or a point folder) that is a link, before anything is written.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hil.campaign import safefs
 from hil.campaign.runfolder import atomic_write_bytes, atomic_write_json, unique_run_dir
 from hil.sweep.spec import SweepSpec
 
@@ -81,8 +87,29 @@ class SweepFolder:
         return self.path / "sweep.png"
 
     def point_dir(self, index: int) -> Path:
-        """The run folder of point ``index``: ``points/p{index:05d}``."""
-        return self.path / "points" / f"p{index:05d}"
+        """The run folder of point ``index``: ``points/p{index:05d}`` (refused if it or ``points/`` is a link)."""
+        p = self.path / "points" / f"p{index:05d}"
+        safefs.check_path(self.path, p, kind="dir")
+        return p
+
+    #: The files of a sweep folder (each must be a regular file when present).
+    FILES = ("sweep.json", "spec.toml", "results.csv", "status.json", "sweep.png", "sweep.lock")
+
+    def check_layout(self) -> None:
+        """Refuse links (or entries of the wrong kind) among the folder's files, ``points/`` and the point folders.
+
+        Raises
+        ------
+        hil.campaign.safefs.UnsafePathError
+            One line naming the entry.
+        """
+        for name in self.FILES:
+            safefs.check_path(self.path, self.path / name, kind="file")
+        points = self.path / "points"
+        safefs.check_path(self.path, points, kind="dir")
+        if points.is_dir():
+            for p in points.iterdir():
+                safefs.check_path(self.path, p, kind="dir")
 
     def exists(self) -> bool:
         """Whether the folder holds a sweep (``sweep.json``)."""
@@ -91,9 +118,13 @@ class SweepFolder:
     def lock(self) -> None:
         """Take the folder's exclusive lock (non-blocking); :class:`SweepFolderError` if held."""
         self.path.mkdir(parents=True, exist_ok=True)
+        try:
+            self.check_layout()
+        except safefs.UnsafePathError as exc:
+            raise SweepFolderError(str(exc)) from None
         path = self.path / "sweep.lock"
         while True:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            fd = safefs.open_file(self.path, path, os.O_RDWR | os.O_CREAT, 0o666)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -103,7 +134,7 @@ class SweepFolder:
                                            "another sweep holds its lock (sweep.lock)") from None
                 raise
             try:  # the holder before us may have removed the file (unlock): lock the one on disk
-                if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                if os.lstat(path).st_ino == os.fstat(fd).st_ino:
                     break
             except FileNotFoundError:
                 pass
@@ -120,8 +151,8 @@ class SweepFolder:
         """
         if self._lock_fd is not None:
             try:
-                os.unlink(self.path / "sweep.lock")
-            except FileNotFoundError:
+                safefs.unlink(self.path, self.path / "sweep.lock")
+            except OSError:
                 pass
             os.close(self._lock_fd)
             self._lock_fd = None
@@ -132,8 +163,8 @@ class SweepFolder:
             raise SweepFolderError(f"sweep folder {str(self.path)!r} must not hold a sweep to start one; it holds "
                                    "sweep.json (pass --resume to continue it, or choose another --out)")
         if spec_text is not None:
-            atomic_write_bytes(self.path / "spec.toml", spec_text.encode())
-        atomic_write_json(self.manifest_path, {
+            atomic_write_bytes(self.path / "spec.toml", spec_text.encode(), root=self.path)
+        atomic_write_json(self.manifest_path, root=self.path, obj={
             "format": "sdff-hil sweep folder", "format_version": SWEEP_FORMAT_VERSION, "spec": spec.as_dict(),
             "spec_sha256": spec.digest(), "points": len(spec), "columns": columns,
             "created": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")})
@@ -141,11 +172,17 @@ class SweepFolder:
     def read_manifest(self) -> dict[str, Any]:
         """``sweep.json`` (:class:`SweepFolderError` if the folder holds no sweep)."""
         try:
-            return json.loads(self.manifest_path.read_text())
+            m = json.loads(safefs.read_bytes(self.manifest_path, root=self.path))
         except FileNotFoundError:
             raise SweepFolderError(f"sweep folder to resume must hold sweep.json; got {str(self.path)!r}") from None
-        except json.JSONDecodeError as exc:
-            raise SweepFolderError(f"{self.manifest_path} must be JSON; it is not ({exc})") from None
+        except safefs.UnsafePathError as exc:
+            raise SweepFolderError(str(exc)) from None
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+            raise SweepFolderError(f"{self.manifest_path} must be JSON; it is not ({type(exc).__name__}: "
+                                   f"{exc})") from None
+        if not isinstance(m, dict):
+            raise SweepFolderError(f"{self.manifest_path} must hold a JSON object; got a {type(m).__name__}")
+        return m
 
     def check_spec(self, spec: SweepSpec) -> dict[str, Any]:
         """The manifest, after checking that ``spec`` is the sweep's own."""
@@ -157,4 +194,4 @@ class SweepFolder:
 
     def write_status(self, status: dict[str, Any]) -> None:
         """Write ``status.json`` atomically."""
-        atomic_write_json(self.status_path, status)
+        atomic_write_json(self.status_path, status, root=self.path)

@@ -103,16 +103,18 @@ class ResultsTable:
         data = self.path.read_bytes()
         end = data.rfind(b"\n") + 1
         if end < len(data):  # a row torn by a crash: drop it (that point runs again)
-            with self.path.open("r+b") as fh:
-                fh.truncate(end)
-                fh.flush()
-                os.fsync(fh.fileno())
+            fd = os.open(self.path, os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC)  # a link is refused (ELOOP)
+            try:
+                os.ftruncate(fd, end)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
             data = data[:end]
         rows = list(csv.reader(io.StringIO(data.decode("utf-8"))))
         if not rows:
             raise ValueError(f"results table {str(self.path)!r} must start with its header line; it is empty")
         self.columns = rows[0]
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CLOEXEC)
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC)
         return [dict(zip(self.columns, r)) for r in rows[1:]]
 
     def rewrite(self, rows: Sequence[dict[str, str]]) -> None:
