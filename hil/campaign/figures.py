@@ -77,9 +77,12 @@ def _axes(summary: dict) -> tuple[tuple[str, ...], dict[str, str]]:
     if not names or names == AXES:
         return AXES, UNITS
     from hil.model.machine import MachineError, load_machine
+    from hil.model.trust import check_machine_code
 
     try:
-        mach = load_machine((summary.get("scenario") or {}).get("machine"))
+        machine = (summary.get("scenario") or {}).get("machine")
+        check_machine_code(machine, origin="a run folder's summary.json")  # the units are not worth its code
+        mach = load_machine(machine)
         units = dict(zip(mach.axis_names, mach.axis_units))
     except (MachineError, TypeError):
         units = {}

@@ -39,7 +39,8 @@ from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
 from hil.model.conditions import AXES
-from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
+from hil.model.trust import UntrustedMachineCode, check_machine_code
+from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, UnsafePathError, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
 from hil.campaign.setup import Setup, build
 from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord, make_sink
@@ -268,14 +269,17 @@ def learn(setup: Setup, stop: StopRule | None, sinks: Sequence[CampaignSink], *,
                            failure)
 
 
-def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials: int | None
-                 ) -> tuple[Scenario, list[int]]:
+def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials: int | None,
+                 trust_machine_code: bool | None = None) -> tuple[Scenario, list[int]]:
     """Create the campaign in ``rf``, or verify it and read its scenario (extended to ``trials``)."""
     try:
         if not resume:
             return scenario, rf.create(scenario.to_dict())
         done = rf.verify()
-        scenario = parse_scenario(rf.read_scenario())
+        raw = rf.read_scenario()
+        check_machine_code(raw.get("machine"), origin=f"run folder {str(rf.path)!r} (scenario.json)",
+                           trust=trust_machine_code)
+        scenario = parse_scenario(raw)
         if trials is not None and trials != scenario.trials:
             scenario = scenario.replace({"trials": trials})
             rf.write_scenario(scenario.to_dict())
@@ -283,7 +287,7 @@ def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials:
         elif rf.read_manifest() is None:  # a folder made before run.json
             rf.write_manifest(scenario.to_dict())
         return scenario, done
-    except (RunFolderCorrupt, FileExistsError) as exc:
+    except (RunFolderCorrupt, FileExistsError, UntrustedMachineCode) as exc:
         raise CampaignError(str(exc)) from None
 
 
@@ -309,6 +313,7 @@ def run_campaign(
     sinks: Sequence[CampaignSink] = (),
     trials: int | None = None,
     plant_secret: bytes | None = None,
+    trust_machine_code: bool | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) an ILC campaign and return its summary.
 
@@ -336,6 +341,9 @@ def run_campaign(
         is updated).
     plant_secret : bytes, optional
         The served plant's shared secret (:func:`hil.net.secret.read_secret_file`).
+    trust_machine_code : bool, optional
+        Resume only: run the Python of the machine folder the run folder's scenario names
+        (:mod:`hil.model.trust`); default the process-wide setting (off: refused).
 
     Raises
     ------
@@ -356,10 +364,10 @@ def run_campaign(
         rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
     try:
         rf.lock()
-    except RunFolderLocked as exc:
+    except (RunFolderLocked, UnsafePathError) as exc:
         raise CampaignError(str(exc)) from None
     try:
-        sc, done = _open_folder(rf, scenario, resume, trials)
+        sc, done = _open_folder(rf, scenario, resume, trials, trust_machine_code)
         setup = build(sc, plant=plant, plant_secret=plant_secret)
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,

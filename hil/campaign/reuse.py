@@ -51,7 +51,14 @@ def final_theta(run_dir: str | Path) -> tuple[np.ndarray, dict[str, Any], dict[s
     if not done:
         raise RunFolderCorrupt(rf.path, f"run folder {str(rf.path)!r} must hold at least one completed trial; "
                                         "got none (run the campaign first)")
-    scenario = validate_scenario(rf.read_scenario())
+    raw = rf.read_scenario()
+    from hil.model.trust import UntrustedMachineCode, check_machine_code
+
+    try:
+        check_machine_code(raw.get("machine"), origin=f"--theta-from {str(run_dir)!r} (its scenario.json)")
+    except UntrustedMachineCode as exc:
+        raise RunFolderCorrupt(rf.path, str(exc)) from None
+    scenario = validate_scenario(raw)
     j = done[-1]
     data = rf.read_trial(j)
     theta = np.asarray(data["theta_next"], dtype=float)

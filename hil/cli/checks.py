@@ -28,7 +28,7 @@ from hil.campaign.scenario import KEYS, Key, Scenario
 
 __all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "reference_options", "reference_overrides", "scenario_options", "scenario_overrides", "scenario_from",
            "check_campaign_out",
-           "check_resume_dir", "check_plant", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
+           "check_resume_dir", "check_plant", "trust_option", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
 
 #: Names a run folder may hold (anything else means the folder is someone else's).
 RUN_FOLDER_ENTRIES: frozenset[str] = frozenset({
@@ -75,6 +75,22 @@ class HilGroup(OneLineErrorGroup):
 
     def translate(self, exc: Exception) -> UserError | None:
         return translate(exc)
+
+
+def _set_trust(ctx: click.Context, param: click.Parameter, value: bool) -> bool:
+    from hil.model.trust import set_trust_machine_code
+
+    set_trust_machine_code(value)
+    return value
+
+
+def trust_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    """``--trust-machine-code``: run the Python of machine folders reached through data (:mod:`hil.model.trust`)."""
+    return click.option("--trust-machine-code", is_flag=True, expose_value=False, is_eager=True,
+                        callback=_set_trust,
+                        help="Run the Python (builder, linear_model) of a machine folder named by data: a run "
+                             "folder's scenario.json, a sweep SPEC, an FMU or the machine.toml next to it. "
+                             "Off: such a folder is refused (docs: guide/machines, What runs when).")(f)
 
 
 def _profiles() -> tuple[str, ...]:
@@ -259,12 +275,15 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
         raise RunFolderProblem(f"--resume must name a campaign's run folder (with scenario.json); got "
                                f"{str(resume_dir)!r}, which has none")
     from hil.campaign.safefs import UnsafePathError
+    from hil.model.trust import UntrustedMachineCode, check_machine_code
 
     try:
         rf.check_layout()  # no link inside the folder may lead a write, lock or delete outside it
         done = rf.verify()
-        scenario = parse_scenario(rf.read_scenario())
-    except (RunFolderCorrupt, UnsafePathError) as exc:
+        raw = rf.read_scenario()
+        check_machine_code(raw.get("machine"), origin=f"--resume {str(resume_dir)!r} (its scenario.json)")
+        scenario = parse_scenario(raw)
+    except (RunFolderCorrupt, UnsafePathError, UntrustedMachineCode) as exc:
         raise RunFolderProblem(str(exc)) from None
     except ScenarioError as exc:
         raise RunFolderProblem(f"{rf.scenario_path} must hold a valid scenario; {exc}: restore it (summary.json "

@@ -122,6 +122,7 @@ def _print_trial(summary: dict, with_theta: bool) -> None:
 
 
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
+@checks.trust_option
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
 @registry_option("--structure", "structure", _DEFAULT["structure"])
@@ -369,6 +370,7 @@ def _summary_table(summary: dict) -> str:
 
 
 @main.command(short_help="Run N ILC trials on the emulator into a run folder.")
+@checks.trust_option
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TOML scenario file (flags override it).")
 @checks.scenario_options
@@ -517,6 +519,7 @@ def demo(ctx, out_dir) -> None:
 
 
 @main.command(short_help="Put several campaign runs side by side (table and figures).")
+@checks.trust_option
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", "out_file", type=click.Path(path_type=Path), default=None,
               help="RMS figure path [compare.png next to the first run]; FILE_errors.png and "
@@ -574,6 +577,7 @@ SERVE_MAX_DURATION = 30 * 86400.0
 
 
 @main.command()
+@checks.trust_option
 @click.argument("spec_file", metavar="SPEC.toml", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Worker processes of the local Dask cluster [the usable CPUs].")

@@ -19,6 +19,14 @@ Which FMU variables are the machine's channels comes from a machine description
 2. the FMU's ``resources/hil_machine/`` (an FMU exported by ``hil fmu export``);
 3. a ``machine.toml`` next to the FMU (its folder is the machine folder).
 
+The FMU is untrusted input: its archive is checked and extracted with limits
+(:mod:`hil.fmi.archive`), its binary for this platform is loaded (or refused: "no loadable
+binary") *before* its machine description is read, and a description found in the FMU or next
+to it (2., 3.) whose ``machine.toml`` names Python hooks is refused unless
+``trust_machine_code=True`` (``--trust-machine-code``; :mod:`hil.model.trust`). Loading the
+binary runs the FMU's own code: that is what importing an FMU means (an FMU made by
+pythonfmu, as ``hil fmu export`` makes them, runs Python by design).
+
 By default a channel's FMU variable has the channel's name (actuators: inputs, sensors:
 outputs); a ``[fmi]`` table in ``machine.toml`` renames them and names the optional ones::
 
@@ -43,12 +51,12 @@ import shutil
 import tempfile
 import tomllib
 import weakref
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hil.fmi.archive import FmuArchiveError, extract_fmu, inspect_fmu
 from hil.fmi.variables import APPLIED_SUFFIX, FAULT_KINDS_BY_CODE, TRUE_SUFFIX, tick_name
 from hil.loop.ports import PortRecord, register_transport
 from hil.plant.safety import Fault, non_finite_reason, stroke_reason
@@ -75,27 +83,24 @@ def _check_file(path: Path) -> None:
         raise FmiError(f"plant must name an existing FMU file; got {str(path)!r}, which does not exist")
     if not path.is_file():
         raise FmiError(f"plant must name an FMU file; got {str(path)!r}, which is a folder")
-    if not zipfile.is_zipfile(path):
-        raise FmiError(f"plant must name an FMU (a zip archive with a modelDescription.xml); got {str(path)!r}, "
-                       "which is not a zip archive")
-    with zipfile.ZipFile(path) as zf:
-        if "modelDescription.xml" not in zf.namelist():
-            raise FmiError(f"plant must name an FMU (a zip archive with a modelDescription.xml); got {str(path)!r}, "
-                           "which has no modelDescription.xml")
+    try:
+        inspect_fmu(path)
+    except FmuArchiveError as exc:
+        raise FmiError(f"plant must name an FMU (a zip archive with a modelDescription.xml): {exc}") from None
 
 
-def _read_description(path: Path) -> Any:
+def _read_description(path: Path, extracted: Path | None = None) -> Any:
     from fmpy import read_model_description
     from fmpy.model_description import ValidationError
 
     try:
-        md = read_model_description(str(path), validate=True)
+        md = read_model_description(str(path if extracted is None else extracted), validate=True)
     except ValidationError as exc:
         raise FmiError(f"plant must be a valid FMU; {str(path)!r} has problems in its modelDescription.xml: "
                        + "; ".join(str(p) for p in exc.problems)) from None
     except Exception as exc:  # lxml / zip errors: not an FMU
         raise FmiError(f"plant must be a valid FMU; cannot read the modelDescription.xml of {str(path)!r}: "
-                       f"{type(exc).__name__}: {exc}") from None
+                       f"{type(exc).__name__}: {' '.join(str(exc).split())}") from None
     if md.fmiVersion != "2.0" or md.coSimulation is None:
         raise FmiError(f"plant must be an FMI 2.0 co-simulation FMU; got {str(path)!r} with fmiVersion="
                        f"{md.fmiVersion!r}{'' if md.coSimulation is not None else ' and no CoSimulation'}")
@@ -104,7 +109,12 @@ def _read_description(path: Path) -> Any:
 
 def _fmi_table(folder: Path) -> dict[str, Any]:
     """The ``[fmi]`` table of the machine's ``machine.toml`` (empty when absent)."""
-    doc = tomllib.loads((folder / "machine.toml").read_text())
+    p = folder / "machine.toml"
+    try:
+        doc = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:
+        raise FmiError(f"{p} must be a readable UTF-8 TOML file; {type(exc).__name__}: "
+                       f"{' '.join(str(exc).split())}") from None
     fmi = doc.get("fmi", {})
     if not isinstance(fmi, dict) or not isinstance(fmi.get("variables", {}), dict):
         raise FmiError(f"{folder / 'machine.toml'}: [fmi] must be a table with a 'variables' table; got {fmi!r}")
@@ -127,6 +137,10 @@ class FmiPort:
     per_tick : bool
         Step one tick at a time even when the FMU keeps every tick of a longer step (the
         ``*_ticks[j]`` locals of an exported FMU); the records are the same.
+    trust_machine_code : bool, optional
+        Run the Python hooks of a machine description found in the FMU or next to it
+        (:mod:`hil.model.trust`); default the process-wide setting (off:
+        :func:`hil.model.trust.set_trust_machine_code`). A ``machine`` given here is trusted.
 
     Attributes
     ----------
@@ -140,25 +154,35 @@ class FmiPort:
     """
 
     def __init__(self, path: str | Path, *, machine: Any = None, parameters: dict[str, Any] | None = None,
-                 instance_name: str = "hil", per_tick: bool = False) -> None:
+                 instance_name: str = "hil", per_tick: bool = False, trust_machine_code: bool | None = None) -> None:
         self.path = Path(path)
         self.per_tick = bool(per_tick)
+        self.trust_machine_code = trust_machine_code
         _check_file(self.path)
-        self.model_description = md = _read_description(self.path)
-        self._vars = {v.name: v for v in md.modelVariables}
-        self.parameter_names = {v.name for v in md.modelVariables if v.causality == "parameter"}
         self._tmp = Path(tempfile.mkdtemp(prefix="hil_fmi_"))
         self._cleanup = weakref.finalize(self, shutil.rmtree, self._tmp, True)
+        self._fmu: Any = None
         try:
-            from fmpy import extract
-
-            self._dir = Path(extract(str(self.path), unzipdir=str(self._tmp / "fmu")))
+            try:
+                self._dir = extract_fmu(self.path, self._tmp / "fmu")
+            except FmuArchiveError as exc:
+                raise FmiError(f"plant must name an FMU that can be extracted: {exc}") from None
+            self.model_description = md = _read_description(self.path, self._dir)
+            self._vars = {v.name: v for v in md.modelVariables}
+            self.parameter_names = {v.name for v in md.modelVariables if v.causality == "parameter"}
+            self._open_binary(instance_name)  # "no loadable binary" before any machine code is read
             self.machine, fmi = self._machine(machine)
             self._map(fmi)
             self.parameters: dict[str, Any] = {}
             self.set_parameters(parameters or {})
             self._load(instance_name)
         except BaseException:
+            if self._fmu is not None:
+                try:
+                    self._fmu.freeLibrary()
+                except Exception:  # pragma: no cover - unloading after a refusal
+                    pass
+                self._fmu = None
             self._cleanup()
             raise
         self._component: Any = None
@@ -171,6 +195,7 @@ class FmiPort:
     # ------------------------------------------------------------------ set-up
     def _machine(self, machine: Any) -> tuple[Any, dict[str, Any]]:
         from hil.model.machine import MachineError, load_machine
+        from hil.model.trust import check_machine_code
 
         inside = self._dir / "resources" / "hil_machine"
         beside = self.path.resolve().parent
@@ -184,6 +209,10 @@ class FmiPort:
             raise FmiError(f"plant {str(self.path)!r} needs a machine description: none in the FMU's "
                            f"resources/hil_machine/ and no machine.toml next to it in {str(beside)!r}")
         try:
+            if machine is None:  # a description from the FMU or beside it is data, not the user's choice
+                origin = (f"plant {str(self.path)!r} (its resources/hil_machine/)" if where == inside else
+                          f"plant {str(self.path)!r} (the machine.toml next to it)")
+                check_machine_code(where, origin=origin, trust=self.trust_machine_code)
             mach = load_machine(where)
         except MachineError as exc:
             raise FmiError(f"the machine description of plant {str(self.path)!r}: {exc}") from None
@@ -245,7 +274,8 @@ class FmiPort:
                 raise FmiError(f"parameter {name} must be finite; got {name}={value!r}")
             self.parameters[name] = val
 
-    def _load(self, instance_name: str) -> None:
+    def _open_binary(self, instance_name: str) -> None:
+        """Load the FMU's binary for this platform (FMPy's FMU2Slave), or refuse: no loadable binary."""
         from fmpy.fmi2 import FMU2Slave
 
         md = self.model_description
@@ -253,7 +283,10 @@ class FmiPort:
             self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir),
                                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
         except Exception as exc:  # no binary for this platform, or it does not load
-            raise FmiError(f"plant {str(self.path)!r} must have a loadable binary for this platform: {exc}") from None
+            raise FmiError(f"plant {str(self.path)!r} must have a loadable binary for this platform: "
+                           f"{' '.join(str(exc).split())}") from None
+
+    def _load(self, instance_name: str) -> None:
         f = self._fmu._functions
         self._do_step, self._get_real, self._set_real = f["fmi2DoStep"], f["fmi2GetReal"], f["fmi2SetReal"]
         self._get_integer = f["fmi2GetInteger"]

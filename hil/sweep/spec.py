@@ -26,6 +26,8 @@ import copy
 import itertools
 import json
 import math
+import os
+import stat
 import tomllib
 import zlib
 from dataclasses import dataclass
@@ -37,7 +39,7 @@ import numpy as np
 from hil.campaign.runfolder import scenario_hash
 from hil.campaign.scenario import PLANT_RANGES, ScenarioError, load_scenario, merge_overrides, validate_scenario
 
-__all__ = ["SweepSpecError", "SweepSpec", "Point", "DISTRIBUTIONS", "MAX_POINTS", "load_spec", "parse_spec"]
+__all__ = ["SweepSpecError", "SweepSpec", "Point", "DISTRIBUTIONS", "MAX_POINTS", "MAX_SPEC_BYTES", "load_spec", "parse_spec"]
 
 #: Distributions of ``[random]`` keys and their parameters (required, optional).
 DISTRIBUTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -369,11 +371,22 @@ def _base_scenario(sw: dict[str, Any], table: dict[str, Any], base_dir: str | Pa
             base[k] = {**base[k], **v}
         else:
             base[k] = v
+    _check_machine_code(base.get("machine"), "base.machine")
     try:
         validate_scenario(base)
     except ScenarioError as exc:
         raise SweepSpecError(f"base: {exc}") from None
     return base
+
+
+def _check_machine_code(machine: Any, where: str) -> None:
+    """A machine folder named by a SPEC runs its Python only with ``--trust-machine-code`` (:mod:`hil.model.trust`)."""
+    from hil.model.trust import UntrustedMachineCode, check_machine_code
+
+    try:
+        check_machine_code(machine, origin=f"the SPEC's {where}")
+    except UntrustedMachineCode as exc:
+        raise SweepSpecError(str(exc)) from None
 
 
 def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
@@ -408,6 +421,11 @@ def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
         _Distribution.parse(k, v)
         if k in grid:
             raise SweepSpecError(f"{k} must be varied in [grid] or in [random], not both")
+    for v in grid.get("machine", []):
+        _check_machine_code(v, "grid.machine")
+    if isinstance(random.get("machine"), dict):
+        for v in random["machine"].get("values", []) or []:
+            _check_machine_code(v, "random.machine")
     if samples > 1 and not random:
         raise SweepSpecError(f"sweep.samples > 1 needs [random] keys (the draws would be identical); "
                              f"got sweep.samples={samples} and no [random] table")
@@ -420,16 +438,66 @@ def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
     return spec
 
 
-def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate a SPEC TOML file (``sweep.scenario`` is relative to its folder)."""
-    p = Path(path)
+#: Largest SPEC file read (checked before reading): a SPEC is a few hundred bytes.
+MAX_SPEC_BYTES = 1 << 20
+
+
+def _read_spec_text(p: Path) -> str:
+    """The SPEC file's text: a regular UTF-8 file of at most :data:`MAX_SPEC_BYTES` (one-line errors)."""
+    what = f"SPEC file {str(p)!r}"
     try:
-        with p.open("rb") as fh:
-            raw = tomllib.load(fh)
+        fd = os.open(p, os.O_RDONLY | os.O_CLOEXEC | os.O_NONBLOCK)  # a FIFO must not block the open
     except FileNotFoundError:
         raise SweepSpecError(f"SPEC file must exist; got {str(p)!r} (no such file)") from None
+    except OSError as exc:
+        raise SweepSpecError(f"{what} must be readable; got {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, device or socket)"
+            raise SweepSpecError(f"SPEC file must be a regular file; got {str(p)!r}, which is {kind}")
+        if st.st_size > MAX_SPEC_BYTES:
+            raise SweepSpecError(f"{what} must be at most {MAX_SPEC_BYTES} bytes (1 MiB; a SPEC is a few hundred); "
+                                 f"got {st.st_size} bytes")
+        os.set_blocking(fd, True)
+        with os.fdopen(os.dup(fd), "rb") as fh:
+            data = fh.read(MAX_SPEC_BYTES + 1)
+    except OSError as exc:
+        raise SweepSpecError(f"{what} must be readable; got {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_SPEC_BYTES:
+        raise SweepSpecError(f"{what} must be at most {MAX_SPEC_BYTES} bytes (1 MiB); it grew while read")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise SweepSpecError(f"{what} must be UTF-8 text; got byte 0x{data[exc.start]:02x} at offset {exc.start} "
+                             f"(line {line})") from None
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a SPEC TOML file (``sweep.scenario`` is relative to its folder).
+
+    Raises
+    ------
+    SweepSpecError
+        One line naming the file or the key: missing, not a regular file, larger than
+        :data:`MAX_SPEC_BYTES`, not UTF-8, not TOML, nested too deeply, or an invalid SPEC.
+    """
+    p = Path(path)
+    text = _read_spec_text(p)
+    deep = (f"SPEC file {str(p)!r} must be a flat TOML SPEC (keys at most a few tables deep); its arrays, "
+            "tables or inline tables are nested too deeply to read")
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SweepSpecError(f"SPEC file {str(p)!r} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise SweepSpecError(deep) from None
     if isinstance(raw.get("sweep", {}), dict) and "name" not in raw.get("sweep", {}):
         raw.setdefault("sweep", {})["name"] = p.stem  # the folder label defaults to the file's name
-    return parse_spec(raw, base_dir=p.parent)
+    try:
+        return parse_spec(raw, base_dir=p.parent)
+    except RecursionError:
+        raise SweepSpecError(deep) from None

@@ -214,7 +214,8 @@ def _run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: s
                              "another (remove the folder to run the point afresh)")
         summary = _run_with_lock_wait(
             lambda: run_campaign(None if resume else scenario, Path(run_dir), resume=resume, figures=False,
-                                 sinks=[stop]), lock_wait_s)
+                                 sinks=[stop], trust_machine_code=True),  # the client checked the SPEC's machines
+            lock_wait_s)
         trials = summary["trials"]
         good = [t for t in trials if not t["aborted"]]
         theta = {}
