@@ -57,6 +57,8 @@ def export(machine, profile, out_file, force, as_json) -> None:
                        "it or choose another path") from None
     except ValueError as exc:
         raise BadInput(f"--out: {exc}" if "out must" in str(exc) else str(exc)) from None
+    except OSError as exc:  # the folder refused the FMU file while it was written
+        raise BadInput(f"--out: could not write {str(out)!r}: {exc.strerror or exc}") from None
     if as_json:
         click.echo(json.dumps(res, indent=2))
     else:

@@ -59,6 +59,31 @@ def _bad_name(name: str) -> str | None:
     return None
 
 
+def _check_entry(where: str, zi: zipfile.ZipInfo, seen: set[str]) -> None:
+    """One entry's name, kind and sizes (:func:`inspect_fmu`); adds its name to ``seen``."""
+    name = zi.filename
+    why = _bad_name(name)
+    if why is not None:
+        raise FmuArchiveError(f"{where}: entry {name!r} {why}; an FMU's entries are relative paths inside it")
+    key = name.rstrip("/")
+    if key in seen:
+        raise FmuArchiveError(f"{where}: entry {name!r} appears twice")
+    seen.add(key)
+    if stat.S_ISLNK(zi.external_attr >> 16):
+        raise FmuArchiveError(f"{where}: entry {name!r} is a symbolic link; an FMU holds files and folders only")
+    if zi.flag_bits & 0x1:
+        raise FmuArchiveError(f"{where}: entry {name!r} is encrypted; an FMU's entries are not")
+    if zi.file_size > MAX_ENTRY_BYTES:
+        raise FmuArchiveError(f"{where}: entry {name!r} must be at most {MAX_ENTRY_BYTES} bytes uncompressed; "
+                              f"it declares {zi.file_size}")
+    if zi.file_size > (1 << 20) and zi.file_size > MAX_RATIO * max(zi.compress_size, 1):
+        raise FmuArchiveError(f"{where}: entry {name!r} inflates {zi.file_size} bytes from {zi.compress_size} "
+                              f"(more than {MAX_RATIO} times): a zip bomb is not extracted")
+    if key == "modelDescription.xml" and zi.file_size > MAX_DESCRIPTION_BYTES:
+        raise FmuArchiveError(f"{where}: modelDescription.xml must be at most {MAX_DESCRIPTION_BYTES} bytes; "
+                              f"it declares {zi.file_size}")
+
+
 def inspect_fmu(path: str | Path) -> list[zipfile.ZipInfo]:
     """The entries of the FMU at ``path``, checked (module docstring) before anything is extracted.
 
@@ -70,8 +95,12 @@ def inspect_fmu(path: str | Path) -> list[zipfile.ZipInfo]:
     path = Path(path)
     where = f"FMU {str(path)!r}"
     try:
+        if not zipfile.is_zipfile(path):
+            raise FmuArchiveError(f"{where} must be a zip archive (FMI 2.0, 2.3); it is not a zip archive")
         with zipfile.ZipFile(path) as zf:
             infos = zf.infolist()
+    except FmuArchiveError:
+        raise
     except FileNotFoundError:
         raise FmuArchiveError(f"{where} must exist; it does not") from None
     except Exception as exc:  # BadZipFile, NotImplementedError, UnicodeDecodeError, OSError, EOFError, ...
@@ -82,28 +111,7 @@ def inspect_fmu(path: str | Path) -> list[zipfile.ZipInfo]:
     seen: set[str] = set()
     total = 0
     for zi in infos:
-        name = zi.filename
-        why = _bad_name(name)
-        if why is not None:
-            raise FmuArchiveError(f"{where}: entry {name!r} {why}; an FMU's entries are relative paths inside it")
-        key = name.rstrip("/")
-        if key in seen:
-            raise FmuArchiveError(f"{where}: entry {name!r} appears twice")
-        seen.add(key)
-        mode = zi.external_attr >> 16
-        if stat.S_ISLNK(mode):
-            raise FmuArchiveError(f"{where}: entry {name!r} is a symbolic link; an FMU holds files and folders only")
-        if zi.flag_bits & 0x1:
-            raise FmuArchiveError(f"{where}: entry {name!r} is encrypted; an FMU's entries are not")
-        if zi.file_size > MAX_ENTRY_BYTES:
-            raise FmuArchiveError(f"{where}: entry {name!r} must be at most {MAX_ENTRY_BYTES} bytes uncompressed; "
-                                  f"it declares {zi.file_size}")
-        if zi.file_size > (1 << 20) and zi.file_size > MAX_RATIO * max(zi.compress_size, 1):
-            raise FmuArchiveError(f"{where}: entry {name!r} inflates {zi.file_size} bytes from {zi.compress_size} "
-                                  f"(more than {MAX_RATIO} times): a zip bomb is not extracted")
-        if key == "modelDescription.xml" and zi.file_size > MAX_DESCRIPTION_BYTES:
-            raise FmuArchiveError(f"{where}: modelDescription.xml must be at most {MAX_DESCRIPTION_BYTES} bytes; "
-                                  f"it declares {zi.file_size}")
+        _check_entry(where, zi, seen)
         total += zi.file_size
     if total > MAX_TOTAL_BYTES:
         raise FmuArchiveError(f"{where} must extract to at most {MAX_TOTAL_BYTES} bytes; its entries declare {total}")

@@ -88,6 +88,16 @@ def _check_out(out: Any, force: bool) -> Path:
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise ValueError(f"out must be in an existing, writable folder; got out={str(p)!r}")
+    probe = parent / f".{p.name}.{os.getpid()}.probe"  # os.access says yes for root in /proc, /sys, ...
+    try:
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600))
+    except OSError as exc:
+        raise ValueError(f"out must be in a folder where files can be created; got out={str(p)!r} "
+                         f"({exc.strerror or exc})") from None
+    try:
+        os.unlink(probe)
+    except OSError:  # pragma: no cover - created a moment ago
+        pass
     return p
 
 

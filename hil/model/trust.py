@@ -11,8 +11,9 @@ folder runs that code with the user's rights. The policy (docs: ``docs/guide/mac
   Python code (:func:`hil.model.machine.load_machine`); a folder named by a scenario file the
   user names on the command line (``--scenario FILE`` with ``machine = "DIR"``: the file is the
   user's own input, like ``--machine``); and, from any folder, a module hook that one of the
-  library's own machines names (``hil.model.beam:machine_from_parameters``, ...), which is
-  installed code, not the folder's.
+  library's own machines names (``hil.model.beam:machine_from_parameters``, ...), or a file hook
+  whose file is byte for byte one of the library machines' own files (the copy of a library
+  machine that ``hil fmu export`` puts into an FMU): that is installed code, not the folder's.
 * **Needs** ``--trust-machine-code`` (``trust_machine_code=True`` in Python): a machine folder
   reached through data someone else may have made: the ``machine`` of a run folder's
   ``scenario.json`` (``hil campaign --resume``, ``hil trial --theta-from``, ``hil compare``),
@@ -117,8 +118,21 @@ def machine_hooks(machine: Any) -> tuple[Path | None, list[tuple[str, str]]]:
     except (OSError, ValueError, RecursionError):  # the loader reports a machine.toml it cannot read
         return folder, []
     safe = library_hooks()
-    hooks = [(k, str(doc[k])) for k in HOOK_KEYS if doc.get(k) not in (None, "") and str(doc[k]) not in safe]
+    hooks = [(k, str(doc[k])) for k in HOOK_KEYS if doc.get(k) not in (None, "") and str(doc[k]) not in safe
+             and not _library_file(folder, str(doc[k]))]
     return folder, hooks
+
+
+def _library_file(folder: Path, hook: str) -> bool:
+    """Whether a ``file.py:function`` hook's file is byte for byte a file of a library machine's folder."""
+    name = hook.partition(":")[0]
+    if not name.endswith(".py") or "/" in name or "\\" in name or name in (".", ".."):
+        return False
+    try:
+        data = (folder / name).read_bytes()
+    except OSError:
+        return False
+    return any(p.read_bytes() == data for p in MODELS_DIR.glob(f"*/{name}") if p.is_file())
 
 
 def check_machine_code(machine: Any, *, origin: str, trust: bool | None = None) -> None:

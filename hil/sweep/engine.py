@@ -344,16 +344,38 @@ def _cluster(s: _Session, workers: int | None, scheduler: str | None, connect_ti
     # whenever it wakes: the statistical profiler samples every thread's stack every
     # 10 ms, the blocked-loop watchdog ticks every 20 ms, the monitors every 0.1-0.5 s.
     # The sweep uses none of them at that rate.
-    with dask.config.set(_QUIET_WORKERS):
-        # dashboard_address=None still binds the scheduler's HTTP server to 8787 (and warns
-        # when another cluster has it): ":0" takes a free port, silently
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
+    # An interrupt (Ctrl-C, SIGTERM) inside LocalCluster() would leave a half-started cluster that
+    # Dask's atexit hook then fails to close (AssertionError: Status.init): while the cluster
+    # starts, an interrupt is noted, and the cluster, once up, is closed before it is raised.
+    interrupted: list[int] = []
+
+    def note(signum: int, _frame: Any) -> None:
+        if not interrupted:
+            s.progress.note("sweep: interrupted; stopping as soon as the cluster has started ...")
+        interrupted.append(signum)
+
+    main = threading.current_thread() is threading.main_thread()
+    old = {sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    cluster = client = None
     try:
-        return cluster, Client(cluster)
+        with dask.config.set(_QUIET_WORKERS):
+            # dashboard_address=None still binds the scheduler's HTTP server to 8787 (and warns
+            # when another cluster has it): ":0" takes a free port, silently
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                   silence_logs=logging.ERROR)
+        client = Client(cluster)
     except BaseException:
-        cluster.close()
+        if cluster is not None:
+            cluster.close()
         raise
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if interrupted:
+        client.close()
+        cluster.close()
+        raise KeyboardInterrupt(signal.Signals(interrupted[0]).name)
+    return cluster, client
 
 
 def _collect_all(s: _Session, client: Any, ac: Any, futures: dict[Any, Point]) -> None:

@@ -40,7 +40,7 @@ def _refused(path: Path, match: str) -> None:
 def test_not_a_zip_is_one_line(tmp_path):
     p = tmp_path / "x.fmu"
     p.write_bytes(b"PK\x03\x04 not really a zip")
-    _refused(p, "readable zip archive")
+    _refused(p, "not a zip archive")
 
 
 def test_a_truncated_central_directory_is_one_line(tmp_path):
