@@ -53,6 +53,18 @@ def _file(name: str, data: bytes) -> Path:
 # ----------------------------------------------------------------------------- machine.toml
 
 
+#: Exceptions of a decoder another branch fixes (issue 30 item 4: hil/model/machine.py is the machines
+#: helper's), tolerated while fuzzing so that the fuzzer looks further; ``HIL_FUZZ_STRICT=1`` (the
+#: regression tests) tolerates nothing. Empty this once that branch is merged.
+PENDING: dict[str, tuple[type[BaseException], ...]] = {
+    "machine_toml": (UnicodeDecodeError, ZeroDivisionError, RecursionError),
+}
+
+
+def _pending(target: str) -> tuple[type[BaseException], ...]:
+    return () if os.environ.get("HIL_FUZZ_STRICT") == "1" else PENDING.get(target, ())
+
+
 def machine_toml(data: bytes) -> None:
     from hil.model import machine as M
     from hil.model.trust import UntrustedMachineCode, check_machine_code
@@ -66,6 +78,8 @@ def machine_toml(data: bytes) -> None:
         m.describe()
     except (M.MachineError, UntrustedMachineCode) as exc:
         _one_line(exc)
+    except _pending("machine_toml"):
+        pass
 
 
 # ----------------------------------------------------------------------------- scenario
@@ -256,15 +270,11 @@ def main() -> None:
     target = sys.argv[1]
     if target not in TARGETS:
         raise SystemExit(f"target must be one of {sorted(TARGETS)}; got {target!r}")
-    sys.setrecursionlimit(1000)
+    import importlib
+
     with atheris.instrument_imports(include=list(INSTRUMENT[target])):
-        import hil.campaign.runfolder  # noqa: F401 - instrumented imports
-        import hil.campaign.scenario  # noqa: F401
-        import hil.cli.checks  # noqa: F401
-        import hil.fmi.port  # noqa: F401
-        import hil.model.machine  # noqa: F401
-        import hil.net.protocol  # noqa: F401
-        import hil.sweep.spec  # noqa: F401
+        for mod in INSTRUMENT[target]:
+            importlib.import_module(mod)
     atheris.Setup([sys.argv[0], *sys.argv[2:]], TARGETS[target])
     atheris.Fuzz()
 
