@@ -40,6 +40,11 @@ by a killed campaign is recovered by the next opener. :meth:`RunFolder.verify` c
 folder before ``--resume``: the scenario against the hash recorded at creation, the index
 stored in each trial file, the chain ``theta_j == theta_next_{j-1}`` and the
 readability of every trial file, of the records and of the summary.
+
+A run folder may come from elsewhere (``--resume``, ``hil compare``): it is untrusted input.
+No symbolic link below the folder is followed for anything written, created, locked or
+deleted, and its files are read only when they are regular files (:mod:`hil.campaign.safefs`;
+:meth:`RunFolder.check_layout` refuses a linked entry in one line before anything is written).
 """
 
 from __future__ import annotations
@@ -530,8 +535,8 @@ class RunFolder:
     def check_layout(self) -> None:
         """Refuse a folder whose known entries are symbolic links (or of the wrong kind).
 
-        ``run.lock``, ``run.json``, ``scenario.json``, ``trials.jsonl``, ``summary.json`` must be
-        regular files when present, ``trials/`` and ``figures/`` real folders, and so must every
+        ``run.lock``, ``run.json``, ``scenario.json``, ``trials.jsonl``, ``summary.json``,
+        ``campaign.rrd`` must be regular files when present, ``trials/`` and ``figures/`` real folders, and so must every
         ``trials/trial_NNN.npz``: nothing the folder is used for may lead outside it
         (:mod:`hil.campaign.safefs`). Called by :meth:`lock` before anything is written.
 
@@ -540,7 +545,8 @@ class RunFolder:
         UnsafePathError
             One line naming the entry.
         """
-        for name in (self.LOCK_NAME, self.MANIFEST_NAME, self.SCENARIO_NAME, self.RECORDS_NAME, self.SUMMARY_NAME):
+        for name in (self.LOCK_NAME, self.MANIFEST_NAME, self.SCENARIO_NAME, self.RECORDS_NAME, self.SUMMARY_NAME,
+                     "campaign.rrd"):  # the recording hil demo saves into the folder
             safefs.check_path(self.path, self.path / name, kind="file")
         for d in (self.trials_dir, self.figures_dir):
             safefs.check_path(self.path, d, kind="dir")

@@ -116,8 +116,7 @@ def inspect_fmu(path: str | Path) -> list[zipfile.ZipInfo]:
     if total > MAX_TOTAL_BYTES:
         raise FmuArchiveError(f"{where} must extract to at most {MAX_TOTAL_BYTES} bytes; its entries declare {total}")
     if "modelDescription.xml" not in seen:
-        raise FmuArchiveError(f"{where} must hold a modelDescription.xml (an FMU is a zip archive with one); "
-                              "it has none")
+        raise FmuArchiveError(f"{where} has no modelDescription.xml; an FMU is a zip archive with one")
     return infos
 
 

@@ -3,8 +3,8 @@
 A machine folder's ``machine.toml`` may name Python *hooks*: ``builder`` (derives the MJCF from
 parameters) and ``linear_model`` (the continuous linear model), either ``"file.py:function"``
 (a file of the folder, executed) or ``"package.module:function"`` (imported). Loading such a
-folder runs that code with the user's rights. The policy (docs: ``docs/guide/machines.md``,
-"What runs when"):
+folder runs that code with the user's rights. The policy (docs: ``docs/guide/untrusted-input.md``,
+"Whose Python runs"):
 
 * **Runs without asking**: the library's own machines (``hil/models/<name>``, installed with
   the package); a folder the user names on the command line (``--machine DIR``) or in their own

@@ -83,10 +83,10 @@ def write_point_files(files: dict[str, bytes], path: str | Path) -> int:
         try:
             for n in order:
                 data = zlib.decompress(files[n])
-                fds.append(_write_renamed(rf.path / n, data))
+                fds.append(_write_renamed(rf.path / n, data, root=rf.path))
                 total += len(data)
             for d in {(rf.path / n).parent for n in order}:
-                fds.append(os.open(d, os.O_RDONLY | os.O_DIRECTORY))
+                fds.append(os.open(d, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW))
             for fd in fds:
                 os.fsync(fd)
         finally:

@@ -501,3 +501,5 @@ def load_spec(path: str | Path) -> SweepSpec:
         return parse_spec(raw, base_dir=p.parent)
     except RecursionError:
         raise SweepSpecError(deep) from None
+    except SweepSpecError as exc:  # the key is named; the file too
+        raise SweepSpecError(f"SPEC file {str(p)!r}: {exc}") from None
