@@ -142,7 +142,7 @@ def run_json(data: bytes) -> None:
     rf = RunFolder(folder)
     try:
         if name == "summary.json":
-            read_run_summary(folder)
+            _compare_table(read_run_summary(folder), folder)
         elif name == "scenario.json":
             rf.read_scenario()
         elif name == "run.json":
@@ -151,6 +151,23 @@ def run_json(data: bytes) -> None:
             rf.read_records()
     except (RunFolderCorrupt, UserError) as exc:
         _one_line(exc)
+
+
+def _compare_table(s: dict, folder: Path) -> None:
+    """What ``hil compare`` does with a checked summary before its figures: rows, labels, the table's cells."""
+    from hil.campaign.figures import compare_labels
+    from hil.cli.main import _fmt
+
+    sc = s["scenario"]
+    good = [t for t in s["trials"] if not t["aborted"]]
+    last = good[-1] if good else None
+    row = {"run_dir": str(folder), "structure": sc["structure"], "differentiator": sc["differentiator"],
+           "quantization": sc["sensor"]["quantization"], "scenario": sc}
+    compare_labels([row, {**row, "run_dir": str(folder) + "2"}])
+    f"{len(s['trials']):6d} {s['status']:>11}"
+    for k in ("rms_ek", "rms_et"):
+        for a in ("y", "rz"):
+            _fmt((last or {}).get(k, {}).get(a))
 
 
 def trial_npz(data: bytes) -> None:

@@ -427,21 +427,30 @@ def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
         for k in ("structure", "differentiator"):
             if not isinstance(sc[k], str):
                 raise TypeError(f"scenario.{k} is not a string")
-        float(sc["sensor"]["quantization"])
+        _number("scenario.sensor.quantization", sc["sensor"]["quantization"])
         for j, t in enumerate(s["trials"]):
             for k in ("rms_ek", "rms_et"):
                 for a in ("y", "rz"):
                     v = t[k][a]
                     if v is not None:
-                        float(v)
+                        _number(f"trials[{j}].{k}.{a}", v)
             if not isinstance(t["theta"], dict):
                 raise TypeError(f"trials[{j}].theta is not an object")
+            for n, v in t["theta"].items():
+                _number(f"trials[{j}].theta.{n}", v)
             bool(t["aborted"])
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         what = f"lacks {exc}" if isinstance(exc, KeyError) else f"is malformed ({exc})"
         raise RunFolderProblem(f"{rf.summary_path} must hold the campaign's scenario and per-trial RMS, theta and "
                                f"aborted; it {what}: {recover}") from None
     return s
+
+
+def _number(where: str, v: Any) -> float:
+    """``v`` if it is a JSON number (not a string, a boolean or null), else TypeError naming ``where``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"{where} is not a number: {v!r}"[:200])
+    return float(v)
 
 
 #: Seconds ``hil sweep --scheduler`` waits for the scheduler to accept a connection.
