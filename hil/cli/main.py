@@ -629,6 +629,12 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         raise BadInput(str(exc)) from None
     except SweepError as exc:  # the sweep folder (exists, locked, another SPEC)
         raise RunFolderProblem(str(exc)) from None
+    if summary.get("forgotten"):  # interrupted before its first point: nothing kept
+        click.echo(f"sweep interrupted before its first point: nothing kept ({summary['forgotten']} removed)",
+                   err=True)
+        if as_json:
+            emit_json(summary)
+        sys.exit(130)
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["by_status"].items()))
     msg = (f"sweep {summary['status']}: {summary['rows']}/{summary['points']} points done ({counts or 'none'}); "
            f"table {summary['table']}" + (f"; figure {summary['figure']}" if summary["figure"] else ""))

@@ -172,8 +172,10 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
     _check_run_args(workers, scheduler, resume, retry_failed, transfer)
     ship = transfer == "dask"
     points = spec.points()
+    existed = out is not None and Path(out).exists()
     folder = _open_sweep_folder(spec, out, root, resume)
     table = ResultsTable(folder.results_path)
+    forgotten = False
     try:
         rows = _open_table(spec, folder, table, points, resume, retry_failed, spec_text)
         done = {int(r["point"]) for r in rows}
@@ -186,6 +188,9 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         else:  # nothing to run: no cluster
             status, timing = "completed", {"workers": 0, "cluster_start_s": None, "points_wall_s": None}
         bar.close()
+        if status == "interrupted" and not resume and session.done == 0:  # e.g. Ctrl-C while the cluster starts
+            table.close()
+            forgotten = _forget_new_sweep(folder)
     except SweepFolderError as exc:
         raise SweepError(str(exc)) from None
     finally:
@@ -194,6 +199,15 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
             rows = ResultsTable.read(folder.results_path) if folder.results_path.exists() else []
         finally:
             folder.unlock()
+    if forgotten:
+        if not existed:
+            try:
+                os.rmdir(folder.path)
+            except OSError:  # not empty: someone else's file is there
+                pass
+        return {"sweep_dir": None, "status": "interrupted", "points": len(points), "rows": 0, "failed": 0,
+                "by_status": {}, "session": {"points": 0, **timing}, "table": None, "figure": None,
+                "forgotten": str(folder.path)}
     fig = None
     if figure and status == "completed" and rows:
         from hil.sweep.figure import sweep_figure
@@ -207,6 +221,25 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
                "session": {"points": session.done, **timing}, "table": str(folder.results_path), "figure": fig}
     folder.write_status(summary)
     return summary
+
+
+def _forget_new_sweep(folder: SweepFolder) -> bool:
+    """Remove what a new sweep wrote when it was interrupted before any point ran (nothing is kept).
+
+    Only the sweep's own files go (``sweep.json``, ``spec.toml``, ``results.csv`` with no row, an
+    empty ``points/``); a point folder or a row keeps everything. Returns whether they went.
+    """
+    from hil.campaign import safefs
+
+    points = folder.path / "points"
+    if (points.is_dir() and any(points.iterdir())) or (
+            folder.results_path.exists() and ResultsTable.read(folder.results_path)):
+        return False
+    for name in ("sweep.json", "spec.toml", "results.csv", "status.json", "sweep.png"):
+        safefs.unlink(folder.path, folder.path / name)
+    if points.is_dir():
+        os.rmdir(points)
+    return True
 
 
 def _check_run_args(workers: Any, scheduler: Any, resume: bool, retry_failed: bool, transfer: Any) -> None:

@@ -52,3 +52,38 @@ def test_a_cluster_that_starts_without_interrupt_is_returned(monkeypatch):
     monkeypatch.setattr(distributed, "Client", lambda c: ("client", c))
     s = SimpleNamespace(progress=SimpleNamespace(note=lambda m: None))
     assert engine._cluster(s, 1, None, 1.0) == ("cluster", ("client", "cluster"))
+
+
+def test_a_new_sweep_interrupted_before_its_first_point_keeps_nothing(monkeypatch, tmp_path):
+    from hil.sweep import engine
+    from hil.sweep.spec import parse_spec
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt("SIGINT")
+
+    monkeypatch.setattr(engine, "_cluster", interrupted)
+    spec = parse_spec({"sweep": {"name": "x"}, "base": {"trials": 1}, "grid": {"seed": [0, 1]}})
+    out = engine.run_sweep(spec, tmp_path / "sw", progress=False, figure=False)
+    assert out["status"] == "interrupted" and out["forgotten"] == str(tmp_path / "sw")
+    assert not (tmp_path / "sw").exists()
+    d = tmp_path / "given"  # a folder the user made: it stays, empty
+    d.mkdir()
+    engine.run_sweep(spec, d, progress=False, figure=False)
+    assert d.is_dir() and list(d.iterdir()) == []
+
+
+def test_an_interrupted_resume_keeps_its_sweep(monkeypatch, tmp_path):
+    from hil.sweep import engine
+    from hil.sweep.folder import SweepFolder
+    from hil.sweep.spec import parse_spec
+
+    spec = parse_spec({"sweep": {"name": "x"}, "base": {"trials": 1}, "grid": {"seed": [0, 1]}})
+    monkeypatch.setattr(engine, "_cluster", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt("SIGINT")))
+    f = SweepFolder(tmp_path / "sw")
+    f.lock()
+    f.create(spec, ["point"], None)
+    engine.ResultsTable(f.results_path).create(["point"])
+    f.unlock()
+    out = engine.run_sweep(spec, tmp_path / "sw", resume=True, progress=False, figure=False)
+    assert out["status"] == "interrupted" and "forgotten" not in out
+    assert (tmp_path / "sw" / "sweep.json").is_file() and (tmp_path / "sw" / "status.json").is_file()
