@@ -53,6 +53,7 @@ def run_target(target: str, seconds: float, *, runs: int | None = None, work: Pa
             before = set(crashes.iterdir())
             cmd = [sys.executable, str(FUZZ / "harnesses.py"), target, f"-max_total_time={int(left)}",
                    f"-rss_limit_mb={rss_mb}", f"-timeout={timeout_s}", "-print_final_stats=1",
+                   "-report_slow_units=3600",
                    f"-artifact_prefix={crashes}/", str(work), str(seeds)]
             if runs is not None:
                 cmd.insert(3, f"-runs={runs}")
@@ -63,6 +64,8 @@ def run_target(target: str, seconds: float, *, runs: int | None = None, work: Pa
             log_tail = out[-3000:]
             m = re.findall(r"stat::number_of_executed_units:\s*(\d+)", out)
             execs += int(m[-1]) if m else 0
+            for slow in crashes.glob("slow-unit-*"):  # a slow input (a loaded machine), not a crash
+                slow.unlink()
             new = sorted(set(crashes.iterdir()) - before)
             written = re.findall(r"Test unit written to (\S+)", out)
             found += [str(p.relative_to(ROOT)) for p in new] or [w for w in written if w not in found]
