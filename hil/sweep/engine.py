@@ -200,14 +200,15 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         finally:
             folder.unlock()
     if forgotten:
-        if not existed:
-            try:
-                os.rmdir(folder.path)
-            except OSError:  # not empty: someone else's file is there
-                pass
-        return {"sweep_dir": None, "status": "interrupted", "points": len(points), "rows": 0, "failed": 0,
-                "by_status": {}, "session": {"points": 0, **timing}, "table": None, "figure": None,
-                "forgotten": str(folder.path)}
+        return _forgotten_summary(folder, existed, len(points), timing)
+    summary = _session_summary(spec, folder, rows, status, len(points), session.done, timing, figure)
+    folder.write_status(summary)
+    return summary
+
+
+def _session_summary(spec: SweepSpec, folder: SweepFolder, rows: list[dict[str, Any]], status: str, n_points: int,
+                     done: int, timing: dict[str, Any], figure: bool) -> dict[str, Any]:
+    """The summary of a session (:func:`run_sweep`'s return), after the figure when one is due."""
     fig = None
     if figure and status == "completed" and rows:
         from hil.sweep.figure import sweep_figure
@@ -216,11 +217,20 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
     by_status: dict[str, int] = {}
     for r in rows:
         by_status[r["status"]] = by_status.get(r["status"], 0) + 1
-    summary = {"sweep_dir": str(folder.path), "status": status, "points": len(points), "rows": len(rows),
-               "failed": by_status.get("failed", 0), "by_status": by_status,
-               "session": {"points": session.done, **timing}, "table": str(folder.results_path), "figure": fig}
-    folder.write_status(summary)
-    return summary
+    return {"sweep_dir": str(folder.path), "status": status, "points": n_points, "rows": len(rows),
+            "failed": by_status.get("failed", 0), "by_status": by_status,
+            "session": {"points": done, **timing}, "table": str(folder.results_path), "figure": fig}
+
+
+def _forgotten_summary(folder: SweepFolder, existed: bool, n_points: int, timing: dict[str, Any]) -> dict[str, Any]:
+    """The summary of a sweep that kept nothing (:func:`_forget_new_sweep`); its folder removed if it made it."""
+    if not existed:
+        try:
+            os.rmdir(folder.path)
+        except OSError:  # not empty: someone else's file is there
+            pass
+    return {"sweep_dir": None, "status": "interrupted", "points": n_points, "rows": 0, "failed": 0, "by_status": {},
+            "session": {"points": 0, **timing}, "table": None, "figure": None, "forgotten": str(folder.path)}
 
 
 def _forget_new_sweep(folder: SweepFolder) -> bool:
