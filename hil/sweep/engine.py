@@ -172,8 +172,10 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
     _check_run_args(workers, scheduler, resume, retry_failed, transfer)
     ship = transfer == "dask"
     points = spec.points()
+    existed = out is not None and Path(out).exists()
     folder = _open_sweep_folder(spec, out, root, resume)
     table = ResultsTable(folder.results_path)
+    forgotten = False
     try:
         rows = _open_table(spec, folder, table, points, resume, retry_failed, spec_text)
         done = {int(r["point"]) for r in rows}
@@ -186,6 +188,9 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
         else:  # nothing to run: no cluster
             status, timing = "completed", {"workers": 0, "cluster_start_s": None, "points_wall_s": None}
         bar.close()
+        if status == "interrupted" and not resume and session.done == 0:  # e.g. Ctrl-C while the cluster starts
+            table.close()
+            forgotten = _forget_new_sweep(folder)
     except SweepFolderError as exc:
         raise SweepError(str(exc)) from None
     finally:
@@ -194,6 +199,16 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
             rows = ResultsTable.read(folder.results_path) if folder.results_path.exists() else []
         finally:
             folder.unlock()
+    if forgotten:
+        return _forgotten_summary(folder, existed, len(points), timing)
+    summary = _session_summary(spec, folder, rows, status, len(points), session.done, timing, figure)
+    folder.write_status(summary)
+    return summary
+
+
+def _session_summary(spec: SweepSpec, folder: SweepFolder, rows: list[dict[str, Any]], status: str, n_points: int,
+                     done: int, timing: dict[str, Any], figure: bool) -> dict[str, Any]:
+    """The summary of a session (:func:`run_sweep`'s return), after the figure when one is due."""
     fig = None
     if figure and status == "completed" and rows:
         from hil.sweep.figure import sweep_figure
@@ -202,11 +217,39 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, root: str | Pat
     by_status: dict[str, int] = {}
     for r in rows:
         by_status[r["status"]] = by_status.get(r["status"], 0) + 1
-    summary = {"sweep_dir": str(folder.path), "status": status, "points": len(points), "rows": len(rows),
-               "failed": by_status.get("failed", 0), "by_status": by_status,
-               "session": {"points": session.done, **timing}, "table": str(folder.results_path), "figure": fig}
-    folder.write_status(summary)
-    return summary
+    return {"sweep_dir": str(folder.path), "status": status, "points": n_points, "rows": len(rows),
+            "failed": by_status.get("failed", 0), "by_status": by_status,
+            "session": {"points": done, **timing}, "table": str(folder.results_path), "figure": fig}
+
+
+def _forgotten_summary(folder: SweepFolder, existed: bool, n_points: int, timing: dict[str, Any]) -> dict[str, Any]:
+    """The summary of a sweep that kept nothing (:func:`_forget_new_sweep`); its folder removed if it made it."""
+    if not existed:
+        try:
+            os.rmdir(folder.path)
+        except OSError:  # not empty: someone else's file is there
+            pass
+    return {"sweep_dir": None, "status": "interrupted", "points": n_points, "rows": 0, "failed": 0, "by_status": {},
+            "session": {"points": 0, **timing}, "table": None, "figure": None, "forgotten": str(folder.path)}
+
+
+def _forget_new_sweep(folder: SweepFolder) -> bool:
+    """Remove what a new sweep wrote when it was interrupted before any point ran (nothing is kept).
+
+    Only the sweep's own files go (``sweep.json``, ``spec.toml``, ``results.csv`` with no row, an
+    empty ``points/``); a point folder or a row keeps everything. Returns whether they went.
+    """
+    from hil.campaign import safefs
+
+    points = folder.path / "points"
+    if (points.is_dir() and any(points.iterdir())) or (
+            folder.results_path.exists() and ResultsTable.read(folder.results_path)):
+        return False
+    for name in ("sweep.json", "spec.toml", "results.csv", "status.json", "sweep.png"):
+        safefs.unlink(folder.path, folder.path / name)
+    if points.is_dir():
+        os.rmdir(points)
+    return True
 
 
 def _check_run_args(workers: Any, scheduler: Any, resume: bool, retry_failed: bool, transfer: Any) -> None:
@@ -344,16 +387,38 @@ def _cluster(s: _Session, workers: int | None, scheduler: str | None, connect_ti
     # whenever it wakes: the statistical profiler samples every thread's stack every
     # 10 ms, the blocked-loop watchdog ticks every 20 ms, the monitors every 0.1-0.5 s.
     # The sweep uses none of them at that rate.
-    with dask.config.set(_QUIET_WORKERS):
-        # dashboard_address=None still binds the scheduler's HTTP server to 8787 (and warns
-        # when another cluster has it): ":0" takes a free port, silently
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
+    # An interrupt (Ctrl-C, SIGTERM) inside LocalCluster() would leave a half-started cluster that
+    # Dask's atexit hook then fails to close (AssertionError: Status.init): while the cluster
+    # starts, an interrupt is noted, and the cluster, once up, is closed before it is raised.
+    interrupted: list[int] = []
+
+    def note(signum: int, _frame: Any) -> None:
+        if not interrupted:
+            s.progress.note("sweep: interrupted; stopping as soon as the cluster has started ...")
+        interrupted.append(signum)
+
+    main = threading.current_thread() is threading.main_thread()
+    old = {sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    cluster = client = None
     try:
-        return cluster, Client(cluster)
+        with dask.config.set(_QUIET_WORKERS):
+            # dashboard_address=None still binds the scheduler's HTTP server to 8787 (and warns
+            # when another cluster has it): ":0" takes a free port, silently
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                   silence_logs=logging.ERROR)
+        client = Client(cluster)
     except BaseException:
-        cluster.close()
+        if cluster is not None:
+            cluster.close()
         raise
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if interrupted:
+        client.close()
+        cluster.close()
+        raise KeyboardInterrupt(signal.Signals(interrupted[0]).name)
+    return cluster, client
 
 
 def _collect_all(s: _Session, client: Any, ac: Any, futures: dict[Any, Point]) -> None:
