@@ -35,10 +35,10 @@ import numpy as np
 
 from sdff.learning import RmsGrowth, StopRule
 from sdff.learning import learn as learn_trials
-from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
 from hil.model.conditions import AXES
+from hil.campaign.records import RECORD_VERSION, ParameterRecord, layout_from_setup, machine_record, trial_entry
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
 from hil.campaign.setup import Setup, build
@@ -74,25 +74,11 @@ def trial_arrays(j: int, res: TrialResult, theta: np.ndarray, theta_next: np.nda
     return arrays
 
 
-def _rms(x: np.ndarray | None, axes: Sequence[str]) -> dict[str, float | None]:
-    if x is None:
-        return {a: None for a in axes}
-    ok = ~np.isnan(x).any(axis=1)
-    return rms_per_axis(x[ok], tuple(axes)) if ok.any() else {a: None for a in axes}
-
-
 def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str],
                          axes: Sequence[str] = AXES) -> dict[str, Any]:
-    """JSON-friendly summary of one trial (a line of ``trials.jsonl``); ``axes``: the machine's."""
-    return {
-        "trial": j,
-        "rms_ek": _rms(data["e"], axes),
-        "rms_et": _rms(data["e_fine"], axes),
-        "rms_et_true": _rms(data.get("e_fine_true"), axes),
-        "theta": {n: float(v) for n, v in zip(names, data["theta"])} if names else {},
-        "aborted": bool(data["aborted"]),
-        "abort_reason": str(data["abort_reason"]) or None,
-    }
+    """JSON-friendly summary of one trial (a line of ``trials.jsonl``, :func:`hil.campaign.records.trial_entry`);
+    ``axes``: the machine's."""
+    return trial_entry(j, data, axes, names)
 
 
 class _SinkObserver:
@@ -361,6 +347,7 @@ def run_campaign(
     try:
         sc, done = _open_folder(rf, scenario, resume, trials)
         setup = build(sc, plant=plant, plant_secret=plant_secret)
+        rf.layout = layout_from_setup(setup)  # the trial files are read against the built campaign's shapes
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))
@@ -411,10 +398,31 @@ def _fail(rf: RunFolder, summary: dict, failure: OSError, sinks: Sequence[Any], 
                         f"trials are in {rf.path}: restore access and continue with hil campaign --resume)") from None
 
 
+def _parameters(setup: Setup) -> list[dict[str, Any]]:
+    """Theta's entries with units and, where the machine's nominal rigid-body model gives one (a non-zero
+    entry of :func:`hil.campaign.setup.nominal_theta`), the physical value (empty for a lifted learner)."""
+    from hil.campaign.setup import nominal_theta
+
+    if setup.learner.reference_specific:
+        return []
+    st = setup.structure
+    try:
+        phys = np.asarray(nominal_theta(st, setup.machine), dtype=float)
+    except (TypeError, ValueError, KeyError):
+        phys = np.zeros(len(st.parameters))
+    return [ParameterRecord(p.name, p.unit, float(v) if v != 0 and np.isfinite(v) else None).as_dict()
+            for p, v in zip(st.parameters, phys)]
+
+
 def _summary(rf: RunFolder, setup: Setup, trials: list[dict], status: str, extra: dict[str, Any]) -> dict[str, Any]:
     lrn, sc = setup.learner, setup.scenario
     lifted = bool(lrn.reference_specific)
+    layout = rf.layout if rf.layout is not None and rf.layout.n_theta is not None else layout_from_setup(setup)
     return {
+        "record_version": RECORD_VERSION,
+        "machine": machine_record(setup.machine, sc.machine).as_dict(),
+        "layout": layout.as_dict(),
+        "parameters": _parameters(setup),
         "run_dir": str(rf.path),
         "status": status,
         "scenario": sc.to_dict(),

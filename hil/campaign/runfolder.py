@@ -70,6 +70,8 @@ __all__ = [
     "RunFolderLocked",
     "atomic_write_bytes",
     "atomic_write_json",
+    "read_checked_npz",
+    "MAX_ENTRY_BYTES",
     "scenario_hash",
     "unique_run_dir",
 ]
@@ -306,6 +308,137 @@ def unique_run_dir(root: str | Path = "runs", label: str | None = None, *, attem
     raise FileExistsError(f"could not create a unique run folder in {str(root)!r} after {attempts} attempts")
 
 
+# --------------------------------------------------------------------------- checked trial files
+
+#: The largest entry a trial file may hold when no layout is known (no scenario): 256 MiB.
+MAX_ENTRY_BYTES: int = 256 << 20
+#: The longest abort reason a trial file may hold, characters.
+MAX_REASON_CHARS: int = 4096
+_KINDS = {"f": (np.dtype("<f8"), "float64"), "i": (np.dtype("<i8"), "int64"), "b": (np.dtype("bool"), "bool")}
+
+
+def _npy_header(f: Any) -> tuple[tuple[int, ...], bool, np.dtype, int]:
+    """``(shape, fortran_order, dtype, header_bytes)`` of the ``.npy`` stream ``f`` (read from its start)."""
+    fmt = np.lib.format
+    major, minor = fmt.read_magic(f)
+    if (major, minor) == (1, 0):
+        shape, fortran, dtype = fmt.read_array_header_1_0(f, max_header_size=10000)
+    elif (major, minor) == (2, 0):
+        shape, fortran, dtype = fmt.read_array_header_2_0(f, max_header_size=10000)
+    else:
+        raise ValueError(f"npy format version {major}.{minor} is not one numpy.savez writes (1.0 or 2.0)")
+    return tuple(int(n) for n in shape), bool(fortran), dtype, int(f.tell())
+
+
+def _shape_ok(shape: tuple[int, ...], want: tuple[int | None, ...], bound: int) -> bool:
+    return len(shape) == len(want) and all(n == w if w is not None else 0 <= n <= bound
+                                           for n, w in zip(shape, want))
+
+
+def _check_entry(p: Path, key: str, shape: tuple[int, ...], dtype: np.dtype, layout: Any) -> int:
+    """The byte size of entry ``key`` after checking its dtype and shape against ``layout``; raise if wrong."""
+    recover = f"delete {p.name} and the trial files after it, then resume"
+    if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None:
+        raise RunFolderCorrupt(p, f"{p}: entry {key!r} must be a plain numeric or text array; it is {dtype} "
+                                  f"(objects are never stored in a trial file): {recover}")
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if shape else dtype.itemsize
+    if any(n < 0 for n in shape) or nbytes < 0:
+        raise RunFolderCorrupt(p, f"{p}: entry {key!r} has an invalid shape {shape}: {recover}")
+    if layout is None:
+        if nbytes > MAX_ENTRY_BYTES:
+            raise RunFolderCorrupt(p, f"{p}: entry {key!r} must be at most {MAX_ENTRY_BYTES >> 20} MiB; it declares "
+                                      f"shape {shape} of {dtype} ({_size(nbytes)}): {recover}")
+        return nbytes
+    expected = layout.expected()
+    if key not in expected:
+        raise RunFolderCorrupt(p, f"{p} must hold only the entries of a trial ({', '.join(expected)}); it holds "
+                                  f"{key!r}: {recover}")
+    want, kind = expected[key]
+    from hil.campaign.records import MAX_POINTS
+
+    bound = MAX_POINTS if key == "beam_points" else layout.max_theta
+    if kind == "U":
+        ok = dtype.kind == "U" and shape == () and dtype.itemsize <= 4 * MAX_REASON_CHARS
+        need = f"a text scalar of at most {MAX_REASON_CHARS} characters"
+    else:
+        ok = dtype == _KINDS[kind][0] and _shape_ok(shape, want, bound)
+        need = f"{_KINDS[kind][1]} of shape ({', '.join('n' if w is None else str(w) for w in want)}{',' if len(want) == 1 else ''})"
+    if not ok:
+        raise RunFolderCorrupt(p, f"{p}: entry {key!r} must be {need} (the scenario's {layout.n_samples} samples, "
+                                  f"{layout.n_axes} axes); it declares {dtype} of shape {shape} ({_size(nbytes)}): "
+                                  f"{recover}")
+    return nbytes
+
+
+def _size(n: int) -> str:
+    for unit, k in (("GiB", 30), ("MiB", 20), ("KiB", 10)):
+        if n >= 1 << k:
+            return f"{n / (1 << k):.1f} {unit}"
+    return f"{n} B"
+
+
+def read_checked_npz(path: str | Path, layout: Any = None) -> dict[str, np.ndarray]:
+    """The arrays of a trial file, each checked against ``layout`` before it is read into memory.
+
+    For every entry of the zip: the name is ``KEY.npy`` and appears once; its ``.npy`` header is
+    read (not the data); its dtype and shape are those of ``layout.expected()`` (or, without a
+    layout, it is at most :data:`MAX_ENTRY_BYTES`); the zip's declared uncompressed size equals
+    the header plus the shape's bytes. Only then is the entry read, from a stream that the zip
+    bounds to that size (and whose CRC it checks). Nothing is allocated beyond what the layout
+    allows.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.npz`` file.
+    layout : TrialLayout, optional
+        :class:`hil.campaign.records.TrialLayout`.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    RunFolderCorrupt
+        One line naming the file, the entry, what was expected and what it declares.
+    """
+    import zipfile
+
+    p = Path(path)
+    out: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(p) as zf:
+            infos = zf.infolist()
+            limit = 64 if layout is None else len(layout.expected())
+            if len(infos) > limit:
+                raise RunFolderCorrupt(p, f"{p} must hold at most {limit} entries; it holds {len(infos)}: delete "
+                                          f"{p.name} and the trial files after it, then resume")
+            plan = []
+            for info in infos:
+                key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                if not info.filename.endswith(".npy") or key in (k for k, _, _ in plan):
+                    raise RunFolderCorrupt(p, f"{p} must hold each entry once as KEY.npy; it holds "
+                                              f"{info.filename!r} {'twice' if info.filename.endswith('.npy') else ''}"
+                                              f": delete {p.name} and the trial files after it, then resume")
+                with zf.open(info) as f:
+                    shape, fortran, dtype, head = _npy_header(f)
+                nbytes = _check_entry(p, key, shape, dtype, layout)
+                if info.file_size != head + nbytes:
+                    raise RunFolderCorrupt(p, f"{p}: entry {key!r} must store {head + nbytes} bytes for its shape "
+                                              f"{shape} of {dtype}; the zip declares {info.file_size}: delete "
+                                              f"{p.name} and the trial files after it, then resume")
+                plan.append((key, info, nbytes))
+            for key, info, _ in plan:
+                with zf.open(info) as f:
+                    out[key] = np.lib.format.read_array(f, allow_pickle=False)
+    except (FileNotFoundError, RunFolderCorrupt):
+        raise
+    except Exception as exc:  # BadZipFile, zlib.error, ValueError, EOFError, OSError, ...
+        raise RunFolderCorrupt(p, f"{p} must be a complete numpy .npz file; reading it failed "
+                                  f"({type(exc).__name__}: {exc}): delete {p.name} and the trial files after it, "
+                                  "then resume") from None
+    return out
+
+
 # --------------------------------------------------------------------------- the run folder
 
 
@@ -340,8 +473,9 @@ class RunFolder:
     SCENARIO_NAME = "scenario.json"
     SUMMARY_NAME = "summary.json"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, layout: Any = None) -> None:
         self.path = Path(path)
+        self.layout = layout  # hil.campaign.records.TrialLayout: the shapes of the trial arrays (trial_layout())
         self._lock_fd: int | None = None
         self._sync: threading.Thread | None = None  # the last group's sync (write_trial_group)
         self._sync_error: BaseException | None = None
@@ -601,7 +735,9 @@ class RunFolder:
 
         Checks, in order: ``scenario.json`` parses and matches the hash recorded in
         ``run.json`` at creation (and ``scenario``, when given); every trial file from
-        ``trial_000.npz`` on is readable in full, holds :data:`REQUIRED_TRIAL_KEYS`, and
+        ``trial_000.npz`` on has the entries of :meth:`trial_layout` (dtype, shape and size
+        checked from each entry's header before it is read, :func:`read_checked_npz`), is
+        readable in full, holds :data:`REQUIRED_TRIAL_KEYS`, and
         stores its own index; ``theta`` of trial j equals ``theta_next`` of trial j-1
         exactly; no trial file follows a gap; ``trials.jsonl`` and ``summary.json``, when
         present, parse. Nothing is modified. A folder without ``run.json`` (made before
@@ -680,10 +816,7 @@ class RunFolder:
 
     def _checked_trial(self, j: int, p: Path) -> dict[str, np.ndarray]:
         recover = f"delete {p.name} and the trial files after it, then resume"
-        try:
-            data = self.read_trial(j)  # reads every entry: zip CRCs and sizes are checked
-        except RunFolderCorrupt as exc:
-            raise RunFolderCorrupt(p, f"{exc}; {recover}") from None
+        data = self.read_trial(j)  # every entry: header checked first, then zip CRCs and sizes
         missing = [k for k in REQUIRED_TRIAL_KEYS if k not in data]
         if missing:
             raise RunFolderCorrupt(p, f"{p} must hold {', '.join(REQUIRED_TRIAL_KEYS)}; it lacks "
@@ -801,17 +934,46 @@ class RunFolder:
             raise OSError(err.errno, f"syncing the last trial of run folder {str(self.path)!r} to disk failed: "
                                      f"{err.strerror}") from err
 
-    def read_trial(self, j: int) -> dict[str, np.ndarray]:
-        """All arrays of trial ``j`` (:class:`FileNotFoundError` if absent, :class:`RunFolderCorrupt` if unreadable)."""
-        p = self.trial_path(j)
+    def trial_layout(self) -> Any:
+        """The :class:`~hil.campaign.records.TrialLayout` the trial files are checked against.
+
+        :attr:`layout` if set (a campaign sets it from its built set-up), else the one derived
+        from ``scenario.json`` (:func:`~hil.campaign.records.layout_from_scenario`: the machine's
+        channel counts and the trial's samples), else ``None`` (no scenario: every entry is then
+        bounded by :data:`MAX_ENTRY_BYTES`).
+        """
+        if self.layout is not None:
+            return self.layout
+        from hil.campaign.records import layout_from_scenario
+
         try:
-            with np.load(p, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # BadZipFile, zlib.error, ValueError, EOFError, OSError, ...
-            raise RunFolderCorrupt(p, f"{p} must be a complete numpy .npz file; reading it failed "
-                                      f"({type(exc).__name__}: {exc})") from None
+            scenario = self.read_scenario()
+        except (FileNotFoundError, RunFolderCorrupt):
+            return None
+        try:
+            self.layout = layout_from_scenario(scenario)
+        except (ValueError, TypeError, OSError) as exc:
+            raise RunFolderCorrupt(self.scenario_path, f"{self.scenario_path} must name a machine and a trial "
+                                                       f"length the trial files can be checked against; {exc}") from None
+        return self.layout
+
+    def read_trial(self, j: int, layout: Any = None) -> dict[str, np.ndarray]:
+        """All arrays of trial ``j``, each checked against the layout before it is read.
+
+        Every entry's ``.npy`` header is read inside the zip first: its dtype and shape must be
+        those of ``layout`` (default :meth:`trial_layout`), and its stored size must match
+        them, so a file whose entry would inflate past what the scenario asks for is refused
+        without allocating it (:func:`read_checked_npz`).
+
+        Raises
+        ------
+        FileNotFoundError
+            No such trial file.
+        RunFolderCorrupt
+            Unreadable, or an entry of another shape, dtype or size (one line naming the file).
+        """
+        p = self.trial_path(j)
+        return read_checked_npz(p, layout if layout is not None else self.trial_layout())
 
     def completed_trials(self) -> list[int]:
         """Indices of the trials whose files are complete, consecutive from 0."""
