@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from hil.campaign.records import RecordError, RunRecord, read_run, same_machine, scaled_unit
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, atomic_write_bytes
 from sdff.paper.figstyle import (E_K, E_MEASURED, E_TRUE, QUANTITY_STYLE, RMS_STYLE, THETA_STYLE, paper_ref,
                                  run_style)
@@ -23,8 +24,9 @@ from sdff.paper.figstyle import (E_K, E_MEASURED, E_TRUE, QUANTITY_STYLE, RMS_ST
 __all__ = ["campaign_figures", "compare_figure", "compare_figures", "compare_labels", "compare_paths",
            "zoom_window"]
 
-AXES = ("y", "rz")
-UNITS = {"y": "m", "rz": "rad"}
+#: Points a time series is drawn with at most (min/max envelope per bin beyond it: what a
+#: 14-inch-wide figure at 110 dpi can show, about one point per pixel column).
+MAX_POINTS = 1600
 #: Width of the zoom on the last trial [s] (about 26 controller samples at 128 Hz).
 ZOOM_WIDTH = 0.2
 #: Scenario fields that tell compared runs apart (dotted paths into the scenario), in label order.
@@ -70,20 +72,15 @@ def _finite(x: np.ndarray | None) -> np.ndarray:
     return np.zeros(0) if x is None else np.asarray(x, dtype=float)[np.isfinite(x)]
 
 
-def _axes(summary: dict) -> tuple[tuple[str, ...], dict[str, str]]:
-    """The axes of a campaign and their units: those of its machine (the beam's ``(y, rz)`` by default)."""
-    trials = summary.get("trials") or []
-    names = tuple(trials[0].get("rms_ek", {})) if trials else ()
-    if not names or names == AXES:
-        return AXES, UNITS
-    from hil.model.machine import MachineError, load_machine
-
+def _record(rf: RunFolder) -> RunRecord:
+    """The run's typed summary (:func:`hil.campaign.records.read_run`); a bad one is :class:`RunFolderCorrupt`."""
     try:
-        mach = load_machine((summary.get("scenario") or {}).get("machine"))
-        units = dict(zip(mach.axis_names, mach.axis_units))
-    except (MachineError, TypeError):
-        units = {}
-    return names, {a: units.get(a, "") for a in names}
+        run = read_run(rf.path)
+    except RecordError as exc:
+        raise RunFolderCorrupt(exc.path or rf.summary_path, str(exc)) from None
+    if rf.layout is None:
+        rf.layout = run.layout
+    return run
 
 
 def _rate(t: Any) -> str:
@@ -92,16 +89,36 @@ def _rate(t: Any) -> str:
     return f"{1.0 / (t[1] - t[0]):.0f} Hz" if t.size > 1 else ""
 
 
-def _rms_table(rf: RunFolder) -> dict[str, Any]:
-    s = rf.read_summary()
-    axes, units = _axes(s)
-    out: dict[str, Any] = {"aborted": np.array([bool(t.get("aborted")) for t in s["trials"]], dtype=bool),
-                           "axes": axes, "units": units}
+def _rms_table(run: RunRecord) -> dict[str, Any]:
+    """Per-trial RMS of each view and axis, with the record's axes, units and round-off floor."""
+    out: dict[str, Any] = {"aborted": run.aborted, "axes": run.axes, "units": run.units,
+                           "floor": run.roundoff_floor()}
     for key in ("rms_ek", "rms_et", "rms_et_true"):
-        for a in axes:
-            out[f"{key}_{a}"] = np.array([np.nan if t.get(key, {}).get(a) is None else t[key][a]
-                                          for t in s["trials"]])
+        v = run.rms(key)
+        for i, a in enumerate(run.axes):
+            out[f"{key}_{a}"] = v[:, i]
     return out
+
+
+def _decimated(t: np.ndarray, y: np.ndarray, n: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` with at most about ``n`` points: the min and max of each bin, in time order
+    (what the eye sees of a dense trace; NaN gaps kept)."""
+    t, y = np.asarray(t), np.asarray(y)
+    if len(t) <= n:
+        return t, y
+    k = -(-len(t) // (n // 2))
+    m = len(t) // k * k
+    tb, yb = t[:m].reshape(-1, k), y[:m].reshape(-1, k)
+    with np.errstate(invalid="ignore"):
+        bad = np.isnan(yb).all(axis=1)
+        yf = np.where(np.isnan(yb), 0.0, yb)
+        lo, hi = np.argmin(np.where(np.isnan(yb), np.inf, yb), axis=1), np.argmax(np.where(np.isnan(yb), -np.inf, yb), axis=1)
+    rows = np.arange(len(tb))
+    first, second = np.minimum(lo, hi), np.maximum(lo, hi)
+    tt = np.stack([tb[rows, first], tb[rows, second]], axis=1).ravel()
+    yy = np.stack([yf[rows, first], yf[rows, second]], axis=1).ravel()
+    yy[np.repeat(bad, 2)] = np.nan
+    return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
 
 
 def zoom_window(t: np.ndarray, e: np.ndarray, width: float = ZOOM_WIDTH) -> tuple[float, float]:
@@ -132,33 +149,77 @@ def zoom_window(t: np.ndarray, e: np.ndarray, width: float = ZOOM_WIDTH) -> tupl
     return t0, t0 + width
 
 
-def _fit_ylim(ax, *series: np.ndarray) -> None:
-    """Fit the y axis to ``series`` (finite values only), 10 % margin; a flat series gets a unit-less pad."""
-    v = np.concatenate([_finite(s) for s in series]) if series else np.zeros(0)
-    if v.size == 0:
+def _extent(*series: np.ndarray) -> tuple[float, float] | None:
+    v = np.concatenate([_finite(x) for x in series]) if series else np.zeros(0)
+    return (float(v.min()), float(v.max())) if v.size else None
+
+
+def _fit_ylim(ax, lim: tuple[float, float] | None, scale: float = 1.0) -> None:
+    """The y axis over ``lim`` (in SI, shown times ``scale``), 10 % margin; a flat series gets a pad of its size."""
+    if lim is None:
         return
-    lo, hi = float(v.min()), float(v.max())
-    pad = 0.1 * (hi - lo) if hi > lo else max(abs(hi), 1e-12)
+    lo, hi = lim[0] * scale, lim[1] * scale
+    pad = 0.1 * (hi - lo) if hi > lo else max(abs(hi), 1e-300)
     ax.set_ylim(lo - pad, hi + pad)
 
 
-def _error_panel(ax, tr: dict[str, Any], i: int, window: tuple[float, float] | None = None) -> None:
-    """True e(t), measured e(t) (lighter) and e[k] (markers) of axis ``i``, y scale fitting true e(t) and e[k]."""
+def _true(tr: dict[str, Any], i: int) -> np.ndarray | None:
+    x = tr.get("e_fine_true")
+    return np.asarray(x[:, i]) if x is not None and np.isfinite(x[:, i]).any() else None
+
+
+def _panel_extent(tr: dict[str, Any], i: int, window: tuple[float, float] | None = None) -> tuple[float, float] | None:
+    """The y range an error panel is scaled to: the true e(t) (the measured e(t) and e[k] where no true one)."""
     tf, t = np.asarray(tr["t_fine"]), np.asarray(tr["t"])
     sel_f = slice(None) if window is None else (tf >= window[0]) & (tf <= window[1])
     sel = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
-    has_true = "e_fine_true" in tr and np.isfinite(tr["e_fine_true"][:, i]).any()
-    ax.plot(tf[sel_f], tr["e_fine"][sel_f, i], label=f"{E_MEASURED} (sensors, {_rate(tf)})", **QUANTITY_STYLE[E_MEASURED])
-    if has_true:
-        ax.plot(tf[sel_f], tr["e_fine_true"][sel_f, i], label=f"{E_TRUE} (noise-free position)",
+    true = _true(tr, i)
+    if true is not None:
+        return _extent(true[sel_f])
+    return _extent(tr["e"][sel, i], tr["e_fine"][sel_f, i])
+
+
+def _error_panel(ax, tr: dict[str, Any], i: int, window: tuple[float, float] | None = None, *,
+                 unit: str = "", floor: float = 0.0, lim: tuple[float, float] | None = None) -> str:
+    """True e(t), measured e(t) (lighter) and e[k] (markers) of axis ``i``; returns the unit shown.
+
+    The y scale fits the true e(t) (``lim`` if given: a scale shared with other panels); the
+    measured e(t) and e[k] beyond it are clipped, and the panel says so with their peak. An
+    axis whose true error is exactly zero or below ``floor`` (round-off, :func:`hil.campaign.records.roundoff_floor`)
+    says that instead of drawing noise as a signal.
+    """
+    tf, t = np.asarray(tr["t_fine"]), np.asarray(tr["t"])
+    sel_f = slice(None) if window is None else (tf >= window[0]) & (tf <= window[1])
+    sel = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
+    true = _true(tr, i)
+    lim = lim if lim is not None else _panel_extent(tr, i, window)
+    peak = max(abs(lim[0]), abs(lim[1])) if lim else 0.0
+    scale, shown = scaled_unit(unit, peak)
+    meas, ek = np.asarray(tr["e_fine"][sel_f, i]), np.asarray(tr["e"][sel, i])
+    ax.plot(*_decimated(tf[sel_f], meas * scale), label=f"{E_MEASURED} (sensors, {_rate(tf)})",
+            **QUANTITY_STYLE[E_MEASURED])
+    if true is not None:
+        ax.plot(*_decimated(tf[sel_f], true[sel_f] * scale), label=f"{E_TRUE} (noise-free position)",
                 **QUANTITY_STYLE[E_TRUE])
-    ax.plot(t[sel], tr["e"][sel, i], label=f"{E_K} ({_rate(t)})", **QUANTITY_STYLE[E_K])
-    fit = [tr["e"][sel, i]] + ([tr["e_fine_true"][sel_f, i]] if has_true else [tr["e_fine"][sel_f, i]])
-    _fit_ylim(ax, *fit)
+    ax.plot(t[sel], ek * scale, label=f"{E_K} ({_rate(t)})", **QUANTITY_STYLE[E_K])
+    _fit_ylim(ax, lim, scale)
     if window is not None:
         ax.set_xlim(*window)
+    notes = []
+    if true is not None and peak == 0.0:
+        notes.append("true error exactly 0")
+    elif true is not None and peak <= floor:
+        notes.append(f"round-off: |e| <= {peak:.1g} {unit} (< {floor:.1g} {unit}, 1e-10 of the reference)")
+    elif lim is not None and true is not None:
+        out = _extent(meas, ek)
+        if out is not None and (out[0] < lim[0] - 0.1 * (lim[1] - lim[0]) or out[1] > lim[1] + 0.1 * (lim[1] - lim[0])):
+            notes.append(f"measured e(t), e[k] clipped: {out[0] * scale:.3g} to {out[1] * scale:.3g} {shown}")
+    if notes:
+        ax.text(0.99, 0.97, "; ".join(notes), ha="right", va="top", fontsize=6.5, color="0.25",
+                transform=ax.transAxes)
     if not np.isfinite(tr["e"][:, i]).any() and not np.isfinite(tr["e_fine"][:, i]).any():
         ax.text(0.5, 0.5, "no samples before the abort", ha="center", va="center", transform=ax.transAxes)
+    return shown
 
 
 def _abort_time(tr: dict[str, Any]) -> float | None:
@@ -190,70 +251,98 @@ def _abort_lines(trials: Sequence[tuple[int, dict]]) -> str:
     return "\n".join(lines)
 
 
-def _errors_figure(plt, first: tuple[int, dict], last: tuple[int, dict], path: Path,
-                   axes: tuple[tuple[str, ...], dict[str, str]] = (AXES, UNITS)) -> Path:
-    """errors.png: first trial, last trial, and a zoom on the last trial around its largest true error."""
+def _errors_figure(plt, first: tuple[int, dict], last: tuple[int, dict], path: Path, run: RunRecord,
+                   aborted: tuple[int, dict] | None = None) -> Path:
+    """errors.png: first trial, last completed trial, and a zoom on it around its largest true error
+    (or, after an abort, the aborted trial in place of the zoom, beside the last completed one)."""
     (j0, tr0), (j1, tr1) = first, last
-    names, units = axes
+    names, units, floor = run.axes, run.units, run.roundoff_floor()
     n = len(names)
-    fig, ax = plt.subplots(n, 3, figsize=(14, 3.2 * n), squeeze=False)
+    fig, ax = plt.subplots(n, 3, figsize=(14, 3.0 * n + 0.6), squeeze=False)
     ref = tr1["e_fine_true"] if "e_fine_true" in tr1 and np.isfinite(tr1["e_fine_true"]).any() else tr1["e_fine"]
     wins = [zoom_window(np.asarray(tr1["t_fine"]), ref[:, i]) for i in range(n)]
-    for col, (j, tr) in enumerate(((j0, tr0), (j1, tr1), (j1, tr1))):
+    cols = ((j0, tr0, None), (j1, tr1, None), (aborted[0], aborted[1], None) if aborted else (j1, tr1, "zoom"))
+    for col, (j, tr, kind) in enumerate(cols):
         for i, a in enumerate(names):
-            w = wins[i] if col == 2 else None
-            _error_panel(ax[i][col], tr, i, w)
+            w = wins[i] if kind == "zoom" else None
+            shown = _error_panel(ax[i][col], tr, i, w, unit=units[a], floor=floor)
             _abort_marks(ax[i][col], tr, w)
-            zoom = f", zoom {w[0]:.2f}-{w[1]:.2f} s" if w else ""
-            ax[i][col].set_title(f"trial {j}{zoom}: {a}", fontsize=9, loc="left")
+            what = (f", zoom {w[0]:.2f}-{w[1]:.2f} s" if w else
+                    ", aborted" if bool(tr.get("aborted", False)) else ", last completed" if col == 1 else "")
+            ax[i][col].set_title(f"trial {j}{what}: e_{a} [{shown}]", fontsize=9, loc="left")
             ax[i][col].set_xlabel("time in trial [s]", fontsize=8)
             ax[i][col].grid(alpha=0.3)
             ax[i][col].tick_params(labelsize=8)
-        for i, a in enumerate(names):
-            ax[i][col].set_ylabel(f"e_{a} [{units[a]}]") if col == 0 else None
-    handles, labels = ax[0][2].get_legend_handles_labels()
+    handles, labels = ax[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper right", ncol=3, fontsize=8, frameon=False)
-    fig.suptitle(f"Tracking error, first and last trial ({paper_ref('errors')})", x=0.01, ha="left", fontsize=11)
-    note = _abort_lines((first, last))
+    fig.suptitle(f"Tracking error, first and last trial ({paper_ref('errors')}), {run.machine.name}", x=0.01,
+                 ha="left", fontsize=11)
+    note = _abort_lines((first, last) + ((aborted,) if aborted else ()))
+    h = 3.0 * n + 0.6
     if note:
-        fig.text(0.01, 0.94, note, color="darkred", fontsize=8, va="top")
-    k = 6.4 / (3.2 * n)  # the margins in inches of the beam's two-axis figure
-    top = 1 - (0.12 + 0.025 * (note.count("\n") + 1 if note else 0)) * k
-    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.08 * k, top=top, wspace=0.28, hspace=0.42)
+        fig.text(0.01, 1 - 0.42 / h, note, color="darkred", fontsize=8, va="top")
+    top = 1 - (0.75 + 0.16 * (note.count("\n") + 1 if note else 0)) / h
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.5 / h, top=top, wspace=0.22, hspace=0.55)
     out = _save(fig, path)
     plt.close(fig)
     return out
 
 
 def _rms_panel(ax, tab: dict[str, np.ndarray], a: str, index: int | None = None, label: str = "") -> None:
-    """RMS e[k], e(t) measured and e(t) true per trial of one axis; aborted trials marked with a cross."""
+    """RMS e[k], e(t) measured and e(t) true per trial of one axis; aborted trials marked with a cross.
+
+    Log scale; an axis whose every RMS is exactly zero gets a linear axis and says so (nothing can be
+    log-scaled there), and values below the round-off floor are shaded as such.
+    """
     n = np.arange(len(tab[f"rms_ek_{a}"]))
     prefix = f"{label} " if label else ""
+    unit = tab.get("units", {}).get(a, "")
+    drawn = False
     for key, q in (("rms_ek", E_K), ("rms_et", E_MEASURED), ("rms_et_true", E_TRUE)):
         v = tab[f"{key}_{a}"]
         if not (np.isfinite(v) & (v > 0)).any():
             continue
         style = RMS_STYLE[q] if index is None else run_style(index, q, rms=True)
-        ax.semilogy(n, np.where(v > 0, v, np.nan), label=f"{prefix}RMS {q}", **style)
-    if tab["aborted"].any():
+        ax.plot(n, np.where(v > 0, v, np.nan), label=f"{prefix}RMS {q}", **style)
+        drawn = True
+    if drawn and tab["aborted"].any():
         k = np.flatnonzero(tab["aborted"])
         v = tab[f"rms_ek_{a}"][k]
-        ax.semilogy(k, np.where(np.isfinite(v) & (v > 0), v, np.nan), "x", color="darkred", ms=8,
-                    label=f"{prefix}aborted (RMS of the samples before the abort)")
+        ax.plot(k, np.where(np.isfinite(v) & (v > 0), v, np.nan), "x", color="darkred", ms=8,
+                label=f"{prefix}aborted (RMS of the samples before the abort)")
     ax.set_xlabel("trial")
-    ax.set_ylabel(f"RMS {a} [{tab.get('units', UNITS).get(a, '')}]")
+    ax.set_ylabel(f"RMS e_{a} [{unit}]")
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    if not drawn:
+        if not ax.get_lines():
+            ax.text(0.5, 0.5, f"{prefix}error exactly 0 on every trial", ha="center", va="center",
+                    transform=ax.transAxes, fontsize=8)
+            ax.set_yticks([])
+            ax.set_xlim(-0.5, max(0.5, len(n) - 0.5))
+        ax.grid(alpha=0.3)
+        return
+    ax.set_yscale("log")
     _lean_log_axis(ax)
+    floor = float(tab.get("floor", 0.0))
+    if floor > 0:
+        lo = ax.get_ylim()[0]
+        if lo < floor:
+            ax.axhspan(lo, floor, color="0.9", zorder=0)
+            ax.text(0.01, 0.02, f"round-off (< {floor:.0e} {unit})", transform=ax.transAxes, fontsize=7,
+                    color="0.35")
 
 
 def _rms_figure(plt, tabs: Sequence[tuple[str, dict]], path: Path, title: str) -> Path:
     """RMS per trial, one panel per axis; one run (quantity colours) or several (run colours)."""
-    axes = tabs[0][1].get("axes", AXES) if tabs else AXES
-    fig, ax = plt.subplots(1, len(axes), figsize=(5.5 * len(axes), 4.4), squeeze=False)
+    axes = tabs[0][1]["axes"]
+    fig, ax = plt.subplots(1, len(axes), figsize=(max(7.0, 4.6 * len(axes)), 4.4), squeeze=False)
     ax = ax[0]
     for i, a in enumerate(axes):
         for idx, (label, tab) in enumerate(tabs):
             _rms_panel(ax[i], tab, a, None if len(tabs) == 1 else idx, label if len(tabs) > 1 else "")
-        ax[i].set_title(f"{a}", fontsize=9, loc="left")
+        ax[i].set_title(f"{a} [{tabs[0][1]['units'].get(a, '')}]", fontsize=9, loc="left")
     handles, labels = ax[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(3, max(1, len(labels))), fontsize=7, frameon=False)
     fig.suptitle(f"{title} ({paper_ref('rms')})", x=0.01, ha="left", fontsize=11)
@@ -287,27 +376,40 @@ def _theta_grid(plt, names: Sequence[str], units: dict[str, str]):
     return fig, ax, panels, rows
 
 
-def _parameters_figure(plt, runs: Sequence[tuple[str, dict]], path: Path, title: str) -> Path:
-    """theta per trial, one panel per parameter that is non-zero in some run."""
+def _parameters_figure(plt, runs: Sequence[tuple[str, RunRecord]], path: Path, title: str) -> Path:
+    """theta per trial, one panel per parameter that is non-zero in some run, with a dashed line at the
+    physical value where the machine's nominal model gives one (:class:`hil.campaign.records.ParameterRecord`)."""
     names: list[str] = []
     units: dict[str, str] = {}
-    for _, s in runs:
-        units.update(s.get("units", {}))
-        for t in s["trials"]:
-            names += [n for n, v in t["theta"].items() if v != 0 and n not in names]
+    physical: dict[str, float] = {}
+    for _, r in runs:
+        units.update(r.parameter_units)
+        th = r.theta()
+        for k, p in enumerate(r.parameters):
+            if p.physical is not None:
+                physical.setdefault(p.name, p.physical)
+            if th.size and np.any(th[:, k] != 0) and p.name not in names:
+                names.append(p.name)
     fig, ax, panels, rows = _theta_grid(plt, names, units)
     for a_, n in zip(panels, names):
-        for idx, (label, s) in enumerate(runs):
-            vals = [t["theta"].get(n, np.nan) for t in s["trials"]]
+        for idx, (label, r) in enumerate(runs):
+            if n not in r.parameter_names:
+                continue
+            vals = r.theta()[:, r.parameter_names.index(n)]
             style = THETA_STYLE if len(runs) == 1 else {**THETA_STYLE, "color": run_style(idx, E_K)["color"]}
             a_.plot(vals, label=label or None, **style)
+        if n in physical:
+            a_.axhline(physical[n], color="0.3", lw=1, ls="--", zorder=1)
+            a_.text(0.99, 0.03, f"nominal {physical[n]:.4g}", ha="right", va="bottom", fontsize=6, color="0.3",
+                    transform=a_.transAxes)
     if not names:
         ax[0][0].axis("on")
         ax[0][0].text(0.5, 0.5, "no non-zero parameters", ha="center", va="center", transform=ax[0][0].transAxes)
     elif len(runs) > 1:
         handles, labels = panels[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="lower center", ncol=min(3, len(labels)), fontsize=7, frameon=False)
-    fig.suptitle(f"{title} ({paper_ref('parameters')})", x=0.01, ha="left", fontsize=11)
+    note = " (dashed: the machine's nominal rigid-body value)" if physical.keys() & set(names) else ""
+    fig.suptitle(f"{title} ({paper_ref('parameters')}){note}", x=0.01, ha="left", fontsize=11)
     h = 2.5 * rows + 0.9
     bottom = (0.55 + (0.25 * -(-len(runs) // 3) if len(runs) > 1 else 0)) / h
     fig.subplots_adjust(left=0.07, right=0.98, bottom=bottom, top=1 - 0.6 / h, wspace=0.4, hspace=0.75)
@@ -319,31 +421,40 @@ def _parameters_figure(plt, runs: Sequence[tuple[str, dict]], path: Path, title:
 def campaign_figures(run_dir: str | Path) -> list[Path]:
     """Write ``errors.png``, ``rms.png`` and ``parameters.png`` into ``RUN_DIR/figures``.
 
-    ``errors.png``: the first and last trial and a :data:`ZOOM_WIDTH` zoom on the last one
-    (true e(t) main trace, measured e(t) lighter, e[k] markers; an aborted trial says why);
-    ``rms.png``: RMS per trial of e[k] and both e(t) (aborted trials crossed);
-    ``parameters.png``: every parameter that is non-zero in some trial. Nothing is written
-    if no trial completed.
+    ``errors.png``: the first trial, the last completed trial and a :data:`ZOOM_WIDTH` zoom on it
+    (true e(t) main trace and the scale, measured e(t) lighter and clipped, e[k] markers); when the
+    campaign's last trial aborted, that trial in place of the zoom (it says why);
+    ``rms.png``: RMS per trial of e[k] and both e(t) (aborted trials crossed, round-off shaded);
+    ``parameters.png``: every parameter that is non-zero in some trial, with its nominal value.
+    Axes, units and parameters come from the run record (:mod:`hil.campaign.records`). Nothing
+    is written if no trial completed.
     """
     plt = _plt()
     rf = RunFolder(run_dir)
     done = rf.completed_trials()
     if not done:
         return []
+    run = _record(rf)
     out = rf.figures_dir
     out.mkdir(parents=True, exist_ok=True)
-    s = rf.read_summary()
-    paths = [_errors_figure(plt, (done[0], rf.read_trial(done[0])), (done[-1], rf.read_trial(done[-1])),
-                            out / "errors.png", _axes(s)),
-             _rms_figure(plt, [("", _rms_table(rf))], out / "rms.png", "RMS of the tracking error per trial")]
-    if any(v != 0 for t in s["trials"] for v in t["theta"].values()):
-        paths.append(_parameters_figure(plt, [("", s)], out / "parameters.png", "Feedforward parameters per trial"))
+    aborted = {t.trial for t in run.trials if t.aborted}
+    good = [j for j in done if j not in aborted]
+    last_j = done[-1]
+    last = (last_j, rf.read_trial(last_j))
+    extra = None
+    if last_j in aborted and good:
+        extra, last = last, (good[-1], rf.read_trial(good[-1]))
+    first = (done[0], rf.read_trial(done[0])) if done[0] != last[0] else last
+    paths = [_errors_figure(plt, first, last, out / "errors.png", run, extra),
+             _rms_figure(plt, [("", _rms_table(run))], out / "rms.png", "RMS of the tracking error per trial")]
+    if run.parameters and np.any(run.theta() != 0):
+        paths.append(_parameters_figure(plt, [("", run)], out / "parameters.png", "Feedforward parameters per trial"))
     return paths
 
 
 def compare_figure(run_dirs: Sequence[str | Path], labels: Sequence[str], out: str | Path) -> Path:
     """RMS e[k] and e(t) per trial of several runs side by side (cf. Figs. 12, 15, 18, 21)."""
-    tabs = [(lab, _rms_table(RunFolder(rd))) for rd, lab in zip(run_dirs, labels)]
+    tabs = [(lab, _rms_table(_record(RunFolder(rd)))) for rd, lab in zip(run_dirs, labels)]
     return _rms_figure(_plt(), tabs, Path(out), "RMS of the tracking error per trial")
 
 
@@ -399,11 +510,11 @@ def compare_paths(out: str | Path) -> dict[str, Path]:
             "parameters": out.with_name(f"{stem}_parameters{suffix}")}
 
 
-def _last_trial(rf: RunFolder, summary: dict) -> tuple[int, dict[str, np.ndarray]] | None:
-    good = [t["trial"] for t in summary["trials"] if not t["aborted"]]
-    if not good:
+def _last_trial(rf: RunFolder, run: RunRecord) -> tuple[int, dict[str, np.ndarray]] | None:
+    last = run.last_completed()
+    if last is None:
         return None
-    j = int(good[-1])
+    j = last.trial
     p = rf.trial_path(j)
     try:
         data = rf.read_trial(j)
@@ -418,32 +529,38 @@ def _last_trial(rf: RunFolder, summary: dict) -> tuple[int, dict[str, np.ndarray
 
 
 def _compare_errors_figure(plt, runs: Sequence[dict], path: Path) -> Path:
-    """The last completed trial of each run: one row per run and axis, each on its own scale.
+    """The last completed trial of each run: one row per run, one column per axis, one scale per axis.
 
-    Runs that differ by orders of magnitude (diagonal vs full structure in rz) stay readable:
-    no run lies flat at 0 on another run's scale.
+    Every run's panel of an axis has the same y range (the union of the runs' true e(t)), so a
+    run ten times better looks ten times smaller; a measured trace beyond it is clipped and says so.
     """
     shown = [r for r in runs if r["last"] is not None]
-    nrows = max(1, len(shown))
-    fig, ax = plt.subplots(nrows, 2, figsize=(12, 1.9 * nrows + 1.2), squeeze=False, sharex=True)
+    rec: RunRecord = runs[0]["record"]
+    axes, units, floor = rec.axes, rec.units, max(r["record"].roundoff_floor() for r in runs)
+    nrows, ncols = max(1, len(shown)), len(axes)
+    h = 1.9 * nrows + 1.2
+    fig, ax = plt.subplots(nrows, ncols, figsize=(max(7.0, 5.5 * ncols), h), squeeze=False, sharex=True)
+    lims = []
+    for i in range(ncols):
+        ext = [e for e in (_panel_extent(r["last"][1], i) for r in shown) if e is not None]
+        lims.append((min(e[0] for e in ext), max(e[1] for e in ext)) if ext else None)
     for row, r in enumerate(shown):
         j, tr = r["last"]
-        for i, a in enumerate(AXES):
-            _error_panel(ax[row][i], tr, i)
-            ax[row][i].set_title(f"{r['label']}, trial {j}: {a} [{UNITS[a]}]", fontsize=8, loc="left")
+        for i, a in enumerate(axes):
+            shown_unit = _error_panel(ax[row][i], tr, i, unit=units[a], floor=floor, lim=lims[i])
+            ax[row][i].set_title(f"{r['label']}, trial {j}: {a} [{shown_unit}]", fontsize=8, loc="left")
             ax[row][i].grid(alpha=0.3)
             ax[row][i].tick_params(labelsize=7)
             ax[row][i].yaxis.get_offset_text().set_fontsize(7)
     if not shown:
         ax[0][0].text(0.5, 0.5, "no completed trial in any run", ha="center", va="center",
                       transform=ax[0][0].transAxes)
-    for i in range(2):
+    for i in range(ncols):
         ax[-1][i].set_xlabel("time in trial [s]")
     handles, labels = ax[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper right", ncol=3, fontsize=8, frameon=False)
-    fig.suptitle(f"Tracking error of each run's last completed trial ({paper_ref('errors')})", x=0.01, ha="left",
-                 fontsize=11)
-    h = 1.9 * nrows + 1.2
+    fig.suptitle(f"Tracking error of each run's last completed trial, one scale per axis ({paper_ref('errors')})",
+                 x=0.01, ha="left", fontsize=11)
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.5 / h, top=1 - 0.75 / h, hspace=0.55, wspace=0.2)
     out = _save(fig, path)
     plt.close(fig)
@@ -459,7 +576,7 @@ def compare_figures(run_dirs: Sequence[str | Path], labels: Sequence[str], out: 
     * ``rms``: RMS e[k] and both e(t) per trial, colour per run, marker per quantity
       (cf. Figs. 12, 15, 18, 21);
     * ``errors``: true e(t), measured e(t) and e[k] of each run's last completed trial, one
-      row per run on its own scale (cf. Figs. 11, 14, 17, 20);
+      row per run, one scale per axis shared by the runs (cf. Figs. 11, 14, 17, 20);
     * ``parameters``: every parameter that is non-zero in some run, per trial, one line per
       run (cf. Figs. 13, 16, 19, 22).
 
@@ -481,18 +598,23 @@ def compare_figures(run_dirs: Sequence[str | Path], labels: Sequence[str], out: 
     ------
     RunFolderCorrupt
         A summary or trial file is unreadable or lacks keys (names the file, how to recover).
+    ValueError
+        The runs are of different machines (one line naming them).
     """
     runs = []
     for rd, lab in zip(run_dirs, labels):
         rf = RunFolder(rd)
-        s = rf.read_summary()
-        runs.append({"label": lab, "rms": _rms_table(rf), "summary": s, "last": _last_trial(rf, s)})
+        rec = _record(rf)
+        runs.append({"label": lab, "rms": _rms_table(rec), "record": rec, "last": _last_trial(rf, rec)})
+    mismatch = same_machine([r["record"] for r in runs])
+    if mismatch:
+        raise ValueError(mismatch)
     plt = _plt()
     paths = compare_paths(out)
     return {
         "rms": _rms_figure(plt, [(r["label"], r["rms"]) for r in runs], paths["rms"],
                            "RMS of the tracking error per trial"),
         "errors": _compare_errors_figure(plt, runs, paths["errors"]),
-        "parameters": _parameters_figure(plt, [(r["label"], r["summary"]) for r in runs], paths["parameters"],
+        "parameters": _parameters_figure(plt, [(r["label"], r["record"]) for r in runs], paths["parameters"],
                                          "Feedforward parameters per trial"),
     }

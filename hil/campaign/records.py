@@ -37,7 +37,7 @@ import numpy as np
 
 __all__ = ["RECORD_VERSION", "ROUNDOFF_RELATIVE", "Quantity", "MachineRecord", "TrialLayout", "ParameterRecord",
            "TrialEntry", "RunRecord", "RecordError", "machine_record", "layout_from_setup", "run_from_dict",
-           "trial_entry", "read_run", "layout_from_scenario", "MAX_SAMPLES", "MAX_POINTS", "same_machine", "roundoff_floor", "format_value", "scaled_unit"]
+           "trial_entry", "read_run", "layout_from_scenario", "MAX_SAMPLES", "MAX_POINTS", "same_machine", "roundoff_floor", "format_value", "format_rms", "scaled_unit"]
 
 #: The version of the run records this code writes (1: the untyped summary before it).
 RECORD_VERSION: int = 2
@@ -611,7 +611,7 @@ def same_machine(runs: Sequence[RunRecord]) -> str | None:
     return None
 
 
-_PREFIXES = ((1e-9, "n"), (1e-6, "µ"), (1e-3, "m"), (1.0, ""))
+_PREFIXES = ((1e-15, "f"), (1e-12, "p"), (1e-9, "n"), (1e-6, "µ"), (1e-3, "m"), (1.0, ""))
 
 
 def scaled_unit(unit: str, peak: float) -> tuple[float, str]:
@@ -635,3 +635,8 @@ def format_value(v: float) -> str:
     if isinstance(v, int):
         return str(v)
     return f"{v:.6g}"
+
+
+def format_rms(v: float | None, unit: str) -> str:
+    """``"1.234e-06 m"`` (``"-"`` for no value)."""
+    return "-" if v is None else f"{v:.4e} {unit}".rstrip()

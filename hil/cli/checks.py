@@ -364,8 +364,8 @@ def check_rerun_save(rerun_mode: str) -> None:
         check_out_file(rerun_mode[len("save="):], "--rerun save=PATH")
 
 
-def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
-    """A run folder's summary for ``hil compare``, checked for the keys compare reads.
+def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> Any:
+    """A run folder's typed summary for ``hil compare`` (:func:`hil.campaign.records.read_run`).
 
     Parameters
     ----------
@@ -376,49 +376,28 @@ def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
 
     Returns
     -------
-    dict
-        The summary; every trial has ``rms_ek``, ``rms_et`` (``y``, ``rz``), ``theta``, ``aborted``.
+    RunRecord
+        The summary with its machine, layout, parameters and trials (a summary of record
+        version 1 migrated).
 
     Raises
     ------
     RunFolderProblem
-        Exit 4: missing, not a run folder, or ``summary.json`` corrupt, truncated or lacking keys
-        (the message names the file and how to recover).
+        Exit 4: missing, not a run folder, or ``summary.json`` corrupt, truncated, malformed or
+        unreadable here (the message names the file and how to recover).
     """
-    from hil.campaign.runfolder import RunFolder, RunFolderCorrupt
+    from hil.campaign.records import RecordError, read_run
 
     if not run_dir.is_dir():
         raise RunFolderProblem(f"{name} must be a campaign run folder; got {str(run_dir)!r} "
                                f"({'a file' if run_dir.exists() else 'no such folder'})")
-    rf = RunFolder(run_dir)
     try:
-        s = rf.read_summary()
+        return read_run(run_dir)
     except FileNotFoundError:
         raise RunFolderProblem(f"{name} must be a campaign run folder with summary.json; got {str(run_dir)!r}, "
                                "which has none") from None
-    except RunFolderCorrupt as exc:
+    except RecordError as exc:
         raise RunFolderProblem(str(exc)) from None
-    recover = f"delete it and run hil campaign --resume {run_dir} to rebuild it from the trial files"
-    try:
-        sc = s["scenario"]
-        for k in ("structure", "differentiator"):
-            if not isinstance(sc[k], str):
-                raise TypeError(f"scenario.{k} is not a string")
-        float(sc["sensor"]["quantization"])
-        for j, t in enumerate(s["trials"]):
-            for k in ("rms_ek", "rms_et"):
-                for a in ("y", "rz"):
-                    v = t[k][a]
-                    if v is not None:
-                        float(v)
-            if not isinstance(t["theta"], dict):
-                raise TypeError(f"trials[{j}].theta is not an object")
-            bool(t["aborted"])
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        what = f"lacks {exc}" if isinstance(exc, KeyError) else f"is malformed ({exc})"
-        raise RunFolderProblem(f"{rf.summary_path} must hold the campaign's scenario and per-trial RMS, theta and "
-                               f"aborted; it {what}: {recover}") from None
-    return s
 
 
 #: Seconds ``hil sweep --scheduler`` waits for the scheduler to accept a connection.

@@ -102,16 +102,17 @@ def _default_trial(feedforward, structure, differentiator, sensor, profile, plan
     return summary
 
 
-def _print_trial(summary: dict, with_theta: bool) -> None:
-    """The human-readable output of ``hil trial``: RMS per axis, where theta came from, an abort."""
-    beam = tuple(summary["rms_ek"]) == ("y", "rz")
-    for key, what in (("rms_ek", "RMS e[k] (128 Hz)" if beam else "RMS e[k]"),
-                      ("rms_et", "RMS e(t) measured (1024 Hz)" if beam else "RMS e(t) measured"),
-                      ("rms_et_true", "RMS e(t) true")):
-        if beam and summary.get(key) and summary[key].get("y") is not None:
-            click.echo(f"{what}: y = {summary[key]['y']:.4e} m, rz = {summary[key]['rz']:.4e} rad")
-        elif not beam and summary.get(key) and None not in summary[key].values():
-            click.echo(f"{what}: " + ", ".join(f"{a} = {v:.4e}" for a, v in summary[key].items()))
+def _print_trial(summary: dict, with_theta: bool, units: dict[str, str] | None = None) -> None:
+    """The human-readable output of ``hil trial``: RMS per axis with the machine's units (``units``:
+    axis -> unit, in the machine's axis order), where theta came from, an abort."""
+    from hil.campaign.records import format_rms
+
+    axes = list(units) if units else list(summary["rms_ek"])
+    for key, what in (("rms_ek", "RMS e[k]"), ("rms_et", "RMS e(t) measured"), ("rms_et_true", "RMS e(t) true")):
+        vals = summary.get(key) or {}
+        if any(vals.get(a) is not None for a in axes):
+            click.echo(f"{what}: " + ", ".join(f"{a} = {format_rms(vals.get(a), (units or {}).get(a, ''))}"
+                                               for a in axes))
     if with_theta:
         src = summary["theta_from"]
         click.echo(f"theta from {src['run_dir']} (trial {src['trial']}, learner {src['learner']}): "
@@ -119,6 +120,24 @@ def _print_trial(summary: dict, with_theta: bool) -> None:
         click.echo(f"run folder: {summary['run_dir']}")
     if summary["aborted"]:
         click.echo(f"ABORTED: {summary['abort_reason']}")
+
+
+def _trial_units(machine: str | None, mparams: dict, theta_from: Path | None) -> dict[str, str]:
+    """Axis -> unit of the machine a trial ran on (the campaign's for --theta-from), in axis order."""
+    from hil.model.machine import MachineError, load_machine
+
+    if theta_from is not None:
+        from hil.campaign.records import RecordError, read_run
+
+        try:
+            return read_run(theta_from).units
+        except (RecordError, FileNotFoundError):
+            return {}
+    try:
+        m = load_machine(machine, mparams or None)
+    except (MachineError, TypeError, ValueError):
+        return {}
+    return dict(zip(m.axis_names, m.axis_units))
 
 
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
@@ -187,7 +206,7 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
     if as_json:
         emit_json(summary)
     else:
-        _print_trial(summary, theta_from is not None)
+        _print_trial(summary, theta_from is not None, _trial_units(machine, mparams, theta_from))
     if summary["aborted"]:
         sys.exit(EXIT_ABORT)
 
@@ -320,46 +339,36 @@ def _key_values(items: tuple[str, ...], flag: str) -> dict[str, float]:
     return out
 
 
-def _axis_units(scenario: dict | None) -> dict:
-    """The units of the axes of a scenario's machine (empty if it cannot be read)."""
-    from hil.model.machine import MachineError, load_machine
-
-    try:
-        m = load_machine((scenario or {}).get("machine"))
-    except (MachineError, TypeError):
-        return {}
-    return dict(zip(m.axis_names, m.axis_units))
-
-
 def _summary_table(summary: dict) -> str:
     """The RMS table (one header line, units in it) and the learned parameters (only when some are non-zero).
 
-    An aborted trial's RMS covers only the samples before the abort: it is marked ``*`` and
+    Axes, units and parameters come from the run record (:mod:`hil.campaign.records`). An
+    aborted trial's RMS covers only the samples before the abort: it is marked ``*`` and
     the abort reason follows the table.
     """
-    trials = summary["trials"]
-    axes = list(trials[0]["rms_ek"]) if trials else ["y", "rz"]
-    units = {"y": "m", "rz": "rad"} if axes == ["y", "rz"] else _axis_units(summary.get("scenario"))
-    cols = tuple(f"{w} {a} [{units.get(a, '?')}]" for a in axes for w in ("e[k]", "e(t)"))
+    from hil.campaign.records import run_from_dict
+
+    run = run_from_dict(summary)
+    axes, units = run.axes, run.units
+    cols = tuple(f"{w} {a} [{units.get(a, '')}]" for a in axes for w in ("e[k]", "e(t)"))
     lines = ["RMS tracking error per trial (trials numbered from 0)",
              f"{'trial':>5} " + " ".join(f"{c:>13}" for c in cols)]
     notes = []
-    for t in summary["trials"]:
-        mark = "*" if t["aborted"] else " "
-        vals = tuple(t[m][a] for a in axes for m in ("rms_ek", "rms_et"))
-        lines.append(f"{t['trial']:5d} " + " ".join(f"{_fmt(v) + mark:>13}" for v in vals))
-        if t["aborted"]:
-            notes.append(f"  * trial {t['trial']} aborted ({t.get('abort_reason') or 'no reason recorded'}): "
+    for t in run.trials:
+        mark = "*" if t.aborted else " "
+        vals = tuple(v for i in range(len(axes)) for v in (t.rms_ek[i], t.rms_et[i]))
+        lines.append(f"{t.trial:5d} " + " ".join(f"{_fmt(v) + mark:>13}" for v in vals))
+        if t.aborted:
+            notes.append(f"  * trial {t.trial} aborted ({t.abort_reason or 'no reason recorded'}): "
                          "RMS of the samples before the abort")
     lines += notes
-    last = summary["trials"][-1]["theta"] if summary["trials"] else {}
-    if any(v != 0.0 for v in last.values()):
-        units = summary.get("units", {})
+    last = run.trials[-1].theta if run.trials else ()
+    if any(v != 0.0 for v in last):
         lines.append("")
         lines.append(f"{'parameter':>10} {'value':>12}  unit   (used in the last trial)")
-        for name, v in last.items():
+        for p, v in zip(run.parameters, last):
             if v != 0.0:
-                lines.append(f"{'theta_' + name:>10} {v:12.5e}  {units.get(name, '')}")
+                lines.append(f"{'theta_' + p.name:>10} {v:12.5e}  {p.unit}")
     learner = summary.get("learner") or {}
     if learner.get("reference_specific"):
         lines.append(f"learner {learner['name']}: {learner['note']}")
@@ -534,20 +543,30 @@ def compare(run_dirs, out_file, force, as_json) -> None:
     Trials are numbered from 0.
     """
     from hil.campaign.figures import compare_figures, compare_labels, compare_paths
+    from hil.campaign.records import same_machine
 
-    summaries = [checks.read_run_summary(rd) for rd in run_dirs]
+    records = [checks.read_run_summary(rd) for rd in run_dirs]
+    mismatch = same_machine(records)
+    if mismatch:
+        raise BadInput(mismatch)
     out = out_file or Path(run_dirs[0]).parent / "compare.png"
     for p in (out, *compare_paths(out).values()):
         check_out_file(p, "--out", force=force)
+    axes, units = records[0].axes, records[0].units
     rows = []
-    for rd, s in zip(run_dirs, summaries):
-        sc = s["scenario"]
-        good = [t for t in s["trials"] if not t["aborted"]]
-        last = good[-1] if good else None
-        rows.append({"run_dir": str(rd), "structure": sc["structure"], "differentiator": sc["differentiator"],
-                     "quantization": sc["sensor"]["quantization"], "trials": len(s["trials"]), "status": s["status"],
-                     "final_rms_ek": last["rms_ek"] if last else None, "final_rms_et": last["rms_et"] if last else None,
-                     "scenario": sc})
+    for rd, rec in zip(run_dirs, records):
+        sc = rec.scenario
+        last = rec.last_completed()
+
+        def named(view: str, last=last) -> dict | None:
+            return dict(zip(axes, last.rms(view))) if last else None
+
+        rows.append({"run_dir": str(rd), "machine": rec.machine.name, "axes": list(axes),
+                     "units": [units[a] for a in axes], "structure": sc.get("structure"),
+                     "differentiator": sc.get("differentiator"),
+                     "quantization": (sc.get("sensor") or {}).get("quantization"), "trials": len(rec.trials),
+                     "status": rec.status, "final_rms_ek": named("rms_ek"), "final_rms_et": named("rms_et"),
+                     "final_rms_et_true": named("rms_et_true"), "scenario": sc})
     labels = compare_labels(rows)
     for r, lab in zip(rows, labels):
         r["label"] = lab
@@ -557,13 +576,13 @@ def compare(run_dirs, out_file, force, as_json) -> None:
         emit_json({"runs": rows, "figure": str(figs["rms"]), "figures": {k: str(v) for k, v in figs.items()}})
         return
     w = max(len(lab) for lab in labels)
-    cols = ("e[k] y [m]", "e(t) y [m]", "e[k] rz [rad]", "e(t) rz [rad]")
-    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: " + " ".join(f"{c:>13}" for c in cols))
+    views = (("final_rms_ek", "e[k]"), ("final_rms_et", "e(t)"), ("final_rms_et_true", "true e(t)"))
+    cols = tuple(f"{name} {a} [{units[a]}]" for a in axes for _, name in views)
+    click.echo(f"{'run':{w}s} {'trials':>6} {'status':>11}  final RMS: " + " ".join(f"{c:>15}" for c in cols))
     for r in rows:
-        ek, et = r["final_rms_ek"] or {}, r["final_rms_et"] or {}
-        vals = (ek.get("y"), et.get("y"), ek.get("rz"), et.get("rz"))
+        vals = tuple((r[key] or {}).get(a) for a in axes for key, _ in views)
         click.echo(f"{r['label']:{w}s} {r['trials']:6d} {r['status']:>11}             "
-                   + " ".join(f"{_fmt(v):>13}" for v in vals))
+                   + " ".join(f"{_fmt(v):>15}" for v in vals))
     for r in rows:
         click.echo(f"{r['label']}: {r['run_dir']}")
     click.echo("wrote " + ", ".join(str(p) for p in figs.values()), err=True)
