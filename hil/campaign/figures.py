@@ -25,8 +25,8 @@ __all__ = ["campaign_figures", "compare_figure", "compare_figures", "compare_lab
            "zoom_window"]
 
 #: Points a time series is drawn with at most (min/max envelope per bin beyond it: what a
-#: 14-inch-wide figure at 110 dpi can show, about one point per pixel column).
-MAX_POINTS = 1600
+#: panel about 500 pixels wide can show, some five points per pixel column).
+MAX_POINTS = 2400
 #: Width of the zoom on the last trial [s] (about 26 controller samples at 128 Hz).
 ZOOM_WIDTH = 0.2
 #: Scenario fields that tell compared runs apart (dotted paths into the scenario), in label order.
@@ -558,10 +558,11 @@ def _compare_errors_figure(plt, runs: Sequence[dict], path: Path) -> Path:
     for i in range(ncols):
         ax[-1][i].set_xlabel("time in trial [s]")
     handles, labels = ax[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper right", ncol=3, fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="upper right", bbox_to_anchor=(0.99, 1 - 0.3 / h), ncol=3, fontsize=8,
+               frameon=False)
     fig.suptitle(f"Tracking error of each run's last completed trial, one scale per axis ({paper_ref('errors')})",
                  x=0.01, ha="left", fontsize=11)
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.5 / h, top=1 - 0.75 / h, hspace=0.55, wspace=0.2)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.5 / h, top=1 - 0.9 / h, hspace=0.55, wspace=0.2)
     out = _save(fig, path)
     plt.close(fig)
     return out

@@ -44,9 +44,10 @@ def _holder(path):
 
 
 def _trial(j, theta, theta_next):
+    """Trial arrays of SCENARIO's shapes (the beam's 2 s trial: 256 controller samples, 2048 ticks, 2 axes)."""
     return {"trial": np.int64(j), "theta": np.asarray(theta, float), "theta_next": np.asarray(theta_next, float),
-            "aborted": np.bool_(False), "abort_reason": np.str_(""), "e": np.zeros((4, 2)),
-            "e_fine": np.zeros((32, 2))}
+            "aborted": np.bool_(False), "abort_reason": np.str_(""), "e": np.zeros((256, 2)),
+            "e_fine": np.zeros((2048, 2))}
 
 
 def _campaign(path, n=3):

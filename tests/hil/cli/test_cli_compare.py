@@ -82,12 +82,16 @@ def test_the_figures_show_the_last_trial_and_the_parameters_per_trial(runs, tmp_
     last_b = RunFolder(b).read_trial(2)
     # one row per run, its own scale: run B's panels hold B's last trial, measured, true and e[k]
     for i, a_ in enumerate(("y", "rz")):
-        panel = {d[1].split(" (")[0]: d[2] for d in drawn if d[0] == f"B, trial 2: {a_} [{('m', 'rad')[i]}]"}
+        (title,) = {d[0] for d in drawn if d[0].startswith(f"B, trial 2: {a_} [")}
+        unit = title.split("[")[-1].rstrip("]")
+        scale = {"µm": 1e6, "nm": 1e9, "mm": 1e3, "m": 1.0, "µrad": 1e6, "nrad": 1e9, "mrad": 1e3, "rad": 1.0}[unit]
+        assert unit.endswith(("m", "rad")[i])  # the axis's SI unit, with a prefix that fits its size
+        panel = {d[1].split(" (")[0]: d[2] for d in drawn if d[0] == title}
         assert set(panel) == {"e(t) measured", "e(t) true", "e[k]"}, panel.keys()
-        np.testing.assert_array_equal(panel["e(t) measured"][1], last_b["e_fine"][:, i])
-        np.testing.assert_array_equal(panel["e(t) true"][1], last_b["e_fine_true"][:, i])
+        np.testing.assert_allclose(panel["e(t) measured"][1], last_b["e_fine"][:, i] * scale, rtol=1e-12)
+        np.testing.assert_allclose(panel["e(t) true"][1], last_b["e_fine_true"][:, i] * scale, rtol=1e-12)
         np.testing.assert_array_equal(panel["e[k]"][0], last_b["t"])
-        np.testing.assert_array_equal(panel["e[k]"][1], last_b["e"][:, i])
+        np.testing.assert_allclose(panel["e[k]"][1], last_b["e"][:, i] * scale, rtol=1e-12)
     theta_b = [t["theta"]["a21"] for t in RunFolder(b).read_summary()["trials"]]
     (a21,) = [d for d in drawn if d[1] == "B" and len(d[2]) == 1 and np.array_equal(d[2][0], theta_b)]
     assert len(a21[2][0]) == 3
