@@ -28,8 +28,6 @@ from hil.sweep.table import ResultsTable
 
 __all__ = ["sweep_figure", "influence", "is_identifier", "key_unit", "MIN_RANK_POINTS"]
 
-_AXES = ("y", "rz")
-_UNITS = {"y": "m", "rz": "rad"}
 #: Fewest points for which a rank correlation is worth ranking parameters by.
 MIN_RANK_POINTS = 10
 #: Units of the scenario keys a sweep varies (``plant.*``: from :class:`hil.model.beam.BeamParameters`).
@@ -137,7 +135,7 @@ _LABELS = {"rms_et_true": "RMS e(t) true", "rms_et": "RMS e(t)"}
 
 
 def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a: str, colours,
-                        units: dict[str, str] = _UNITS) -> None:
+                        units: dict[str, str]) -> None:
     data = [vals[[int(r["variant"]) == v for r in rows]] for v in variants]
     data = [d[np.isfinite(d) & (d > 0)] for d in data]
     pos = np.arange(1, len(variants) + 1)
@@ -150,16 +148,24 @@ def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a:
                    alpha=0.7, zorder=3)
     import textwrap
 
-    ax.set_yscale("log")
+    if keep:
+        ax.set_yscale("log")
+    else:  # an axis that never moves: its error is exactly 0 at every point (nothing to log-scale)
+        ax.text(0.5, 0.5, "final RMS exactly 0 at every point", ha="center", va="center", transform=ax.transAxes)
+        ax.set_yticks([])
     ax.set_xticks(pos)
-    ax.set_xticklabels([textwrap.fill(spec.variant_label(v), 28) for v in variants], fontsize=7)
+    labels = [spec.variant_label(v).replace('"', "") for v in variants]
+    if len(variants) > 3:  # many variants: slanted, one line each
+        ax.set_xticklabels(labels, fontsize=6.5, rotation=35, ha="right")
+    else:
+        ax.set_xticklabels([textwrap.fill(lab, 28) for lab in labels], fontsize=7)
     ax.set_xlabel("variant (grid combination)", fontsize=8)
     ax.set_ylabel(f"final {_LABELS[name]}, {a} [{units.get(a, '')}]")
     ax.set_title(f"{a}: distribution per variant", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
 
 
-def _influence_panel(ax, rho: dict, n_points: int) -> list[str]:
+def _influence_panel(ax, rho: dict, n_points: int, grid: tuple[str, ...] = ()) -> list[str]:
     """Bars of |rho| per parameter and axis (light: p >= 0.05); returns the names, most influential first."""
     axes = tuple(rho)
     names = sorted(set().union(*(set(rho[a]) for a in axes)),
@@ -177,8 +183,11 @@ def _influence_panel(ax, rho: dict, n_points: int) -> list[str]:
         ax.set_xlim(0, 1)
         ax.legend(fontsize=8, title="light: p >= 0.05", title_fontsize=7)
     else:
-        ax.text(0.5, 0.5, "no numeric parameter varied\n(identifiers such as seed are not ranked)", ha="center",
-                va="center", transform=ax.transAxes)
+        what = ("no numeric parameter varies within a variant" + (
+            f"\n(grid keys {', '.join(k.split('.')[-1] for k in grid)}: see the variants above"
+            "\nand, for a numeric one, the final RMS against it, right)"
+            if grid else "\n(identifiers such as seed are not ranked)"))
+        ax.text(0.5, 0.5, what, ha="center", va="center", transform=ax.transAxes, fontsize=9)
     if n_points < MIN_RANK_POINTS:
         ax.text(0.5, 0.02, f"{n_points} points: too few for a meaningful ranking (needs >= {MIN_RANK_POINTS})",
                 ha="center", va="bottom", transform=ax.transAxes, fontsize=8, color="darkred",
@@ -189,24 +198,28 @@ def _influence_panel(ax, rho: dict, n_points: int) -> list[str]:
 
 
 def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, colours,
-                   units: dict[str, str] = _UNITS) -> None:
+                   units: dict[str, str]) -> None:
     if not names:
         ax.axis("off")
         return
     from matplotlib.ticker import MaxNLocator
 
     top = names[0]
-    axis = max(rho, key=lambda a: rho[a].get(top, (0.0, 1.0))[0])
+    axis = max(rho, key=lambda a: rho[a].get(top, (0.0, 1.0))[0]) if top in set().union(*map(set, rho.values())) \
+        else next(a for a in rho if (np.isfinite(metrics[a][1]) & (metrics[a][1] > 0)).any()) if any(
+            (np.isfinite(metrics[a][1]) & (metrics[a][1] > 0)).any() for a in rho) else next(iter(rho))
     x = np.array([_float(r.get(top, "")) for r in rows])
     _, vals = metrics[axis]
     for i, v in enumerate(variants):
         sel = np.array([int(r["variant"]) == v for r in rows]) & np.isfinite(x) & np.isfinite(vals)
         ax.scatter(x[sel], vals[sel], s=14, color=colours[i % len(colours)], label=spec.variant_label(v))
-    ax.set_yscale("log")
+    if (np.isfinite(vals) & (vals > 0)).any():
+        ax.set_yscale("log")
     ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
     ax.set_xlabel(_with_unit(top))
     ax.set_ylabel(f"final {_LABELS[metrics[axis][0]]}, {axis} [{units.get(axis, '')}]")
-    ax.set_title(f"{axis} against the most influential parameter", fontsize=10)
+    ax.set_title(f"{axis} against {'the most influential parameter' if top not in spec.grid else top.split('.')[-1]}",
+                 fontsize=10)
     if len(variants) > 1:
         ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
@@ -253,23 +266,26 @@ def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
     lo = header.index("resumed_from") + 1 if "resumed_from" in header else 0
     first = next((c for c in header if c.startswith("final_rms_ek_")), None)  # the metric columns' start
     hi = header.index(first) if first is not None else lo
-    # the machine's axes: the beam's (y, rz), or those of the metric columns (the H-gantry's y, yaw)
-    axes = tuple(c[len("final_rms_ek_"):] for c in header if c.startswith("final_rms_ek_")) or _AXES
-    units = _UNITS if axes == _AXES else _axis_units(spec, axes)
+    # the machine's axes, in the order of the table's metric columns (written from the run records)
+    axes = tuple(c[len("final_rms_ek_"):] for c in header if c.startswith("final_rms_ek_"))
+    units = _axis_units(spec, axes)
     params = header[lo:hi]
     variants = sorted({int(r["variant"]) for r in rows})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     fig = plt.figure(figsize=(11, 8.5), dpi=100)
-    fig.subplots_adjust(left=0.2, right=0.98, top=0.91, bottom=0.08, hspace=0.5, wspace=0.3)
+    fig.subplots_adjust(left=0.2, right=0.98, top=0.91, bottom=0.08, hspace=0.75, wspace=0.3)
     failed = len(all_rows) - len(rows)
     fig.suptitle(f"sweep {spec.name}: {len(all_rows)} points, {failed} failed; final-trial RMS of e(t)")
-    metrics = {a: _metric(rows, a) for a in axes[:2]}
-    for k, a in enumerate(axes[:2]):
-        _distribution_panel(fig.add_subplot(2, 2, k + 1), rows, variants, metrics[a][1], spec, metrics[a][0], a,
-                            colours, units)
+    metrics = {a: _metric(rows, a) for a in axes}
+    for k, a in enumerate(axes):  # one distribution panel per axis of the machine, side by side
+        _distribution_panel(fig.add_subplot(2, len(axes), k + 1), rows, variants, metrics[a][1], spec,
+                            metrics[a][0], a, colours, units)
     vidx = np.array([int(r["variant"]) for r in rows])
-    rho = {a: influence(rows, params, _within_variant(metrics[a][1], vidx), with_p=True) for a in axes[:2]}
-    names = _influence_panel(fig.add_subplot(2, 2, 3), rho, len(rows))
+    rho = {a: influence(rows, params, _within_variant(metrics[a][1], vidx), with_p=True) for a in axes}
+    names = _influence_panel(fig.add_subplot(2, 2, 3), rho, len(rows), tuple(spec.grid))
+    if not names:  # nothing varies within a variant: show the final RMS against a numeric grid key (the x_c question)
+        names = [c for c in params if c in spec.grid and not is_identifier(c)
+                 and np.isfinite([_float(r.get(c, "")) for r in rows]).all()][:1]
     _scatter_panel(fig.add_subplot(2, 2, 4), rows, variants, metrics, rho, names, spec, colours, units)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")

@@ -293,7 +293,10 @@ class SweepSpec:
         if not self.grid:
             return "base"
         combo = list(itertools.product(*self.grid.values()))[variant]
-        return ", ".join(f"{k.split('.')[-1]}={json.dumps(v)}" for k, v in zip(self.grid, combo))
+        from hil.campaign.records import format_value
+
+        return ", ".join(f"{k.split('.')[-1]}={format_value(v) if isinstance(v, float) else json.dumps(v)}"
+                         for k, v in zip(self.grid, combo))
 
     def points(self) -> list[Point]:
         """Every point, validated (raises :class:`SweepSpecError` naming the key and value)."""

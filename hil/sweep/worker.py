@@ -117,15 +117,17 @@ class StopSink:
 
 
 def _metrics(summary: dict[str, Any]) -> dict[str, float | None]:
-    good = [t for t in summary["trials"] if not t["aborted"]]
-    trials = summary["trials"]
-    axes = tuple(trials[0].get("rms_ek") or ("y", "rz")) if trials else ("y", "rz")  # the machine's
+    """Final and best RMS per view and axis, the axes in the machine's order (the run record's)."""
+    from hil.campaign.records import run_from_dict
+
+    run = run_from_dict(summary)
+    good = [t for t in run.trials if not t.aborted]
     out: dict[str, float | None] = {}
     for m in ("rms_ek", "rms_et", "rms_et_true"):
-        for a in axes:
-            vals = [t[m][a] for t in good if t.get(m) and t[m].get(a) is not None]
-            last = good[-1][m].get(a) if good and good[-1].get(m) else None
-            out[f"final_{m}_{a}"] = None if last is None else float(last)
+        for i, a in enumerate(run.axes):
+            vals = [t.rms(m)[i] for t in good if t.rms(m)[i] is not None]
+            last = good[-1].rms(m)[i] if good else None
+            out[f"final_{m}_{a}"] = last
             out[f"best_{m}_{a}"] = min(vals) if vals else None
     return out
 
