@@ -19,6 +19,9 @@ class ProgressSink:
 
     def start(self, info: CampaignInfo) -> None:
         self.total = info.trials
+        start = getattr(self.progress, "start", None)  # a progress that shows units and the time left
+        if callable(start):
+            start(info)
 
     def trial(self, record: TrialRecord) -> None:
         if not record.replayed:

@@ -57,3 +57,33 @@ def test_a_watchdog_trip_says_why_and_what_to_do():
     text = watchdog_reason(0.05, 0.02, 100, 1 / 1024)
     assert text.startswith("watchdog: no valid command for 50.00 ms (limit 20.00 ms)")
     assert "missed its real-time deadlines" in text and "--mode lockstep" in text
+
+
+def test_the_progress_line_fits_80_columns_with_the_time_left_for_six_axes():
+    """A clock injected: three trials of 10 s each, then 7 to go -> 1:10 left; six axes elided to fit."""
+    from types import SimpleNamespace
+
+    from hil.cli.trial_progress import WIDTH
+
+    now = iter([0.0, 10.0, 20.0, 30.0])
+    buf = io.StringIO()
+    p = TrialProgress(buf, tty=False, clock=lambda: next(now))
+    axes = ("x", "y", "z", "rx", "ry", "rz")
+    p.start(SimpleNamespace(axes=axes, axis_units=("m", "m", "m", "rad", "rad", "rad"), first_trial=0))
+    for j in range(3):
+        p(j, 10, {"rms_ek": dict(zip(axes, (1.234e-6, 4.5e-9, 0.0, 3e-7, 2e-15, 1e-3))), "aborted": False})
+    lines = buf.getvalue().splitlines()
+    assert all(len(ln) <= WIDTH for ln in lines), [len(ln) for ln in lines]
+    assert lines[0].startswith("trial 0/9: e[k] x 1.23 µm, y 4.5 nm, z 0 m") and lines[0].endswith("| 1:30 left")
+    assert lines[2].endswith("| 1:10 left") and "…" in lines[2]
+
+
+def test_the_progress_line_redraws_in_place_on_a_terminal():
+    buf = io.StringIO()
+    p = TrialProgress(buf, tty=True, clock=iter([0.0, 5.0, 10.0]).__next__)
+    for j in range(2):
+        p(j, 2, _t(1e-6))
+    p.close()
+    out = buf.getvalue()
+    assert out.count("\r") == 2 and out.endswith("\n") and out.count("\n") == 1
+    assert all(len(seg.rstrip("\n")) < 80 for seg in out.split("\r")[1:])
