@@ -29,7 +29,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["PAPER", "INTERSAMPLE_TOLERANCE", "FindingsError", "Finding", "load_finals", "compute_findings",
+__all__ = ["PAPER", "TITLES", "FINDING_AXES", "INTERSAMPLE_TOLERANCE", "FindingsError", "Finding", "load_finals", "compute_findings",
            "findings_table", "findings_figure"]
 
 #: The paper's numbers (sections 6.4-6.5); None where it gives no number.
@@ -43,6 +43,19 @@ PAPER: dict[str, dict[str, float | None]] = {
     "d_et_over_ek_y": {"simulation": 1.0, "experiment": 1.0},
     "d_et_over_ek_rz": {"simulation": 1.0, "experiment": 1.0},
 }
+#: What each finding is, for the panels' titles (a finding without an entry is titled by its name).
+TITLES: dict[str, str] = {
+    "a_rz_gain": "(a) R_z gain of interaction compensation,\nRMS e_Rz diagonal (57) / full (58)",
+    "b_y_gain": "(b) y gain of the sampled-data differentiator,\nRMS e_y backward (6) / multirate (23)",
+    "c_scale_y_6.4": "(c) y error, experiment / simulation,\nfull + multirate (6.4)",
+    "c_scale_rz_6.4": "(c) R_z error, experiment / simulation,\nfull + multirate (6.4)",
+    "c_scale_y_6.5": "(c) y error, experiment / simulation,\nfull + backward (6.5)",
+    "c_scale_rz_6.5": "(c) R_z error, experiment / simulation,\nfull + backward (6.5)",
+    "d_et_over_ek_y": "(d) intersample y,\nRMS e(t) / RMS e[k], full + multirate",
+    "d_et_over_ek_rz": "(d) intersample R_z,\nRMS e(t) / RMS e[k], full + multirate",
+}
+#: The axes the paper's findings are about: the flexible beam's.
+FINDING_AXES: tuple[str, ...] = ("y", "rz")
 #: RMS e(t) / RMS e[k] counts as "approximately the same" within 1 +- this (decided with the
 #: held-out list of docs/realism.md, before the sweep ran).
 INTERSAMPLE_TOLERANCE: float = 0.25
@@ -93,6 +106,25 @@ def _final(trials: Sequence[Mapping[str, Any]], last: int) -> dict[str, dict[str
             for view in ("rms_et", "rms_et_true", "rms_ek")}
 
 
+def _check_beam(summary: Mapping[str, Any], run: Path) -> None:
+    """The findings are the paper's, about the beam's axes (y, R_z): refuse another machine in one line."""
+    from hil.campaign.records import RecordError, run_from_dict
+
+    if "record_version" in summary:
+        try:
+            rec = run_from_dict(summary, run / "summary.json")
+        except RecordError as exc:
+            raise FindingsError(str(exc)) from None
+        name, axes = repr(rec.machine.name), rec.axes
+    else:  # a summary of before the typed records: its trials' axes
+        trials = summary.get("trials") or [{}]
+        name, axes = "of another machine", tuple((trials[0] or {}).get("rms_ek") or ())
+    if axes != FINDING_AXES:
+        raise FindingsError(f"the findings (a)-(d) are the paper's, about the flexible beam's axes "
+                            f"({', '.join(FINDING_AXES)}); {run} is machine {name} with axes "
+                            f"({', '.join(axes)}): compare its runs with hil compare or its sweep's sweep.png")
+
+
 def _sweep_rows(root: Path) -> list[dict[str, str]]:
     from hil.sweep.table import ResultsTable
 
@@ -138,6 +170,7 @@ def load_finals(sweep_dirs: str | Path | Sequence[str | Path], last: int) -> dic
             if key is None:
                 continue
             summary = json.loads((run / "summary.json").read_text())
+            _check_beam(summary, run)
             out.setdefault(int(r["sample"]), {})[key] = _final(summary["trials"], last)
     return {s: v for s, v in sorted(out.items()) if len(v) == len(_VARIANTS)}
 
@@ -237,7 +270,7 @@ def findings_figure(result: Mapping[str, Any], path: str | Path) -> Path:
     items = list(result["findings"].values())
     ncol = 4
     nrow = math.ceil(len(items) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 3.0 * nrow), squeeze=False)
     for ax, f in zip(axes.flat, items):
         med, lo, hi = f.band()
         v = f.values
@@ -250,7 +283,9 @@ def findings_figure(result: Mapping[str, Any], path: str | Path) -> Path:
         for val, c, lab in ((f.paper_experiment, "tab:red", "paper exp."), (f.paper_simulation, "k", "paper sim.")):
             if val is not None:
                 ax.axvline(val, color=c, ls="--", lw=1.2, label=lab)
-        ax.set_title(f.name, fontsize=9)
+        ax.set_title(TITLES.get(f.name, f.name), fontsize=8, loc="left")
+        ax.set_xlabel("ratio [-] (log)", fontsize=7)
+        ax.set_ylabel("draws", fontsize=7)
         ax.tick_params(labelsize=7)
     for ax in list(axes.flat)[len(items):]:
         ax.axis("off")

@@ -150,3 +150,14 @@ def test_cli_findings(tmp_path):
     assert len(bad.output.strip().splitlines()) == 1
     zero = CliRunner().invoke(hil.cli.main.main, ["findings", str(exp), "--last", "0"])
     assert zero.exit_code == 2
+
+
+def test_a_sweep_of_another_machine_is_refused_in_one_line(tmp_path):
+    """The findings are about the beam's (y, rz): a 2-axis machine with other axes is refused, naming it."""
+    import hil.sweep.findings as fnd
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with pytest.raises(fnd.FindingsError, match="beam's axes") as info:
+        fnd._check_beam({"trials": [{"rms_ek": {"y": 1.0, "yaw": 1.0}}]}, run)
+    assert "\n" not in str(info.value) and "yaw" in str(info.value)
