@@ -467,15 +467,18 @@ def _dig(d: dict, dotted: str) -> Any:
 
 
 def _short(v: Any) -> str:
-    return f"{v:g}" if isinstance(v, float) else str(v)
+    from hil.campaign.records import format_value
+
+    return format_value(v) if isinstance(v, float) else "default" if v is None else str(v)
 
 
 def compare_labels(rows: Sequence[dict]) -> list[str]:
     """Unique legend labels for compared runs, naming what differs between them.
 
     With a ``scenario`` in each row, the label is ``structure/differentiator`` followed by
-    every other field of :data:`LABEL_FIELDS` whose value is not the same in all runs
-    (``distance=0.002``, ``noise=1e-07``, ``profile=experiment``, ...). Without one, it is
+    every other field of :data:`LABEL_FIELDS` and of the ``[plant]`` tables (a machine's builder
+    parameters, ``x_c=0.05``) whose value is not the same in all runs (``distance=0.002``,
+    ``noise=1e-07``, ``profile=experiment``, ...). Without one, it is
     ``structure/differentiator`` (``/noq`` without quantization). Runs whose labels still
     coincide get their run folder's name appended, and if that still coincides (same folder
     name under different parents) their 0-based position ``#i``.
@@ -492,7 +495,8 @@ def compare_labels(rows: Sequence[dict]) -> list[str]:
         Pairwise different labels, in the order of ``rows``.
     """
     if rows and all(isinstance(r.get("scenario"), dict) for r in rows):
-        differ = [f for f in LABEL_FIELDS[2:] if len({repr(_dig(r["scenario"], f)) for r in rows}) > 1]
+        plant = sorted({f"plant.{k}" for r in rows for k in (r["scenario"].get("plant") or {})})
+        differ = [f for f in (*LABEL_FIELDS[2:], *plant) if len({repr(_dig(r["scenario"], f)) for r in rows}) > 1]
         base = [" ".join([f"{r['structure']}/{r['differentiator']}"]
                          + [f"{f.split('.')[-1]}={_short(_dig(r['scenario'], f))}" for f in differ]) for r in rows]
     else:

@@ -38,7 +38,7 @@ from sdff.learning import learn as learn_trials
 from sdff.runner import TrialResult
 
 from hil.model.conditions import AXES
-from hil.campaign.records import RECORD_VERSION, ParameterRecord, layout_from_setup, machine_record, trial_entry
+from hil.campaign.records import layout_from_setup, record_header, trial_entry
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
 from hil.campaign.setup import Setup, build
@@ -398,31 +398,11 @@ def _fail(rf: RunFolder, summary: dict, failure: OSError, sinks: Sequence[Any], 
                         f"trials are in {rf.path}: restore access and continue with hil campaign --resume)") from None
 
 
-def _parameters(setup: Setup) -> list[dict[str, Any]]:
-    """Theta's entries with units and, where the machine's nominal rigid-body model gives one (a non-zero
-    entry of :func:`hil.campaign.setup.nominal_theta`), the physical value (empty for a lifted learner)."""
-    from hil.campaign.setup import nominal_theta
-
-    if setup.learner.reference_specific:
-        return []
-    st = setup.structure
-    try:
-        phys = np.asarray(nominal_theta(st, setup.machine), dtype=float)
-    except (TypeError, ValueError, KeyError):
-        phys = np.zeros(len(st.parameters))
-    return [ParameterRecord(p.name, p.unit, float(v) if v != 0 and np.isfinite(v) else None).as_dict()
-            for p, v in zip(st.parameters, phys)]
-
-
 def _summary(rf: RunFolder, setup: Setup, trials: list[dict], status: str, extra: dict[str, Any]) -> dict[str, Any]:
     lrn, sc = setup.learner, setup.scenario
     lifted = bool(lrn.reference_specific)
-    layout = rf.layout if rf.layout is not None and rf.layout.n_theta is not None else layout_from_setup(setup)
     return {
-        "record_version": RECORD_VERSION,
-        "machine": machine_record(setup.machine, sc.machine).as_dict(),
-        "layout": layout.as_dict(),
-        "parameters": _parameters(setup),
+        **record_header(setup, rf.layout),
         "run_dir": str(rf.path),
         "status": status,
         "scenario": sc.to_dict(),

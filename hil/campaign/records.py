@@ -37,7 +37,7 @@ import numpy as np
 
 __all__ = ["RECORD_VERSION", "ROUNDOFF_RELATIVE", "Quantity", "MachineRecord", "TrialLayout", "ParameterRecord",
            "TrialEntry", "RunRecord", "RecordError", "machine_record", "layout_from_setup", "run_from_dict",
-           "trial_entry", "read_run", "layout_from_scenario", "MAX_SAMPLES", "MAX_POINTS", "same_machine", "roundoff_floor", "format_value", "format_rms", "scaled_unit"]
+           "trial_entry", "read_run", "record_header", "parameter_records", "layout_from_scenario", "MAX_SAMPLES", "MAX_POINTS", "same_machine", "roundoff_floor", "format_value", "format_rms", "scaled_unit"]
 
 #: The version of the run records this code writes (1: the untyped summary before it).
 RECORD_VERSION: int = 2
@@ -182,6 +182,9 @@ class TrialLayout:
         Points of ``beam_points`` when a viewer recorded them (0: none recorded).
     reference_peak : tuple of float
         ``max |r|`` per axis over the trial (SI): the scale against which round-off is judged.
+    theta_signal : bool or None
+        Whether ``theta`` is a signal ``(n_samples, n_axes)`` (a lifted learner's f) rather than a
+        parameter vector ``(n_theta,)``; ``None``: not known (either is accepted).
     """
 
     n_samples: int
@@ -192,6 +195,7 @@ class TrialLayout:
     n_theta: int | None
     n_points: int | None = None
     reference_peak: tuple[float, ...] = ()
+    theta_signal: bool | None = None
 
     @property
     def max_theta(self) -> int:
@@ -199,7 +203,16 @@ class TrialLayout:
         signal (``n_samples * n_axes``) or 16 entries per pair of axes (four derivative orders, full)."""
         return self.n_theta if self.n_theta is not None else max(self.n_samples * self.n_axes, 16 * self.n_axes ** 2)
 
-    def expected(self) -> dict[str, tuple[tuple[int | None, ...], str]]:
+    @property
+    def theta_shape(self) -> tuple[int | None, ...] | None:
+        """``(n_theta,)``, ``(n_samples, n_axes)`` for a signal, or ``None`` when either may be stored."""
+        if self.theta_signal:
+            return (self.n_samples, self.n_axes)
+        if self.theta_signal is None and self.n_theta is None:
+            return None
+        return (self.n_theta,)
+
+    def expected(self) -> dict[str, tuple[tuple[int | None, ...] | None, str]]:
         """Entry -> (shape, dtype kind): ``f`` float64, ``b`` bool, ``i`` int64, ``U`` a unicode scalar.
 
         A ``None`` in a shape is a dimension the layout does not know (``n_theta`` or ``n_points``
@@ -210,7 +223,7 @@ class TrialLayout:
         f = "f"
         out: dict[str, tuple[tuple[int | None, ...], str]] = {
             "trial": ((), "i"), "aborted": ((), "b"), "abort_reason": ((), "U"),
-            "t": ((N,), f), "t_fine": ((F,), f), "theta": ((self.n_theta,), f), "theta_next": ((self.n_theta,), f),
+            "t": ((N,), f), "t_fine": ((F,), f), "theta": (self.theta_shape, f), "theta_next": (self.theta_shape, f),
             "currents": ((N, self.n_actuators), f), "sensors_fine": ((F, self.n_sensors), f),
             "beam_points": ((N, self.n_points, 3), f),
         }
@@ -223,7 +236,8 @@ class TrialLayout:
     def as_dict(self) -> dict[str, Any]:
         return {"n_samples": self.n_samples, "n_fine": self.n_fine, "n_axes": self.n_axes,
                 "n_actuators": self.n_actuators, "n_sensors": self.n_sensors, "n_theta": self.n_theta,
-                "n_points": self.n_points, "reference_peak": list(self.reference_peak)}
+                "n_points": self.n_points, "reference_peak": list(self.reference_peak),
+                "theta_signal": self.theta_signal}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TrialLayout:
@@ -242,7 +256,10 @@ class TrialLayout:
         peak = d.get("reference_peak", [])
         if not isinstance(peak, list) or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in peak):
             raise TypeError(f"layout.reference_peak must be a list of finite numbers; got {peak!r:.80}")
-        return cls(**ints, reference_peak=tuple(float(v) for v in peak))
+        sig = d.get("theta_signal")
+        if sig is not None and not isinstance(sig, bool):
+            raise TypeError(f"layout.theta_signal must be true, false or null; got {sig!r}")
+        return cls(**ints, reference_peak=tuple(float(v) for v in peak), theta_signal=sig)
 
 
 def layout_from_setup(setup: Any) -> TrialLayout:
@@ -256,7 +273,7 @@ def layout_from_setup(setup: Any) -> TrialLayout:
     peak = tuple(float(np.max(np.abs(r[:, i]))) if r.shape[1] > i else 0.0 for i in range(mach.n_axes))
     return TrialLayout(n_samples=N, n_fine=N * per, n_axes=mach.n_axes, n_actuators=mach.n_actuators,
                        n_sensors=mach.n_sensors, n_theta=int(np.asarray(setup.theta0).size), n_points=n_points,
-                       reference_peak=peak)
+                       reference_peak=peak, theta_signal=np.asarray(setup.theta0).ndim == 2)
 
 
 def layout_from_scenario(scenario: Mapping[str, Any]) -> TrialLayout:
@@ -290,6 +307,32 @@ class ParameterRecord:
 
     def as_dict(self) -> dict[str, Any]:
         return {"name": self.name, "unit": self.unit, "physical": self.physical}
+
+
+def parameter_records(setup: Any) -> list[ParameterRecord]:
+    """Theta's entries of a built campaign with units and, where the machine's nominal rigid-body model
+    gives one (a non-zero entry of :func:`hil.campaign.setup.nominal_theta`), the physical value; empty for a
+    learner of a signal (the lifted learner)."""
+    from hil.campaign.setup import nominal_theta
+
+    if setup.learner.reference_specific:
+        return []
+    st = setup.structure
+    try:
+        phys = np.asarray(nominal_theta(st, setup.machine), dtype=float)
+    except (TypeError, ValueError, KeyError):
+        phys = np.zeros(len(st.parameters))
+    return [ParameterRecord(p.name, p.unit, float(v) if v != 0 and np.isfinite(v) else None)
+            for p, v in zip(st.parameters, phys)]
+
+
+def record_header(setup: Any, layout: TrialLayout | None = None) -> dict[str, Any]:
+    """The typed part of a summary written for a built campaign: ``record_version``, ``machine``,
+    ``layout`` (default :func:`layout_from_setup`) and ``parameters``."""
+    lay = layout if layout is not None and layout.n_theta is not None else layout_from_setup(setup)
+    return {"record_version": RECORD_VERSION,
+            "machine": machine_record(setup.machine, setup.scenario.machine).as_dict(),
+            "layout": lay.as_dict(), "parameters": [p.as_dict() for p in parameter_records(setup)]}
 
 
 @dataclass(frozen=True)
@@ -494,7 +537,7 @@ def _migrate(d: dict[str, Any], path: Path | None) -> tuple[MachineRecord, Trial
     layout = TrialLayout(n_samples=base.n_samples, n_fine=base.n_fine, n_axes=base.n_axes,
                          n_actuators=base.n_actuators, n_sensors=base.n_sensors,
                          n_theta=len(names) if names else None, n_points=None,
-                         reference_peak=tuple(peak[:mach.n_axes]))
+                         reference_peak=tuple(peak[:mach.n_axes]), theta_signal=False if names else None)
     return (machine_record(mach, str(source)), layout,
             [ParameterRecord(n, str(units.get(n, ""))) for n in names])
 

@@ -47,7 +47,7 @@ def final_theta(run_dir: str | Path) -> tuple[np.ndarray, dict[str, Any], dict[s
     rf = RunFolder(run_dir)
     if not rf.exists():
         raise FileNotFoundError(f"--theta-from must be a campaign run folder with scenario.json; got {str(run_dir)!r}")
-    done = rf.verify()
+    done = rf.verify()  # every trial file checked against the scenario's shapes before it is read
     if not done:
         raise RunFolderCorrupt(rf.path, f"run folder {str(rf.path)!r} must hold at least one completed trial; "
                                         "got none (run the campaign first)")
@@ -112,10 +112,11 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
     setup, learner = built.trial, built.learner
     lifted = bool(learner.reference_specific)
     if lifted:
-        if theta.shape != (setup.n_samples, 2):
+        m = built.machine.n_axes
+        if theta.shape != (setup.n_samples, m):
             raise ScenarioError(f"the lifted learner's f has {theta.shape[0]} samples and applies to its own "
-                                f"reference only; the new trial must keep reference.duration (N={theta.shape[0]}); "
-                                f"got N={setup.n_samples}")
+                                f"reference only; the new trial must keep reference.duration (N={theta.shape[0]}, "
+                                f"{m} axes); got N={setup.n_samples}")
         u_ff = theta
         transfer = "f reused as is (learned for its training reference only)"
     else:
@@ -124,7 +125,10 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
                                 f"{sc['structure']!r} needs ({setup.structure.n_theta},)")
         u_ff = setup.structure.feedforward(setup.Psi, theta)
         transfer = "theta reused, Psi recomputed for the new reference"
+    from hil.campaign.records import layout_from_setup, record_header
+
     rf = RunFolder(out if out is not None else unique_run_dir("runs", "trial"))
+    rf.layout = layout_from_setup(built)
     rf.lock()
     try:
         rf.create(sc)
@@ -134,7 +138,8 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
         rec = trial_summary_record(0, arrays, names, setup.emulator.machine.axis_names)
         rf.write_trial(0, arrays)
         rf.append_record(rec)
-        summary = {"run_dir": str(rf.path), "status": "aborted" if res.aborted else "completed",
+        summary = {**record_header(built, rf.layout), "run_dir": str(rf.path),
+                   "status": "aborted" if res.aborted else "completed",
                    "scenario": sc, "theta_from": {**source, "transfer": transfer}, "trials": [rec],
                    "learner": {"name": sc["learner"], "reference_specific": lifted}}
         rf.write_summary(summary)

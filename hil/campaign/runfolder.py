@@ -360,6 +360,10 @@ def _check_entry(p: Path, key: str, shape: tuple[int, ...], dtype: np.dtype, lay
     if kind == "U":
         ok = dtype.kind == "U" and shape == () and dtype.itemsize <= 4 * MAX_REASON_CHARS
         need = f"a text scalar of at most {MAX_REASON_CHARS} characters"
+    elif want is None:  # theta of a layout that does not know the learner: a vector or a signal (N, m)
+        ok = dtype == _KINDS[kind][0] and (_shape_ok(shape, (None,), bound)
+                                            or shape == (layout.n_samples, layout.n_axes))
+        need = (f"float64 of shape (n,) with n <= {bound} or ({layout.n_samples}, {layout.n_axes})")
     else:
         ok = dtype == _KINDS[kind][0] and _shape_ok(shape, want, bound)
         need = f"{_KINDS[kind][1]} of shape ({', '.join('n' if w is None else str(w) for w in want)}{',' if len(want) == 1 else ''})"
