@@ -256,14 +256,14 @@ def _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json
     from hil.linear.validate_machine import validate_machine
     from hil.model.machine import MachineError, load_machine
 
-    if profile != "ideal" or out_dir is not None:
-        raise click.UsageError("--machine validates the ideal twin and writes no figure; drop --profile / --out")
+    if profile != "ideal":
+        raise click.UsageError("--machine validates the ideal twin; drop --profile")
     try:
         mach = load_machine(machine)
     except MachineError as exc:
         raise click.BadParameter(str(exc), param_hint="--machine") from None
     explicit = ctx.get_parameter_source("period_s") == click.core.ParameterSource.COMMANDLINE
-    res = validate_machine(mach, period_s=period_s if explicit else None, periods=periods,
+    res = validate_machine(mach, period_s=period_s if explicit else None, periods=periods, out_dir=out_dir,
                            progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}",
                                                             err=True))
     click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
@@ -271,6 +271,8 @@ def _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json
         emit_json(res)
         return
     click.echo(_validate_machine_table(res))
+    if out_dir is not None:
+        click.echo(f"wrote {res['figure']} and {res['frf_file']} (load it with hil.linear.validate.load_frf)", err=True)
 
 
 def _validate_machine_table(res: dict) -> str:

@@ -240,15 +240,21 @@ def validate(params: BeamParameters | None = None, *, out_dir: str | Path | None
     }
     result["frf_file"] = None
     if out_dir is not None:
-        result["figure"] = str(_plot(Path(out_dir), frf, H_mj, H_lm, f_lm, profile, on))
+        cont = mimo_model(params, decoupled=True)
+        f_fine = np.geomspace(float(frf.f_hz.min()), 0.5 / emu.tick, 1500)
+        extra = (f_fine, _frd(cont, f_fine), 0.5 / emu.Ts, 0.5 / emu.tick)
+        result["figure"] = str(_plot(Path(out_dir), frf, H_mj, H_lm, f_lm, profile, on, extra))
         result["frf_file"] = str(save_frf(Path(out_dir) / FRF_FILE, frf, emu.Ts))
     return result
 
 
-def save_frf(path: str | Path, frf: MultisineFRF, Ts: float) -> Path:
-    """Save a measured 2x2 FRF as an ``.npz`` (numpy arrays only: no pickle).
+def save_frf(path: str | Path, frf: MultisineFRF, Ts: float, *, inputs: tuple[str, ...] = AXES_IN,
+             outputs: tuple[str, ...] = AXES_OUT, input_units: tuple[str, ...] = UNITS_IN,
+             output_units: tuple[str, ...] = UNITS_OUT) -> Path:
+    """Save a measured FRF as an ``.npz`` (numpy arrays only: no pickle); the beam's 2x2 by default,
+    any machine's with its ``inputs`` / ``outputs`` names and units.
 
-    Keys: ``f_hz`` (n_f,), ``G`` (n_f, 2, 2) complex128 with ``G[k, i, j]`` from input j to
+    Keys: ``f_hz`` (n_f,), ``G`` (n_f, n_outputs, n_inputs) complex128 with ``G[k, i, j]`` from input j to
     output i, ``inputs`` / ``outputs`` (names), ``input_units`` / ``output_units``, ``Ts``
     (s; the responses are ZOH-equivalent at Ts), ``peak_displacement`` (m) and
     ``periods``. Written atomically.
@@ -272,8 +278,8 @@ def save_frf(path: str | Path, frf: MultisineFRF, Ts: float) -> Path:
 
     buf = io.BytesIO()
     np.savez(buf, f_hz=np.asarray(frf.f_hz, dtype=float), G=np.asarray(frf.G, dtype=complex),
-             inputs=np.array(AXES_IN), outputs=np.array(AXES_OUT), input_units=np.array(UNITS_IN),
-             output_units=np.array(UNITS_OUT), Ts=np.float64(Ts),
+             inputs=np.array(inputs), outputs=np.array(outputs), input_units=np.array(input_units),
+             output_units=np.array(output_units), Ts=np.float64(Ts),
              peak_displacement=np.float64(frf.peak_displacement), periods=np.int64(frf.periods))
     path = Path(path)
     atomic_write_bytes(path, buf.getvalue())
@@ -317,15 +323,20 @@ def load_frf(path: str | Path) -> control.FrequencyResponseData:
 
 
 def _plot(out: Path, frf: MultisineFRF, H_mj: np.ndarray, H_lm: np.ndarray, f_lm: np.ndarray,
-          profile: str = "ideal", effects: list[str] | None = None) -> Path:
+          profile: str = "ideal", effects: list[str] | None = None, continuous: tuple | None = None) -> Path:
     """Bode plot of the 2x2 decoupled plant: magnitude and phase per output, one column per input,
-    and the measured FRF's coherence (cf. the paper's Fig. 9)."""
+    and the measured FRF's coherence (cf. the paper's Fig. 9).
+
+    ``continuous``: ``(f_hz, H, nyquist_ts, nyquist_tick)``, the continuous Euler-Bernoulli model drawn up
+    to the I/O tick's Nyquist frequency (the bending modes above the controller's Nyquist frequency),
+    beyond the ZOH-at-Ts views, which repeat past the controller's Nyquist frequency."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
+    f_ctrl = continuous[2] if continuous is not None else 64.0  # the controller's Nyquist frequency
     fig, ax = plt.subplots(5, 2, figsize=(11, 12.5), sharex=True,
                            gridspec_kw={"height_ratios": [3, 1.6, 3, 1.6, 1.4]})
     units = {(i, j): f"{UNITS_OUT[i]}/{UNITS_IN[j]}" if " " not in UNITS_IN[j] else f"{UNITS_OUT[i]}/({UNITS_IN[j]})"
@@ -342,11 +353,18 @@ def _plot(out: Path, frf: MultisineFRF, H_mj: np.ndarray, H_lm: np.ndarray, f_lm
             for H, style, label in views:
                 mag.loglog(frf.f_hz, np.abs(H[:, i, j]), label=label, **style)
                 ph.semilogx(frf.f_hz, np.degrees(np.unwrap(np.angle(H[:, i, j]))), **style)
+            if continuous is not None:
+                fc, Hc, _, f_tick = continuous
+                mag.loglog(fc, np.abs(Hc[:, i, j]), color="tab:green", lw=0.9,
+                           label=f"Euler-Bernoulli model, continuous, up to the tick's Nyquist {f_tick:g} Hz")
+                ph.semilogx(fc, np.degrees(np.unwrap(np.angle(Hc[:, i, j]))), color="tab:green", lw=0.9)
+                for a in (mag, ph):
+                    a.axvline(f_tick, color="k", ls="-.", lw=1)
             mag.set_title(f"{AXES_IN[j]} -> {AXES_OUT[i]}", fontsize=9, loc="left")
             mag.set_ylabel(f"|G| [{units[(i, j)]}]", fontsize=8)
             ph.set_ylabel("phase [deg]", fontsize=8)
             for a in (mag, ph):
-                a.axvline(64.0, color="k", ls=":", lw=1)
+                a.axvline(f_ctrl, color="k", ls=":", lw=1)
                 a.grid(alpha=0.3, which="both")
                 a.tick_params(labelsize=7)
     for j in range(2):
@@ -360,8 +378,9 @@ def _plot(out: Path, frf: MultisineFRF, H_mj: np.ndarray, H_lm: np.ndarray, f_lm
             c.text(0.5, 0.5, "coherence not measured", ha="center", va="center", transform=c.transAxes)
         c.set_ylim(-0.05, 1.05)
         c.set_ylabel(f"coherence ({max(frf.periods - 1, 1)} periods)", fontsize=8)
-        c.set_xlabel("frequency [Hz]  (ZOH-equivalent at Ts = 1/128 s; dotted: Nyquist)", fontsize=8)
-        c.axvline(64.0, color="k", ls=":", lw=1)
+        c.set_xlabel("frequency [Hz]  (ZOH-equivalent at Ts; dotted: the controller's Nyquist, dash-dot: "
+                     "the tick's)", fontsize=8)
+        c.axvline(f_ctrl, color="k", ls=":", lw=1)
         c.grid(alpha=0.3, which="both")
         c.tick_params(labelsize=7)
     handles, labels = ax[0, 0].get_legend_handles_labels()

@@ -22,6 +22,7 @@ for every other machine description, from the description alone:
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import control
@@ -37,7 +38,7 @@ from hil.loop.emulator import BeamEmulator
 from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel
 
-__all__ = ["measure_machine_frf", "resonance_peaks", "validate_machine", "default_excitation"]
+__all__ = ["measure_machine_frf", "resonance_peaks", "validate_machine", "default_excitation", "bode_figure"]
 
 
 def default_excitation(machine: Machine) -> list[float]:
@@ -127,7 +128,8 @@ def _rel_err(Ga: np.ndarray, Gb: np.ndarray) -> np.ndarray:
 
 def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_max: float | None = None,
                      period_s: float | None = None, periods: int = 3, rms: Sequence[float] | None = None,
-                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                     progress: Callable[[str], None] | None = None, out_dir: str | Path | None = None
+                     ) -> dict[str, Any]:
     """Modes, FRF data and resonances of a machine against its linear models (module docstring).
 
     Parameters
@@ -141,6 +143,9 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
         Periods simulated; the first is discarded.
     rms : sequence of float, optional
         Multisine RMS per decoupled input (default :func:`default_excitation`).
+    out_dir : path, optional
+        Write ``validate_bode.png`` (:func:`bode_figure`) and the measured FRF ``validate_frf.npz``
+        (:func:`hil.linear.validate.save_frf`, read with :func:`hil.linear.validate.load_frf`) here.
 
     Returns
     -------
@@ -171,7 +176,19 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
              "mujoco_linearization_vs_linear_model": _rel_err(H_mj, H_lm)}
     f1 = float(f_lm[0]) if f_lm.size else None
     below = f < 0.8 * f1 if f1 is not None else np.ones(f.size, dtype=bool)
+    files: dict[str, Any] = {"figure": None, "frf_file": None}
+    if out_dir is not None:
+        from hil.linear.validate import FRF_FILE, MultisineFRF, save_frf
+
+        out = Path(out_dir)
+        say("Bode figure and FRF file")
+        files["figure"] = str(bode_figure(out / "validate_bode.png", mach, f, G, H_mj, H_lm, G_mj, G_lm,
+                                          Ts=Ts, tick=emu.tick, modes_hz=f_lm))
+        files["frf_file"] = str(save_frf(out / FRF_FILE, MultisineFRF(f, G, peak, periods), Ts,
+                                         inputs=mach.input_names, outputs=mach.axis_names,
+                                         input_units=mach.input_units, output_units=mach.axis_units))
     return {
+        **files,
         "machine": mach.name, "Ts": Ts,
         "modes": {"mujoco": {"hz": f_mj.tolist(), "zeta": z_mj.tolist()},
                   "linear_model": {"hz": f_lm.tolist(), "zeta": z_lm.tolist()}},
@@ -183,3 +200,66 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
                 "peak_displacement_m": peak, "excitation_rms": rms, "periods": periods, "period_s": period_s},
         "feedback": fb.as_dict(),
     }
+
+
+def _unit(out: str, inp: str) -> str:
+    return f"{out}/{inp}" if " " not in inp else f"{out}/({inp})"
+
+
+def bode_figure(path: str | Path, machine: Machine, f: np.ndarray, G: np.ndarray, H_mj: np.ndarray,
+                H_lm: np.ndarray, G_mj: control.StateSpace, G_lm: Any, *, Ts: float, tick: float,
+                modes_hz: Sequence[float] = ()) -> Path:
+    """The Bode magnitude of every input -> axis pair of a machine, written atomically as a PNG.
+
+    The FRF data and the ZOH-at-Ts views of both linear models up to the controller's Nyquist
+    frequency ``1 / (2 Ts)`` (where the ZOH-equivalent responses begin to repeat), and both models'
+    continuous responses up to the I/O tick's Nyquist frequency ``1 / (2 tick)``, so modes above the
+    controller's Nyquist frequency show; the linear model's modes marked.
+    """
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hil.campaign.runfolder import atomic_write_bytes
+
+    n = machine.n_axes
+    f_ctrl, f_tick = 0.5 / Ts, 0.5 / tick
+    fc = np.geomspace(float(f[0]), f_tick, 1200)
+    C_mj, C_lm = frequency_response(G_mj, fc), frequency_response(control.ss(G_lm), fc)
+    fig, ax = plt.subplots(n, n, figsize=(max(6.0, 4.6 * n), 3.2 * n + 1.0), squeeze=False, sharex=True)
+    for i in range(n):
+        for j in range(n):
+            a = ax[i][j]
+            a.loglog(f, np.abs(G[:, i, j]), ls="none", marker=".", ms=3, color="k", label="FRF data (multisine)")
+            a.loglog(f, np.abs(H_mj[:, i, j]), color="tab:blue", label="MuJoCo linearization, ZOH at Ts")
+            a.loglog(f, np.abs(H_lm[:, i, j]), color="tab:orange", ls="--", label="linear model, ZOH at Ts")
+            a.loglog(fc, np.abs(C_mj[:, i, j]), color="tab:blue", lw=0.7, alpha=0.6,
+                     label="MuJoCo linearization, continuous")
+            a.loglog(fc, np.abs(C_lm[:, i, j]), color="tab:green", lw=0.7, alpha=0.8, label="linear model, continuous")
+            a.axvline(f_ctrl, color="k", ls=":", lw=1)
+            a.axvline(f_tick, color="k", ls="-.", lw=1)
+            for fm in modes_hz:
+                if fm <= f_tick:
+                    a.axvline(fm, color="0.6", lw=0.6)
+            a.set_title(f"{machine.input_names[j]} -> {machine.axis_names[i]}", fontsize=9, loc="left")
+            a.set_ylabel(f"|G| [{_unit(machine.axis_units[i], machine.input_units[j])}]", fontsize=8)
+            a.grid(alpha=0.3, which="both")
+            a.tick_params(labelsize=7)
+    for j in range(n):
+        ax[-1][j].set_xlabel("frequency [Hz] (dotted: controller's Nyquist, dash-dot: tick's; grey: modes)",
+                             fontsize=7)
+    handles, labels = ax[0][0].get_legend_handles_labels()
+    h = 3.2 * n + 1.0
+    fig.legend(handles, labels, loc="upper right", fontsize=7, ncol=2, frameon=False)
+    fig.suptitle(f"Emulator validation: {machine.name}", fontsize=10, x=0.01, ha="left")
+    fig.subplots_adjust(left=0.1, right=0.98, top=1 - 0.85 / h, bottom=0.6 / h, hspace=0.35, wspace=0.3)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
