@@ -24,14 +24,21 @@ Entity paths (``{a}`` an output axis ``y``/``rz``, ``{u}`` an input ``F_y``/``T_
   e[k] (128 Hz, points);
 * ``signals/{a}/reference`` and ``signals/{a}/output`` (1024 Hz, measured output);
 * ``inputs/{u}/u_ff`` and ``inputs/{u}/u_fb`` (128 Hz);
-* ``rms/{a}/{e_k,e_t,e_t_true}`` (RMS in the axis' unit) and ``rms_log10/{a}/...``
-  (log10 of it: the viewer has no log axis);
+* ``rms/{a}/{e_k,e_t,e_t_true}`` (RMS in the axis' display unit, :func:`display_unit`) and
+  ``rms_log10/{a}/...`` (log10 of it: the viewer has no log axis); ``rms_trials/{a}`` -- a bar
+  chart of log10 RMS e(t) true (e[k] where no true one) against the trial number, resent after
+  every trial; ``theta_trials/<name>`` -- the same for each parameter the learning can move;
 * ``theta/<name>`` (every parameter, in its unit) and ``theta_log10/<name>`` (log10 of
   ``|theta|``, parameters the learning can move only);
 * ``log/trials`` -- one :class:`rerun.TextLog` per trial (RMS, abort, theta) and one at the end;
-* ``beam/shape`` (line strip of the beam's centre line), ``beam/reference`` (where the
-  rigid beam should be), ``beam/sensors`` (s1..s5), ``beam/actuators`` (u1..u3), at every
-  controller sample, y displacements magnified by ``displacement_scale`` (100).
+* ``beam/shape`` (line strip through the machine's bodies and sensors, in order along x),
+  ``beam/reference`` (where the rigid beam should be: a machine whose first axes are a translation
+  and a rotation), ``beam/sensors`` and ``beam/actuators`` (the machine's own sensors and
+  actuators, from its MJCF sites and bodies), at every controller sample, displacements from the
+  rest position magnified by ``displacement_scale`` (100, less for a machine with a long stroke).
+
+Every view of an axis shows it in one unit (µm for m, µrad for rad, the SI unit otherwise); no
+view draws a legend over its data (the colours are named in the views' titles).
 
 Recording properties: ``scenario`` (the resolved scenario, flattened), ``campaign``
 (run folder, trials, sampling, units) and, at the end, ``outcome``.
@@ -69,9 +76,30 @@ DEFAULT_GRPC_PORT = 9876
 SERVE_LINGER_S = math.inf
 MODES = "off | spawn | connect[=URL] | save=PATH.rrd | serve[=PORT]"
 
-#: Error views show micrometres / microradians: the errors after learning are ~1e-7 m, and the
-#: viewer's tick labels have too few digits to show them in metres (only a "0" tick).
-ERROR_SCALE = {"m": (1e6, "um"), "rad": (1e6, "urad")}
+#: Every view of an axis shows it in one display unit: micrometres / microradians for the SI units
+#: m / rad (the errors after learning are ~1e-7 m, and the viewer's tick labels have too few digits to
+#: show them in metres), the axis's own unit otherwise. Errors, reference and output, and the RMS per
+#: trial all use it, so a quantity has one unit across the views.
+ERROR_SCALE = {"m": (1e6, "µm"), "rad": (1e6, "µrad")}
+#: Seconds ``connect`` waits for a viewer to accept a connection before it goes on without one.
+CONNECT_PROBE_S = 2.0
+
+
+def display_unit(unit: str) -> tuple[float, str]:
+    """``(scale, unit shown)`` of an axis's SI ``unit`` in every view (:data:`ERROR_SCALE`)."""
+    return ERROR_SCALE.get(unit, (1.0, unit))
+
+
+def _listening(url: str, timeout_s: float) -> bool:
+    """Whether something accepts a TCP connection at the gRPC address ``url`` within ``timeout_s``."""
+    import socket
+
+    u = urllib.parse.urlsplit(url)
+    try:
+        socket.create_connection((u.hostname or "127.0.0.1", u.port or DEFAULT_GRPC_PORT), timeout=timeout_s).close()
+    except OSError:
+        return False
+    return True
 
 # series colours, the same as the static figures' (sdff.paper.figstyle: true e(t) the main
 # trace, measured lighter, e[k] red points); also what the browser test looks for on the page
@@ -208,45 +236,55 @@ def blueprint(info: CampaignInfo, trial_length: float, *,
     units = dict(zip(info.axes, info.axis_units))
     in_units = dict(zip(info.inputs, info.input_units))
 
-    def one_trial(origin: str, name: str, legend: bool = True) -> rrb.TimeSeriesView:
+    def one_trial(origin: str, name: str) -> rrb.TimeSeriesView:
+        # no legend (it would cover the data): the colours are named in the title
         return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[window], axis_x=x_window,
-                                  plot_legend=rrb.PlotLegend(corner="LeftTop", visible=legend))
+                                  plot_legend=rrb.PlotLegend(visible=False))
 
-    def eunit(a: str) -> str:
-        return ERROR_SCALE.get(units[a], (1.0, units[a]))[1]
+    def du(a: str) -> str:
+        return display_unit(units[a])[1]
 
-    # the error views' legend would cover the data: the colours are in the title
-    errors = [one_trial(f"errors/{a}", f"e_{a} [{eunit(a)}]: e(t) true (blue), measured (grey), e[k] (red)",
-                        legend=False) for a in info.axes]
-    signals = [one_trial(f"signals/{a}", f"{a} [{units[a]}]: reference and output") for a in info.axes]
-    inputs = [one_trial(f"inputs/{u}", f"{u} [{in_units[u]}]: u_ff and u_fb") for u in info.inputs]
-    rms = [rrb.TimeSeriesView(origin=f"rms_log10/{a}", name=f"log10 RMS e_{a} [{units[a]}], trial j at (j+1) T",
-                              time_ranges=[whole], plot_legend=rrb.PlotLegend(corner="RightTop"))
+    errors = [one_trial(f"errors/{a}", f"e_{a} [{du(a)}]: e(t) true (blue), measured (grey), e[k] (red)")
+              for a in info.axes]
+    signals = [one_trial(f"signals/{a}", f"{a} [{du(a)}]: reference (grey), output (green)") for a in info.axes]
+    inputs = [one_trial(f"inputs/{u}", f"{u} [{in_units[u]}]: u_ff (purple), u_fb (cyan)") for u in info.inputs]
+    # per trial: bars against the trial number (bar j = trial j), and the same values on campaign_time
+    rms_bars = [rrb.BarChartView(origin=f"rms_trials/{a}", name=f"log10 RMS e_{a}(t) true [{du(a)}] per trial (x: trial)",
+                                 plot_legend=rrb.PlotLegend(visible=False)) for a in info.axes]
+    rms = [rrb.TimeSeriesView(origin=f"rms_log10/{a}",
+                              name=f"log10 RMS e_{a} [{du(a)}]: e(t) true (blue), measured (grey), e[k] (red); "
+                                   "trial j at (j+1) T", time_ranges=[whole], plot_legend=rrb.PlotLegend(visible=False))
            for a in info.axes]
     active = _active(info)
     pu = _units(info)
-    theta_views = [rrb.TimeSeriesView(
+    theta_views = [rrb.BarChartView(origin=f"theta_trials/{n}", name=f"theta_{n} [{pu[n]}] per trial (x: trial)",
+                                    plot_legend=rrb.PlotLegend(visible=False)) for n in active]
+    theta_views += [rrb.TimeSeriesView(
         origin="theta_log10", contents=[f"theta_log10/{n}" for n in active] or "$origin/**",
-        name="log10 |theta| per trial",
-        time_ranges=[whole], plot_legend=rrb.PlotLegend(corner="RightBottom"))]
+        name="log10 |theta| per trial (trial j at (j+1) T)",
+        time_ranges=[whole], plot_legend=rrb.PlotLegend(visible=False))]
     by_unit: dict[str, list[str]] = {}
     for n in active:
         by_unit.setdefault(pu[n] or "-", []).append(n)
     theta_views += [rrb.TimeSeriesView(origin="theta", contents=[f"theta/{n}" for n in names],
-                                       name=f"theta [{u}]: {', '.join(names)}", time_ranges=[whole])
+                                       name=f"theta [{u}]: {', '.join(names)}", time_ranges=[whole],
+                                       plot_legend=rrb.PlotLegend(visible=False))
                     for u, names in by_unit.items()]
+    machine = (info.scenario or {}).get("machine") or "flexible_beam"
+    name = Path(str(machine)).name
+    eye = (rrb.EyeControls3D(kind="Orbital", position=(0.0, 0.05, 0.36), look_target=(0.0, 0.05, 0.0),
+                             eye_up=(0.0, 1.0, 0.0)) if name == "flexible_beam" else None)
     beam = rrb.Spatial3DView(
-        origin="beam", name=f"beam (y x{displacement_scale:g})",
-        eye_controls=rrb.EyeControls3D(kind="Orbital", position=(0.0, 0.05, 0.36), look_target=(0.0, 0.05, 0.0),
-                                       eye_up=(0.0, 1.0, 0.0)),
-        line_grid=rrb.LineGrid3D(visible=False))
+        origin="beam", name=f"{name}: bodies, sensors, actuators (displacements x{displacement_scale:.3g})",
+        **({"eye_controls": eye} if eye is not None else {}), line_grid=rrb.LineGrid3D(visible=False))
     log = rrb.TextLogView(origin="log", name="trial log")
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(*errors),
             rrb.Horizontal(*signals, *inputs),
-            rrb.Horizontal(*rms, rrb.Tabs(*theta_views, active_tab=0), rrb.Tabs(beam, log, active_tab=0),
-                           column_shares=[1, 1, 1.3, 1]),
+            rrb.Horizontal(*(rrb.Tabs(b, r, active_tab=0) for b, r in zip(rms_bars, rms)),
+                           rrb.Tabs(*theta_views, active_tab=0), rrb.Tabs(beam, log, active_tab=0),
+                           column_shares=[1] * len(rms) + [1.3, 1.2]),
             row_shares=[3.4, 2, 2.6],
         ),
         rrb.TimePanel(state="expanded", timeline=TIMELINE, play_state="following"),
@@ -273,7 +311,7 @@ class RerunSink:
         viewer opened late still gets the data (Ctrl-C ends it early). A viewer that is
         open keeps the data after the server stops.
     displacement_scale : float
-        Magnification of the beam's y displacements in the 3D view.
+        Magnification of the displacements from the rest position in the 3D view.
     log : file
         Where the sink prints addresses and notices (stderr).
 
@@ -296,6 +334,9 @@ class RerunSink:
         self.info: CampaignInfo | None = None
         self.T: float | None = None
         self._blueprint_sent = False
+        self._bars: dict[str, dict[int, float]] = {}  # axis -> trial -> log10 RMS (the bar charts per trial)
+        self._theta_bars: dict[str, dict[int, float]] = {}  # parameter -> trial -> theta
+        self._rest: np.ndarray | None = None  # the machine's points at rest (the 3-D view's reference)
         self._last_time: float = 0.0
         self._pending_styles: dict[str, list] = {}
         self.rec: rr.RecordingStream | None = None
@@ -329,6 +370,13 @@ class RerunSink:
             rec.spawn(default_blueprint=bp)
         elif self.mode == "connect":
             self.url = self.arg or f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
+            if not _listening(self.url, CONNECT_PROBE_S):
+                self._say(f"no viewer listens at {self.url} (nothing accepted a connection within "
+                          f"{CONNECT_PROBE_S:g} s): continuing without a viewer; the run folder holds every trial "
+                          "(start one with: rerun, then --rerun connect; or use --rerun save=PATH.rrd)")
+                self.rec = None
+                self.info = None
+                return
             rec.connect_grpc(self.url, default_blueprint=bp)
         else:  # serve
             web = int(self.arg) if self.arg else DEFAULT_WEB_PORT
@@ -373,15 +421,15 @@ class RerunSink:
         tk, tF = t + off, tf + off
         units = dict(zip(info.axes, info.axis_units))
         for i, ax in enumerate(info.axes):
-            k = ERROR_SCALE.get(units[ax], (1.0, ""))[0]
+            k = display_unit(units[ax])[0]
             self._series(f"errors/{ax}/e_t", tF, k * np.asarray(a["e_fine"][:, i], float))
             if "e_fine_true" in a:
                 self._series(f"errors/{ax}/e_t_true", tF, k * np.asarray(a["e_fine_true"][:, i], float))
             self._series(f"errors/{ax}/e_k", tk, k * np.asarray(a["e"][:, i], float))
             # the reference is a smooth polynomial: its controller samples draw the same line
             # as its 1024 Hz samples, for an eighth of the recording
-            self._series(f"signals/{ax}/reference", tk, a["r"][:, i])
-            self._series(f"signals/{ax}/output", tF, a["y_fine"][:, i])
+            self._series(f"signals/{ax}/reference", tk, k * np.asarray(a["r"][:, i], float))
+            self._series(f"signals/{ax}/output", tF, k * np.asarray(a["y_fine"][:, i], float))
         for i, u in enumerate(info.inputs):
             self._series(f"inputs/{u}/u_ff", tk, a["u_ff"][:, i])
             self._series(f"inputs/{u}/u_fb", tk, a["u_fb"][:, i])
@@ -461,8 +509,8 @@ class RerunSink:
         c = COLORS
         units = dict(zip(info.axes, info.axis_units))
         for ax in info.axes:
-            u = units[ax]
-            eu = ERROR_SCALE.get(u, (1.0, u))[1]
+            eu = display_unit(units[ax])[1]
+            u = eu  # one unit per quantity across the views
             rec.log(f"errors/{ax}/e_t", rr.SeriesLines(colors=c["e_t"], names=f"e_{ax}(t) measured, 1024 Hz [{eu}]",
                                                        widths=1.0), static=True)
             rec.log(f"errors/{ax}/e_t_true", rr.SeriesLines(colors=c["e_t_true"], widths=2.0,
@@ -491,7 +539,7 @@ class RerunSink:
             rec.log(f"theta_log10/{n}", rr.SeriesLines(names=f"log10|{n}| ({unit})"), static=True)
             rec.log(f"theta_log10/{n}", rr.SeriesPoints(names=f"log10|{n}| ({unit})", markers="circle",
                                                         marker_sizes=2.5), static=True)
-        # the beam: world coordinates, z up; y displacements magnified
+        # the machine: world coordinates, z up; displacements from the rest position magnified
         rec.log("beam", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         g = info.beam_groups
         names = list(info.beam_point_names)
@@ -517,7 +565,9 @@ class RerunSink:
         if not ok.any():
             return
         P, tt = P[ok].copy(), tk[ok]
-        P[..., 1] *= self.scale
+        if self._rest is None:
+            self._rest = P[0].copy()  # the first sample of the first trial: the machine at rest
+        P = self._rest + self.scale * (P - self._rest)  # displacements magnified about the rest position
         n = tt.size
         line = P[:, g.get("beam", []), :]
         if line.shape[1] >= 2:
@@ -527,7 +577,8 @@ class RerunSink:
             # whose first two axes are a y translation [m] and a rotation about z [rad], as the beam's)
             rr_ok = r[ok]
             x = line[:, :, 0]
-            ref = (np.stack([x, (rr_ok[:, [0]] + x * np.tan(rr_ok[:, [1]])) * self.scale, line[:, :, 2]], axis=-1)
+            y0 = self._rest[g.get("beam", []), 1]
+            ref = (np.stack([x, y0 + (rr_ok[:, [0]] + x * np.tan(rr_ok[:, [1]])) * self.scale, line[:, :, 2]], axis=-1)
                    if r.shape[1] >= 2 and tuple(self.info.axis_units[:2]) == ("m", "rad") else None)
             if ref is not None and np.all(np.isfinite(ref)):
                 self._send("beam/reference", tt, None,
@@ -543,17 +594,32 @@ class RerunSink:
         info, s, a = self.info, record.summary, record.arrays
         units = dict(zip(info.axes, info.axis_units))
         for ax in info.axes:
+            k = display_unit(units[ax])[0]
             for key, skey in (("e_k", "rms_ek"), ("e_t", "rms_et"), ("e_t_true", "rms_et_true")):
                 v = (s.get(skey) or {}).get(ax)
                 if v is None:
                     continue
-                self._scalar(f"rms/{ax}/{key}", t_end, j, v)
+                self._scalar(f"rms/{ax}/{key}", t_end, j, k * v)
                 if v > 0:
-                    self._scalar(f"rms_log10/{ax}/{key}", t_end, j, math.log10(v))
+                    self._scalar(f"rms_log10/{ax}/{key}", t_end, j, math.log10(k * v))
+            d = s.get("rms_et_true") or {}
+            v = d.get(ax) if d.get(ax) is not None else (s.get("rms_ek") or {}).get(ax)
+            self._bars.setdefault(ax, {})[j] = math.log10(k * v) if v else 0.0
+            tr = sorted(self._bars[ax])
+            self._send(f"rms_trials/{ax}", [t_end], j,
+                       rr.BarChart.columns(values=[np.array([self._bars[ax][i] for i in tr])],
+                                           abscissa=[np.array(tr, dtype=float)]))
         theta = dict(s.get("theta") or {})
         if not theta and "theta" in a:
             theta = dict(zip(info.parameter_names, np.asarray(a["theta"], float).tolist()))
         frozen = set(info.frozen)
+        for n in (n for n in info.parameter_names if n not in frozen and n in theta):
+            v = theta[n]
+            self._theta_bars.setdefault(n, {})[j] = float(v) if v is not None and np.isfinite(v) else 0.0
+            tr = sorted(self._theta_bars[n])
+            self._send(f"theta_trials/{n}", [t_end], j,
+                       rr.BarChart.columns(values=[np.array([self._theta_bars[n][i] for i in tr])],
+                                           abscissa=[np.array(tr, dtype=float)]))
         for n, v in theta.items():
             self._scalar(f"theta/{n}", t_end, j, v)
             if n not in frozen and v is not None and v != 0 and np.isfinite(v):
@@ -561,9 +627,14 @@ class RerunSink:
         aborted = bool(s.get("aborted", False))
         pu = _units(info)
 
-        def rms(key: str) -> str:
+        def rms(key: str) -> str:  # in the display unit of every other view
             d = s.get(key) or {}
-            return ", ".join(f"{ax} {_fmt(d.get(ax))} {units[ax]}" for ax in info.axes)
+
+            def one(ax: str) -> str:
+                k, u = display_unit(units[ax])
+                v = d.get(ax)
+                return f"{ax} {_fmt(None if v is None else k * v)} {u}"
+            return ", ".join(one(ax) for ax in info.axes)
 
         parts = [f"trial {j}" + (" (replayed on resume)" if record.replayed else ""),
                  f"RMS e[k]: {rms('rms_ek')}", f"RMS e(t): {rms('rms_et')}"]

@@ -117,7 +117,8 @@ def test_rrd_signals_lie_end_to_end_on_campaign_time(recording):
     np.testing.assert_array_equal(np.array([v[0] for v in tv])[:2048], 1e6 * recs[0].arrays["e_fine_true"][:, 0])
     # the reference at the controller samples (a smooth polynomial: the same line, 1/8 of the rows)
     rv, rt, _ = _column(chunks, "/signals/y/reference", "Scalars:scalars")
-    np.testing.assert_array_equal(np.array([v[0] for v in rv])[rt < T], recs[0].arrays["r"][:, 0])
+    # one unit per quantity across the views: the reference and output in um as the errors
+    np.testing.assert_array_equal(np.array([v[0] for v in rv])[rt < T], 1e6 * recs[0].arrays["r"][:, 0])
     np.testing.assert_allclose(rt[rt < T], recs[0].arrays["t"], atol=2e-9)
 
 
@@ -127,9 +128,16 @@ def test_rrd_per_trial_values_at_the_end_of_each_trial(recording):
     vals, times, trials = _column(chunks, "/rms_log10/y/e_k", "Scalars:scalars")
     assert trials == [0, 1, 2]
     np.testing.assert_allclose(times, [j * T + T - tick for j in range(3)], atol=2e-9)
-    np.testing.assert_allclose([v[0] for v in vals], [math.log10(r.summary["rms_ek"]["y"]) for r in recs])
+    np.testing.assert_allclose([v[0] for v in vals], [math.log10(1e6 * r.summary["rms_ek"]["y"]) for r in recs])
     raw, _, _ = _column(chunks, "/rms/rz/e_t", "Scalars:scalars")
-    np.testing.assert_allclose([v[0] for v in raw], [r.summary["rms_et"]["rz"] for r in recs])
+    np.testing.assert_allclose([v[0] for v in raw], [1e6 * r.summary["rms_et"]["rz"] for r in recs])  # urad
+    # against the trial number: the last bar chart holds one bar per trial, x = the trial index
+    bars, _, tr = _column(chunks, "/rms_trials/y", "BarChart:values")
+    last = bars[-1][0]  # a tensor: {"shape": [...], "buffer": {"F64": [...]}}
+    values = np.asarray(next(iter(last["buffer"].values())) if isinstance(last.get("buffer"), dict)
+                        else last["buffer"], dtype=float)
+    assert tr == [0, 1, 2] and values.size == 3
+    np.testing.assert_allclose(values, [math.log10(1e6 * r.summary["rms_et_true"]["y"]) for r in recs])
     a21, _, _ = _column(chunks, "/theta/a21", "Scalars:scalars")
     np.testing.assert_array_equal([v[0] for v in a21], [r.summary["theta"]["a21"] for r in recs])
     l21, _, tr = _column(chunks, "/theta_log10/a21", "Scalars:scalars")
@@ -137,20 +145,21 @@ def test_rrd_per_trial_values_at_the_end_of_each_trial(recording):
     np.testing.assert_allclose([v[0] for v in l21], [math.log10(abs(r.summary["theta"]["a21"])) for r in recs[1:]])
     texts, _, tr = _column(chunks, "/log/trials", "TextLog:text")
     assert tr[:3] == [0, 1, 2] and len(texts) == 4  # one per trial and the outcome
-    assert texts[0][0].startswith("trial 0 | RMS e[k]: y ") and " m, rz " in texts[0][0] and "a21=" in texts[0][0]
+    assert texts[0][0].startswith("trial 0 | RMS e[k]: y ") and " µm, rz " in texts[0][0] and "a21=" in texts[0][0]
     assert "p12=" not in texts[0][0]  # frozen ones are not listed
     assert "aborted: stroke limit" in texts[2][0] and texts[3][0] == "campaign aborted: stroke limit"
     levels, _, _ = _column(chunks, "/log/trials", "TextLog:level")
     assert [lv[0] for lv in levels] == ["INFO", "INFO", "WARN", "WARN"]
 
 
-def test_rrd_beam_is_a_line_strip_with_magnified_y(recording):
+def test_rrd_beam_is_a_line_strip_with_magnified_displacements(recording):
     info, recs, chunks = recording
     strips, times, _ = _column(chunks, "/beam/shape", "LineStrips3D:strips")
     P = recs[0].arrays["beam_points"]
     assert len(strips) == 3 * P.shape[0] and times[1] - times[0] == pytest.approx(info.Ts)
     first = np.array(strips[10][0])
-    expect = P[10, info.beam_groups["beam"]] * [1, 100, 1]
+    rest = P[0, info.beam_groups["beam"]]  # displacements from the rest position, magnified
+    expect = rest + 100 * (P[10, info.beam_groups["beam"]] - rest)
     np.testing.assert_allclose(first, expect, rtol=1e-6, atol=1e-7)
     sens, _, _ = _column(chunks, "/beam/sensors", "Points3D:positions")
     assert len(sens[0]) == 5
@@ -188,3 +197,26 @@ def test_serve_keeps_serving_after_the_campaign_until_the_user_stops_it(monkeypa
     assert sink.close("completed") is None
     assert clock["t"] > 3600 * 24 * 7 and "until you stop it (Ctrl-C)" in log.getvalue()
     assert log.getvalue().rstrip().endswith("stopped serving")
+
+
+def test_connect_with_no_viewer_listening_says_so_at_once_and_goes_on(monkeypatch):
+    """Before: the campaign ran 23 s and warned only at the end; now the probe answers before trial 0."""
+    import io
+    import socket
+
+    import hil.sinks.rerun as hr
+
+    with socket.socket() as s:  # a port nothing listens on (bound, never listening: refused at once)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        info, recs = synth.synthetic_campaign(1)
+        probes = []
+        orig = hr._listening
+        monkeypatch.setattr(hr, "_listening", lambda url, timeout_s: probes.append(timeout_s) or orig(url, timeout_s))
+        log = io.StringIO()
+        sink = RerunSink(f"connect=rerun+http://127.0.0.1:{port}/proxy", log=log)
+        sink.start(info)
+    assert probes == [hr.CONNECT_PROBE_S] and hr.CONNECT_PROBE_S <= 2.0
+    assert "continuing without a viewer" in log.getvalue() and not sink.enabled
+    sink.trial(recs[0])  # a no-op now
+    assert sink.close("completed") is None
