@@ -373,7 +373,7 @@ def _per_axis(d: Any, axes: Sequence[str], what: str) -> tuple[float | None, ...
         raise TypeError(f"{what} must be an object with one value per axis {list(axes)}; got {d!r:.80}")
     missing = [a for a in axes if a not in d]
     if missing:
-        raise KeyError(f"{what} lacks axis {', '.join(missing)} (the machine's axes are {', '.join(axes)})")
+        raise TypeError(f"{what} lacks axis {', '.join(missing)} (the machine's axes are {', '.join(axes)})")
     return tuple(_opt_float(d[a], f"{what}.{a}") for a in axes)
 
 
@@ -417,11 +417,12 @@ def _rms(x: np.ndarray | None, axes: Sequence[str]) -> dict[str, float | None]:
 def trial_entry(j: int, arrays: Mapping[str, Any], axes: Sequence[str], names: Sequence[str]) -> dict[str, Any]:
     """The JSON line of trial ``j`` from its arrays (RMS over the finite rows, per axis by name)."""
     theta = np.asarray(arrays["theta"], dtype=float)
-    return {"record_version": RECORD_VERSION, "trial": int(j),
+    return {"trial": int(j),
             "rms_ek": _rms(arrays["e"], axes), "rms_et": _rms(arrays["e_fine"], axes),
             "rms_et_true": _rms(arrays.get("e_fine_true"), axes),
             "theta": {n: float(v) for n, v in zip(names, theta)} if names else {},
-            "aborted": bool(arrays["aborted"]), "abort_reason": str(arrays["abort_reason"]) or None}
+            "aborted": bool(arrays["aborted"]), "abort_reason": str(arrays["abort_reason"]) or None,
+            "record_version": RECORD_VERSION}
 
 
 @dataclass(frozen=True)
@@ -510,6 +511,8 @@ def _migrate(d: dict[str, Any], path: Path | None) -> tuple[MachineRecord, Trial
     """Machine, layout and parameters of a version-1 summary, rebuilt from its scenario."""
     from hil.model.machine import MachineError, load_machine
 
+    if "scenario" not in d:
+        raise KeyError("'scenario' (the campaign's resolved scenario)")
     sc = d.get("scenario")
     if not isinstance(sc, dict):
         raise TypeError("scenario must be an object (the campaign's resolved scenario)")
@@ -566,6 +569,8 @@ def run_from_dict(d: Any, path: Path | str | None = None) -> RunRecord:
         raise RecordError(path, f"{where} is record version {version}; this sdff-hil reads versions 1 to "
                                 f"{RECORD_VERSION}: upgrade sdff-hil to read it")
     try:
+        if not isinstance(d.get("scenario"), dict):  # compare, the labels and the migration read it
+            raise KeyError("'scenario' (the campaign's resolved scenario, an object)")
         if version == 1:
             mach, layout, params = _migrate(d, path)
         else:
@@ -600,8 +605,8 @@ def run_from_dict(d: Any, path: Path | str | None = None) -> RunRecord:
     except RecordError:
         raise
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        what = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        raise RecordError(path, f"{where} must hold a run record of version {version}; it is malformed ({what}): "
+        what = f"lacks {exc.args[0]}" if isinstance(exc, KeyError) and exc.args else f"is malformed ({exc})"
+        raise RecordError(path, f"{where} must hold a run record of version {version}; it {what}: "
                                 f"{_recover(path)}") from None
 
 

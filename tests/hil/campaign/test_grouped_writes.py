@@ -133,7 +133,7 @@ def test_an_interrupt_while_the_sync_thread_starts_leaves_nothing_to_wait_for(tm
 
         monkeypatch.setattr(threading.Thread, "start", interrupted)
         with pytest.raises(KeyboardInterrupt):
-            rf.write_trial_group(0, {"e": np.zeros((4, 2))}, {"trial": 0})
+            rf.write_trial_group(0, {"e": np.zeros((256, 2))}, {"trial": 0})  # the scenario's 256 samples, 2 axes
         monkeypatch.undo()
         rf.sync_pending()  # nothing pending, no RuntimeError
-        assert np.array_equal(rf.read_trial(0)["e"], np.zeros((4, 2)))
+        assert np.array_equal(rf.read_trial(0)["e"], np.zeros((256, 2)))

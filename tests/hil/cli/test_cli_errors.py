@@ -367,7 +367,7 @@ def test_demo_twice_continues_the_demo_campaign(tmp_path, monkeypatch):
 
     def fake_run_campaign(scenario, run_dir, *, resume=False, **kw):
         calls.append({"run_dir": Path(run_dir), "resume": resume, "rerun": kw["rerun"]})
-        return {"run_dir": str(run_dir), "status": "completed", "trials": []}
+        return {"run_dir": str(run_dir), "status": "completed", "trials": [], "scenario": dict(resolve_scenario())}
 
     monkeypatch.setattr(hil.campaign.learn, "run_campaign", fake_run_campaign)
     monkeypatch.chdir(tmp_path)
