@@ -94,6 +94,22 @@ def _in_process(tree: Path, out: Path, trials: int, cache: str | None) -> dict:
     return {**r, "writes_fraction": r["writes_s"] / r["wall_s"], "load1": load}
 
 
+#: Issue 34's target for a campaign with figures: wall time within this factor of its physics.
+FIGURES_TARGET = 2.5
+
+
+def _figures_time(run: Path, repeats: int) -> dict:
+    """Median wall time of :func:`hil.campaign.figures.campaign_figures` on a finished run, in a child."""
+    code = ("import json, sys, time\nt0 = time.perf_counter()\nfrom hil.campaign.figures import campaign_figures, _plt\n"
+            "_plt()\nimp = time.perf_counter() - t0\nts = []\n"
+            f"for _ in range({repeats}):\n    t = time.perf_counter(); campaign_figures(sys.argv[1]); "
+            "ts.append(time.perf_counter() - t)\nprint(json.dumps({'import_s': imp, 'render_s': ts}))")
+    load = _load1()
+    r = json.loads(subprocess.run([sys.executable, "-c", code, str(run)], check=True, capture_output=True,
+                                  text=True).stdout)
+    return {"import_s": r["import_s"], "render_s_median": statistics.median(r["render_s"]), "load1": load}
+
+
 def startup(args: argparse.Namespace) -> None:
     """The ``--startup`` benchmark (module docstring)."""
     here = Path(__file__).resolve().parents[1]
@@ -113,7 +129,8 @@ def startup(args: argparse.Namespace) -> None:
             tree, c = (here, cache) if name == "after" else (args.before.resolve(), None)
             inproc[name].append(_in_process(tree, args.out / f"inproc_{name}_{rep}", args.trials, c))
     med = statistics.median
-    res = {"trials": args.trials, "repeats": args.repeats,
+    figs = _figures_time(args.out / "cached_figures_0", max(3, args.repeats))
+    res = {"trials": args.trials, "repeats": args.repeats, "figures": figs, "figures_target": FIGURES_TARGET,
            "shell": {k: {"wall_s": med(r["wall_s"] for r in v), "physics_s": med(r["physics_s"] for r in v),
                          "wall_over_physics": med(r["ratio"] for r in v), "load1": [r["load1"] for r in v]}
                      for k, v in shell.items()},
@@ -125,8 +142,15 @@ def startup(args: argparse.Namespace) -> None:
         return
     print(f"default {args.trials}-trial campaign from the shell, medians of {args.repeats} interleaved rounds:")
     for k, v in res["shell"].items():
+        target = ""
+        if k.endswith("_figures") and not k.endswith("no_figures"):
+            met = "met" if v["wall_over_physics"] <= FIGURES_TARGET else "not met"
+            target = f" (target {FIGURES_TARGET:g}x: {met})"
         print(f"  {k:22s} wall {v['wall_s']:.2f} s, physics {v['physics_s']:.2f} s, wall/physics "
-              f"{v['wall_over_physics']:.2f}x; 1-min load {v['load1']}")
+              f"{v['wall_over_physics']:.2f}x{target}; 1-min load {v['load1']}")
+    f = res["figures"]
+    print(f"  figures alone (campaign_figures on a finished run, in process): {f['render_s_median']:.2f} s median, "
+          f"matplotlib import {f['import_s']:.2f} s; 1-min load {f['load1']}")
     for k, v in res["in_process_writes"].items():
         print(f"  run-folder writes, in process ({k}): {v['writes_s'] * 1e3:.1f} ms of {v['wall_s']:.2f} s "
               f"= {v['writes_fraction']:.1%}; 1-min load {v['load1']}")

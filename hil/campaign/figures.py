@@ -27,6 +27,10 @@ __all__ = ["campaign_figures", "compare_figure", "compare_figures", "compare_lab
 #: Points a time series is drawn with at most (min/max envelope per bin beyond it: what a
 #: panel about 500 pixels wide can show, some five points per pixel column).
 MAX_POINTS = 2400
+#: Titles at a fixed height: matplotlib otherwise places each title clear of the tick labels above
+#: the axes, which needs the axes' tight bounding box (about a third of a figure's drawing time),
+#: and no panel here has tick labels on top.
+_TITLE_Y = 1.0
 #: Width of the zoom on the last trial [s] (about 26 controller samples at 128 Hz).
 ZOOM_WIDTH = 0.2
 #: Scenario fields that tell compared runs apart (dotted paths into the scenario), in label order.
@@ -205,6 +209,10 @@ def _error_panel(ax, tr: dict[str, Any], i: int, window: tuple[float, float] | N
     _fit_ylim(ax, lim, scale)
     if window is not None:
         ax.set_xlim(*window)
+    from matplotlib.ticker import MaxNLocator
+
+    ax.yaxis.set_major_locator(MaxNLocator(nbins=5))  # fewer tick artists: most of a panel's drawing time
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=6))
     notes = []
     if true is not None and peak == 0.0:
         notes.append("true error exactly 0")
@@ -269,7 +277,7 @@ def _errors_figure(plt, first: tuple[int, dict], last: tuple[int, dict], path: P
             _abort_marks(ax[i][col], tr, w)
             what = (f", zoom {w[0]:.2f}-{w[1]:.2f} s" if w else
                     ", aborted" if bool(tr.get("aborted", False)) else ", last completed" if col == 1 else "")
-            ax[i][col].set_title(f"trial {j}{what}: e_{a} [{shown}]", fontsize=9, loc="left")
+            ax[i][col].set_title(f"trial {j}{what}: e_{a} [{shown}]", fontsize=9, loc="left", y=_TITLE_Y)
             ax[i][col].set_xlabel("time in trial [s]", fontsize=8)
             ax[i][col].grid(alpha=0.3)
             ax[i][col].tick_params(labelsize=8)
@@ -342,7 +350,7 @@ def _rms_figure(plt, tabs: Sequence[tuple[str, dict]], path: Path, title: str) -
     for i, a in enumerate(axes):
         for idx, (label, tab) in enumerate(tabs):
             _rms_panel(ax[i], tab, a, None if len(tabs) == 1 else idx, label if len(tabs) > 1 else "")
-        ax[i].set_title(f"{a} [{tabs[0][1]['units'].get(a, '')}]", fontsize=9, loc="left")
+        ax[i].set_title(f"{a} [{tabs[0][1]['units'].get(a, '')}]", fontsize=9, loc="left", y=_TITLE_Y)
     handles, labels = ax[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(3, max(1, len(labels))), fontsize=7, frameon=False)
     fig.suptitle(f"{title} ({paper_ref('rms')})", x=0.01, ha="left", fontsize=11)
@@ -362,7 +370,7 @@ def _theta_grid(plt, names: Sequence[str], units: dict[str, str]):
     panels = []
     for idx, n in enumerate(names):
         a_ = ax[idx // cols][idx % cols]
-        a_.set_title(f"theta_{n} [{units.get(n, '')}]", fontsize=8, loc="left", pad=10)
+        a_.set_title(f"theta_{n} [{units.get(n, '')}]", fontsize=8, loc="left", pad=10, y=_TITLE_Y)
         a_.set_xlabel("trial", fontsize=7)
         a_.grid(alpha=0.3)
         a_.tick_params(labelsize=7)
@@ -418,7 +426,7 @@ def _parameters_figure(plt, runs: Sequence[tuple[str, RunRecord]], path: Path, t
     return out
 
 
-def campaign_figures(run_dir: str | Path) -> list[Path]:
+def campaign_figures(run_dir: str | Path, *, parallel: bool | None = None) -> list[Path]:
     """Write ``errors.png``, ``rms.png`` and ``parameters.png`` into ``RUN_DIR/figures``.
 
     ``errors.png``: the first trial, the last completed trial and a :data:`ZOOM_WIDTH` zoom on it
@@ -427,9 +435,10 @@ def campaign_figures(run_dir: str | Path) -> list[Path]:
     ``rms.png``: RMS per trial of e[k] and both e(t) (aborted trials crossed, round-off shaded);
     ``parameters.png``: every parameter that is non-zero in some trial, with its nominal value.
     Axes, units and parameters come from the run record (:mod:`hil.campaign.records`). Nothing
-    is written if no trial completed.
+    is written if no trial completed. ``parallel``: draw the figures in forked children, one
+    each (default: where :func:`_can_fork` says it is safe), else one after the other; the
+    PNGs are the same either way.
     """
-    plt = _plt()
     rf = RunFolder(run_dir)
     done = rf.completed_trials()
     if not done:
@@ -445,11 +454,51 @@ def campaign_figures(run_dir: str | Path) -> list[Path]:
     if last_j in aborted and good:
         extra, last = last, (good[-1], rf.read_trial(good[-1]))
     first = (done[0], rf.read_trial(done[0])) if done[0] != last[0] else last
-    paths = [_errors_figure(plt, first, last, out / "errors.png", run, extra),
-             _rms_figure(plt, [("", _rms_table(run))], out / "rms.png", "RMS of the tracking error per trial")]
+    jobs = [("errors", (first, last, out / "errors.png", run, extra)),
+            ("rms", ([("", _rms_table(run))], out / "rms.png", "RMS of the tracking error per trial"))]
     if run.parameters and np.any(run.theta() != 0):
-        paths.append(_parameters_figure(plt, [("", run)], out / "parameters.png", "Feedforward parameters per trial"))
-    return paths
+        jobs.append(("parameters", ([("", run)], out / "parameters.png", "Feedforward parameters per trial")))
+    return _render_all(jobs, parallel)
+
+
+_RENDER = {"errors": "_errors_figure", "rms": "_rms_figure", "parameters": "_parameters_figure"}
+
+
+def _render(kind: str, args: tuple) -> Path:
+    """Draw one figure (a job of :func:`_render_all`; also the body of a forked child)."""
+    return globals()[_RENDER[kind]](_plt(), *args)
+
+
+def _can_fork() -> bool:
+    """Render in forked children only where it is safe and pays: ``fork`` exists, this process runs no
+    other thread (a child of a threaded process may inherit a held lock), and a CPU is idle (the 1-min
+    load average at least one below the usable CPUs: on busy CPUs the children only take turns, and the
+    forks cost more than they save)."""
+    import os
+    import threading
+
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        idle = os.getloadavg()[0] <= cpus - 1
+    except OSError:
+        idle = False
+    return hasattr(os, "fork") and cpus > 1 and idle and threading.active_count() == 1
+
+
+def _render_all(jobs: list[tuple[str, tuple]], parallel: bool | None = None) -> list[Path]:
+    """Draw the figures, each in a forked child when ``parallel`` (default :func:`_can_fork`), else in turn.
+
+    The children inherit the arrays already read (nothing is read twice) and write their PNG
+    atomically; a child that fails raises here, as the serial path would.
+    """
+    if (parallel if parallel is not None else _can_fork()) and len(jobs) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("fork")) as pool:
+            futures = [pool.submit(_render, kind, args) for kind, args in jobs]
+            return [f.result() for f in futures]
+    return [_render(kind, args) for kind, args in jobs]
 
 
 def compare_figure(run_dirs: Sequence[str | Path], labels: Sequence[str], out: str | Path) -> Path:
@@ -552,7 +601,7 @@ def _compare_errors_figure(plt, runs: Sequence[dict], path: Path) -> Path:
         j, tr = r["last"]
         for i, a in enumerate(axes):
             shown_unit = _error_panel(ax[row][i], tr, i, unit=units[a], floor=floor, lim=lims[i])
-            ax[row][i].set_title(f"{r['label']}, trial {j}: {a} [{shown_unit}]", fontsize=8, loc="left")
+            ax[row][i].set_title(f"{r['label']}, trial {j}: {a} [{shown_unit}]", fontsize=8, loc="left", y=_TITLE_Y)
             ax[row][i].grid(alpha=0.3)
             ax[row][i].tick_params(labelsize=7)
             ax[row][i].yaxis.get_offset_text().set_fontsize(7)

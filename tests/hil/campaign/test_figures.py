@@ -80,3 +80,20 @@ def test_an_aborted_run_says_why_and_draws_without_warnings(tmp_path, monkeypatc
         paths = campaign_figures(tmp_path / "r")
     assert [p.name for p in paths] == ["errors.png", "rms.png", "parameters.png"]
     assert any(t.startswith("trial 1 aborted: stroke exceeded") for t in texts), texts
+
+
+def test_figures_drawn_in_forked_children_equal_those_drawn_in_turn(tmp_path):
+    """The parallel path (issue 34) writes the same PNGs, byte for byte, as the serial one."""
+    import hashlib
+
+    from hil.campaign.learn import run_campaign
+
+    run_campaign({"trials": 2}, tmp_path / "run", figures=False)
+
+    def digests():
+        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (tmp_path / "run" / "figures").glob("*.png")}
+
+    serial = [p.name for p in campaign_figures(tmp_path / "run", parallel=False)]
+    first = digests()
+    forked = [p.name for p in campaign_figures(tmp_path / "run", parallel=True)]
+    assert serial == forked == ["errors.png", "rms.png", "parameters.png"] and digests() == first
