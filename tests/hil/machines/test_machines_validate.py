@@ -50,3 +50,37 @@ def test_flank_intersection_is_exact_for_an_undamped_mode():
     (peak,) = resonance_peaks(f, G.astype(complex), [fr])
     assert peak["measured_hz"] == pytest.approx(fr, abs=0.05)
     assert resonance_peaks(f, G.astype(complex), [100.0]) == []  # no bins around it
+
+
+def test_validate_out_writes_the_bode_figure_and_the_frf_of_any_machine(tmp_path):
+    """Before: --machine with --out refused for every machine but the beam. Now the FRF file round-trips
+    with the machine's names, and the figure's frequency axis reaches the tick's Nyquist frequency."""
+    from click.testing import CliRunner
+
+    import hil.cli.main
+    from hil.linear.validate import load_frf
+    from hil.model.machine import load_machine
+
+    res = CliRunner().invoke(hil.cli.main.main, ["validate", "--machine", "mass_damper_spring", "--periods", "2",
+                                                 "--out", str(tmp_path), "--json"])
+    assert res.exit_code == 0, res.stderr
+    obj = json.loads(res.stdout)
+    assert obj["figure"] == str(tmp_path / "validate_bode.png") and (tmp_path / "validate_bode.png").stat().st_size
+    frf = load_frf(obj["frf_file"])
+    mach = load_machine("mass_damper_spring")
+    assert list(frf.output_labels) == list(mach.axis_names) and list(frf.input_labels) == list(mach.input_names)
+    assert frf.frdata.shape[:2] == (1, 1) and frf.dt == pytest.approx(mach.control_ts)
+
+
+def test_the_bode_figure_draws_the_models_up_to_the_ticks_nyquist(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    top = []
+    orig = matplotlib.axes.Axes.loglog
+    monkeypatch.setattr(matplotlib.axes.Axes, "loglog", lambda self, f, *a, **k: top.append(float(np.max(f)))
+                        or orig(self, f, *a, **k))
+    res = validate_machine("mass_damper_spring", periods=2, out_dir=tmp_path)
+    from hil.model.machine import load_machine
+
+    mach = load_machine("mass_damper_spring")
+    assert max(top) == pytest.approx(0.5 / mach.tick) and res["frf"]["f_range_hz"][1] < 0.5 / mach.control_ts
