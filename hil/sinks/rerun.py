@@ -34,7 +34,7 @@ Entity paths (``{a}`` an output axis ``y``/``rz``, ``{u}`` an input ``F_y``/``T_
 * ``beam/shape`` (line strip through the machine's bodies and sensors, in order along x),
   ``beam/reference`` (where the rigid beam should be: a machine whose first axes are a translation
   and a rotation), ``beam/sensors`` and ``beam/actuators`` (the machine's own sensors and
-  actuators, from its MJCF sites and bodies), at every controller sample, displacements from the
+  actuators, from its MJCF sites and bodies), ``beam/bodies`` (the frames of its bodies), at every controller sample, displacements from the
   rest position magnified by ``displacement_scale`` (100, less for a machine with a long stroke).
 
 Every view of an axis shows it in one unit (µm for m, µrad for rad, the SI unit otherwise); no
@@ -186,6 +186,12 @@ def _displacement_scale(info: CampaignInfo, scale: float) -> float:
     except (MachineError, TypeError):
         return scale
     return scale if stroke * scale <= MAX_DRAWN_STROKE else max(1.0, MAX_DRAWN_STROKE / stroke)
+
+
+def _bodies(groups: dict[str, list[int]]) -> list[int]:
+    """The points of the line strip that are bodies (not sensors): the machine's own bodies."""
+    sensors = set(groups.get("sensors", []))
+    return [i for i in groups.get("beam", []) if i not in sensors]
 
 
 def _fmt(x: Any) -> str:
@@ -552,6 +558,11 @@ class RerunSink:
             labels = [names[i] for i in g.get(grp, [])] if names else None
             rec.log(f"beam/{grp}", rr.Points3D.from_fields(colors=c[grp], radii=radius, labels=labels,
                                                            show_labels=True), static=True)
+        bodies = _bodies(g)
+        if bodies:  # the machine's bodies (carriages, segments, ...): their frames, named on hover
+            rec.log("beam/bodies", rr.Points3D.from_fields(colors=c["beam"], radii=0.004,
+                                                           labels=[names[i] for i in bodies] if names else None,
+                                                           show_labels=False), static=True)
         self._pending_styles = styles
         self._ensure_style("beam")
 
@@ -583,8 +594,8 @@ class RerunSink:
             if ref is not None and np.all(np.isfinite(ref)):
                 self._send("beam/reference", tt, None,
                            rr.LineStrips3D.columns(strips=list(ref)).partition(np.ones(n, dtype=np.int64)))
-        for grp in ("sensors", "actuators"):
-            idx = g.get(grp, [])
+        for grp in ("sensors", "actuators", "bodies"):
+            idx = g.get(grp, []) if grp != "bodies" else _bodies(g)
             if idx:
                 pts = P[:, idx, :].reshape(-1, 3)
                 self._send(f"beam/{grp}", tt, None,
