@@ -97,3 +97,20 @@ def test_figures_drawn_in_forked_children_equal_those_drawn_in_turn(tmp_path):
     first = digests()
     forked = [p.name for p in campaign_figures(tmp_path / "run", parallel=True)]
     assert serial == forked == ["errors.png", "rms.png", "parameters.png"] and digests() == first
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(2, 20000), seed=st.integers(0, 2**16))
+def test_the_decimated_trace_keeps_every_extreme_in_time_order(n, seed):
+    """Property of the min/max envelope: at most about MAX_POINTS points, times increasing, the global
+    minimum and maximum kept (what the eye sees of the trace), every point one of the trace's own."""
+    from hil.campaign.figures import MAX_POINTS, _decimated
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 1024.0
+    y = np.cumsum(rng.standard_normal(n))
+    td, yd = _decimated(t, y)
+    assert td.size <= MAX_POINTS + MAX_POINTS // 2 and np.all(np.diff(td) >= 0)
+    assert yd.max() == y.max() and yd.min() == y.min()
+    idx = np.round(td * 1024.0).astype(int)
+    np.testing.assert_array_equal(yd, y[idx])

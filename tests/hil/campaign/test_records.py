@@ -265,3 +265,26 @@ def test_figures_of_a_three_axis_machine_with_two_axes_at_exactly_zero(tmp_path)
     assert run.axes == ("x", "y", "z") and np.all(run.rms("rms_et_true")[:, 1:] == 0)
     assert texts.count("error exactly 0 on every trial") == 2  # the RMS panels of y and z
     assert texts.count("true error exactly 0") == 2 * 3  # errors.png: y and z, three columns
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 40), per=st.integers(1, 4), m=st.integers(1, 6), extra=st.integers(-2, 2),
+       which=st.sampled_from(["e", "e_fine", "t", "currents", "theta"]))
+def test_a_trial_file_loads_exactly_when_its_shapes_are_the_layouts(tmp_path_factory, n, per, m, extra, which):
+    """Property: the entries of the layout's shapes load unchanged; one entry off by ``extra`` rows is refused."""
+    lay = TrialLayout(n_samples=n, n_fine=n * per, n_axes=m, n_actuators=2, n_sensors=3, n_theta=4 * m * m)
+    rng = np.random.default_rng(n * 1000 + per * 100 + m)
+    arrays = {k: (rng.standard_normal(shape) if kind == "f" else np.int64(1) if kind == "i" else
+                  np.bool_(False) if kind == "b" else np.str_("why"))
+              for k, (shape, kind) in lay.expected().items() if k != "beam_points"}
+    p = tmp_path_factory.mktemp("npz") / "t.npz"
+    np.savez(p, **arrays)
+    got = read_checked_npz(p, lay)
+    assert set(got) == set(arrays) and all(np.array_equal(got[k], arrays[k]) for k in arrays)
+    if extra:
+        shape = list(arrays[which].shape)
+        shape[0] = max(0, shape[0] + extra)
+        if tuple(shape) != arrays[which].shape:
+            np.savez(p, **{**arrays, which: np.zeros(shape)})
+            with pytest.raises(RunFolderCorrupt, match=f"entry '{which}'"):
+                read_checked_npz(p, lay)
