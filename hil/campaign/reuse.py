@@ -61,6 +61,23 @@ def final_theta(run_dir: str | Path) -> tuple[np.ndarray, dict[str, Any], dict[s
     return theta, scenario, source
 
 
+def _feedforward(built: Any, theta: np.ndarray, source: dict[str, Any], sc: dict[str, Any]
+                 ) -> tuple[np.ndarray, str]:
+    """The trial's u_ff from a campaign's theta on the new set-up, and how it was transferred (module docstring)."""
+    setup = built.trial
+    if built.learner.reference_specific:
+        m = built.machine.n_axes
+        if theta.shape != (setup.n_samples, m):
+            raise ScenarioError(f"the lifted learner's f has {theta.shape[0]} samples and applies to its own "
+                                f"reference only; the new trial must keep reference.duration (N={theta.shape[0]}, "
+                                f"{m} axes); got N={setup.n_samples}")
+        return theta, "f reused as is (learned for its training reference only)"
+    if theta.shape != (setup.structure.n_theta,):
+        raise ScenarioError(f"theta from {source['run_dir']} has shape {theta.shape}; the structure "
+                            f"{sc['structure']!r} needs ({setup.structure.n_theta},)")
+    return setup.structure.feedforward(setup.Psi, theta), "theta reused, Psi recomputed for the new reference"
+
+
 def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None, *,
                    out: str | Path | None = None, sensor: dict[str, Any] | None = None,
                    profile: str | None = None, plant: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -111,20 +128,7 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
     sc = built.scenario.to_dict()
     setup, learner = built.trial, built.learner
     lifted = bool(learner.reference_specific)
-    if lifted:
-        m = built.machine.n_axes
-        if theta.shape != (setup.n_samples, m):
-            raise ScenarioError(f"the lifted learner's f has {theta.shape[0]} samples and applies to its own "
-                                f"reference only; the new trial must keep reference.duration (N={theta.shape[0]}, "
-                                f"{m} axes); got N={setup.n_samples}")
-        u_ff = theta
-        transfer = "f reused as is (learned for its training reference only)"
-    else:
-        if theta.shape != (setup.structure.n_theta,):
-            raise ScenarioError(f"theta from {source['run_dir']} has shape {theta.shape}; the structure "
-                                f"{sc['structure']!r} needs ({setup.structure.n_theta},)")
-        u_ff = setup.structure.feedforward(setup.Psi, theta)
-        transfer = "theta reused, Psi recomputed for the new reference"
+    u_ff, transfer = _feedforward(built, theta, source, sc)
     from hil.campaign.records import layout_from_setup, record_header
 
     rf = RunFolder(out if out is not None else unique_run_dir("runs", "trial"))
