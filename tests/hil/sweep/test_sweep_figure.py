@@ -32,3 +32,36 @@ def test_units_of_sweep_keys(column, unit):
 
 def test_identifiers():
     assert is_identifier("seed") and is_identifier("sensor.seed") and not is_identifier("sensor.noise")
+
+
+def test_a_machine_axis_at_exactly_zero_and_a_numeric_grid_key(tmp_path, monkeypatch):
+    """Before: ValueError: Data cannot be log-scaled (an axis that never moves), labels x_c=0.024999999999999994,
+    and "no numeric parameter varied" although x_c varies (a grid key). Now: the zero axis says so, the labels are
+    short, and the final RMS is drawn against x_c."""
+    import matplotlib.axes
+
+    from hil.sweep.figure import sweep_figure
+    from hil.sweep.spec import parse_spec
+    from hil.sweep.table import ResultsTable, table_columns
+
+    spec = parse_spec({"sweep": {"name": "xc", "samples": 1}, "base": {"trials": 2, "machine": "h_gantry"},
+                       "grid": {"plant": {"x_c": [0.0, 0.024999999999999994, 0.05]}}})
+    assert spec.variant_label(1) == "x_c=0.025"
+    cols = table_columns(["plant.x_c"], [], ("x", "z"))
+    table = ResultsTable(tmp_path / "results.csv")
+    table.create(cols)
+    table.open()
+    for v, xc in enumerate((0.0, 0.024999999999999994, 0.05)):
+        table.append({"point": v, "variant": v, "sample": 0, "status": "completed", "plant.x_c": xc,
+                      "final_rms_et_true_x": 1e-7 * (1 + 10 * xc), "final_rms_ek_x": 1e-7, "final_rms_et_x": 1e-7,
+                      "final_rms_et_true_z": 0.0, "final_rms_ek_z": 0.0, "final_rms_et_z": 0.0})
+    table.close()
+    texts, xlabels = [], []
+    orig_text, orig_xl = matplotlib.axes.Axes.text, matplotlib.axes.Axes.set_xlabel
+    monkeypatch.setattr(matplotlib.axes.Axes, "text", lambda self, *a, **k: texts.append(a[2]) or orig_text(self, *a, **k))
+    monkeypatch.setattr(matplotlib.axes.Axes, "set_xlabel",
+                        lambda self, s, *a, **k: xlabels.append(s) or orig_xl(self, s, *a, **k))
+    out = sweep_figure(tmp_path / "results.csv", tmp_path / "sweep.png", spec)
+    assert out.stat().st_size > 10_000
+    assert "final RMS exactly 0 at every point" in texts
+    assert "plant.x_c" in xlabels[-1]  # the scatter panel: the final RMS against x_c
