@@ -46,9 +46,16 @@ def test_recording_draws_the_machine_from_its_description(tmp_path, name):
     assert _labels(chunks, "/beam/actuators") == list(m.actuator_names)
     names, groups = PlantCore(machine=name).beam_point_groups()
     assert len(groups["sensors"]) == m.n_sensors and len(groups["actuators"]) == m.n_actuators
-    # the sensor's point moves along x (the machine's motion, not magnified) as the trial's output at the samples
+    # the sensor's point moves along x as the trial's output at the samples, the displacement from the rest
+    # position magnified by the view's scale (the machine's stroke bounds it)
+    from types import SimpleNamespace
+
+    from hil.sinks.rerun import DISPLACEMENT_SCALE, _displacement_scale
+
+    k = _displacement_scale(SimpleNamespace(scenario={"machine": name}), DISPLACEMENT_SCALE)
+    assert 1.0 <= k <= DISPLACEMENT_SCALE
     sens = np.array(_positions(chunks, "/beam/sensors"), dtype=float).reshape(-1, 3)
     y = RunFolder(tmp_path / "run").read_trial(0)["y"][:, 0]
     assert sens.shape[0] == y.size
-    np.testing.assert_allclose(sens[:, 0] - sens[0, 0], y, atol=4e-9)  # float32 points, 1 nm quantisation
+    np.testing.assert_allclose(sens[:, 0] - sens[0, 0], k * y, atol=k * 4e-9)  # float32 points, 1 nm quantisation
     assert np.ptp(y) > 0.3 * m.reference["distance"]
