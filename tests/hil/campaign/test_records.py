@@ -235,7 +235,7 @@ def test_a_malformed_record_names_the_file_and_the_field(tmp_path):
     with pytest.raises(RecordError, match="layout.n_samples"):
         run_from_dict({"record_version": 2, "machine": MachineRecord("m", "m", "x", (Quantity("x", "m"),), (), (),
                                                                      (), 1e-3, 1e-3).as_dict(),
-                       "layout": {"n_samples": -1}, "parameters": [], "status": "completed", "trials": []},
+                       "layout": {"n_samples": -1}, "parameters": [], "status": "completed", "trials": [], "scenario": {}},
                       tmp_path / "summary.json")
 
 
