@@ -47,7 +47,7 @@ def final_theta(run_dir: str | Path) -> tuple[np.ndarray, dict[str, Any], dict[s
     rf = RunFolder(run_dir)
     if not rf.exists():
         raise FileNotFoundError(f"--theta-from must be a campaign run folder with scenario.json; got {str(run_dir)!r}")
-    done = rf.verify()
+    done = rf.verify()  # every trial file checked against the scenario's shapes before it is read
     if not done:
         raise RunFolderCorrupt(rf.path, f"run folder {str(rf.path)!r} must hold at least one completed trial; "
                                         "got none (run the campaign first)")
@@ -66,6 +66,23 @@ def final_theta(run_dir: str | Path) -> tuple[np.ndarray, dict[str, Any], dict[s
               "learner": scenario.get("learner", "basis"),
               "read_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
     return theta, scenario, source
+
+
+def _feedforward(built: Any, theta: np.ndarray, source: dict[str, Any], sc: dict[str, Any]
+                 ) -> tuple[np.ndarray, str]:
+    """The trial's u_ff from a campaign's theta on the new set-up, and how it was transferred (module docstring)."""
+    setup = built.trial
+    if built.learner.reference_specific:
+        m = built.machine.n_axes
+        if theta.shape != (setup.n_samples, m):
+            raise ScenarioError(f"the lifted learner's f has {theta.shape[0]} samples and applies to its own "
+                                f"reference only; the new trial must keep reference.duration (N={theta.shape[0]}, "
+                                f"{m} axes); got N={setup.n_samples}")
+        return theta, "f reused as is (learned for its training reference only)"
+    if theta.shape != (setup.structure.n_theta,):
+        raise ScenarioError(f"theta from {source['run_dir']} has shape {theta.shape}; the structure "
+                            f"{sc['structure']!r} needs ({setup.structure.n_theta},)")
+    return setup.structure.feedforward(setup.Psi, theta), "theta reused, Psi recomputed for the new reference"
 
 
 def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None, *,
@@ -118,20 +135,11 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
     sc = built.scenario.to_dict()
     setup, learner = built.trial, built.learner
     lifted = bool(learner.reference_specific)
-    if lifted:
-        if theta.shape != (setup.n_samples, 2):
-            raise ScenarioError(f"the lifted learner's f has {theta.shape[0]} samples and applies to its own "
-                                f"reference only; the new trial must keep reference.duration (N={theta.shape[0]}); "
-                                f"got N={setup.n_samples}")
-        u_ff = theta
-        transfer = "f reused as is (learned for its training reference only)"
-    else:
-        if theta.shape != (setup.structure.n_theta,):
-            raise ScenarioError(f"theta from {source['run_dir']} has shape {theta.shape}; the structure "
-                                f"{sc['structure']!r} needs ({setup.structure.n_theta},)")
-        u_ff = setup.structure.feedforward(setup.Psi, theta)
-        transfer = "theta reused, Psi recomputed for the new reference"
+    u_ff, transfer = _feedforward(built, theta, source, sc)
+    from hil.campaign.records import layout_from_setup, record_header
+
     rf = RunFolder(out if out is not None else unique_run_dir("runs", "trial"))
+    rf.layout = layout_from_setup(built)
     rf.lock()
     try:
         rf.create(sc)
@@ -141,7 +149,8 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
         rec = trial_summary_record(0, arrays, names, setup.emulator.machine.axis_names)
         rf.write_trial(0, arrays)
         rf.append_record(rec)
-        summary = {"run_dir": str(rf.path), "status": "aborted" if res.aborted else "completed",
+        summary = {**record_header(built, rf.layout), "run_dir": str(rf.path),
+                   "status": "aborted" if res.aborted else "completed",
                    "scenario": sc, "theta_from": {**source, "transfer": transfer}, "trials": [rec],
                    "learner": {"name": sc["learner"], "reference_specific": lifted}}
         rf.write_summary(summary)
