@@ -153,21 +153,20 @@ def run_json(data: bytes) -> None:
         _one_line(exc)
 
 
-def _compare_table(s: dict, folder: Path) -> None:
-    """What ``hil compare`` does with a checked summary before its figures: rows, labels, the table's cells."""
+def _compare_table(rec, folder: Path) -> None:
+    """What ``hil compare`` does with a checked run record before its figures: rows, labels, the table's cells."""
     from hil.campaign.figures import compare_labels
     from hil.cli.main import _fmt
 
-    sc = s["scenario"]
-    good = [t for t in s["trials"] if not t["aborted"]]
-    last = good[-1] if good else None
-    row = {"run_dir": str(folder), "structure": sc["structure"], "differentiator": sc["differentiator"],
-           "quantization": sc["sensor"]["quantization"], "scenario": sc}
+    sc = rec.scenario
+    last = rec.last_completed()
+    row = {"run_dir": str(folder), "structure": sc.get("structure"), "differentiator": sc.get("differentiator"),
+           "quantization": (sc.get("sensor") or {}).get("quantization"), "scenario": sc}
     compare_labels([row, {**row, "run_dir": str(folder) + "2"}])
-    f"{len(s['trials']):6d} {s['status']:>11}"
-    for k in ("rms_ek", "rms_et"):
-        for a in ("y", "rz"):
-            _fmt((last or {}).get(k, {}).get(a))
+    f"{len(rec.trials):6d} {rec.status:>11}"
+    for view in ("rms_ek", "rms_et", "rms_et_true"):
+        for v in (last.rms(view) if last else ()):
+            _fmt(v)
 
 
 def trial_npz(data: bytes) -> None:
@@ -177,7 +176,7 @@ def trial_npz(data: bytes) -> None:
     _file("trialrun/trials/trial_000.npz", data)
     rf = RunFolder(folder)
     try:
-        rf._checked_trial(0, rf.trial_path(0))
+        rf.read_trial(0)
     except RunFolderCorrupt as exc:
         _one_line(exc)
 

@@ -993,15 +993,24 @@ class RunFolder:
     def trial_layout(self) -> Any:
         """The :class:`~hil.campaign.records.TrialLayout` the trial files are checked against.
 
-        :attr:`layout` if set (a campaign sets it from its built set-up), else the one derived
+        :attr:`layout` if set (a campaign sets it from its built set-up), else the one the run's
+        typed summary records (record version 2: no machine code runs), else the one derived
         from ``scenario.json`` (:func:`~hil.campaign.records.layout_from_scenario`: the machine's
-        channel counts and the trial's samples), else ``None`` (no scenario: every entry is then
-        bounded by :data:`MAX_ENTRY_BYTES`).
+        channel counts and the trial's samples; a machine folder whose ``machine.toml`` names
+        Python needs the trust flag, :mod:`hil.model.trust`), else ``None`` (no scenario: every
+        entry is then bounded by :data:`MAX_ENTRY_BYTES`).
         """
         if self.layout is not None:
             return self.layout
-        from hil.campaign.records import layout_from_scenario
+        from hil.campaign.records import RecordError, layout_from_scenario, run_from_dict
 
+        try:
+            summary = self.read_summary()
+            if isinstance(summary, dict) and "record_version" in summary:
+                self.layout = run_from_dict(summary, self.summary_path).layout
+                return self.layout
+        except (FileNotFoundError, RunFolderCorrupt, RecordError):
+            pass
         try:
             scenario = self.read_scenario()
         except (FileNotFoundError, RunFolderCorrupt):
