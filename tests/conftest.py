@@ -33,3 +33,13 @@ def no_mujoco_log_in_the_checkout():
     yield
     if not before:
         assert not (ROOT / "MUJOCO_LOG.TXT").exists(), "a test left MUJOCO_LOG.TXT in the checkout"
+
+
+@pytest.fixture(autouse=True)
+def figures_drawn_in_this_process(monkeypatch):
+    """Campaign figures are drawn here, not in forked children: whether they fork depends on the load
+    (``hil.campaign.figures._can_fork``), and a test must not. The forked path is tested on its own
+    (``campaign_figures(..., parallel=True)``)."""
+    import hil.campaign.figures as figures
+
+    monkeypatch.setattr(figures, "_can_fork", lambda: False)

@@ -66,13 +66,21 @@ def test_a_campaign_writes_a_version_2_record_with_its_machine(stage_runs):
     assert run.rms("rms_ek").shape == (2, 1) and np.all(np.isfinite(run.rms("rms_ek")))
 
 
-def test_a_version_1_summary_of_another_machine_is_migrated_and_compared(stage_runs, tmp_path):
-    """Before: 'summary.json lacks 'rz': delete it and run hil campaign --resume', for every machine but the beam."""
+def test_a_version_1_summary_of_another_machine_is_migrated_and_compared(stage_runs, tmp_path, monkeypatch):
+    """Before: 'summary.json lacks 'rz': delete it and run hil campaign --resume', for every machine but the beam.
+
+    Migrating loads the machine the summary names; the test stage's folder names Python (its
+    linear model), so reading it needs the trust flag (hil.model.trust), as compare's
+    ``--trust-machine-code`` gives."""
+    import hil.model.trust as trust
+
+    monkeypatch.setattr(trust, "_TRUST", {**trust._TRUST, "all": True})
     old = [_as_version_1(r, tmp_path / f"v1_{r.name}") for r in stage_runs]
     runs = [read_run(r) for r in old]
     assert all(r.version == 1 and r.axes == ("x",) and r.units == {"x": "m"} for r in runs)
     np.testing.assert_array_equal(runs[0].rms("rms_ek"), read_run(stage_runs[0]).rms("rms_ek"))
-    res = CliRunner().invoke(hil.cli.main.main, ["compare", *map(str, old), "--out", str(tmp_path / "c.png")])
+    res = CliRunner().invoke(hil.cli.main.main, ["compare", *map(str, old), "--out", str(tmp_path / "c.png"),
+                                                 "--trust-machine-code"])
     assert res.exit_code == 0, res.stderr
     assert "e[k] x [m]" in res.stdout and "true e(t) x [m]" in res.stdout
 
@@ -246,11 +254,14 @@ def test_labels_units_and_the_round_off_floor():
     assert roundoff_floor((1e-3, 0.0)) == pytest.approx(1e-13) and roundoff_floor(()) == 0.0
 
 
-def test_figures_of_a_three_axis_machine_with_two_axes_at_exactly_zero(tmp_path):
+def test_figures_of_a_three_axis_machine_with_two_axes_at_exactly_zero(tmp_path, monkeypatch):
     """Before: ValueError: Data cannot be log-scaled (rms.png), for an axis that never moves."""
     import matplotlib.axes
 
+    import hil.campaign.figures as figures
     from hil.campaign.learn import run_campaign
+
+    monkeypatch.setattr(figures, "_can_fork", lambda: False)  # drawn here, where the patched text() sees it
 
     texts = []
     orig = matplotlib.axes.Axes.text

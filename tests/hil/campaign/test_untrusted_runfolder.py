@@ -235,7 +235,7 @@ def test_the_sweep_cli_resume_refuses_a_linked_lock_in_one_line(tmp_path, victim
     assert victim.read_bytes() == b"the user's own notes\n"
 
 
-@pytest.mark.parametrize("path, value", [(("trials", 0, "rms_ek", "y"), "5"), (("trials", 0, "theta", "x"), "big"),
+@pytest.mark.parametrize("path, value", [(("trials", 0, "rms_ek", "y"), "5"), (("trials", 0, "theta", "a11"), "big"),
                                           (("scenario", "sensor", "quantization"), "1e-6")])
 def test_compare_refuses_a_summary_with_a_string_for_a_number(run, tmp_path, path, value):
     """A summary from elsewhere with "5" for an RMS passed float() and crashed the table's format (a traceback)."""
@@ -248,6 +248,10 @@ def test_compare_refuses_a_summary_with_a_string_for_a_number(run, tmp_path, pat
     node[path[-1]] = value
     (run / "summary.json").write_text(json.dumps(s))
     res = CliRunner().invoke(hil_main, ["compare", str(run), str(run), "--out", str(tmp_path / "c.png")])
-    assert res.exit_code == 4 and "Traceback" not in res.output, res.output
-    assert len(res.stderr.strip().splitlines()) == 1 and "summary.json" in res.stderr and "not a number" in res.stderr
+    assert "Traceback" not in res.output, res.output
+    if path[0] == "scenario":  # a label only: the typed record keeps the scenario as given, compare shows it
+        assert res.exit_code == 0, res.output
+        return
+    assert res.exit_code == 4, res.output
+    assert len(res.stderr.strip().splitlines()) == 1 and "summary.json" in res.stderr, res.stderr
     assert not (tmp_path / "c.png").exists()
