@@ -198,8 +198,8 @@ class Status:
     WATCHDOG = 0x0001          #: trip: no valid command for longer than the watchdog time
     STROKE = 0x0002            #: trip: a sensor left the stroke (SafetyLimits.stroke)
     NON_FINITE = 0x0004        #: trip: non-finite sensor reading (numerical blow-up)
-    OVERCURRENT = 0x0008       #: trip: current clipped for more than max_saturated_ticks ticks
-    CURRENT_LIMITED = 0x0010   #: the previous tick's command was clipped to +-current_limit
+    OVERCURRENT = 0x0008       #: trip: current at the limit for more than max_saturated_ticks ticks
+    CURRENT_LIMITED = 0x0010   #: the previous tick drove the limit +-current_limit (clipped or at it)
     COMMAND_MISSING = 0x0020   #: no valid command arrived for the previous tick (held / zero)
     DEADLINE_MISSED = 0x0040   #: the previous tick finished after its wall-clock deadline
     LOCKED_OUT = 0x0080        #: repeated trips: CLEAR refused until a RESET from rest

@@ -45,8 +45,9 @@ counters under a sliding anti-replay window, bound to the sender's address; see
 
 Safety, as an amplifier would do it
 -----------------------------------
-* current limit: commands are clipped to +-``current_limit`` (flag CURRENT_LIMITED);
-  clipped for more than ``max_saturated_ticks`` consecutive ticks trips OVERCURRENT
+* current limit: commands are clipped to +-``current_limit``; a tick driven at the limit
+  (clipped, or commanded exactly at it) sets CURRENT_LIMITED, and more than
+  ``max_saturated_ticks`` consecutive such ticks trip OVERCURRENT
   (the rule of the plant core, counted per tick);
 * a true sensor reading beyond ``SafetyLimits.stroke`` trips STROKE, a non-finite one
   NON_FINITE (checked at every tick by the plant core);
@@ -57,7 +58,9 @@ Safety, as an amplifier would do it
   holds zero current until a new command arrives, and is refused once ``lockout_trips`` trips happened within
   ``lockout_window`` seconds of one trial (LOCKED_OUT: only a RESET from rest leaves it);
 * the coils' I^2t account (:class:`hil.plant.safety.CoilHeat`) belongs to the machine: it
-  persists across RESET, sessions and takeovers and cools with wall-clock time.
+  persists across RESET, sessions and takeovers; it cools with wall-clock time in realtime,
+  and with the plant's simulated time only (its ticks) in lockstep, so that a lockstep run
+  trips at the same ticks however fast its client is.
 
 Robustness: every datagram is filtered by size and magic, then decoded and checked
 (:meth:`PlantServer.handle`); what is malformed, of a wrong version, unauthenticated, of a
@@ -152,9 +155,10 @@ class ServerConfig:
         (LOCKED_OUT: CLEAR refused, only a RESET from rest starts again). Default 3 in 10 s.
     cooling : int
         The coils' I^2t account (:class:`hil.plant.safety.CoilHeat`): +``cooling`` per tick
-        the amplifier drives clipped current, -1 per other tick and per tick length of
-        idle wall-clock time; a clipped tick above ``cooling * max_saturated_ticks`` trips
-        OVERCURRENT. The account survives RESET, sessions and takeovers. Default 10.
+        the amplifier drives an actuator at its current limit (clipped or exactly at it),
+        -1 per other tick and (realtime only) per tick length of idle wall-clock time; such
+        a tick above ``cooling * max_saturated_ticks`` trips OVERCURRENT. The account
+        survives RESET, sessions and takeovers. Default 10.
     drain_budget : int
         Realtime: at most this many datagrams of the shared socket are read per tick
         (the rest waits in the kernel, which drops what overflows). Default 16.
@@ -262,7 +266,8 @@ class PlantServer:
         self._zeros = [0.0] * self.n_act
         self._mode_bit = P.Status.LOCKSTEP if self.lockstep else 0
         self._desc = self.core.describe()  # static: the machine's configuration
-        self.heat = CoilHeat(cfg.cooling, self.core.actuator.max_saturated_ticks, self._tick_ns, clock)
+        self.heat = CoilHeat(cfg.cooling, self.core.actuator.max_saturated_ticks, self._tick_ns,
+                             None if self.lockstep else clock)  # lockstep: the plant's time only
         self.lease = S.Lease(round(cfg.lease * 1e9), clock)
         self.stats_rec = ServerStats(cfg.jitter_range)
         self.drops, self.counts, self.faults = self.stats_rec.drops, self.stats_rec.counts, self.stats_rec.faults

@@ -83,8 +83,9 @@ class ActuatorModel:
     current_resolution : float
         DAC quantisation of the current command in A (0 = none). Default 0.
     max_saturated_ticks : int
-        A trial is aborted when any actuator stays saturated for more than this many
-        consecutive I/O ticks (like an amplifier's I^2t protection). Default 102 (0.1 s).
+        A trial is aborted when any actuator stays saturated (driven at its current limit,
+        clipped or exactly at it) for more than this many consecutive I/O ticks (like an
+        amplifier's I^2t protection). Default 102 (0.1 s).
     """
 
     force_constant: float = 4.0
@@ -118,7 +119,10 @@ class ActuatorModel:
         applied : list of float
             The currents the amplifier drives, A.
         saturated : bool
-            Whether any command was clipped to +-``current_limit``.
+            Whether any actuator drives its limit: a command at or beyond +-``current_limit``
+            (after the DAC), clipped to it if beyond. The coil carries the limit current either
+            way, so the saturation rules (the consecutive-tick trip, the I^2t account) count
+            the tick at the limit too, not only a clipped one.
         """
         res, lim = self.current_resolution, self.current_limit
         out = []
@@ -129,7 +133,7 @@ class ActuatorModel:
                 raise ValueError(f"currents must be finite; got currents={list(currents)!r}")
             if res:
                 c = round(c / res) * res
-            if c > lim or c < -lim:
+            if c >= lim or c <= -lim:
                 saturated = True
                 c = lim if c > 0 else -lim
             out.append(c)

@@ -7,8 +7,9 @@ same tick and reads the same everywhere.
 * ``stroke``: a *true* sensor displacement beyond :attr:`SafetyLimits.stroke` at a tick;
 * ``non_finite``: a non-finite sensor reading (a numerical blow-up; MuJoCo's silent
   auto-reset is disabled so that it shows);
-* ``overcurrent``: an actuator clipped to the amplifier's current limit for more than
-  ``ActuatorModel.max_saturated_ticks`` consecutive I/O ticks (counted per tick);
+* ``overcurrent``: an actuator driven at the amplifier's current limit (clipped to it, or
+  commanded exactly at it) for more than ``ActuatorModel.max_saturated_ticks`` consecutive
+  I/O ticks (counted per tick);
 * ``watchdog``: the served plant only (:mod:`hil.net.server`), no valid command in time.
 
 A fault is latched: from its tick on the amplifier drives zero current until the plant is
@@ -112,22 +113,26 @@ def watchdog_reason(silence_s: float, limit_s: float, tick: int, tick_s: float) 
 
 def heat_reason(heat: float, limit: float, tick: int, tick_s: float) -> str:
     """Reason text of a trip of the amplifier's I^2t account (:class:`CoilHeat`)."""
-    return (f"amplifier I2t: coil heat {heat:.0f} above its limit {limit:.0f} (saturated ticks weigh "
-            f"the cooling factor, others cool by 1; the coil also cools with wall-clock time), {_at(tick, tick_s)}")
+    return (f"amplifier I2t: coil heat {heat:.0f} above its limit {limit:.0f} (a tick at the current limit "
+            f"adds the cooling factor, any other removes 1; a realtime plant also cools with wall-clock time), "
+            f"{_at(tick, tick_s)}")
 
 
 class CoilHeat:
     """The amplifier's I^2t account: heat that belongs to the coil, not to a trial or a session.
 
-    A tick on which the amplifier drives clipped (saturated) current adds ``cooling``; any
-    other tick removes 1 (floored at 0); wall-clock time that passes beyond the plant time
-    of the ticks (an idle machine between trials, a pause of a faster-than-real-time run)
-    removes 1 per tick length, so the coil cools as a real one would. A saturated tick
-    that finds the heat above ``cooling * max_saturated_ticks`` trips OVERCURRENT. From a
-    cold coil this rule trips one tick later than the plant core's consecutive-saturation
-    rule, so the core's trip comes first; the account persists across RESET, reconnect and
-    takeover, so the duty cycle of repeated saturating trials is limited to about
-    ``1 / (cooling + 1)``.
+    A tick on which the amplifier drives an actuator at its current limit (saturated:
+    clipped to it or commanded exactly at it, :meth:`hil.plant.io.ActuatorModel.drive`; the
+    coil carries the limit current either way) adds ``cooling``; any other tick removes 1
+    (floored at 0). With a wall clock (a realtime plant), wall-clock time that passes beyond
+    the plant time of the ticks (an idle machine between trials) removes 1 per tick length,
+    so the coil cools as a real one would; without one (``clock=None``: a lockstep plant,
+    whose time is the simulated time of its ticks) only the ticks count, so a run gives the
+    same trips however fast its client is. A saturated tick that finds the heat above
+    ``cooling * max_saturated_ticks`` trips OVERCURRENT. From a cold coil this rule trips one
+    tick later than the plant core's consecutive-saturation rule, so the core's trip comes
+    first; the account persists across RESET, reconnect and takeover, so the duty cycle of
+    repeated saturating trials is limited to about ``1 / (cooling + 1)``.
 
     Parameters
     ----------
@@ -137,8 +142,9 @@ class CoilHeat:
         The actuator's consecutive-saturation limit (the heat limit is ``cooling`` times it).
     tick_ns : int
         The I/O tick, ns.
-    clock : callable
-        ``() -> int`` wall-clock nanoseconds (``time.perf_counter_ns``; a test's clock).
+    clock : callable or None
+        ``() -> int`` wall-clock nanoseconds (``time.perf_counter_ns``; a test's clock), or
+        None: the plant's simulated time only (the ticks accounted by :meth:`add`).
     """
 
     def __init__(self, cooling: int, max_saturated_ticks: int, tick_ns: int, clock: Any) -> None:
@@ -148,11 +154,13 @@ class CoilHeat:
         self.clock = clock
         self.value = 0.0
         self.trips = 0
-        self._last = clock()
+        self._last = clock() if clock is not None else 0
 
     def cool_wall(self, n_ticks: int) -> None:
         """Before ``n_ticks`` ticks run: cool for the wall-clock time beyond their plant time
-        since the last call."""
+        since the last call (nothing without a wall clock)."""
+        if self.clock is None:
+            return
         now = self.clock()
         excess = now - self._last - n_ticks * self.tick_ns
         self._last = now
@@ -164,7 +172,7 @@ class CoilHeat:
         return saturated and self.value > self.limit
 
     def add(self, n_saturated: int, n_other: int) -> None:
-        """Account ticks: ``n_saturated`` driven clipped, ``n_other`` not (in this order)."""
+        """Account ticks: ``n_saturated`` driven at the current limit, ``n_other`` not (in this order)."""
         self.value = max(0.0, self.value + n_saturated * self.cooling - n_other)
 
     def safe_for(self, n: int) -> bool:

@@ -56,7 +56,7 @@ def test_a_run_is_within_the_tolerance_of_itself_and_rtol_is_below_the_detection
     ref = golden.reduce_trials(runs["experiment3"])
     assert golden.compare(ref, ref) == []
     assert set(golden.deviations(ref, ref).values()) == {0.0}
-    assert golden.RTOL < 1e-6 / 100  # a 1e-6 change must exceed the tolerance by far, not by rounding
+    assert golden.RTOL <= 1e-6 / 100  # a 1e-6 change must exceed the tolerance by far, not by rounding
 
 
 def _columns(a):

@@ -213,9 +213,15 @@ def test_the_rest_loop_cannot_run_the_coil_at_its_limit():
     # a reconnect (another session) or a takeover does not cool it either
     srv.handle(P.pack_release(srv.epoch, 1), OWNER)
     assert _saturating_cycles(srv, EVIL, 1, 103) <= 103 / (cool + 1) + 1
-    # wall-clock time does: a second of rest (1024 ticks) cools the coil completely
+    # in lockstep wall-clock time does not (the plant's time is its ticks: issue 28)
     clock.advance(1.0)
     srv.handle(P.pack_release(srv.epoch, 1), EVIL)
+    assert _saturating_cycles(srv, OWNER, 1, 103) <= 103 / (cool + 1) + 1
+    # plant time at rest does: 1024 ticks of zero current cool the coil completely
+    srv.handle(P.pack_reset(20, 120), OWNER)
+    for i in range(1024):
+        srv.handle(P.pack_command(srv.epoch, i, [0.0, 0.0, 0.0]), OWNER)
+    assert srv.heat.value == 0.0
     assert _saturating_cycles(srv, OWNER, 1, 103) == 102
 
 
