@@ -1,9 +1,17 @@
-"""Helpers shared by several test modules (trial comparison, a served plant)."""
+"""Helpers shared by several test modules (trial comparison, a served plant, waiting for an event).
+
+No test depends on the wall clock: a test waits for an event (a file, a line, a datagram, a
+count) with :func:`wait_for` or :func:`wait_readable`, whose timeout only bounds a hang and is
+never a duration the test measures; time rules of the code are tested on a clock the test
+controls. This module is the one place in ``tests/`` that reads the wall clock
+(``tests/test_layout.py`` checks it).
+"""
 
 from __future__ import annotations
 
 import json
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -81,6 +89,45 @@ ZERO_REF = Reference([ZeroTrajectory(), ZeroTrajectory()])
 READY = re.compile(r"hil serve: listening on (udp://\S+) \((\w+)\)")
 
 
+
+#: How long a wait for an event may take before it counts as a hang, s (generous: a loaded machine).
+HANG = 300.0
+
+
+def wait_for(condition, what: str, *, proc=None, timeout: float = HANG, poll: float = 0.01):
+    """Wait until ``condition()`` returns a true value, and return that value.
+
+    Parameters
+    ----------
+    condition : callable
+        ``() -> value``; the event has happened when it is true.
+    what : str
+        The event, for the error (``"trial_003.npz written"``).
+    proc : subprocess.Popen, optional
+        A process that must stay alive while waiting (its exit fails the wait at once).
+    timeout : float
+        Bounds a hang only, s: the test does not depend on how long the event takes.
+    poll : float
+        The interval between two looks, s.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"waiting for {what}: the process ended first (exit {proc.returncode})")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"waiting for {what}: no event within {timeout} s (a hang)")
+        time.sleep(poll)
+
+
+def wait_readable(sock, what: str, *, timeout: float = HANG) -> None:
+    """Wait until a datagram is queued on ``sock`` (the timeout bounds a hang only)."""
+    r, _, _ = select.select([sock], [], [], timeout)
+    if not r:
+        raise AssertionError(f"waiting for {what}: nothing arrived within {timeout} s (a hang)")
+
 class Served:
     """A running ``hil serve`` subprocess."""
 
@@ -95,23 +142,19 @@ class Served:
 
 
 @contextmanager
-def served(tmp_path: Path, *args: str, startup: float = 90.0):
+def served(tmp_path: Path, *args: str, startup: float = HANG):
     """Start ``hil serve --port 0 ARGS`` and yield a :class:`Served`; always clean up."""
     out, err = tmp_path / "serve.out", tmp_path / "serve.err"
     with open(out, "w") as fo, open(err, "w") as fe:
         proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "serve", "--port", "0", *args],
                                 stdout=fo, stderr=fe)
     try:
-        deadline = time.monotonic() + startup
-        while True:
-            m = READY.search(err.read_text())
-            if m:
-                break
+        def ready():
             if proc.poll() is not None:
                 raise RuntimeError(f"hil serve exited with {proc.returncode}: {err.read_text()}")
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"hil serve not ready within {startup} s: {err.read_text()}")
-            time.sleep(0.05)
+            return READY.search(err.read_text())
+
+        m = wait_for(ready, f"the ready line of hil serve {' '.join(args)}", timeout=startup, poll=0.05)
         yield Served(proc, m.group(1), out, err)
     finally:
         if proc.poll() is None:

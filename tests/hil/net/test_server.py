@@ -12,12 +12,11 @@ import re
 import signal
 import socket
 import struct
-import time
 
 import numpy as np
 import pytest
 
-from support import ZERO_REF, served
+from support import ZERO_REF, served, wait_for, wait_readable
 
 from hil.net import protocol as P
 from hil.net.client import PlantClient, UdpPlantRunner
@@ -256,21 +255,16 @@ def test_realtime_run_reports_jitter_and_missed_deadlines(tmp_path):
         with PlantClient(srv.address) as c:
             pkt = c.reset()
             assert not pkt.status & P.Status.LOCKSTEP and c.mode == "realtime"
-            t0 = time.perf_counter()
-            while time.perf_counter() - t0 < 2.5:
+            for _ in range(1024):  # a count of exchanges, not a duration
                 pkt = c.exchange([0.0, 0.0, 0.0])
-            elapsed = time.perf_counter() - t0
             live = c.stats()
         rc, stats, err = srv.stop(signal.SIGINT)
-    # paced to the wall clock (never faster; under load it may fall behind and re-anchor): the
-    # pacing rule itself is tested on a controlled clock (test_attacks.py), the pace measured by
-    # scripts/bench_server.py
-    assert 0 < pkt.tick < 1024 * elapsed + 20
+    # how the ticks are paced to the wall clock (never faster; under load it may fall behind and
+    # re-anchor) is tested on a controlled clock (test_attacks.py) and measured by
+    # scripts/bench_server.py; here: the statistics are reported and consistent
+    assert pkt.tick > 0
     rt = live["realtime"]["since_reset"]
     j = rt["jitter"]
-    print(f"\nrealtime over {elapsed:.2f} s: jitter p50 {j['p50_us']:.1f} us, p99 {j['p99_us']:.1f} us, "
-          f"max {j['max_us']:.1f} us; missed deadlines {rt['missed_deadlines']} / {rt['ticks']} "
-          f"({rt['missed_deadline_fraction']:.2%}); commands missing {rt['command_missing_fraction']:.2%}")
     assert rt["ticks"] >= pkt.tick and j["n"] >= pkt.tick
     assert 0 <= j["p50_us"] <= j["p99_us"] <= j["max_us"]
     assert 0.0 <= rt["missed_deadline_fraction"] <= 1.0 and 0.0 <= rt["command_missing_fraction"] <= 1.0
@@ -325,12 +319,13 @@ def test_malformed_and_hostile_packets_are_counted_and_dropped(tmp_path):
                     sent["duplicate"] += 1
                 pkt = c.exchange(cur)
                 hostile.append(pkt)
-            time.sleep(0.2)  # let the foreign packets of the last tick arrive
-            stats = c.stats()
+            # the event: every hostile datagram counted (a lost one would end this wait as a hang)
+            stats = wait_for(lambda: (st := c.stats())["drops_total"] >= sum(sent.values()) and st,
+                             "every hostile datagram counted", poll=0.05)
             # a lost answer: the retried command is a duplicate, answered by a retransmission
             before = pkt.tick
             c.send_command(currents[0])
-            time.sleep(0.1)
+            wait_readable(c.sock, "the answer to the command")
             c._flush()
             assert c.exchange(currents[0]).tick == before + 1
             retrans = c.stats()["packets"]["retransmissions"]

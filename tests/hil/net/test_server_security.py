@@ -10,7 +10,6 @@ packet flood is measured, not asserted: ``scripts/bench_server.py --attack``.
 from __future__ import annotations
 
 import socket
-import time
 
 import numpy as np
 import pytest
@@ -18,7 +17,7 @@ import pytest
 from hil.net import protocol as P
 from hil.net.client import PlantClient
 
-from support import served
+from support import served, wait_for
 
 LIMIT = 1.5  # A, the default current limit
 SECRET = b"0123456789abcdef-test-secret"
@@ -162,7 +161,11 @@ def test_hold_blocks_equal_per_tick_sensor_packets(tmp_path, args, command):
         with PlantClient(srv.address) as c:
             c.reset(7)
             per_tick = [c.exchange(command) for _ in range(8 * n_blocks)]
-            time.sleep(1.0)  # the coil's heat outlives the trial: it cools with wall-clock time (< 0.5 s here)
+            # the coil's heat outlives the trial; in lockstep it cools with the plant's ticks only:
+            # a trial of 1024 ticks at rest cools it completely (at most 10 x 96 heat here)
+            c.reset(8)
+            for _ in range(1024 // 16):
+                c.hold([0.0, 0.0, 0.0], 16)
             c.reset(7)
             blocks = [p for _ in range(n_blocks) for p in c.hold(command, 8)]
             stats = c.stats()
@@ -170,16 +173,46 @@ def test_hold_blocks_equal_per_tick_sensor_packets(tmp_path, args, command):
     assert [p.tick for p in blocks] == list(range(1, 8 * n_blocks + 1))
     for a, b in zip(per_tick, blocks):
         assert (a.status, a.tick, a.time, a.sensors, a.currents) == (b.status, b.tick, b.time, b.sensors, b.currents)
-    assert stats["packets"]["holds_applied"] == n_blocks and stats["drops_total"] == 0
+    assert stats["packets"]["holds_applied"] == n_blocks + 1024 // 16 and stats["drops_total"] == 0
     assert stats["current_limited_ticks"] % 2 == 0  # the same count in both trials
 
 
 # ---------------------------------------------------------------------- ownership
+def _reset_unless_busy(client, trial):
+    """The client's RESET, or None while the plant is another's (BUSY)."""
+    from hil.net.client import PlantBusy
+
+    try:
+        return client.reset(trial)
+    except PlantBusy:
+        return None
+
+
+def _answer(sock, target, data, nonce):
+    """Send ``data`` and return the answer with ``nonce`` (earlier answers to other requests are
+    skipped), or None if none came within the socket's timeout (ask again)."""
+    sock.sendto(data, target)
+    try:
+        while True:
+            pkt = P.decode(sock.recv(65536))
+            if pkt.nonce == nonce:
+                return pkt
+            assert isinstance(pkt, P.BusyPacket), pkt  # answers to earlier RESETs / requests
+    except TimeoutError:
+        return None
+
+
+#: The lease of the ownership test, s: long enough that the owner's lease outlives the test's
+#: own steps on a loaded machine (the lease's timing is tested on a controlled clock).
+LEASE = 3.0
+
+
 def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_path):
     cmds = [[0.02 * np.sin(0.1 * i), -0.01, 0.005] for i in range(60)]
-    with served(tmp_path, "--mode", "lockstep", "--lease-s", "0.5") as srv:
+    with served(tmp_path, "--mode", "lockstep", "--lease-s", str(LEASE)) as srv:
         target = _target(srv.address)
         evil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        evil.settimeout(0.2)  # the retry interval of _answer
         with PlantClient(srv.address) as c:
             clean = [c.reset(0)] + [c.exchange(u) for u in cmds]
             pkt = c.reset(0)
@@ -193,32 +226,23 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
                 evil.sendto(P.pack_release(e, 5), target)
                 pkt = c.exchange(u)
                 attacked.append(pkt)
-            time.sleep(0.1)
-            evil.settimeout(1.0)
-            evil.sendto(P.pack_stats_request(76), target)   # a stranger's small request: BUSY, 32 bytes
-            busy = P.decode(evil.recv(65536))
-            while busy.nonce != 76:  # (the BUSY answers to its RESETs came first)
-                assert isinstance(busy, P.BusyPacket) and busy.nonce >= 1234
-                busy = P.decode(evil.recv(65536))
-            assert isinstance(busy, P.BusyPacket) and busy.nonce == 76 and 0 < busy.lease_left_s <= 0.5
+            # a stranger's small request: BUSY, 32 bytes (asked again until answered: the answers to
+            # strangers are rate-limited on the server's wall clock)
+            busy = wait_for(lambda: _answer(evil, target, P.pack_stats_request(76), 76),
+                            "a BUSY answer to the stranger's STATS_REQUEST", poll=0.0)
+            assert isinstance(busy, P.BusyPacket) and busy.nonce == 76 and 0 < busy.lease_left_s <= LEASE
             stats = c.stats()  # the owner's
             # a released session may be taken over at once; an expired one after the lease
             c.release()
             # the RELEASE (on the owner's socket) and this RESET (on the shared port) reach the
             # server through two sockets: a RESET read first is refused as foreign, like any
             # lost answer the client retries it
-            got = None
-            evil.settimeout(0.5)
-            for _ in range(4):
-                evil.sendto(P.pack_reset(3, 4242), target)
-                try:
-                    got = P.decode(evil.recv(65536))
-                    break
-                except TimeoutError:
-                    continue
+            got = wait_for(lambda: _answer(evil, target, P.pack_reset(3, 4242), 4242),
+                           "an answer to the RESET after the RELEASE", poll=0.0)
             assert isinstance(got, P.SensorPacket) and got.tick == 0 and got.nonce == 4242
-            time.sleep(0.8)  # evil goes silent past the 0.5 s lease: the client may take over
-            back = c.reset(1)
+            # evil goes silent: the client takes over once its lease has expired (the event
+            # the test waits for; the lease's timing is tested on a controlled clock in test_attacks.py)
+            back = wait_for(lambda: _reset_unless_busy(c, 1), "the silent owner's lease to expire", poll=0.05)
             assert back.tick == 0 and back.epoch == got.epoch + 1
             after = c.stats()
         evil.close()
