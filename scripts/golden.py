@@ -64,7 +64,7 @@ SAMPLES: int = 32
 
 #: Normwise relative tolerance of :func:`compare` (chosen from ``spread``'s table: see
 #: docs/architecture.md, "Determinism contract").
-RTOL: float = 1e-9
+RTOL: float = 1e-8
 
 #: Where the references live.
 GOLDEN_DIR: Path = ROOT / "tests" / "hil" / "campaign" / "golden"

@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -13,6 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 import rerun.chunk as rrc
 from click.testing import CliRunner
+
+from support import HANG, wait_for
 
 from hil.campaign.learn import CampaignError, run_campaign
 from hil.campaign.runfolder import RunFolder
@@ -106,24 +107,46 @@ def test_noise_free_learning_decreases_monotonically(tmp_path):
     assert s["convergence"]["ok_48"] and s["convergence"]["ok_52"]
 
 
+# ``hil campaign ARGS`` in a process that stops for good once trial PAUSE's group is written
+# (writing the file MARKER): a test kills or interrupts it there, whatever the machine's speed.
+PAUSING_CLI = """
+import sys, threading
+from pathlib import Path
+import hil.campaign.runfolder as rfm
+from hil.cli.main import main
+
+pause, marker = int(sys.argv[1]), Path(sys.argv[2])
+write = rfm.RunFolder.write_trial_group
+
+def patched(self, j, *args, **kw):
+    out = write(self, j, *args, **kw)
+    if j == pause:
+        marker.write_text(str(j))
+        threading.Event().wait()  # until a signal ends the process (SIGINT raises here)
+    return out
+
+rfm.RunFolder.write_trial_group = patched
+main(sys.argv[3:], prog_name="hil")
+"""
+
+
+def _pausing_campaign(pause, marker, args, **kw):
+    return subprocess.Popen([sys.executable, "-c", PAUSING_CLI, str(pause), str(marker), "campaign", *args], **kw)
+
+
 def test_resume_after_kill_equals_uninterrupted(tmp_path):
     trials = 12
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(CLI + ["campaign", "--trials", str(trials), "--out", str(killed)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = _pausing_campaign(3, tmp_path / "paused", ["--trials", str(trials), "--out", str(killed)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 300
-        while not (killed / "trials" / "trial_003.npz").exists():
-            assert proc.poll() is None, "campaign ended before it could be killed"
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_for((tmp_path / "paused").exists, "trial 3 written", proc=proc)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    n_before = len(RunFolder(killed).completed_trials())
-    assert 4 <= n_before < trials
+    assert RunFolder(killed).completed_trials() == [0, 1, 2, 3]
     out = CliRunner().invoke(hil_main, ["campaign", "--resume", str(killed), "--json"])  # in process: no kill here
     assert out.exit_code == 0, out.stderr
     resumed = json.loads(out.stdout)
@@ -188,22 +211,19 @@ def test_compare_cli_tables_runs_side_by_side(short_run, tmp_path):
 
 def test_sigint_stops_cleanly_with_a_resumable_run_folder(tmp_path):
     run = tmp_path / "interrupted"
-    proc = subprocess.Popen(CLI + ["campaign", "--trials", "50", "--out", str(run)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _pausing_campaign(1, tmp_path / "paused", ["--trials", "50", "--out", str(run)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 300
-        while not (run / "trials" / "trial_001.npz").exists():
-            assert proc.poll() is None and time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_for((tmp_path / "paused").exists, "trial 1 written", proc=proc)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=120)
+        out, err = proc.communicate(timeout=HANG)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, err
     s = RunFolder(run).read_summary()
     assert s["status"] == "interrupted" and "--resume" in s["stop_reason"]
-    assert len(s["trials"]) == len(RunFolder(run).completed_trials()) >= 2
+    assert len(s["trials"]) == len(RunFolder(run).completed_trials()) == 2
     assert "status: interrupted" in out
 
 

@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -18,11 +17,14 @@ from hil.campaign.learn import run_campaign
 from hil.campaign.runfolder import RunFolder
 from hil.campaign.scenario import resolve_scenario
 
+from support import wait_for
+
 TRIALS, PAUSE_AT = 6, 3
 
-# A campaign of TRIALS trials that stops for good (sleeps) at a chosen point of trial PAUSE_AT's group.
+# A campaign of TRIALS trials that stops for good (waits on an event that never comes) at a chosen
+# point of trial PAUSE_AT's group, after writing the marker file.
 CHILD = f"""
-import os, sys, time
+import os, sys, threading
 from pathlib import Path
 import hil.campaign.runfolder as rfm
 from hil.campaign.learn import run_campaign
@@ -33,7 +35,7 @@ name = "trial_{PAUSE_AT:03d}.npz"
 
 def pause():
     marker.write_text(stage)
-    time.sleep(600)
+    threading.Event().wait()
 
 if stage == "before_rename":
     replace = os.replace
@@ -93,11 +95,7 @@ def test_kill_during_the_grouped_write_loses_at_most_that_trial(tmp_path, straig
     proc = subprocess.Popen([sys.executable, "-c", CHILD, stage, str(out), str(marker)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 300
-        while not marker.exists():
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_for(marker.exists, f"the campaign paused {stage}", proc=proc)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
     finally:
