@@ -8,12 +8,11 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 
 import psutil
 import pytest
 
-from support import ROOT
+from support import HANG, ROOT, wait_for
 
 from hil.campaign.learn import run_campaign
 from hil.campaign.runfolder import RunFolder
@@ -153,17 +152,37 @@ def test_sweep_table_equals_campaigns_run_one_by_one(cluster, tmp_path, tmp_path
     assert retry["session"]["points"] == 0 and retry["rows"] == 8 and retry["failed"] == 0
 
 
-def _wait_rows(table, n, proc, timeout=120):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if table.exists() and len(ResultsTable.read(table)) >= n:
-            return
-        assert proc is None or proc.poll() is None, "the sweep ended too early"
-        time.sleep(0.05)
-    raise AssertionError(f"no {n} rows in {table} after {timeout} s")
+def _wait_rows(table, n, proc):
+    wait_for(lambda: table.exists() and len(ResultsTable.read(table)) >= n, f"{n} rows in {table}", proc=proc,
+             poll=0.05)
 
 
-def _start(args, env):
+# A Dask worker preload (``distributed.worker.preload``): the campaign of every point numbered
+# HOLD_FROM or above stops for good (an event that never comes) before its first trial is
+# written, so that a sweep is interrupted or killed with exactly the points below done,
+# whatever the machine's speed.
+HOLD_PRELOAD = """
+import os, threading
+import hil.campaign.runfolder as rfm
+
+HOLD_FROM = int(os.environ["SDFF_TEST_HOLD_FROM"])
+if not hasattr(rfm.RunFolder, "_unheld_write"):  # (a preload may run twice in one process)
+    rfm.RunFolder._unheld_write = rfm.RunFolder.write_trial_group
+
+def held(self, j, *args, **kw):
+    name = self.path.name
+    if name.startswith("p") and name[1:].isdigit() and int(name[1:]) >= HOLD_FROM:
+        threading.Event().wait()
+    return rfm.RunFolder._unheld_write(self, j, *args, **kw)
+
+rfm.RunFolder.write_trial_group = held
+"""
+
+
+def _start(args, env, hold_from, tmp_path):
+    hook = tmp_path / "hold_preload.py"
+    hook.write_text(HOLD_PRELOAD)
+    env = {**env, "SDFF_TEST_HOLD_FROM": str(hold_from), "DASK_DISTRIBUTED__WORKER__PRELOAD": json.dumps([str(hook)])}
     return subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
 
 
@@ -173,14 +192,14 @@ def test_ctrl_c_stops_cleanly_a_kill_too_and_resume_runs_only_the_rest(cluster, 
     out = tmp_path / "sw"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     args = ["sweep", str(spec_file), "--workers", "2", "--out", str(out), "--json", "--no-figure"]
-    # session 1: Ctrl-C after the first row -> a clean stop, exit 130, no process left
-    proc = _start(args, env)
+    # session 1: Ctrl-C after the first row (the other points held) -> a clean stop, exit 130, no process left
+    proc = _start(args, env, 1, tmp_path)
     try:
         _wait_rows(out / "results.csv", 1, proc)
         children = psutil.Process(proc.pid).children(recursive=True)
         assert len(children) >= 2  # the LocalCluster's worker processes
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=120)
+        stdout, stderr = proc.communicate(timeout=HANG)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -190,10 +209,10 @@ def test_ctrl_c_stops_cleanly_a_kill_too_and_resume_runs_only_the_rest(cluster, 
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert not alive, f"cluster processes left running: {alive}"
     first = ResultsTable.read(out / "results.csv")
-    assert 1 <= len(first) < 8 and all(r["status"] == "completed" for r in first)
+    assert len(first) == 1 and all(r["status"] == "completed" for r in first), [r["reason"] for r in first]
     assert json.loads((out / "status.json").read_text())["status"] == "interrupted"
-    # session 2: --resume, then SIGKILL (no clean-up at all) after one more row
-    proc = _start(args + ["--resume"], env)
+    # session 2: --resume, then SIGKILL (no clean-up at all) after one more row (the others held)
+    proc = _start(args + ["--resume"], env, 2, tmp_path)
     try:
         _wait_rows(out / "results.csv", len(first) + 1, proc)
         children = psutil.Process(proc.pid).children(recursive=True)
@@ -205,7 +224,7 @@ def test_ctrl_c_stops_cleanly_a_kill_too_and_resume_runs_only_the_rest(cluster, 
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert not alive, f"worker processes outlived a killed sweep: {alive}"
     second = ResultsTable.read(out / "results.csv")
-    assert len(first) < len(second) < 8 and second[: len(first)] == first
+    assert len(second) == 2 and second[: len(first)] == first
     # session 3: --resume completes only the rest; killed campaigns resume from their run folders
     from hil.sweep import load_spec
 
@@ -217,6 +236,39 @@ def test_ctrl_c_stops_cleanly_a_kill_too_and_resume_runs_only_the_rest(cluster, 
     assert all(RunFolder(out / r["run_dir"]).completed_trials() == list(range(6)) for r in rows)
 
 
+# Run in each worker of the shared cluster (``Client.run``): the first campaign of point 0 to
+# write trial 2 writes its pid into MARKER and stops for good (an event that never comes).
+PAUSE_HOOK = """
+import os, threading
+import hil.campaign.runfolder as rfm
+if not hasattr(rfm.RunFolder, "_unpaused_write"):
+    rfm.RunFolder._unpaused_write = rfm.RunFolder.write_trial_group
+
+def paused(self, j, *args, **kw):
+    out = rfm.RunFolder._unpaused_write(self, j, *args, **kw)
+    if j == 2 and self.path.name == "p00000":
+        try:
+            fd = os.open({marker!r} + ".claim", os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+        except FileExistsError:  # the resumed campaign: not again
+            return out
+        os.close(fd)
+        tmp = {marker!r} + ".tmp"
+        with open(tmp, "w") as f:
+            f.write(str(os.getpid()))
+        os.replace(tmp, {marker!r})
+        threading.Event().wait()
+    return out
+
+rfm.RunFolder.write_trial_group = paused
+"""
+UNPAUSE_HOOK = """
+import hil.campaign.runfolder as rfm
+if hasattr(rfm.RunFolder, "_unpaused_write"):
+    rfm.RunFolder.write_trial_group = rfm.RunFolder._unpaused_write
+    del rfm.RunFolder._unpaused_write
+"""
+
+
 def test_a_worker_killed_mid_campaign_costs_only_the_trial_in_progress(cluster, tmp_path, tmp_path_factory):
     raw = {**SPEC_LONG, "base": {**SPEC_LONG["base"], "trials": 12}, "grid": {"seed": [7]}}
     spec = parse_spec(raw)
@@ -224,19 +276,22 @@ def test_a_worker_killed_mid_campaign_costs_only_the_trial_in_progress(cluster, 
     result = {}
     t = threading.Thread(target=lambda: result.update(run_sweep(spec, out, scheduler=cluster, progress=False,
                                                                 figure=False)))
-    t.start()
-    try:
-        rf = RunFolder(out / "points" / "p00000")
-        t0 = time.monotonic()
-        while len(rf.completed_trials()) < 3:
-            assert time.monotonic() - t0 < 120 and t.is_alive()
-            time.sleep(0.01)
-        pid = rf.lock_holder()["pid"]  # the worker process running the campaign
-        done_before_kill = len(rf.completed_trials())
-        assert pid != os.getpid() and done_before_kill < 12
-        os.kill(pid, signal.SIGKILL)
-    finally:
-        t.join(timeout=240)
+    from distributed import Client
+
+    marker = tmp_path / "paused"
+    with Client(cluster) as client:
+        client.run(exec, PAUSE_HOOK.format(marker=str(marker)), {})  # in every worker process
+        t.start()
+        try:
+            rf = RunFolder(out / "points" / "p00000")
+            pid = int(wait_for(lambda: marker.exists() and marker.read_text().strip(), "trial 2 written",
+                               poll=0.01))  # the worker process running the campaign, paused after trial 2
+            done_before_kill = len(rf.completed_trials())
+            assert pid != os.getpid() and pid == rf.lock_holder()["pid"] and done_before_kill == 3
+            os.kill(pid, signal.SIGKILL)
+        finally:
+            t.join(timeout=HANG)
+            client.run(exec, UNPAUSE_HOOK, {})
     assert not t.is_alive() and result["status"] == "completed", result
     (row,) = ResultsTable.read(out / "results.csv")
     assert row["status"] == "completed" and row["trials_run"] == "12"
