@@ -14,11 +14,10 @@ import re
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
-from support import ROOT
+from support import ROOT, wait_for
 
 from hil.sinks.rerun import COLORS
 
@@ -44,16 +43,13 @@ def _start(cmd: list[str], **kw) -> tuple[subprocess.Popen, list[str], threading
     return proc, lines, reader
 
 
-def _printed_url(proc: subprocess.Popen, lines: list[str], timeout: float = 180) -> str:
-    """The web viewer address the process prints on stderr."""
-    deadline = time.monotonic() + timeout
-    while True:
+def _printed_url(proc: subprocess.Popen, lines: list[str]) -> str:
+    """The web viewer address the process prints on stderr (the event waited for)."""
+    def printed():
         assert proc.poll() is None, f"the serving process ended early:\n{''.join(lines)}"
-        assert time.monotonic() < deadline, f"no web viewer address printed:\n{''.join(lines)}"
-        url = next((m.group(1) for ln in list(lines) if (m := URL.search(ln))), None)
-        if url is not None:
-            return url
-        time.sleep(0.1)
+        return next((m.group(1) for ln in list(lines) if (m := URL.search(ln))), None)
+
+    return wait_for(printed, "the web viewer's address on stderr", poll=0.1)
 
 
 @pytest.mark.slow

@@ -5,13 +5,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from support import ROOT
+from support import ROOT, wait_for
 
 from hil.campaign.learn import run_campaign
 from hil.campaign.runfolder import RunFolder
@@ -49,6 +48,14 @@ def _stop(procs):
             p.wait()
 
 
+def _scheduler_address(sched_file):
+    """The scheduler's address once its file is written and complete (it parses), else None."""
+    try:
+        return json.loads(sched_file.read_text())["address"]
+    except (FileNotFoundError, ValueError, KeyError):
+        return None
+
+
 @pytest.fixture
 def dask_cluster(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -57,12 +64,8 @@ def dask_cluster(tmp_path):
                                "--no-dashboard", "--scheduler-file", str(sched_file)],
                               env=env, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
-        t0 = time.monotonic()
-        while not sched_file.exists():
-            assert procs[0].poll() is None and time.monotonic() - t0 < 60, "dask scheduler did not start"
-            time.sleep(0.05)
-        time.sleep(0.1)  # the file is complete once it parses
-        address = json.loads(sched_file.read_text())["address"]
+        address = wait_for(lambda: _scheduler_address(sched_file), "the dask scheduler's file", proc=procs[0],
+                           poll=0.05)
         assert address.startswith("tcp://127.0.0.1:")
         for i in range(2):
             procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
@@ -146,12 +149,8 @@ def isolated_cluster(tmp_path):
     unshare = _can_unshare()
     (tmp_path / "blocker.py").write_text(BLOCKER)
     try:
-        t0 = time.monotonic()
-        while not sched_file.exists():
-            assert procs[0].poll() is None and time.monotonic() - t0 < 60, "dask scheduler did not start"
-            time.sleep(0.05)
-        time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
+        address = wait_for(lambda: _scheduler_address(sched_file), "the dask scheduler's file", proc=procs[0],
+                           poll=0.05)
         for i in range(2):
             wdir = tmp_path / "workers" / f"w{i}"
             wdir.mkdir(parents=True)
