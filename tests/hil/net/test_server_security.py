@@ -259,5 +259,7 @@ def test_foreign_reset_clear_command_during_a_live_session_change_nothing(tmp_pa
     assert pk["foreign_resets"] <= n and pk["foreign_clears"] <= n and pk["foreign_commands"] <= 3 * n
     assert pk["foreign_resets"] + pk["foreign_clears"] + pk["foreign_commands"] + kd == 5 * n
     assert pk["resets"] == 2 and pk["clears"] == 0 and pk["releases"] == 0 and stats["trip"] is None
+    # the client's RESET took the expired lease over (a live one is answered BUSY); whether the
+    # server's idle loop counted the expiry before that RESET arrived is a matter of timing, so
+    # the count is tested on a controlled clock (test_lease_clock.py)
     assert after["packets"]["releases"] == 1 and after["packets"]["takeovers"] >= 1
-    assert after["packets"]["leases_expired"] >= 1
