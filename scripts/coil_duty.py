@@ -43,7 +43,7 @@ def duty(current: float, cycles: int, ticks: int) -> dict:
             srv.handle(P.pack_reset(c, 1 + c), addr)
             for i in range(ticks):
                 srv.handle(P.pack_command(srv.epoch, i, [current, 0.0, 0.0]), addr)
-            pk = [P.decode(d) for d in out]
+            pk = [P.decode(d, layout=P.Layout(core.n_sensors, core.n_actuators)) for d in out]
             out.clear()
             at_limit.append(sum(abs(p.currents[0]) >= lim for p in pk if isinstance(p, P.SensorPacket) and p.tick > 0))
             if c == 0:

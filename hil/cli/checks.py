@@ -28,7 +28,7 @@ from hil.campaign.scenario import KEYS, Key, Scenario
 
 __all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "reference_options", "reference_overrides", "scenario_options", "scenario_overrides", "scenario_from",
            "check_campaign_out",
-           "check_resume_dir", "check_plant", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
+           "check_resume_dir", "check_plant", "trust_option", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
 
 #: Names a run folder may hold (anything else means the folder is someone else's).
 RUN_FOLDER_ENTRIES: frozenset[str] = frozenset({
@@ -59,11 +59,16 @@ def translate(exc: Exception) -> UserError | None:
     classes = [(_loaded("hil.campaign.scenario", "ScenarioError"), BadInput),
                (_loaded("hil.campaign.runfolder", "RunFolderCorrupt"), RunFolderProblem),
                (_loaded("hil.campaign.runfolder", "RunFolderLocked"), RunFolderProblem),
+               (_loaded("hil.campaign.safefs", "UnsafePathError"), RunFolderProblem),
                (_loaded("hil.campaign.learn", "CampaignError"), RunFolderProblem)]
     for cls, user in classes:
         if cls is not None and isinstance(exc, cls):
             return user(str(exc))
     if isinstance(exc, (ConnectionError, TimeoutError)) and "hil.net.client" in sys.modules:
+        ctx = click.get_current_context(silent=True)
+        if ctx is not None and ctx.invoked_subcommand == "trial":  # a trial keeps no run folder
+            return PlantUnreachable(f"the served plant must keep answering; {exc} (hil trial writes no run "
+                                    "folder: run it again once the plant answers)")
         return PlantUnreachable(f"the served plant must keep answering; {exc} (the completed trials are in "
                                 "the run folder: continue with hil campaign --resume RUN_DIR)")
     return None
@@ -74,6 +79,22 @@ class HilGroup(OneLineErrorGroup):
 
     def translate(self, exc: Exception) -> UserError | None:
         return translate(exc)
+
+
+def _set_trust(ctx: click.Context, param: click.Parameter, value: bool) -> bool:
+    from hil.model.trust import set_trust_machine_code
+
+    set_trust_machine_code(value)
+    return value
+
+
+def trust_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    """``--trust-machine-code``: run the Python of machine folders reached through data (:mod:`hil.model.trust`)."""
+    return click.option("--trust-machine-code", is_flag=True, expose_value=False, is_eager=True,
+                        callback=_set_trust,
+                        help="Run the Python (builder, linear_model) of a machine folder named by data: a run "
+                             "folder's scenario.json, a sweep SPEC, an FMU or the machine.toml next to it. "
+                             "Off: such a folder is refused (docs: guide/machines, What runs when).")(f)
 
 
 def _profiles() -> tuple[str, ...]:
@@ -257,10 +278,16 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
     if not rf.exists():
         raise RunFolderProblem(f"--resume must name a campaign's run folder (with scenario.json); got "
                                f"{str(resume_dir)!r}, which has none")
+    from hil.campaign.safefs import UnsafePathError
+    from hil.model.trust import UntrustedMachineCode, check_machine_code
+
     try:
+        rf.check_layout()  # no link inside the folder may lead a write, lock or delete outside it
         done = rf.verify()
-        scenario = parse_scenario(rf.read_scenario())
-    except RunFolderCorrupt as exc:
+        raw = rf.read_scenario()
+        check_machine_code(raw.get("machine"), origin=f"--resume {str(resume_dir)!r} (its scenario.json)")
+        scenario = parse_scenario(raw)
+    except (RunFolderCorrupt, UnsafePathError, UntrustedMachineCode) as exc:
         raise RunFolderProblem(str(exc)) from None
     except ScenarioError as exc:
         raise RunFolderProblem(f"{rf.scenario_path} must hold a valid scenario; {exc}: restore it (summary.json "
@@ -281,68 +308,54 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
 
 
 def check_plant(address: str | None, scenario: Scenario, secret: bytes | None = None) -> None:
-    """Check ``--plant``: the address parses and a ``hil serve`` answers there with a matching sensor.
+    """Check ``--plant`` before anything is written: its transport (:data:`hil.loop.transports.TRANSPORTS`)
+    reaches a plant that serves the scenario's machine with its plant settings.
 
     Parameters
     ----------
     address : str or None
-        ``udp://HOST:PORT``, or ``fmi://PATH.fmu`` (an FMU: checked by :func:`hil.fmi.plant.check_fmi_plant`);
-        ``None`` (the in-process emulator) passes.
+        ``udp://HOST:PORT``, ``fmi://PATH.fmu`` or another registered scheme; ``None`` (the
+        in-process emulator) passes.
     scenario : Scenario
-        The resolved scenario (its sensor model must be the server's).
+        The resolved scenario (its machine, profile, effects and sensor model must be the plant's).
+    secret : bytes, optional
+        The served plant's secret.
 
     Raises
     ------
     BadInput
-        Exit 2: a malformed address, or a server whose sensor model differs.
+        Exit 2: a malformed address, or a plant that serves another machine, other effects or
+        another sensor model (the machine named first: it is the likelier mistake).
     PlantUnreachable
-        Exit 5: no answer within a few seconds.
+        Exit 5: no answer within a few seconds, or a busy plant.
     """
     if address is None:
         return
-    if address.startswith("fmi://"):
-        from hil.fmi.plant import FmiError, check_fmi_plant
-        from hil.model.machine import MachineError, load_machine
-
-        try:
-            check_fmi_plant(address, scenario, load_machine(scenario.machine))
-        except (FmiError, MachineError) as exc:
-            raise BadInput(str(exc)) from None
-        return
-    import dataclasses
-
-    from hil.net.protocol import parse_address
+    from hil.loop.transports import transport
+    from hil.model.machine import MachineError, load_machine
 
     try:
-        parse_address(address, "--plant")
-    except ValueError as exc:
+        t = transport(address)
+        machine = load_machine(scenario.machine)
+    except (ValueError, LookupError) as exc:
+        raise BadInput(f"--plant: {exc}") from None
+    try:
+        t.check(address, machine=machine, scenario=scenario, secret=secret)
+    except MachineError as exc:
         raise BadInput(str(exc)) from None
-    from hil.net.client import PlantBusy, PlantClient
-    from hil.plant.io import SensorModel
-
-    try:
-        with PlantClient(address, timeout=1.0, retries=2, secret=secret) as client:
-            info = client.connect()
-    except PlantBusy as exc:
-        raise PlantUnreachable(f"--plant {address} must be free: {exc}", EXIT_PLANT) from None
     except (ConnectionError, TimeoutError, OSError) as exc:
-        raise PlantUnreachable(f"--plant must name a running plant server (hil serve); got --plant={address!r}, "
+        if type(exc).__name__ == "PlantBusy":
+            raise PlantUnreachable(f"--plant {address} must be free: {exc}", EXIT_PLANT) from None
+        raise PlantUnreachable(f"--plant must name a running plant (hil serve, for udp://); got --plant={address!r}, "
                                f"which does not answer ({exc})", EXIT_PLANT) from None
-    sen = scenario.sensor
-    want = dataclasses.asdict(SensorModel(resolution=sen.quantization, noise_std=sen.noise,
-                                          delay_ticks=sen.delay_ticks, seed=scenario.seed))
-    got = dict((info.get("config") or {}).get("sensor") or {})
-    if got and want != got:
-        diff = ", ".join(f"{k} {got.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(want) | set(got))
-                         if got.get(k) != want.get(k))
-        raise BadInput(f"the scenario's sensor model must match the server's at {address} (start hil serve with "
-                       f"matching --quantization/--noise/--delay/--seed); server vs scenario: {diff}")
+    except ValueError as exc:
+        raise BadInput(f"--plant {address}: {exc}") from None
 
 
 def check_trial_plant(address: str, profile: str, sensor: Any, machine: str | None = None,
-                      params: dict | None = None) -> None:
-    """Check ``hil trial --plant fmi://PATH.fmu`` before the trial: the FMU serves the trial's machine
-    and can take its settings (exit 2 otherwise)."""
+                      params: dict | None = None, secret: bytes | None = None) -> None:
+    """Check ``hil trial --plant ADDRESS`` before the trial: the plant serves the trial's machine
+    and can take its settings (exit 2 otherwise, 5 if it does not answer)."""
     from hil.campaign.scenario import ScenarioError, parse_scenario
 
     doc: dict[str, Any] = {"profile": profile, "seed": sensor.seed or 0, "sensor": {
@@ -355,7 +368,7 @@ def check_trial_plant(address: str, profile: str, sensor: Any, machine: str | No
         scenario = parse_scenario(doc)
     except ScenarioError as exc:
         raise BadInput(str(exc)) from None
-    check_plant(address, scenario)
+    check_plant(address, scenario, secret)
 
 
 def check_rerun_save(rerun_mode: str) -> None:
@@ -404,21 +417,30 @@ def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
         for k in ("structure", "differentiator"):
             if not isinstance(sc[k], str):
                 raise TypeError(f"scenario.{k} is not a string")
-        float(sc["sensor"]["quantization"])
+        _number("scenario.sensor.quantization", sc["sensor"]["quantization"])
         for j, t in enumerate(s["trials"]):
             for k in ("rms_ek", "rms_et"):
                 for a in ("y", "rz"):
                     v = t[k][a]
                     if v is not None:
-                        float(v)
+                        _number(f"trials[{j}].{k}.{a}", v)
             if not isinstance(t["theta"], dict):
                 raise TypeError(f"trials[{j}].theta is not an object")
+            for n, v in t["theta"].items():
+                _number(f"trials[{j}].theta.{n}", v)
             bool(t["aborted"])
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         what = f"lacks {exc}" if isinstance(exc, KeyError) else f"is malformed ({exc})"
         raise RunFolderProblem(f"{rf.summary_path} must hold the campaign's scenario and per-trial RMS, theta and "
                                f"aborted; it {what}: {recover}") from None
     return s
+
+
+def _number(where: str, v: Any) -> float:
+    """``v`` if it is a JSON number (not a string, a boolean or null), else TypeError naming ``where``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"{where} is not a number: {v!r}"[:200])
+    return float(v)
 
 
 #: Seconds ``hil sweep --scheduler`` waits for the scheduler to accept a connection.

@@ -3,9 +3,10 @@
 Two views of the same MuJoCo model, both about the rest state (``qpos0``, zero velocity,
 zero control):
 
-* :func:`linearize` -- the *discrete-time* transition of one physics step, from
-  :func:`mujoco.mjd_transitionFD` (centred finite differences), which includes the
-  integrator (``implicitfast``) exactly as the emulator runs it:
+* :func:`linearize` -- the *discrete-time* transition of one physics step, the model's
+  integrator included as the emulator runs it: :func:`mujoco.mjd_transitionFD` for the Euler
+  family, RK4's closed-form step of the continuous linearisation for RK4 (which
+  ``mjd_transitionFD`` refuses):
   ``x[k+1] = A x[k] + B u[k]``, ``s[k] = C x[k] + D u[k]`` with the state
   ``x = (dqpos, qvel)`` and ``s = sensordata``.
 * :func:`continuous_linearization` -- the continuous-time ODE from the joint-space mass
@@ -43,6 +44,7 @@ __all__ = [
     "undamped_modes",
     "highest_frequency",
     "linearize",
+    "rk4_transition",
     "continuous_linearization",
     "state_space",
     "modal_frequencies",
@@ -240,16 +242,25 @@ def _sensor_rows(model: mujoco.MjModel) -> np.ndarray:
 def linearize(
     model: mujoco.MjModel, *, eps: float = 1e-6, centered: bool = True
 ) -> Linearization:
-    """Discrete-time linearisation of one physics step at rest (:func:`mujoco.mjd_transitionFD`).
+    r"""Discrete-time linearisation of one physics step at rest, for any integrator (RK4 included).
+
+    For ``Euler``, ``implicit`` and ``implicitfast``: :func:`mujoco.mjd_transitionFD` (finite
+    differences of one physics step, the integrator included). For RK4, which that function
+    refuses: RK4's one-step transition of the continuous linearisation
+    (:func:`continuous_linearization`: mass matrix, finite-difference stiffness and damping), in
+    closed form (:func:`rk4_transition`). RK4 applied to the beam's equations is RK4 applied to
+    their linearisation up to the (second-order) geometric nonlinearity, so the two agree with
+    finite differences of one RK4 physics step (the tests compare them to 1e-9). The state is
+    ``(qpos - qpos0, qvel)`` in both cases.
 
     Parameters
     ----------
     model : mujoco.MjModel
-        A beam model (:func:`hil.model.beam.load_model`).
+        A beam model (:func:`hil.model.beam.load_model`) or any model with hinge/slide joints only.
     eps : float, optional
         Finite-difference step, > 0.
     centered : bool, optional
-        Centred differences (``flg_centered``). Default True.
+        Centred differences (``flg_centered`` of mjd_transitionFD; the RK4 route is always centred).
 
     Returns
     -------
@@ -258,6 +269,13 @@ def linearize(
     """
     m = _check_model(model)
     eps = _check_eps(eps)
+    dt = float(m.opt.timestep)
+    if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+        if m.na:
+            raise ValueError(f"model must have no actuator activations for the RK4 route; got na={m.na}")
+        c = continuous_linearization(m, eps=eps)
+        A, B = rk4_transition(c.A, c.B, dt)
+        return Linearization(A=A, B=B, C=c.C, D=c.D, dt=dt)
     d = rest_data(m)
     nx = 2 * m.nv + m.na
     A = np.zeros((nx, nx))
@@ -266,7 +284,48 @@ def linearize(
     D = np.zeros((m.nsensordata, m.nu))
     mujoco.mjd_transitionFD(m, d, eps, bool(centered), A, B, C, D)
     rows = _sensor_rows(m)
-    return Linearization(A=A, B=B, C=C[rows], D=D[rows], dt=float(m.opt.timestep))
+    return Linearization(A=A, B=B, C=C[rows], D=D[rows], dt=dt)
+
+
+def rk4_transition(A_c: np.ndarray, B_c: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""RK4's one-step transition of the linear ODE :math:`\dot x = A_c x + B_c u` with u held over the step.
+
+    .. math::
+        A = \sum_{k=0}^{4} \frac{(h A_c)^k}{k!}, \qquad
+        B = h \sum_{k=0}^{3} \frac{(h A_c)^k}{(k + 1)!} B_c
+
+    (the Taylor polynomial of the exact ZOH transition to fourth order): the closed form of
+    which :func:`linearize` builds an RK4 model's transition.
+
+    Parameters
+    ----------
+    A_c, B_c : ndarray
+        Continuous-time matrices (:func:`continuous_linearization`).
+    h : float
+        The step, s (> 0).
+
+    Returns
+    -------
+    A, B : ndarray
+    """
+    h = check_positive("h", h)
+    A_c = check_finite_array("A_c", A_c, ndim=2)
+    B_c = check_finite_array("B_c", B_c, ndim=2)
+    n = A_c.shape[0]
+    if A_c.shape != (n, n) or B_c.shape[0] != n:
+        raise ValueError(f"A_c must be square and B_c have as many rows; got A_c {A_c.shape}, B_c {B_c.shape}")
+    hA = h * A_c
+    P = np.eye(n)
+    A = np.eye(n)
+    Bsum = np.eye(n)
+    fact = 1.0
+    for k in range(1, 5):
+        P = P @ hA
+        fact *= k
+        A = A + P / fact
+        if k <= 3:
+            Bsum = Bsum + P / (fact * (k + 1))
+    return A, h * Bsum @ B_c
 
 
 def continuous_linearization(model: mujoco.MjModel, *, eps: float = 1e-6,

@@ -18,7 +18,7 @@ __all__ = ["ServerStats", "DROP_CAUSES", "PACKET_COUNTS"]
 DROP_CAUSES: tuple[str, ...] = (
     "malformed", "bad_version", "unauthenticated", "unknown_session", "bad_auth", "replay", "unknown_type",
     "unexpected_type", "non_finite", "no_session", "foreign_peer", "stale_epoch", "bad_hold", "duplicate", "late",
-    "future", "rate_limited", "locked_out", "stats_refused",
+    "future", "rate_limited", "locked_out", "hello_rate",
 )
 
 #: Packet counters.
@@ -26,7 +26,7 @@ PACKET_COUNTS: tuple[str, ...] = (
     "received", "sent", "sensor_sent", "commands_applied", "holds_applied", "commands_overridden", "resets",
     "duplicate_resets", "clears", "foreign_resets", "foreign_clears", "foreign_commands", "releases",
     "leases_expired", "takeovers", "lockouts", "heat_trips", "stats_requests", "stats_replies", "busy_replies",
-    "busy_suppressed",
+    "busy_suppressed", "version_refusals",
     "handshakes", "retransmissions", "send_errors", "recv_errors", "budget_exhausted_ticks")
 
 
@@ -102,3 +102,11 @@ class ServerStats:
                 "missed_deadline_fraction": missed / ticks if ticks else None,
                 "commands_missing": missing,
                 "command_missing_fraction": missing / ticks if ticks else None}
+
+    def histogram(self) -> dict:
+        """The lateness histogram of every realtime tick, sparse: ``{"bin_us": 1.0, "overflow_us":
+        range, "counts": [[bin, n], ...]}`` (bin b holds lateness in [b, b + 1) us; the last
+        bin, ``overflow_us``, everything later)."""
+        nz = np.flatnonzero(self.jit_hist)
+        return {"bin_us": 1.0, "overflow_us": float(self.jit_bins),
+                "counts": [[int(b), int(self.jit_hist[b])] for b in nz]}

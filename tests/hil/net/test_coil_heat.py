@@ -17,6 +17,9 @@ from hil.plant.core import PlantCore
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.plant.safety import SafetyLimits
 
+BEAM = P.Layout(5, 3)  # the beam's row layout: 5 sensors, 3 currents
+HOLD = 16  # ticks per HOLD block (within every served machine's max_hold_ticks)
+
 SECRET = b"0123456789abcdef-coil-secret"
 OWNER = ("127.0.0.1", 40011)
 LIMIT = 1.5
@@ -45,7 +48,7 @@ def make_server(mode="lockstep", secret=None, **cfg):
 
 
 def decoded(srv, ch=None):
-    got = [P.decode(d, ch) for d, _ in srv.out]
+    got = [P.decode(d, ch, BEAM) for d, _ in srv.out]
     srv.out.clear()
     return got
 
@@ -71,15 +74,15 @@ def test_a_lockstep_client_at_exactly_the_limit_for_20_s_trips():
         ch = open_session(srv, OWNER)
         srv.handle(P.pack_reset(0, 1, ch=ch), OWNER)
         peak = 0.0
-        for b in range(20480 // P.MAX_HOLD):
-            srv.handle(P.pack_hold(srv.epoch, b * P.MAX_HOLD, P.MAX_HOLD, [c, c, c], ch), OWNER)
+        for b in range(20480 // HOLD):
+            srv.handle(P.pack_hold(srv.epoch, b * HOLD, HOLD, [c, c, c], ch), OWNER)
             peak = max(peak, srv.heat.value)
         answers = decoded(srv, ch)
         assert srv.core.tick_index == 20480
         ((kind, tick),) = {(f.kind, f.tick) for f in srv.core.faults}
         assert answers[-1].status & P.Status.OVERCURRENT
         # the 102 ticks at the limit heated the coil (+10 each); the tripped ticks after cool it
-        assert peak >= 10 * 102 - P.MAX_HOLD
+        assert peak >= 10 * 102 - HOLD
         trips[c] = (kind, tick)
     assert trips[LIMIT] == trips[math.nextafter(LIMIT, math.inf)] == ("overcurrent", 102)
 

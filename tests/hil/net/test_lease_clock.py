@@ -8,6 +8,8 @@ from hil.net.server import PlantServer, ServerConfig
 from hil.plant.core import PlantCore
 from hil.plant.io import SensorModel
 
+BEAM = P.Layout(5, 3)  # the beam's row layout: 5 sensors, 3 currents
+
 OWNER, OTHER = ("127.0.0.1", 40021), ("127.0.0.1", 40022)
 
 
@@ -27,7 +29,7 @@ def test_a_silent_owner_loses_the_lease_after_it_and_the_expiry_is_counted_once(
     srv = PlantServer(PlantCore(sensor=SensorModel.ideal()), ServerConfig(mode="lockstep", port=0, lease=0.5),
                       clock=clock)
     sent = []
-    srv._send = lambda data, addr: sent.append((P.decode(data), addr))
+    srv._send = lambda data, addr: sent.append((P.decode(data, layout=BEAM), addr))
     try:
         srv.handle(P.pack_reset(0, 1), OWNER)
         clock.advance(0.49)
