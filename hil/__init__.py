@@ -11,10 +11,12 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "IO_TICK": "model.beam", "BeamParameters": "model.beam", "decoupling_matrices": "model.beam",
-    "default_model_path": "model.beam", "generate_mjcf": "model.beam", "load_model": "model.beam",
+    "IO_TICK": "model.conditions", "BeamParameters": "models.flexible_beam.beam_mjcf",
+    "decoupling_matrices": "models.flexible_beam.beam_mjcf", "default_model_path": "models.flexible_beam.beam_mjcf",
+    "generate_mjcf": "models.flexible_beam.beam_mjcf", "load_model": "models.flexible_beam.beam_mjcf",
     "CampaignError": "campaign.learn", "run_campaign": "campaign.learn",
-    "design_feedback": "linear.control_design", "nominal_rigid_body_model": "linear.control_design",
+    "design_feedback": "models.flexible_beam.beam_feedback",
+    "nominal_rigid_body_model": "models.flexible_beam.beam_feedback",
     "CONTROL_TS": "model.conditions",
     "BeamEmulator": "loop.emulator",
     "PlantCore": "plant.core", "Block": "plant.core",

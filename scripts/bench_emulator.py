@@ -68,7 +68,7 @@ def bench_overhead(repeats: int) -> dict:
     core = runner.core
     n_steps = setup.n_samples * runner.fine * core.substeps
     from hil.loop.controller import controller_matrices
-    from hil.model.beam import decoupling_matrices
+    from hil.models.flexible_beam.beam_mjcf import decoupling_matrices
 
     Tu, Ty = decoupling_matrices(setup.emulator.params)
     K = controller_matrices(setup.feedback.K, runner.Ts)

@@ -20,6 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hil.model.machine import load_machine  # noqa: E402
 from hil.sinks.base import CampaignInfo, TrialRecord  # noqa: E402
 from hil.sinks.rerun import RerunSink  # noqa: E402
 
@@ -70,11 +71,14 @@ def main(argv: list[str] | None = None) -> int:
     frozen = tuple(n for n in names if all(t["theta"][n] == 0 for t in summary["trials"]))
     groups, point_names, model = {}, (), None
     if trials and "qpos" in np.load(trials[0]).files:
-        from hil.model.beam import load_model
+        from hil.models.flexible_beam.beam_mjcf import load_model
 
         model = load_model()
         _, groups, point_names = mujoco_beam_points(model, np.load(trials[0])["qpos"][:1])
+    m = load_machine(scenario.get("machine"))
     info = CampaignInfo(run_dir=str(run), scenario=scenario, trials=int(scenario.get("trials", len(trials))),
+                        axes=m.axis_names, axis_units=m.axis_units, inputs=m.input_names, input_units=m.input_units,
+                        Ts=m.control_ts, tick=m.tick,
                         parameter_names=names, parameter_units=tuple(units.get(n, "") for n in names),
                         frozen=frozen, beam_groups=groups, beam_point_names=point_names)
     sink = RerunSink(args.rerun or f"save={run / 'replayed.rrd'}", recording_id=run.name)

@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from hil.model.machine import default_description  # noqa: E402
 from hil.sinks.base import CampaignInfo, TrialRecord  # noqa: E402
 
 NAMES = ("p11", "v11", "a11", "s11", "p12", "v12", "a12", "s12",
@@ -48,7 +49,9 @@ def _info(trials: int, run_dir: str) -> CampaignInfo:
     beam = [f"c{i}" for i in range(7)]
     names = tuple(beam + [f"s{i + 1}" for i in range(5)] + [f"u{i + 1}" for i in range(3)])
     sc = dict(SCENARIO, trials=trials)
-    return CampaignInfo(run_dir=run_dir, scenario=sc, trials=trials, parameter_names=NAMES, parameter_units=UNITS,
+    m = default_description()  # the beam: the channels and rates the synthetic data are drawn for
+    return CampaignInfo(run_dir=run_dir, scenario=sc, trials=trials, axes=m.axis_names, axis_units=m.axis_units,
+                        inputs=m.input_names, input_units=m.input_units, Ts=m.control_ts, tick=m.tick, parameter_names=NAMES, parameter_units=UNITS,
                         frozen=FROZEN, beam_groups={"beam": list(range(7)), "sensors": list(range(7, 12)),
                                                     "actuators": list(range(12, 15))},
                         beam_point_names=names)

@@ -13,7 +13,7 @@ from support import ROOT
 
 PACKAGES = ("hil", "sdff")
 #: The only functions allowed above the size limit (the MJCF generator writes one long document).
-LONG_OK = {("hil/model/beam.py", "generate_mjcf")}
+LONG_OK = {("hil/models/flexible_beam/beam_mjcf.py", "generate_mjcf")}
 #: Functions still above the limit, each to be split (this list only shrinks).
 LONG_TODO: set[tuple[str, str]] = set()
 MAX_LINES = 80
@@ -76,7 +76,7 @@ def test_hil_has_only_packages_at_its_top_level():
 
 #: Code that may name the beam's channel counts: its own parameters and MJCF generator, its linear model,
 #: and the UDP wire format (which carries the beam's 5 sensors and 3 currents, WIRE_SENSORS / WIRE_CURRENTS).
-BEAM_FOLDER = ("hil/model/beam.py", "hil/linear/euler_bernoulli.py", "hil/models/flexible_beam/")
+BEAM_FOLDER = ("hil/models/flexible_beam/",)
 COUNT_LITERALS = re.compile(r"n_actuators\s*[=!]=?\s*3\b|n_sensors\s*[=!]=?\s*5\b|range\(5\)|\(5,\)|, 5\)\)"
                             r"|np\.full\(\([^)]*, 5\)|\[0(\.0)?, 0(\.0)?, 0(\.0)?\]|WIRE_SENSORS: int = 5")
 
@@ -92,3 +92,55 @@ def test_no_literal_channel_counts_outside_the_beams_own_code():
             if COUNT_LITERALS.search(line) and not (rel == "hil/net/protocol.py" and "WIRE_" in line):
                 hits.append(f"{rel}:{k}: {line.strip()}")
     assert hits == []
+
+
+def _hits(pattern: re.Pattern, allowed: tuple[str, ...]) -> list[str]:
+    """Lines of hil/ matching ``pattern`` outside the machine folders (a machine's own code names its
+    axes, rates and parameters) and the files of ``allowed``."""
+    out = []
+    for path in sorted((ROOT / "hil").rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith("hil/models/") or rel in allowed:
+            continue
+        out += [f"{rel}:{k}: {line.strip()}" for k, line in enumerate(path.read_text().splitlines(), 1)
+                if pattern.search(line)]
+    return out
+
+
+#: Beam-only code outside the beam's folder, still to move or to generalise (this list only shrinks):
+#: the beam's own validation (``hil validate`` without --machine) and the sweep figure's units.
+BEAM_PARAMETERS_TODO = ("hil/linear/validate.py", "hil/linear/mujoco_model.py", "hil/sweep/figure.py")
+
+
+def test_the_beams_parameters_live_in_its_machine_folder():
+    """No BeamParameters outside hil/models/flexible_beam/ (the public re-export of ``hil`` aside): the rest
+    of hil/ reads the beam through its machine description like any machine."""
+    hits = _hits(re.compile(r"\bBeamParameters\b"), BEAM_PARAMETERS_TODO + ("hil/__init__.py",))
+    assert hits == []
+
+
+#: Modules that still name the beam's axes (the run records, figures, sweep outputs and the CLI's tables:
+#: issue 29's typed run records, another branch); this list only shrinks.
+AXIS_NAMES_TODO = ("hil/campaign/figures.py", "hil/sweep/worker.py", "hil/sweep/findings.py", "hil/sweep/table.py",
+                   "hil/sweep/figure.py", "hil/cli/main.py", "hil/cli/trial_progress.py", "hil/cli/checks.py",
+                   "hil/linear/validate.py")
+AXIS_LITERALS = re.compile(r"""["'](rz|yaw)["']|\(\s*["']y["']\s*,\s*["']rz["']\s*\)""")
+
+
+def test_hil_names_no_axis_of_any_machine():
+    """Axis names come from the machine description (``decoupling.axes`` of machine.toml), never a literal."""
+    assert _hits(AXIS_LITERALS, AXIS_NAMES_TODO) == []
+
+
+#: Modules that still write one machine's rate (the served plant's options, the sweep's cache warm-up and
+#: figure units, the beam's validation); this list only shrinks.
+RATES_TODO = ("hil/cli/main.py", "hil/sweep/worker.py", "hil/sweep/figure.py", "hil/linear/validate.py")
+RATE_LITERALS = re.compile(r"\b1(\.0)?\s*/\s*(128|1024|4096)(\.0)?\b(?!\s*s\b)|=\s*CONTROL_TS\b"
+                           r"|\bTs: float = [0-9]|\btick: float = [0-9]")
+
+
+def test_hil_names_no_rate_of_any_machine():
+    """Ticks and control periods come from the machine (``tick_hz`` / ``control_hz`` of machine.toml): no
+    literal 1/128 or 1/1024 in code, and no default argument set to the paper's control period (prose that
+    describes the paper's beam, "1/128 s", is allowed)."""
+    assert _hits(RATE_LITERALS, RATES_TODO) == []

@@ -39,8 +39,8 @@ def test_wheel_installs_and_runs_trial_and_campaign_from_an_unrelated_folder(tmp
     elsewhere.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{venv / 'bin'}:{env.get('PATH', '')}"
-    where = subprocess.run([str(vpy), "-c", "import hil, hil.model.beam; print(hil.__file__); "
-                            "print(hil.model.beam.default_model_path())"], cwd=elsewhere, env=env, check=True,
+    where = subprocess.run([str(vpy), "-c", "import hil, hil.models.flexible_beam.beam_mjcf; print(hil.__file__); "
+                            "print(hil.models.flexible_beam.beam_mjcf.default_model_path())"], cwd=elsewhere, env=env, check=True,
                            capture_output=True, text=True).stdout.split()
     assert all(p.startswith(str(site)) for p in where), where
     trial = subprocess.run([str(venv / "bin" / "hil"), "trial", "--json"], cwd=elsewhere, env=env,

@@ -41,7 +41,7 @@ from sdff.runner import TrialResult
 from hil.model.conditions import AXES
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
-from hil.campaign.setup import Setup, build
+from hil.campaign.setup import Setup, build, preflight
 from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord, make_sink
 
 __all__ = ["CampaignError", "CampaignOutcome", "run_campaign", "learn", "default_run_dir", "trial_arrays",
@@ -352,7 +352,7 @@ def run_campaign(
         if not rf.exists():
             raise CampaignError(f"run folder to resume must contain scenario.json; got {str(run_dir)!r}")
     else:
-        scenario = parse_scenario({} if scenario is None else scenario)
+        scenario = preflight({} if scenario is None else scenario, plant)  # refusals before anything is written
         rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
     try:
         rf.lock()

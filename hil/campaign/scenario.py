@@ -14,16 +14,25 @@ A scenario file is TOML with top-level keys and four tables::
     W_ff = 0.0                    # >= 0
     W_dff = 0.0                   # >= 0
 
-    [reference]                   # 4th-order y profile, R_z = 0 (SI units)
-    distance = 1e-3
-    v_max = 1.5e-3
+    [reference]                   # per axis an order-th order point-to-point move (SI, the axes' units)
+    distance = 1e-3               # one number: the first axis (the others at rest); or one per axis: [0.1, 0.1]
+    v_max = 1.5e-3                # one number for every axis, or one per axis
     a_max = 1e-2
     j_max = 0.1
     s_max = 2.0
     t_start = 0.25
-    duration = 2.0                # trial length in s
+    duration = 2.0                # trial length in s (a whole number of the machine's control periods)
     order = 4                     # profile order 1..4 (bounds above it are not used)
-    rz_distance = 0.0             # rad: an R_z move with y's timing (0: R_z = 0)
+    file = ""                     # a user's own reference: .csv / .npy, one column per axis (replaces the moves)
+    file_hz = 0.0                 # its sample rate in Hz (0: the machine's control rate)
+    [reference.y]                 # optional, per axis name: that axis's distance and bounds
+    distance = 5e-4
+
+    The old ``rz_distance = R`` (a move of the second axis with the first axis's timing) is read as
+    ``distance[1] = R`` with the first axis's bounds scaled by ``|R / distance[0]|``.
+    Every move is checked against the machine before anything runs: the MIMO sensors' readings of
+    the rigid move stay within its ``stroke``, and the current its rigid-body model needs stays
+    within its ``current_limit`` (:func:`hil.campaign.reference.check_feasible`).
 
     [sensor]
     quantization = 1e-6           # m, 0 = off
@@ -46,9 +55,10 @@ A scenario file is TOML with top-level keys and four tables::
 
     machine = "flexible_beam"     # the machine description: a name under models/ or a path (a top-level key)
 
-The ``[plant]`` keys are fields of :class:`hil.model.beam.BeamParameters`; only the keys given
-are stored in the resolved scenario (an empty table is the nominal machine, built from
-the committed model files).
+The ``[plant]`` keys are parameters of the machine's builder, with the ranges of the
+``[parameters]`` table of its ``machine.toml`` (:func:`plant_ranges`; a machine without that
+table has its builder check them); only the keys given are stored in the resolved scenario (an
+empty table is the nominal machine, built from the committed model files).
 
 Unknown keys and out-of-range values raise :class:`ScenarioError` naming the key; the
 command line overrides the file, which overrides the defaults (the paper's section 6.2).
@@ -88,7 +98,7 @@ from sdff.cli.usererrors import short_repr as _r
 from sdff.registry import registry as _registry
 
 __all__ = ["ScenarioError", "Scenario", "Weights", "ReferenceSpec", "SensorSpec", "Key", "KEYS", "DEFAULT_SCENARIO",
-           "DEFAULT_MACHINE", "PLANT_RANGES", "MAX_SCENARIO_BYTES", "MAX_TRIALS", "MIN_WEIGHT", "MAX_WEIGHT",
+           "DEFAULT_MACHINE", "plant_ranges", "MAX_SCENARIO_BYTES", "MAX_TRIALS", "MIN_WEIGHT", "MAX_WEIGHT",
            "load_scenario", "merge_overrides", "parse_scenario", "resolve", "resolve_scenario", "validate_scenario"]
 
 #: Largest scenario file read, bytes (a scenario is a few hundred bytes).
@@ -162,8 +172,8 @@ def _weight1(key: str, v: Any, *, positive: bool, err_key: str) -> float:
 def _weight(positive: bool) -> Callable[[str, Any], float | tuple[float, ...]]:
     def check(key: str, v: Any) -> float | tuple[float, ...]:
         if isinstance(v, (list, tuple)):
-            if len(v) != 2:
-                raise ScenarioError(f"{key} must be a scalar or a list of 2 (y, rz); got {key}={_r(v)}", key)
+            if not v or len(v) > 64:
+                raise ScenarioError(f"{key} must be a scalar or a list of one weight per axis; got {key}={_r(v)}", key)
             return tuple(_weight1(f"{key}[{i}]", x, positive=positive, err_key=key) for i, x in enumerate(v))
         return _weight1(key, v, positive=positive, err_key=key)
     return check
@@ -215,6 +225,32 @@ def _check_machine_plant(machine: str, plant: tuple) -> None:
         raise ScenarioError(f"[plant] overrides are parameters of the flexible beam; machine "
                             f"{load_machine(machine).name!r} takes none (got plant keys {sorted(k for k, _ in plant)})",
                             "plant")
+
+
+def _per_axis(lo: float, hi: float, *, lo_open: bool = False) -> Callable[[str, Any], float | tuple[float, ...]]:
+    """One number, or a list of numbers (one per axis; the count is checked against the machine)."""
+    def check(key: str, v: Any) -> float | tuple[float, ...]:
+        if isinstance(v, (list, tuple)):
+            if not v or len(v) > 64:
+                raise ScenarioError(f"{key} must be one number or a list of one number per axis; got {key}={_r(v)}",
+                                    key)
+            return tuple(_num(f"{key}[{i}]", x, lo=lo, hi=hi, lo_open=lo_open, err_key=key) for i, x in enumerate(v))
+        return _num(key, v, lo=lo, hi=hi, lo_open=lo_open)
+    return check
+
+
+def _file(key: str, v: Any) -> str:
+    """A reference file's path (absolute once checked; "" for none)."""
+    if not isinstance(v, str):
+        raise ScenarioError(f"{key} must be a path (a string; \"\" for none); got {key}={_r(v)}", key)
+    if not v:
+        return ""
+    p = Path(v).expanduser()
+    if not p.is_file():
+        raise ScenarioError(f"{key} must be a .csv or .npy file; got {key}={_r(v)} (no such file)", key)
+    if p.suffix.lower() not in (".csv", ".npy"):
+        raise ScenarioError(f"{key} must be a .csv or .npy file; got {key}={_r(v)}", key)
+    return str(p.resolve())
 
 
 def _duration(key: str, v: Any) -> float:
@@ -279,23 +315,33 @@ KEYS: tuple[Key, ...] = (
         kind="choice:differentiator"),
     Key("initial", "zero", _choice("initial"), "Initial parameters", "--initial", kind="choice:initial"),
     Key("learner", "basis", _choice("learner"), "Learning law", "--learner", kind="choice:learner"),
-    Key("weights.W_e", _paper.ILC_WEIGHTS["W_e"], _weight(True), "Error weight W_e > 0 (a scenario file may give [w_y, w_rz])",
+    Key("weights.W_e", _paper.ILC_WEIGHTS["W_e"], _weight(True), "Error weight W_e > 0 (a scenario file may give "
+        "one per axis)",
         "--W-e", "W_e"),
     Key("weights.W_ff", _paper.ILC_WEIGHTS["W_ff"], _weight(False), "Feedforward weight W_ff >= 0", "--W-ff", "W_ff"),
     Key("weights.W_dff", _paper.ILC_WEIGHTS["W_dff"], _weight(False), "Change weight W_dff >= 0", "--W-dff",
         "W_dff"),
-    Key("reference.distance", _B["distance"], _number(-1e-3, 1e-3), "y move in m", "--distance"),
-    *(Key(f"reference.{k}", _B[k], _number(0.0, MAX_REFERENCE_BOUND, lo_open=True), f"{what} bound in {unit}")
-      for k, what, unit in (("v_max", "Velocity", "m/s"), ("a_max", "Acceleration", "m/s^2"),
-                            ("j_max", "Jerk", "m/s^3"), ("s_max", "Snap", "m/s^4"))),
+    Key("reference.distance", _B["distance"], _per_axis(-MAX_REFERENCE_BOUND, MAX_REFERENCE_BOUND),
+        "Move in the axes' units: one number (the first axis; the others stay at rest) or a list, one per "
+        "axis (a scenario file may also give a [reference.AXIS] table per axis)", "--distance"),
+    *(Key(f"reference.{k}", _B[k], _per_axis(0.0, MAX_REFERENCE_BOUND, lo_open=True),
+          f"{what} bound in {unit}: one number for every axis or a list, one per axis")
+      for k, what, unit in (("v_max", "Velocity", "unit/s"), ("a_max", "Acceleration", "unit/s^2"),
+                            ("j_max", "Jerk", "unit/s^3"), ("s_max", "Snap", "unit/s^4"))),
     Key("reference.duration", _paper.TRIAL_DURATION, _duration, "Trial length in s", "--duration"),
     Key("reference.t_start", _paper.MOTION_START, _t_start, "Start of the move in s"),
     Key("reference.order", 4, _integer(1, 4), "Profile order 1..4", kind="int"),
-    Key("reference.rz_distance", 0.0, _number(-1e-3, 1e-3), "R_z move in rad (0: R_z = 0)"),
+    Key("reference.rz_distance", 0.0, _number(-MAX_REFERENCE_BOUND, MAX_REFERENCE_BOUND),
+        "Old spelling: a move of the second axis with the first axis's timing (its bounds scaled by "
+        "rz_distance / distance); new spelling: reference.distance = [d1, d2] with per-axis bounds"),
+    Key("reference.file", "", _file, "A user's own reference: a .csv or .npy file, one column per axis at the "
+        "control rate or a whole multiple of it (replaces the point-to-point moves)", "--reference-file",
+        "reference_file", kind="str"),
+    Key("reference.file_hz", 0.0, _number(0.0, 1e7), "Sample rate of reference.file in Hz (0: the control rate)"),
     Key("sensor.quantization", _paper.SENSOR_RESOLUTION, _number(0.0, 1e-4), "Sensor quantization in m, 0 = off",
         "--quantization"),
     Key("sensor.noise", 0.0, _number(0.0, 1e-4), "Sensor noise std in m", "--noise"),
-    Key("sensor.delay_ticks", 0, _integer(0, 1024), "Sensor delay in 1024 Hz ticks", "--delay", "delay_ticks",
+    Key("sensor.delay_ticks", 0, _integer(0, 1024), "Sensor delay in the machine's I/O ticks", "--delay", "delay_ticks",
         kind="int"),
     Key("seed", 0, _integer(0, 2**32 - 1), "Sensor-noise seed (trial j uses [seed, j])", "--seed", kind="int"),
     Key("profile", "ideal", _profile, "Realism profile of the plant (hil.plant.effects): ideal twin or the "
@@ -308,20 +354,26 @@ _BY_KEY: dict[str, Key] = {k.key: k for k in KEYS}
 _TOP: tuple[str, ...] = ("trials", "structure", "differentiator", "initial", "learner", "seed", "weights",
                          "reference", "sensor", "profile", "effects", "plant", "machine")
 _TABLES = ("weights", "reference", "sensor", "effects", "plant")
-_REFERENCE_LAYOUT = ("distance", "v_max", "a_max", "j_max", "s_max", "t_start", "duration", "order", "rz_distance")
+_REFERENCE_LAYOUT = ("distance", "v_max", "a_max", "j_max", "s_max", "t_start", "duration", "order", "file", "file_hz")
+#: The per-axis keys of ``[reference]`` (one number or one per axis; a ``[reference.AXIS]`` table sets one axis).
+_PER_AXIS = ("distance", "v_max", "a_max", "j_max", "s_max")
 
-#: The ``[plant]`` keys (fields of :class:`hil.model.beam.BeamParameters`): (low, high, length),
-#: length 0 for a scalar; the ranges are physically sensible bounds around the nominal machine.
-PLANT_RANGES: dict[str, tuple[float, float, int]] = {
-    "coil_mass": (0.0, 0.05, 3),
-    "suspension_stiffness_y": (7.0, 700.0, 0),
-    "suspension_stiffness_rz": (0.4, 40.0, 0),
-    "suspension_damping_y": (0.0, 1.5, 0),
-    "suspension_damping_rz": (0.0, 0.05, 0),
-    "suspension_x_offset": (-0.02, 0.02, 0),
-    "youngs_modulus": (5e10, 4e11, 0),
-    "kelvin_voigt_time": (0.0, 1e-3, 0),
-}
+def plant_ranges(machine: Any) -> dict[str, tuple[float, float, int]]:
+    """The ``[plant]`` keys of a machine and their ranges: (low, high, length), length 0 for a scalar.
+
+    From the ``[parameters]`` table of its ``machine.toml`` (:attr:`hil.model.machine.Machine.parameters`);
+    empty for a machine whose builder checks its keys itself (or that has no builder).
+    """
+    from hil.model.machine import load_machine
+
+    mach = load_machine(machine)
+    return {k: (v["low"], v["high"], int(v["length"])) for k, v in mach.parameters.items()}
+
+
+def __getattr__(name: str) -> Any:
+    if name == "PLANT_RANGES":  # older code: the default machine's [plant] ranges
+        return plant_ranges(DEFAULT_MACHINE)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ----------------------------------------------------------------------------- the typed scenario
@@ -341,21 +393,40 @@ class Weights:
 
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """The reference of a campaign: an ``order``-th order y profile and an optional R_z move (SI)."""
+    """The reference of a campaign (SI units, the axes' units): per axis an ``order``-th order
+    point-to-point move of its own distance and bounds, or a user's sampled reference ``file``.
 
-    distance: float
-    v_max: float
-    a_max: float
-    j_max: float
-    s_max: float
+    ``distance`` and the bounds hold one value per axis of the machine, in its axis order.
+    """
+
+    distance: tuple[float, ...]
+    v_max: tuple[float, ...]
+    a_max: tuple[float, ...]
+    j_max: tuple[float, ...]
+    s_max: tuple[float, ...]
     t_start: float
     duration: float
     order: int
-    rz_distance: float
+    file: str = ""
+    file_hz: float = 0.0
+
+    def moves(self) -> list[dict[str, float]]:
+        """Per axis: ``distance`` and the bounds ``v_max .. s_max`` (those above ``order`` are not used)."""
+        return [{k: getattr(self, k)[i] for k in _PER_AXIS} for i in range(len(self.distance))]
 
     def bounds(self) -> dict[str, float]:
-        """``distance`` and the bounds ``v_max .. s_max`` (those above ``order`` are not used)."""
-        return {k: getattr(self, k) for k in ("distance", "v_max", "a_max", "j_max", "s_max")}
+        """The first axis's ``distance`` and bounds (older callers)."""
+        return self.moves()[0]
+
+    def build(self, machine: Any) -> Any:
+        """The :class:`sdff.trajectory.Reference` on ``machine``'s axes (:mod:`hil.campaign.reference`)."""
+        from hil.campaign.reference import point_to_point_reference, read_reference_file, sampled_reference
+
+        if self.file:
+            rate = self.file_hz or 1.0 / machine.control_ts
+            return sampled_reference(read_reference_file(self.file, machine.axis_names), rate, machine.axis_names,
+                                     control_ts=machine.control_ts, key="reference.file")
+        return point_to_point_reference(machine.axis_names, self.moves(), t_start=self.t_start, order=self.order)
 
 
 @dataclass(frozen=True)
@@ -402,7 +473,7 @@ class Scenario:
             if key == "weights":
                 out[key] = v.lists()
             elif key == "reference":
-                out[key] = {k: getattr(v, k) for k in _REFERENCE_LAYOUT}
+                out[key] = {k: _compact(k, getattr(v, k)) for k in _REFERENCE_LAYOUT}
             elif key == "sensor":
                 out[key] = {f.name: getattr(v, f.name) for f in fields(v)}
             elif key in ("effects", "plant"):
@@ -422,12 +493,24 @@ class Scenario:
 
     @property
     def plant_dict(self) -> dict[str, Any]:
-        """The ``[plant]`` values as :meth:`hil.model.beam.BeamParameters.replace` takes them."""
+        """The ``[plant]`` values as the machine's builder takes them (:func:`hil.model.machine.load_machine`)."""
         return {k: _plain(v) for k, v in self.plant}
 
 
 def _plain(v: Any) -> Any:
     return list(v) if isinstance(v, tuple) else v
+
+
+def _compact(key: str, v: Any) -> Any:
+    """A per-axis value in its shortest spelling that reads back equal: a distance of the first axis
+    alone as one number, a bound equal on every axis as one number, else the list."""
+    if not isinstance(v, tuple):
+        return v
+    if key == "distance" and all(x == 0.0 for x in v[1:]):
+        return v[0]
+    if key != "distance" and all(x == v[0] for x in v):
+        return v[0]
+    return list(v)
 
 
 def _defaults() -> dict[str, Any]:
@@ -452,11 +535,11 @@ def _unknown(key: str, expected: list[str]) -> ScenarioError:
     return ScenarioError(f"unknown scenario key {_r(key)}; expected one of {expected}", key[:80])
 
 
-def _flatten(sc: Mapping[str, Any], *, open_plant: bool = False) -> dict[str, Any]:
+def _flatten(sc: Mapping[str, Any], mach: Any) -> dict[str, Any]:
     """Top-level keys and table entries -> dotted keys; unknown names and bad tables refused.
 
-    ``open_plant``: the ``[plant]`` table belongs to a machine other than the beam, whose builder
-    checks its keys (:func:`_machine_plant`).
+    The ``[plant]`` keys are those of the machine's ``[parameters]`` table (open when it has none:
+    its builder checks them, :func:`_machine_plant`); ``[reference.AXIS]`` tables name its axes.
     """
     from hil.plant.effects import EFFECT_NAMES, OVERRIDES
 
@@ -469,16 +552,36 @@ def _flatten(sc: Mapping[str, Any], *, open_plant: bool = False) -> dict[str, An
             continue
         if not isinstance(val, Mapping):
             raise ScenarioError(f"{key} must be a table; got {key}={_r(val)}", key)
-        known = (EFFECT_NAMES + OVERRIDES if key == "effects" else PLANT_RANGES if key == "plant"
+        ranges = plant_ranges(mach)
+        known = (EFFECT_NAMES + OVERRIDES if key == "effects" else list(ranges) if key == "plant"
                  else [k.split(".", 1)[1] for k in _BY_KEY if k.startswith(f"{key}.")])
         for sub, v in val.items():
             dotted = f"{key}.{str(sub)[:80]}"
-            if sub not in known and not (key == "plant" and open_plant):
-                raise _unknown(dotted, sorted(f"{key}.{s}" for s in known))
+            if key == "reference" and sub in mach.axis_names:
+                flat.update(_axis_table(dotted, v))
+                continue
+            if sub not in known and not (key == "plant" and not ranges):
+                extra = [f"reference.{a}" for a in mach.axis_names] if key == "reference" else []
+                raise _unknown(dotted, sorted(f"{key}.{s}" for s in known) + extra)
             if key == "effects":
                 v = _effect_entry(dotted, v, switch=sub in EFFECT_NAMES)
             flat[f"{key}.{sub}"] = v
     return flat
+
+
+def _axis_table(dotted: str, v: Any) -> dict[str, Any]:
+    """A ``[reference.AXIS]`` table: that axis's distance and bounds (``reference.AXIS.distance`` ...)."""
+    if not isinstance(v, Mapping):
+        raise ScenarioError(f"{dotted} must be a table of {list(_PER_AXIS)}; got {dotted}={_r(v)}", dotted)
+    out = {}
+    for k, x in v.items():
+        if k not in _PER_AXIS:
+            raise _unknown(f"{dotted}.{str(k)[:80]}", [f"{dotted}.{p}" for p in _PER_AXIS])
+        if isinstance(x, (list, tuple)):
+            raise ScenarioError(f"{dotted}.{k} must be one number (the axis's own); got {dotted}.{k}={_r(x)}",
+                                f"{dotted}.{k}")
+        out[f"{dotted}.{k}"] = x
+    return out
 
 
 def _effect_entry(dotted: str, v: Any, *, switch: bool) -> Any:
@@ -494,24 +597,28 @@ def _effect_entry(dotted: str, v: Any, *, switch: bool) -> Any:
     return tuple(items) if isinstance(v, (list, tuple)) else v
 
 
-def _check_effect_values(profile: str, effects: Mapping[str, Any]) -> None:
-    """The effects' values against the effects module's own checks (ranges, lengths)."""
-    from hil.plant.effects import profile_effects
+def _check_effect_values(profile: str, effects: Mapping[str, Any], mach: Any) -> None:
+    """The effects' values against the effects module's own checks (ranges, lengths), and the profile
+    against what the machine can take (:func:`hil.plant.effects.machine_effects`)."""
+    from hil.plant.effects import EffectsError, machine_effects
 
     try:
-        profile_effects(profile, effects)
+        machine_effects(mach, profile, effects)
+    except EffectsError as exc:
+        raise ScenarioError(str(exc), "profile") from None
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"effects: {exc}", "effects") from None
 
 
-def _plant(flat: Mapping[str, Any]) -> tuple[tuple[str, float | tuple[float, ...]], ...]:
-    """Check the ``[plant]`` values against :data:`PLANT_RANGES` (tuples for vector fields)."""
+def _plant(flat: Mapping[str, Any], ranges: Mapping[str, tuple[float, float, int]]
+           ) -> tuple[tuple[str, float | tuple[float, ...]], ...]:
+    """Check the ``[plant]`` values against the machine's ranges (:func:`plant_ranges`; tuples for vector fields)."""
     out = []
     for dotted, v in flat.items():
         if not dotted.startswith("plant."):
             continue
         sub = dotted[len("plant."):]
-        lo, hi, n = PLANT_RANGES[sub]
+        lo, hi, n = ranges[sub]
         if n:
             if not isinstance(v, (list, tuple)) or len(v) != n:
                 raise ScenarioError(f"{dotted} must be a list of {n} numbers; got {dotted}={v!r}")
@@ -531,44 +638,61 @@ def _check_lifted(learner: str, w: Weights) -> None:
                             f"got W_ff={_plain(w.W_ff)!r}, W_dff={_plain(w.W_dff)!r}")
 
 
-def _check_motion_fits(ref: ReferenceSpec) -> None:
-    """The profile of ``ref`` (its ``order``) must be computable and end within the trial."""
+def _check_motion_fits(ref: ReferenceSpec, mach: Any) -> None:
+    """The reference of ``ref`` must be computable, end within the trial (on the machine's own control
+    period) and be feasible: stroke and current (:func:`hil.campaign.reference.check_feasible`)."""
+    from hil.campaign.reference import ReferenceError, check_feasible
     from hil.model.conditions import MAX_TRIAL_DURATION
-    from sdff.trajectory import plan_point_to_point  # lazy: scipy
 
-    order = ref.order
-    bounds = {k: getattr(ref, k) for k in ("v_max", "a_max", "j_max", "s_max")[:order]}
     try:
-        t_end = float(plan_point_to_point(ref.distance, order, t_start=ref.t_start, **bounds).t_end)
+        reference = ref.build(mach)
+    except ReferenceError as exc:
+        raise ScenarioError(str(exc), exc.key) from None
     except (ArithmeticError, ValueError, RuntimeError) as exc:
+        order = ref.order
+        bounds = {k: _plain(getattr(ref, k)) for k in ("v_max", "a_max", "j_max", "s_max")[:order]}
         raise ScenarioError(f"reference bounds must give a computable order-{order} profile; got "
                             f"{', '.join(f'reference.{k}={v!r}' for k, v in bounds.items())} "
                             f"({type(exc).__name__}: {exc})", "reference") from None
-    Ts = _paper.CONTROL_TS
+    t_end = float(reference.t_end)
+    Ts = mach.control_ts
     n = int(round(ref.duration / Ts))
+    horizon = min(max(n * Ts, t_end if math.isfinite(t_end) else 0.0), MAX_TRIAL_DURATION)
+    try:  # the stroke and current first: a move too far is refused as such, whatever its duration
+        check_feasible(mach, reference, horizon, key="reference.file" if ref.file else "reference.distance")
+    except ReferenceError as exc:
+        raise ScenarioError(str(exc), exc.key) from None
     if not (math.isfinite(t_end) and t_end <= n * Ts):
+        what = "the reference file's samples, which end" if ref.file else "the motion, which ends"
         raise ScenarioError(
-            f"reference.duration must cover the motion, which ends at {t_end:.4g} s (t_start "
-            f"{ref.t_start:g} s + the profile); got reference.duration={ref.duration!r}"
-            + ("" if t_end <= MAX_TRIAL_DURATION else
+            f"reference.duration must cover {what} at {t_end:.4g} s"
+            + ("" if ref.file else f" (t_start {ref.t_start:g} s + the profile)")
+            + f"; got reference.duration={ref.duration!r}"
+            + ("" if t_end <= MAX_TRIAL_DURATION or ref.file else
                f" (and a trial is at most {MAX_TRIAL_DURATION:g} s: raise v_max/a_max/j_max/s_max)"),
             "reference.duration")
 
 
-def _other_machine(data: Mapping[str, Any]) -> Any:
-    """The scenario's machine when it is not the beam (a Machine), else None."""
-    from hil.model.beam import BeamParameters
-    from hil.model.machine import load_machine
+def _scenario_machine(data: Mapping[str, Any]) -> Any:
+    """The scenario's machine (a :class:`hil.model.machine.Machine`, its nominal build)."""
+    from hil.model.machine import MachineError, load_machine
 
     name = _machine("machine", data.get("machine", DEFAULT_MACHINE))
-    mach = load_machine(name)
-    return None if isinstance(mach.params, BeamParameters) else mach
+    try:
+        return load_machine(name)
+    except (MachineError, TypeError, ValueError) as exc:
+        raise ScenarioError(f"machine: {exc}", "machine") from None
 
 
 def _machine_defaults(mach: Any) -> dict[str, Any]:
-    """Another machine's defaults: its default trial (``[reference]`` of its ``machine.toml``) and its
-    encoders' resolution, as dotted keys."""
-    out = {f"reference.{k}": v for k, v in mach.reference.items() if f"reference.{k}" in _BY_KEY}
+    """A machine's defaults as dotted keys: its default trial (``[reference]`` of its ``machine.toml``, with
+    ``[reference.AXIS]`` tables) and its encoders' resolution."""
+    out: dict[str, Any] = {}
+    for k, v in mach.reference.items():
+        if isinstance(v, Mapping) and k in mach.axis_names:
+            out.update({f"reference.{k}.{sub}": x for sub, x in v.items() if sub in _PER_AXIS})
+        elif f"reference.{k}" in _BY_KEY:
+            out[f"reference.{k}"] = tuple(v) if isinstance(v, list) else v
     res = [s.resolution for s in mach.sensors if s.resolution is not None]
     if res:
         out["sensor.quantization"] = float(min(res))
@@ -576,7 +700,7 @@ def _machine_defaults(mach: Any) -> dict[str, Any]:
 
 
 def _machine_plant(mach: Any, flat: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
-    """``[plant]`` of a machine other than the beam: parameters of its builder, checked by building it."""
+    """``[plant]``: parameters of the machine's builder, checked by building it."""
     from hil.model.machine import MachineError, load_machine
 
     plant = {k[len("plant."):]: v for k, v in flat.items() if k.startswith("plant.")}
@@ -586,7 +710,7 @@ def _machine_plant(mach: Any, flat: Mapping[str, Any]) -> tuple[tuple[str, Any],
         raise ScenarioError(f"[plant] overrides are parameters of a machine's builder; machine {mach.name!r} has "
                             f"none (got plant keys {sorted(plant)})", "plant")
     try:
-        load_machine(mach, dict(plant))
+        load_machine(mach, {k: _plain(x) for k, x in plant.items()})
     except (MachineError, TypeError, ValueError) as exc:
         msg = str(exc)
         field = msg.split(" ", 1)[0]
@@ -595,17 +719,60 @@ def _machine_plant(mach: Any, flat: Mapping[str, Any]) -> tuple[tuple[str, Any],
     return tuple(plant.items())
 
 
-def _check(k: Key, flat: Mapping[str, Any], defaults: Mapping[str, Any], mach: Any) -> Any:
-    """One key's value: given, else the machine's default, else the table's; another machine's stroke
-    bounds ``reference.distance`` (the beam's +-1 mm otherwise)."""
-    v = flat.get(k.key, defaults.get(k.key, k.default))
-    if k.key == "reference.distance" and mach is not None:
-        return _number(-mach.stroke, mach.stroke)(k.key, v)
-    return k.check(k.key, v)
+def _reference_spec(tables: Mapping[str, Any], flat: Mapping[str, Any], defaults: Mapping[str, Any],
+                    mach: Any) -> ReferenceSpec:
+    """The ``[reference]`` values on the machine's axes: one value or one per axis, ``[reference.AXIS]``
+    tables, and the old ``rz_distance`` (the second axis with the first's timing)."""
+    axes, n = mach.axis_names, mach.n_axes
+    tab = dict(tables)
+    per: dict[str, list[float]] = {}
+    for k in _PER_AXIS:
+        v = tab.pop(k)
+        if isinstance(v, tuple):
+            if len(v) != n:
+                raise ScenarioError(f"reference.{k} must be one number or {n} (one per axis {list(axes)}); got "
+                                    f"reference.{k}={_r(list(v))}", f"reference.{k}")
+            per[k] = list(v)
+        else:
+            per[k] = [v] + [0.0] * (n - 1) if k == "distance" else [v] * n
+    for i, a in enumerate(axes):
+        for k in _PER_AXIS:
+            dotted = f"reference.{a}.{k}"
+            if dotted in flat or dotted in defaults:
+                check = _BY_KEY[f"reference.{k}"].check
+                per[k][i] = check(dotted, flat.get(dotted, defaults.get(dotted)))
+    rz = tab.pop("rz_distance")
+    if rz:
+        if n < 2:
+            raise ScenarioError(f"reference.rz_distance (old spelling) moves the second axis; machine {mach.name!r} "
+                                f"has only {list(axes)}", "reference.rz_distance")
+        d0 = per["distance"][0]
+        if d0 == 0:
+            raise ScenarioError("reference.rz_distance (old spelling) takes its timing from the first axis's move; "
+                                f"got reference.distance=0, reference.rz_distance={rz!r} (new spelling: "
+                                "reference.distance = [d1, d2] with per-axis bounds)", "reference.rz_distance")
+        scale = abs(rz / d0)
+        per["distance"][1] = rz
+        for k in _PER_AXIS[1:]:
+            per[k][1] = per[k][0] * scale
+    return ReferenceSpec(**{k: tuple(v) for k, v in per.items()}, **tab)
+
+
+def _check_weights(w: Weights, mach: Any) -> None:
+    for f in fields(w):
+        x = getattr(w, f.name)
+        if isinstance(x, tuple) and len(x) != mach.n_axes:
+            raise ScenarioError(f"weights.{f.name} must be a scalar or a list of {mach.n_axes} (one per axis "
+                                f"{list(mach.axis_names)}); got weights.{f.name}={_r(list(x))}", f"weights.{f.name}")
 
 
 def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
     """Check every key and value of a scenario mapping once; the defaults fill what it omits.
+
+    The machine's ``machine.toml`` gives the defaults of its trial (``[reference]``), its encoders'
+    resolution, its ``[plant]`` keys and their ranges (``[parameters]``); every check of a value that
+    depends on the machine (axis counts, the control period, the stroke and the current limit of the
+    reference, the realism effects it can take) is made here, before anything runs.
 
     Parameters
     ----------
@@ -626,26 +793,31 @@ def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
         return data
     if not isinstance(data, Mapping):
         raise ScenarioError(f"scenario must be a table of keys; got {_r(data)}")
-    mach = _other_machine(data)
-    flat = _flatten(data, open_plant=mach is not None)
-    defaults = _machine_defaults(mach) if mach is not None else {}
-    v = {k.key: _check(k, flat, defaults, mach) for k in KEYS}
+    mach = _scenario_machine(data)
+    flat = _flatten(data, mach)
+    defaults = _machine_defaults(mach)
+    v = {k.key: k.check(k.key, flat.get(k.key, defaults.get(k.key, k.default))) for k in KEYS}
     tables: dict[str, dict[str, Any]] = {}
     for key, val in v.items():
         if "." in key:
             table, sub = key.split(".", 1)
             tables.setdefault(table, {})[sub] = val
     weights = Weights(**tables["weights"])
+    _check_weights(weights, mach)
     _check_lifted(v["learner"], weights)
-    ref = ReferenceSpec(**tables["reference"])
+    ref = _reference_spec(tables["reference"], flat, defaults, mach)
+    ranges = plant_ranges(mach)
+    plant = _plant(flat, ranges) if ranges else ()
     sc = Scenario(trials=v["trials"], structure=v["structure"], differentiator=v["differentiator"],
                   initial=v["initial"], learner=v["learner"], seed=v["seed"], weights=weights, reference=ref,
                   sensor=SensorSpec(**tables["sensor"]), profile=v["profile"],
                   effects=tuple((k[len("effects."):], b) for k, b in flat.items() if k.startswith("effects.")),
-                  plant=_plant(flat) if mach is None else _machine_plant(mach, flat), machine=v["machine"])
+                  plant=plant or _machine_plant(mach, flat), machine=v["machine"])
+    if ranges and plant:
+        _machine_plant(mach, flat)
     _check_machine_plant(sc.machine, sc.plant)
-    _check_effect_values(sc.profile, sc.effects_dict)
-    _check_motion_fits(ref)
+    _check_effect_values(sc.profile, sc.effects_dict, mach)
+    _check_motion_fits(ref, mach)
     return sc
 
 

@@ -6,13 +6,11 @@ the feedback controller, the reference, the fixed structure with its basis Psi (
 the learner (a factory of :data:`sdff.registry.LEARNERS`, eq. 44) with its initial
 parameters. Nothing below it reads the scenario's dict.
 
-The default trial:
-y follows a 4th-order point-to-point profile (the bounds of
-:data:`hil.model.conditions.REFERENCE_BOUNDS`, those of the linear section-6 demo), R_z = 0; Ts = 1/128 s, I/O at
-1024 Hz; diagonal PD + notch feedback with 5 Hz bandwidth; the feedforward is either
-zero or the rigid-body feedforward from the nominal model (theta_a11 = m,
-theta_a22 = J, theta_p = suspension stiffness, theta_v = suspension damping) with the
-multirate ZOH differentiator.
+The default trial of a machine is the ``[reference]`` table of its ``machine.toml`` (the beam's:
+y follows a 4th-order point-to-point profile, the bounds of the linear section-6 demo, R_z = 0);
+its rates, feedback and feedforward orders are the machine's. The feedforward is either zero or
+the rigid-body feedforward of its nominal model (:func:`hil.linear.control_design.rigid_body_data`:
+stiffness, damping and mass terms per axis) with the multirate ZOH differentiator.
 """
 
 from __future__ import annotations
@@ -28,76 +26,65 @@ from sdff.learning import Learner, LearningProblem
 from sdff.registry import LEARNERS
 from sdff.metrics import rms_per_axis
 from sdff.structure import FeedforwardStructure
-from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
+from sdff.trajectory import Reference
 
-from hil.model.beam import BeamParameters
-from hil.linear.control_design import machine_feedback, nominal_mass_inertia, rigid_body_data
+from hil.campaign.reference import BOUND_NAMES, point_to_point_reference
+from hil.linear.control_design import machine_feedback, rigid_body_data
 from hil.model.machine import Machine, load_machine
-from hil.model.conditions import AXES, MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION
+from hil.model.conditions import MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION
 from hil.loop.emulator import BeamEmulator
 from hil.loop.trial import EmulatorTrial
 from hil.plant.io import SensorModel
 from hil.campaign.scenario import Scenario, parse_scenario
 
-__all__ = ["Setup", "build", "TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
+__all__ = ["Setup", "build", "preflight", "TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
            "run_default_trial", "TRIAL_DURATION", "MOTION_START"]
 
 
 
-_BOUND_ORDER = {"v_max": 1, "a_max": 2, "j_max": 3, "s_max": 4}
-
-
 def default_reference(bounds: dict | None = None, *, t_start: float = MOTION_START, order: int = 4,
-                      rz_distance: float = 0.0, axes: tuple[str, ...] = AXES) -> Reference:
-    """The paper-like reference: an ``order``-th order point-to-point profile on y (4th by
-    default), and R_z = 0 or an R_z move of ``rz_distance`` rad with the same timing.
+                      rz_distance: float = 0.0, axes: tuple[str, ...] | None = None) -> Reference:
+    """A point-to-point move of the first axis (``bounds``), the second an optional move of
+    ``rz_distance`` with the same timing, any others at rest (older callers; a scenario's
+    per-axis moves are :meth:`hil.campaign.scenario.ReferenceSpec.build`).
 
     Parameters
     ----------
     bounds : dict, optional
-        ``distance`` (m) and the bounds ``v_max``, ``a_max``, ``j_max``, ``s_max`` (SI);
-        bounds above ``order`` are not used.
+        ``distance`` and the bounds ``v_max``, ``a_max``, ``j_max``, ``s_max`` in the first axis's
+        units (default the paper's); bounds above ``order`` are not used.
     t_start : float
         Start of the move, s.
     order : int
         Order of the profile, 1..4.
     rz_distance : float
-        Move of the second axis (the beam's R_z, rad); its bounds are the first axis's scaled
-        by ``rz_distance / distance``, so that both moves have the same timing.
-    axes : tuple of str
-        The machine's axes: the first follows the profile, the second ``rz_distance``, any
-        others stay at zero.
+        Move of the second axis; its bounds are the first axis's scaled by ``rz_distance / distance``,
+        so that both moves have the same timing.
+    axes : tuple of str, optional
+        The machine's axes (default the default machine's).
     """
+    from hil.model.machine import default_description
+
+    axes = tuple(default_description().axis_names if axes is None else axes)
     b = dict(REFERENCE_BOUNDS if bounds is None else bounds)
-    b.pop("order", None)
-    b.pop("rz_distance", None)
-    d = b.pop("distance")
-    use = {k: v for k, v in b.items() if _BOUND_ORDER.get(k, 0) <= order}
-    ry = plan_point_to_point(d, order, t_start=t_start, **use)
+    first = {"distance": b["distance"], **{k: b.get(k) for k in BOUND_NAMES}}
+    moves = [first] + [{"distance": 0.0, **{k: first[k] for k in BOUND_NAMES}} for _ in axes[1:]]
     if rz_distance:
-        if d == 0:
-            raise ValueError(f"rz_distance needs a y move to take its timing from; got distance=0, "
-                             f"rz_distance={rz_distance!r}")
-        s = abs(rz_distance / d)
-        rz = plan_point_to_point(rz_distance, order, t_start=t_start, **{k: v * s for k, v in use.items()})
-    else:
-        rz = ZeroTrajectory()
-    if len(axes) == 1:
-        if rz_distance:
+        if len(axes) == 1:
             raise ValueError(f"rz_distance needs a second axis; the machine has only {axes}")
-        return Reference([ry], names=tuple(axes))
-    return Reference([ry, rz] + [ZeroTrajectory() for _ in axes[2:]], names=tuple(axes))
+        if first["distance"] == 0:
+            raise ValueError(f"rz_distance needs a move of the first axis to take its timing from; got distance=0, "
+                             f"rz_distance={rz_distance!r}")
+        s = abs(rz_distance / first["distance"])
+        moves[1] = {"distance": rz_distance, **{k: (None if first[k] is None else first[k] * s) for k in BOUND_NAMES}}
+    return point_to_point_reference(axes, moves, t_start=t_start, order=order)
 
 
 def make_structure(kind: str = "full", machine: Any = None) -> FeedforwardStructure:
-    """Fixed structure (57) or (58) on the machine's decoupled inputs and axes.
-
-    The beam's (default): orders (0, 1, 2, 4) on (F_y, T_z) -> (y, R_z); any machine: the
-    orders of its ``[feedforward]`` table (default the same).
-    """
+    """Fixed structure (57) or (58) on the machine's decoupled inputs and axes: the orders of its
+    ``[feedforward]`` table (default (0, 1, 2, 4)); ``machine`` None is the default machine."""
     if machine is None:
-        return FeedforwardStructure(kind, (0, 1, 2, 4), input_names=("F_y", "T_z"), output_names=AXES,
-                                    input_units=("N", "N m"), output_units=("m", "rad"))
+        machine = load_machine(None)
     orders = tuple(int(m) for m in machine.feedforward.get("orders", (0, 1, 2, 4)))
     return FeedforwardStructure(kind, orders, n_axes=machine.n_axes, input_names=machine.input_names,
                                 output_names=machine.axis_names, input_units=machine.input_units,
@@ -107,23 +94,14 @@ def make_structure(kind: str = "full", machine: Any = None) -> FeedforwardStruct
 def nominal_theta(structure: FeedforwardStructure, params: Any = None) -> np.ndarray:
     """Rigid-body feedforward parameters of the nominal model (diagonal entries only).
 
-    ``params``: the beam's :class:`BeamParameters` (default the nominal beam) or a machine
-    description, whose rigid-body design data (:func:`hil.linear.control_design.rigid_body_data`)
-    give the stiffness, damping and mass terms.
+    ``params``: a machine description (default the default machine; the builder's parameters of
+    the default machine are accepted too), whose rigid-body design data
+    (:func:`hil.linear.control_design.rigid_body_data`) give the stiffness, damping and mass terms.
     """
-    if isinstance(params, Machine):
-        if not isinstance(params.params, BeamParameters):  # any machine but the beam: its [feedback] data
-            mass, damping, stiffness = rigid_body_data(params)
-            mats = {0: np.diag(stiffness), 1: np.diag(damping), 2: np.diag(mass)}
-            return structure.theta(matrices={k: v for k, v in mats.items() if k in structure.orders})
-        params = params.params
-    p = BeamParameters() if params is None else params
-    m, J = nominal_mass_inertia(p)
-    return structure.theta(matrices={
-        0: np.diag([p.suspension_stiffness_y, p.suspension_stiffness_rz]),
-        1: np.diag([p.suspension_damping_y, p.suspension_damping_rz]),
-        2: np.diag([m, J]),
-    })
+    mach = params if isinstance(params, Machine) else load_machine(None, params)
+    mass, damping, stiffness = rigid_body_data(mach)
+    mats = {0: np.diag(stiffness), 1: np.diag(damping), 2: np.diag(mass)}
+    return structure.theta(matrices={k: v for k, v in mats.items() if k in structure.orders})
 
 
 @dataclass
@@ -141,31 +119,39 @@ class TrialSetup:
 
     @classmethod
     def build(cls, *, structure: str = "full", differentiator: str = "multirate",
-              sensor: SensorModel | None = None, params: BeamParameters | None = None,
-              bounds: dict | None = None, duration: float = TRIAL_DURATION,
-              t_start: float = MOTION_START, order: int = 4, rz_distance: float = 0.0,
+              sensor: SensorModel | None = None, params: Any = None,
+              bounds: dict | None = None, duration: float | None = None,
+              t_start: float | None = None, order: int = 4, rz_distance: float = 0.0,
               profile: str = "ideal", effects: dict[str, bool] | None = None,
-              machine: Any = None, design_cache: bool = False) -> "TrialSetup":
-        """Assemble the default set-up (see module docstring).
+              machine: Any = None, design_cache: bool = False, reference: Reference | None = None) -> "TrialSetup":
+        """Assemble a trial's set-up on a machine (see module docstring).
 
         ``profile`` (``"ideal"`` or ``"experiment"``) and ``effects`` (switches of single
-        effects, e.g. ``{"floor": False}``) select the plant's realism effects
-        (:func:`hil.plant.effects.profile_effects`). ``machine`` (a name, a folder or a
-        :class:`~hil.model.machine.Machine`; default the beam) is the emulated machine; its
-        ``[reference]`` table gives the default bounds.
+        effects, e.g. ``{"floor": False}``) select the plant's realism effects on this machine
+        (:func:`hil.plant.effects.machine_effects`). ``machine`` (a name, a folder or a
+        :class:`~hil.model.machine.Machine`; default the default machine) is the emulated machine,
+        ``params`` its builder's parameters; its ``[reference]`` table gives the default move of the
+        first axis, the trial length and the start. ``reference`` (a
+        :class:`sdff.trajectory.Reference` on the machine's axes, e.g. a scenario's per-axis moves or a
+        user's sampled reference) replaces the move of ``bounds`` / ``rz_distance``.
         ``design_cache``: take the feedback (and the learning model, ``design``) from
         :func:`hil.linear.design_cache.campaign_design`.
         """
-        from hil.plant.effects import profile_effects
+        from hil.plant.effects import machine_effects
 
-        duration = check_positive("duration", duration)
         mach = load_machine(machine, params)
-        emu = BeamEmulator(machine=mach, sensor=sensor, effects=profile_effects(profile, effects))
-        beam = isinstance(mach.params, BeamParameters)
-        if bounds is None and not beam:
-            bounds = {k: v for k, v in mach.reference.items() if k in REFERENCE_BOUNDS}
-        ref = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance,
-                                axes=mach.axis_names)
+        dflt = {k: float(v) for k, v in mach.reference.items() if isinstance(v, (int, float))}
+        duration = check_positive("duration", dflt.get("duration", TRIAL_DURATION) if duration is None else duration)
+        t_start = dflt.get("t_start", MOTION_START) if t_start is None else t_start
+        emu = BeamEmulator(machine=mach, sensor=sensor, effects=machine_effects(mach, profile, effects))
+        if reference is None:
+            if bounds is None:
+                bounds = {k: v for k, v in dflt.items() if k in REFERENCE_BOUNDS}
+            reference = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance,
+                                          axes=mach.axis_names)
+        elif tuple(reference.names) != mach.axis_names:
+            raise ValueError(f"reference must have the machine's axes {mach.axis_names}; got {tuple(reference.names)}")
+        ref = reference
         N = int(round(duration / emu.Ts))
         if ref.t_end > N * emu.Ts:
             raise ValueError(f"duration must cover the motion (ends at {ref.t_end:.3f} s); got duration={duration}")
@@ -177,7 +163,7 @@ class TrialSetup:
             fb = design.feedback
         else:
             fb = machine_feedback(mach, emu.Ts)
-        st = make_structure(structure, None if beam else mach)
+        st = make_structure(structure, mach)
         diff = make_differentiator(differentiator, emu.Ts)
         return cls(emulator=emu, reference=ref, n_samples=N, feedback=fb, structure=st,
                    differentiator=diff, Psi=st.basis(ref, diff, N), design=design)
@@ -255,14 +241,21 @@ class Setup:
 def _trial_setup(sc: Scenario) -> TrialSetup:
     ref, sen = sc.reference, sc.sensor
     sensor = SensorModel(resolution=sen.quantization, noise_std=sen.noise, delay_ticks=sen.delay_ticks, seed=sc.seed)
-    if isinstance(load_machine(sc.machine).params, BeamParameters):
-        params = BeamParameters().replace(**sc.plant_dict) if sc.plant else None  # None: the committed model files
-    else:  # another machine's builder parameters (the H-gantry's x_c)
-        params = dict(sc.plant_dict) or None
-    return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor, params=params,
-                            bounds=ref.bounds(), duration=ref.duration, t_start=ref.t_start, order=ref.order,
-                            rz_distance=ref.rz_distance, profile=sc.profile, effects=sc.effects_dict,
-                            machine=sc.machine, design_cache=True)
+    mach = load_machine(sc.machine, dict(sc.plant_dict) or None)  # None: the folder's committed model
+    return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor,
+                            duration=ref.duration, t_start=ref.t_start, order=ref.order, profile=sc.profile,
+                            effects=sc.effects_dict, machine=mach, design_cache=True, reference=ref.build(mach))
+
+
+def preflight(scenario: Scenario | Mapping[str, Any], plant: str | None = None) -> Scenario:
+    """The checks of a campaign that need no physics, before anything is written: the scenario
+    (:func:`hil.campaign.scenario.parse_scenario`: the machine, the reference's stroke and current,
+    the realism profile on this machine) and, for the in-process plant (``plant`` None), the
+    machine's MJCF file (:meth:`hil.model.machine.Machine.check_mjcf`)."""
+    sc = parse_scenario(scenario)
+    if plant is None:
+        load_machine(sc.machine, dict(sc.plant_dict) or None).check_mjcf()
+    return sc
 
 
 def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
@@ -298,8 +291,12 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
                  plant_secret=plant_secret)
 
 
-def trial_summary(tr: EmulatorTrial, axes: tuple[str, ...] = AXES) -> dict:
+def trial_summary(tr: EmulatorTrial, axes: tuple[str, ...] | None = None) -> dict:
     """JSON-friendly summary: RMS of e[k] and e(t) per axis (the machine's ``axes``), abort status."""
+    if axes is None:
+        from hil.model.machine import default_description
+
+        axes = default_description().axis_names
     ok = ~np.isnan(tr.e).any(axis=1)
     okf = ~np.isnan(tr.e_fine).any(axis=1)
     out = {
@@ -332,14 +329,9 @@ def run_default_trial(*, feedforward: str = "model", sensor: SensorModel | None 
     if feedforward not in ("model", "none"):
         raise ValueError(f"feedforward must be 'model' or 'none'; got feedforward={feedforward!r}")
     mach = load_machine(machine, machine_params or None)
-    kw: dict[str, Any] = {}
-    ref = dict(REFERENCE_BOUNDS, t_start=MOTION_START)
-    if not isinstance(mach.params, BeamParameters):
-        ref = {k: float(v) for k, v in mach.reference.items()}
-        kw = {"bounds": {k: v for k, v in ref.items() if k in REFERENCE_BOUNDS},
-              "duration": ref.get("duration", TRIAL_DURATION), "t_start": ref.get("t_start", MOTION_START)}
+    ref = {k: v for k, v in mach.reference.items() if not isinstance(v, Mapping)}
     setup = TrialSetup.build(structure=structure, differentiator=differentiator, sensor=sensor, profile=profile,
-                             machine=mach, **kw)
+                             machine=mach)
     theta = (nominal_theta(setup.structure, mach) if feedforward == "model"
              else np.zeros(setup.structure.n_theta))
     u_ff = setup.structure.feedforward(setup.Psi, theta)

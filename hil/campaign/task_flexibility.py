@@ -79,7 +79,7 @@ def emulator_case(*, sensor: Any = None, profile: str = "ideal", lifted_W_dff: f
     from sdff.differentiators import make_differentiator
     from sdff.ilc import process_sensitivity
 
-    from hil.linear.control_design import nominal_rigid_body_model
+    from hil.models.flexible_beam.beam_feedback import nominal_rigid_body_model
     from hil.loop.emulator import BeamEmulator
     from hil.loop.batch import EmulatorRunner
     from hil.campaign.setup import TrialSetup, make_structure

@@ -122,7 +122,8 @@ def reference_options(f: Callable[..., Any]) -> Callable[..., Any]:
     """Decorate ``hil trial`` with one option per ``[reference]`` key of the table (parameter ``ref_<name>``)."""
     for k in reversed(REFERENCE_KEYS):
         sub = k.key.split(".", 1)[1]
-        f = click.option(f"--{sub.replace('_', '-')}", f"ref_{sub}", type={"float": float, "int": int}[k.kind],
+        opt = f"--{sub.replace('_', '-')}" if not sub.startswith("file") else f"--reference-{sub.replace('_', '-')}"
+        f = click.option(opt, f"ref_{sub}", type={"float": float, "int": int, "str": str}[k.kind],
                          default=None, help=f"With --theta-from: {k.help}.")(f)
     return f
 

@@ -746,8 +746,8 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
         bad("--bind", f"--bind {bind} ({ip}) is not a loopback address: give a shared secret "
                       "(--secret-file PATH, or env HIL_SECRET) or allow unauthenticated packets with --insecure")
 
-    from hil.model.beam import BeamParameters
     from hil.loop.emulator import BeamEmulator, SafetyLimits
+    from hil.model.machine import load_machine
     from hil.plant.effects import profile_effects
     from hil.plant.io import ActuatorModel
     from hil.net.server import ServerConfig
@@ -760,9 +760,9 @@ def serve(mode, bind, port, secret_file, insecure, lease_s, watchdog_ms, command
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     checks.check_udp_port_free(ip, port)
-    p = BeamParameters()
+    p = load_machine(None)
     emu = BeamEmulator(sensor=_sensor(quantization, noise, delay, seed), safety=SafetyLimits(stroke=stroke),
-                       actuator=ActuatorModel(force_constant=p.force_constant,
+                       actuator=ActuatorModel(force_constant=p.force_constants[0],
                                               current_limit=p.current_limit if current_limit is None else current_limit,
                                               max_saturated_ticks=max_saturated_ticks),
                        effects=profile_effects(profile))

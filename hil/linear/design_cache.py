@@ -18,7 +18,7 @@ Key
     SHA-256 of the canonical JSON of everything the design depends on: the machine
     description (every field of :class:`hil.model.machine.Machine`: its ``machine.toml``
     tables, the MJCF, the builder's parameters such as the beam's
-    :class:`hil.model.beam.BeamParameters`) and the files of its folder (``machine.toml``,
+    its builder's parameters) and the files of its folder (``machine.toml``,
     the MJCF, a design hook), the design parameters (Ts; the bandwidth, notch and margin are in the
     machine's ``[feedback]`` table), the versions of sdff-hil, python-control, numpy and
     scipy, a hash of the source files that compute the design, and :data:`CACHE_FORMAT`.
@@ -57,7 +57,6 @@ import numpy as np
 
 from sdff._validation import check_positive
 
-from hil.model.beam import BeamParameters
 
 __all__ = ["CACHE_FORMAT", "CACHE_ENV", "DiscreteMatrices", "CachedFeedback", "CampaignDesign",
            "cache_dir", "design_key", "campaign_design", "cache_entries", "clear_cache"]
@@ -70,7 +69,8 @@ CACHE_ENV: str = "HIL_CACHE_DIR"
 
 #: The source files whose code computes the design (their bytes are part of the key).
 _SOURCES: tuple[str, ...] = ("sdff/feedback.py", "sdff/plants.py", "sdff/ilc.py", "hil/linear/control_design.py",
-                             "hil/linear/euler_bernoulli.py", "hil/linear/design_cache.py", "hil/model/beam.py",
+                             "hil/models/flexible_beam/beam_linear.py", "hil/linear/design_cache.py",
+                             "hil/models/flexible_beam/beam_mjcf.py", "hil/models/flexible_beam/beam_feedback.py",
                              "hil/model/machine.py")
 _MATS = ("A", "B", "C", "D")
 _memory: dict[str, "CampaignDesign"] = {}
@@ -216,15 +216,17 @@ def _jsonable(obj: Any) -> Any:
 
 
 def _as_machine(machine: Any) -> Any:
-    """A :class:`hil.model.machine.Machine` from a Machine, BeamParameters (the beam built with them) or None."""
+    """A :class:`hil.model.machine.Machine` from a Machine, or the default machine built with these builder
+    parameters (None: its nominal build)."""
     from hil.model.machine import Machine, load_machine
 
     if isinstance(machine, Machine):
         return machine
-    if machine is None or isinstance(machine, BeamParameters):
+    try:
         return load_machine(None, machine)
-    raise TypeError(f"machine must be a hil.model.machine.Machine, BeamParameters or None; got "
-                    f"{type(machine).__name__}")
+    except TypeError:
+        raise TypeError(f"machine must be a hil.model.machine.Machine, parameters of the default machine's builder "
+                        f"or None; got {type(machine).__name__}") from None
 
 
 def _key_document(machine: Any, Ts: float) -> dict[str, Any]:
@@ -247,7 +249,7 @@ def _canonical(obj: Any) -> bytes:
 def design_key(machine: Any, Ts: float) -> str:
     """The cache key of the design of ``machine`` at ``Ts``.
 
-    ``machine`` is a :class:`hil.model.machine.Machine`, or BeamParameters / None for the
+    ``machine`` is a :class:`hil.model.machine.Machine`, or builder parameters / None for the
     beam built with them (None: the nominal beam).
 
     Returns
@@ -359,8 +361,8 @@ def campaign_design(machine: Any, Ts: float, *, use_cache: bool = True) -> Campa
 
     Parameters
     ----------
-    machine : hil.model.machine.Machine, BeamParameters or None
-        The machine (BeamParameters / None: the beam built with them; None the nominal one).
+    machine : hil.model.machine.Machine, builder parameters or None
+        The machine (parameters: the default machine built with them; None its nominal build).
     Ts : float
         Controller sampling time, s.
     use_cache : bool

@@ -16,7 +16,7 @@ The outputs are the y displacements of the five sensor sites (m), the inputs the
 actuator forces (N). :func:`mujoco_frf` evaluates the frequency response.
 
 Run ``python -m hil.linear.mujoco_model`` to print the frequency comparison table of the README
-(MuJoCo vs the Euler-Bernoulli finite-element model of :mod:`hil.linear.euler_bernoulli`).
+(MuJoCo vs the Euler-Bernoulli finite-element model of :mod:`hil.models.flexible_beam.beam_linear`).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import scipy.linalg
 
 from sdff._validation import check_finite_array, check_positive
 
-from hil.model.beam import sensor_y_indices
+from hil.models.flexible_beam.beam_mjcf import sensor_y_indices
 
 __all__ = [
     "Linearization",
@@ -245,7 +245,7 @@ def linearize(
     Parameters
     ----------
     model : mujoco.MjModel
-        A beam model (:func:`hil.model.beam.load_model`).
+        A beam model (:func:`hil.models.flexible_beam.beam_mjcf.load_model`).
     eps : float, optional
         Finite-difference step, > 0.
     centered : bool, optional
@@ -445,8 +445,8 @@ def mujoco_frf(
 
 
 def _report() -> str:  # pragma: no cover - exercised by hand for the README
-    from hil.linear import euler_bernoulli as lm
-    from hil.model.beam import BeamParameters, load_model
+    from hil.models.flexible_beam import beam_linear as lm
+    from hil.models.flexible_beam.beam_mjcf import BeamParameters, load_model
 
     lines = []
     p = BeamParameters()
@@ -464,7 +464,7 @@ def _report() -> str:  # pragma: no cover - exercised by hand for the README
             f"{z_d[k]:.4f} | {fe.omegas[k] / 2 / np.pi:.4f} | {fe.zetas[k]:.4f} | "
             f"{(w_mj[k] / fe.omegas[k] - 1) * 100:+.3f} % |"
         )
-    from hil.model.beam import suspension_frequencies
+    from hil.models.flexible_beam.beam_mjcf import suspension_frequencies
 
     ws = suspension_frequencies(p)
     lines.append("")
@@ -488,7 +488,7 @@ def _report() -> str:  # pragma: no cover - exercised by hand for the README
     for k in range(3):
         lines.append(f"  bending {k + 1}: {wb[k + 2] / 2 / np.pi:.4f} / {feb[k + 2] / 2 / np.pi:.4f}"
                      f" / {an[k] / 2 / np.pi:.4f} Hz")
-    from hil.model.beam import decoupling_matrices
+    from hil.models.flexible_beam.beam_mjcf import decoupling_matrices
 
     lines.append("")
     lines.append("Residual coupling after geometric decoupling T_y G T_u, |G_ij| / sqrt(|G_ii G_jj|):")

@@ -9,7 +9,7 @@ Three views of the same 2x2 decoupled plant (F_y, T_z) -> (y, R_z):
 2. **MuJoCo linearisation** (``mjd_transitionFD`` at rest), one physics step lifted to the
    controller period: ``(A^n, sum_j A^j B)`` for the ``n`` physics steps in Ts, which is the
    exact ZOH-at-Ts equivalent of the linearised physics;
-3. **Linear model** from Euler-Bernoulli finite elements (:mod:`hil.linear.euler_bernoulli`),
+3. **Linear model** from Euler-Bernoulli finite elements (:mod:`hil.models.flexible_beam.beam_linear`),
    ZOH-discretised at Ts.
 
 All three are compared as ZOH-equivalent discrete frequency responses at Ts, so the
@@ -38,11 +38,11 @@ import numpy as np
 from sdff._validation import check_int, check_positive
 from sdff.trajectory import Reference, ZeroTrajectory
 
-from hil.model.beam import BeamParameters
-from hil.linear.control_design import design_feedback
+from hil.models.flexible_beam.beam_feedback import design_feedback
+from hil.models.flexible_beam.beam_mjcf import BeamParameters
 from hil.loop.emulator import BeamEmulator
 from hil.plant.io import SensorModel
-from hil.linear.euler_bernoulli import mimo_model, natural_frequencies
+from hil.models.flexible_beam.beam_linear import mimo_model, natural_frequencies
 from hil.linear.mujoco_model import linearize, modal_frequencies
 
 __all__ = ["multisine", "MultisineFRF", "measure_frf", "mujoco_lifted_model", "period_coherence", "validate", "save_frf",

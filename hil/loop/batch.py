@@ -53,7 +53,7 @@ class EmulatorRunner:
     controller : control.StateSpace, optional
         Discrete feedback (dt = Ts), e.g. ``design_feedback().K``.
     Ts : float, optional
-        Controller sampling time (default: the plant's, or 1/128 s).
+        Controller sampling time (default: the plant machine's control period).
     first_trial_index : int
         Index of the next trial (selects its sensor noise stream); a resumed campaign continues
         from where it stopped.

@@ -25,7 +25,6 @@ import numpy as np
 from sdff._validation import check_finite_array, check_int, check_integer_ratio, check_positive
 from sdff.trajectory import as_reference
 
-from hil.model.beam import BeamParameters
 from hil.model.machine import Machine, load_machine
 
 __all__ = ["ControllerBlock", "controller_matrices", "SampleLog"]
@@ -80,11 +79,11 @@ class ControllerBlock:
     controller : control.StateSpace or None
         Discrete feedback with dt = Ts from the axes' errors to the decoupled inputs (the
         beam's ``(e_y, e_rz) -> (F_y, T_z)``); None for feedforward only.
-    machine : Machine, BeamParameters or None
+    machine : Machine, builder parameters or None
         The machine description (:mod:`hil.model.machine`): the decoupling ``T_u`` /
         ``T_y``, the MIMO channels, the force constants the controller assumes, the
-        channel counts. A :class:`~hil.model.beam.BeamParameters` is the beam built from
-        it; None the nominal beam.
+        channel counts. Anything else is the default machine built with these parameters of its
+        builder; None its nominal build.
     Ts : float, optional
         Controller sampling time (default the machine's); an integer multiple of ``tick``.
     tick : float, optional
@@ -93,7 +92,7 @@ class ControllerBlock:
         Channel counts of the plant, when given checked against the machine's.
     """
 
-    def __init__(self, controller: Any = None, machine: Machine | BeamParameters | None = None, *,
+    def __init__(self, controller: Any = None, machine: Any = None, *,
                  Ts: float | None = None, tick: float | None = None, n_actuators: int | None = None,
                  n_sensors: int | None = None) -> None:
         mach = machine if isinstance(machine, Machine) else load_machine(None, machine)

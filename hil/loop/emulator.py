@@ -15,7 +15,6 @@ import numpy as np
 
 from sdff._validation import check_int, check_integer_ratio, check_positive
 
-from hil.model.beam import BeamParameters
 from hil.model.conditions import CONTROL_TS
 from hil.loop.controller import ControllerBlock
 from hil.loop.trial import EmulatorTrial, run_trial
@@ -31,8 +30,8 @@ class BeamEmulator:
 
     Parameters
     ----------
-    params : BeamParameters, optional
-        Physical parameters of the beam; ``None`` uses the committed model in ``models/flexible_beam``.
+    params : object, optional
+        Parameters of the machine's builder; ``None`` uses the machine folder's committed model.
     machine : Machine or str, optional
         The machine description (:func:`hil.model.machine.load_machine`); default the beam.
     Ts : float, optional
@@ -53,7 +52,7 @@ class BeamEmulator:
         The machine; ``model`` and ``data`` are its MuJoCo objects.
     """
 
-    def __init__(self, params: BeamParameters | None = None, *, machine: Any = None, Ts: float | None = None,
+    def __init__(self, params: Any = None, *, machine: Any = None, Ts: float | None = None,
                  tick: float | None = None, sensor: SensorModel | None = None,
                  actuator: ActuatorModel | None = None, safety: SafetyLimits | None = None,
                  effects: Any = None) -> None:

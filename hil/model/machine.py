@@ -30,7 +30,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 __all__ = ["Channel", "Actuator", "Sensor", "Machine", "MachineError", "load_machine", "machine_folder",
-           "MODELS_DIR", "DEFAULT_MACHINE"]
+           "MODELS_DIR", "DEFAULT_MACHINE", "default_description"]
 
 #: The folder of the machine library (``models/`` at the top of the repository links here).
 MODELS_DIR: Path = Path(__file__).resolve().parents[1] / "models"
@@ -116,10 +116,18 @@ class Machine:
         ``"file.py:function"`` in the folder returning the continuous linear model
         (``control.StateSpace`` from the decoupled inputs to the axes).
     params : object or None
-        The builder's parameters (the beam's :class:`hil.model.beam.BeamParameters`).
+        The builder's parameters (e.g. the beam's, from its folder's ``beam_mjcf.py``).
     builder : str or None
         The ``builder`` hook of ``machine.toml`` (``"module:function"``), if the MJCF is built
         from parameters (a scenario's ``[plant]`` table sets them).
+    parameters : Mapping
+        The ``[parameters]`` table: per builder parameter a scenario's ``[plant]`` table may set,
+        ``{"low", "high", "length", "unit"}`` (``length`` 0 for a scalar). Empty: the builder
+        checks the keys itself.
+    realism : Mapping
+        The ``[realism]`` table: the machine's own parts of the realism effects
+        (:mod:`hil.plant.effects`): the force-constant mismatch per actuator, the coupling masses
+        and where they sit, the floor's direction (module docstring of :mod:`hil.plant.effects`).
     """
 
     name: str
@@ -145,6 +153,8 @@ class Machine:
     linear_model: str | None = None
     params: Any = None
     builder: str | None = None
+    parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, compare=False)
+    realism: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         _check_machine(self)
@@ -213,6 +223,7 @@ class Machine:
         """The machine's MJCF text (the builder's, or the folder's file)."""
         if self.mjcf_text is not None:
             return self.mjcf_text
+        self.check_mjcf()
         return self.mjcf_path().read_text()
 
     def mjcf_path(self) -> Path:
@@ -226,8 +237,19 @@ class Machine:
         import mujoco
 
         if self.mjcf_text is None and self.folder is not None:
-            return mujoco.MjModel.from_xml_path(str(self.mjcf_path()))
+            self.check_mjcf()
+            try:
+                return mujoco.MjModel.from_xml_path(str(self.mjcf_path()))
+            except ValueError as exc:
+                raise MachineError(f"{self.mjcf_path()}: MuJoCo cannot compile the machine's MJCF: "
+                                   f"{str(exc).splitlines()[0] if str(exc) else exc}") from None
         return mujoco.MjModel.from_xml_string(self.xml())
+
+    def check_mjcf(self) -> None:
+        """Refuse (:class:`MachineError`, one line) a machine whose MJCF file is not in its folder."""
+        if self.mjcf_text is None and self.folder is not None and not self.mjcf_path().is_file():
+            raise MachineError(f"{self.folder / 'machine.toml'}: mjcf must name the MJCF file of the machine "
+                               f"folder; got mjcf = {self.mjcf!r}, and {self.mjcf_path()} is not a file")
 
     def sensor_indices(self, model: Any) -> list[int]:
         """Indices into ``data.sensordata`` of the machine's sensors, in order."""
@@ -357,37 +379,147 @@ def _channels(doc: Mapping[str, Any], key: str, where: str) -> tuple[Channel, ..
     return tuple(Channel(str(c["name"]), str(c.get("unit", "")), str(c.get("description", ""))) for c in items)
 
 
+def _positive(table: Mapping[str, Any], key: str, where: str, default: Any = None, *, what: str = "") -> float:
+    """``table[key]`` as a positive finite float; else one line naming the file and the key."""
+    v = table.get(key, default)
+    if v is None:
+        raise MachineError(f"{where}: a required key is missing: {key!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(float(v)) and v > 0):
+        raise MachineError(f"{where}: {key} must be a positive number{what}; got {key} = {v!r}")
+    return float(v)
+
+
+def _table_list(doc: Mapping[str, Any], key: str, where: str) -> list[Mapping[str, Any]]:
+    items = doc.get(key)
+    if items is None:
+        raise MachineError(f"{where}: a required key is missing: {key!r}")
+    if not isinstance(items, list) or not items or not all(isinstance(t, dict) and "name" in t for t in items):
+        raise MachineError(f"{where}: {key} must be a non-empty list of [[{key}]] tables, each with a name; "
+                           f"got {key} = {_short(items)}")
+    return items
+
+
+def _short(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 80 else r[:77] + "..."
+
+
+def _parameters(doc: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]:
+    """The ``[parameters]`` table: per builder parameter its range ``{low, high, length, unit}``."""
+    table = doc.get("parameters", {})
+    if not isinstance(table, dict):
+        raise MachineError(f"{where}: parameters must be a table of {{low, high}} tables; got {_short(table)}")
+    out = {}
+    for name, spec in table.items():
+        key = f"parameters.{name}"
+        if not isinstance(spec, dict):
+            raise MachineError(f"{where}: {key} must be a table {{low, high[, length, unit]}}; got {_short(spec)}")
+        lo, hi, n = spec.get("low"), spec.get("high"), spec.get("length", 0)
+        ok = all(not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in (lo, hi))
+        if not ok or lo > hi:
+            raise MachineError(f"{where}: {key}.low and .high must be finite numbers with low <= high; got "
+                               f"low = {lo!r}, high = {hi!r}")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise MachineError(f"{where}: {key}.length must be a whole number >= 0 (0: a scalar); got {n!r}")
+        out[str(name)] = {"low": float(lo), "high": float(hi), "length": n, "unit": str(spec.get("unit", ""))}
+    return out
+
+
+def _actuators(doc: Mapping[str, Any], where: str) -> tuple[Actuator, ...]:
+    return tuple(Actuator(str(a["name"]), str(a.get("mjcf", a["name"])),
+                          _positive(a, "force_constant", where, 1.0, what=f" (actuators.{a['name']}, N per A)"),
+                          description=str(a.get("description", ""))) for a in _table_list(doc, "actuators", where))
+
+
+def _sensors(doc: Mapping[str, Any], where: str) -> tuple[Sensor, ...]:
+    out = []
+    for s in _table_list(doc, "sensors", where):
+        comp = s.get("component", 0)
+        if isinstance(comp, bool) or not isinstance(comp, int) or comp < 0:
+            raise MachineError(f"{where}: sensors.{s['name']}.component must be a whole number >= 0; got {comp!r}")
+        res = s.get("resolution")
+        out.append(Sensor(str(s["name"]), str(s.get("mjcf", s["name"])), comp, unit=str(s.get("unit", "m")),
+                          description=str(s.get("description", "")),
+                          resolution=None if res is None else _positive(s, "resolution", where,
+                                                                        what=f" (sensors.{s['name']}, m)")))
+    return tuple(out)
+
+
 def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
     where = str(folder / "machine.toml")
     try:
-        acts = tuple(Actuator(str(a["name"]), str(a.get("mjcf", a["name"])), float(a.get("force_constant", 1.0)),
-                              description=str(a.get("description", ""))) for a in doc["actuators"])
-        sens = tuple(Sensor(str(s["name"]), str(s.get("mjcf", s["name"])), int(s.get("component", 0)),
-                            unit=str(s.get("unit", "m")), description=str(s.get("description", "")),
-                            resolution=None if s.get("resolution") is None else float(s["resolution"]))
-                     for s in doc["sensors"])
+        acts, sens = _actuators(doc, where), _sensors(doc, where)
         dec = doc["decoupling"]
+        if not isinstance(dec, dict):
+            raise MachineError(f"{where}: decoupling must be a table; got decoupling = {_short(dec)}")
         an, sn = [a.name for a in acts], [s.name for s in sens]
+        for key, names in (("actuators", an), ("sensors", sn)):
+            unknown = [n for n in dec.get(key, names) if n not in names]
+            if unknown:
+                raise MachineError(f"{where}: decoupling.{key} must name {key} of the machine {names}; got {unknown}")
         mimo_a = tuple(an.index(n) for n in dec.get("actuators", an))
         mimo_s = tuple(sn.index(n) for n in dec.get("sensors", sn))
+        for key in ("feedback", "feedforward", "reference", "realism"):
+            if not isinstance(doc.get(key, {}), dict):
+                raise MachineError(f"{where}: {key} must be a table; got {key} = {_short(doc[key])}")
         return Machine(
             name=str(doc.get("name", folder.name)), description=str(doc.get("description", "")), folder=folder,
-            mjcf=str(doc["mjcf"]), tick=1.0 / float(doc["tick_hz"]), control_ts=1.0 / float(doc["control_hz"]),
-            stroke=float(doc["stroke"]), current_limit=float(doc["current_limit"]), actuators=acts, sensors=sens,
+            mjcf=str(doc["mjcf"]), tick=1.0 / _positive(doc, "tick_hz", where, what=" (Hz)"),
+            control_ts=1.0 / _positive(doc, "control_hz", where, what=" (Hz)"),
+            stroke=_positive(doc, "stroke", where, what=" (m)"),
+            current_limit=_positive(doc, "current_limit", where, what=" (A)"), actuators=acts, sensors=sens,
             inputs=_channels(dec, "inputs", where), axes=_channels(dec, "axes", where),
             mimo_actuators=mimo_a, mimo_sensors=mimo_s, T_u=_matrix(dec["T_u"]), T_y=_matrix(dec["T_y"]),
             feedback=dict(doc.get("feedback", {})), feedforward=dict(doc.get("feedforward", {})),
             reference=dict(doc.get("reference", {})), linear_model=doc.get("linear_model"),
-            builder=None if doc.get("builder") is None else str(doc["builder"]))
+            builder=None if doc.get("builder") is None else str(doc["builder"]),
+            parameters=_parameters(doc, where), realism=dict(doc.get("realism", {})))
     except KeyError as exc:
         raise MachineError(f"{where}: a required key is missing: {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:
         if isinstance(exc, MachineError):
-            raise
+            if str(exc).startswith(where):
+                raise
+            raise MachineError(f"{where}: {str(exc).split(': ', 1)[-1]}") from None
         raise MachineError(f"{where}: {exc}") from None
 
 
+#: Largest machine.toml read, bytes (a description is a few kB).
+MAX_MACHINE_TOML_BYTES: int = 1 << 20
+
+
+def _read_toml(doc_path: Path) -> dict[str, Any]:
+    """``machine.toml`` parsed; every failure one :class:`MachineError` line naming the file."""
+    try:
+        data = doc_path.read_bytes()[:MAX_MACHINE_TOML_BYTES + 1]
+    except OSError as exc:
+        raise MachineError(f"{doc_path} must be readable; got {exc.strerror or exc}") from None
+    if len(data) > MAX_MACHINE_TOML_BYTES:
+        raise MachineError(f"{doc_path} must be at most {MAX_MACHINE_TOML_BYTES} bytes; it is larger")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise MachineError(f"{doc_path} must be UTF-8 text; got byte 0x{data[exc.start]:02x} at offset {exc.start} "
+                           f"(line {line})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MachineError(f"{doc_path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise MachineError(f"{doc_path}: its arrays or inline tables are nested too deeply to parse (a "
+                           "machine.toml nests tables a few levels at most)") from None
+
+
 _CACHE: dict[Path, Machine] = {}
+
+
+def default_description() -> Machine:
+    """The default machine's description as its ``machine.toml`` reads (no builder run, no physics)."""
+    folder = machine_folder(DEFAULT_MACHINE)
+    if folder not in _CACHE:
+        _CACHE[folder] = _from_toml(_read_toml(folder / "machine.toml"), folder)
+    return _CACHE[folder]
 
 
 def load_machine(name_or_path: str | Path | Machine | None = None, params: Any = None) -> Machine:
@@ -399,19 +531,16 @@ def load_machine(name_or_path: str | Path | Machine | None = None, params: Any =
         ``"flexible_beam"``, ``"two_mass"``, a folder, or its ``machine.toml``; a Machine is
         returned as it is (with ``params`` applied through its builder).
     params : object, optional
-        Parameters for the machine's builder (the beam's ``BeamParameters``); a machine
-        without a builder refuses them.
+        Parameters for the machine's builder (a mapping of its fields, e.g. a scenario's
+        ``[plant]`` table, or the builder's own parameter object); a machine without a builder
+        refuses them.
     """
     if isinstance(name_or_path, Machine):
         if params is None:
             return name_or_path
         name_or_path = name_or_path.folder or name_or_path.name
     folder = machine_folder(DEFAULT_MACHINE if name_or_path is None else name_or_path)
-    doc_path = folder / "machine.toml"
-    try:
-        doc = tomllib.loads(doc_path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise MachineError(f"{doc_path}: not valid TOML: {exc}") from None
+    doc = _read_toml(folder / "machine.toml")
     if folder not in _CACHE:
         _CACHE[folder] = _from_toml(doc, folder)
     base = _CACHE[folder]

@@ -43,8 +43,6 @@ from sdff.runner import TrialResult, check_u_ff
 
 from hil.net import protocol as P
 from hil.net import session as S
-from hil.model.beam import BeamParameters
-from hil.model.conditions import CONTROL_TS
 from hil.loop.controller import ControllerBlock
 from hil.loop.ports import PortRecord, register_transport
 from hil.loop.trial import EmulatorTrial, run_trial, to_trial_result
@@ -651,13 +649,13 @@ class UdpPlantRunner:
         Controller samples per trial N.
     controller : control.StateSpace, optional
         Discrete feedback, dt = Ts, from the axes' errors to the decoupled inputs.
-    params : Machine or BeamParameters, optional
-        The machine (default the beam); its channel counts, tick and force constants must
-        be the server's.
+    params : Machine or builder parameters, optional
+        The machine (default the default machine, built with these parameters of its builder); its
+        channel counts, tick and force constants must be the server's.
     timeout : float
         Seconds to wait for each answer of the server.
-    Ts : float
-        Controller sampling time; an integer multiple of the server's tick.
+    Ts : float, optional
+        Controller sampling time (default the machine's); an integer multiple of the server's tick.
     first_trial_index : int
         Index of the next trial (seeds the server's sensor noise).
     sensor : SensorModel, optional
@@ -676,14 +674,12 @@ class UdpPlantRunner:
     """
 
     def __init__(self, address: str, reference: Any, n_samples: int, *, controller: Any = None,
-                 params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float = CONTROL_TS,
+                 params: Any = None, timeout: float = 1.0, Ts: float | None = None,
                  first_trial_index: int = 0, sensor: SensorModel | None = None,
                  secret: bytes | str | None = None, period_lockstep: bool | None = None) -> None:
-        if params is not None and not isinstance(params, (Machine, BeamParameters)):
-            raise TypeError(f"params must be a Machine, a BeamParameters or None; got params={params!r}")
         machine = params if isinstance(params, Machine) else load_machine(None, params)
         self.n_samples = check_int("n_samples", n_samples, minimum=1)
-        self.Ts = check_positive("Ts", Ts)
+        self.Ts = check_positive("Ts", machine.control_ts if Ts is None else Ts)
         self.trial_index = check_int("first_trial_index", first_trial_index, minimum=0)
         self.reference = reference
         self.controller = controller

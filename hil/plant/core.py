@@ -50,9 +50,8 @@ import numpy as np
 
 from sdff._validation import check_int, check_integer_ratio, check_positive
 
-from hil.model.beam import BeamParameters
 from hil.model.machine import Machine, load_machine
-from hil.plant.effects import EFFECT_IDS, Effects, FloorStream, NoiseStream, model_with_masses
+from hil.plant.effects import EFFECT_IDS, Effects, FloorStream, NoiseStream, floor_direction, machine_model_with_masses
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.plant.safety import (Fault, SafetyLimits, non_finite_reason, overcurrent_reason,
                      stroke_reason)
@@ -129,10 +128,13 @@ class PlantCore:
 
     Parameters
     ----------
-    params : BeamParameters, optional
-        Physical parameters; ``None`` uses the committed model (``models/flexible_beam``).
-    tick : float
-        I/O tick (1/1024 s); an integer multiple of the model's physics timestep.
+    params : object, optional
+        Parameters of the machine's builder (a mapping of its fields, or the builder's own
+        parameter object); ``None`` uses the machine folder's committed model.
+    machine : Machine or str, optional
+        The machine (:func:`hil.model.machine.load_machine`); default the default machine.
+    tick : float, optional
+        I/O tick (default the machine's); an integer multiple of the model's physics timestep.
     sensor : SensorModel, optional
         Default: 1 um quantisation, no noise, no delay.
     actuator : ActuatorModel, optional
@@ -154,17 +156,15 @@ class PlantCore:
         The latched fault of the trial (the first one), if any.
     """
 
-    def __init__(self, params: BeamParameters | None = None, *, machine: Machine | str | None = None,
+    def __init__(self, params: Any = None, *, machine: Machine | str | None = None,
                  tick: float | None = None, sensor: SensorModel | None = None, actuator: ActuatorModel | None = None,
                  safety: SafetyLimits | None = None, effects: Effects | None = None) -> None:
         #: The constructor's arguments: ``PlantCore(**core.spec)`` builds the same machine
         #: (e.g. in another process, for the batched runner).
         self.spec: dict[str, Any] = {"params": params, "machine": machine, "tick": tick, "sensor": sensor,
                                      "actuator": actuator, "safety": safety, "effects": effects}
-        if params is not None and not isinstance(params, BeamParameters):
-            raise TypeError(f"params must be a BeamParameters or None; got params={params!r}")
         self.machine = mach = load_machine(machine, params)
-        self.params = mach.params  # the builder's parameters (the beam's), None for other machines
+        self.params = mach.params  # the builder's parameters, None for a machine without a builder
         self.sensor, self.actuator, self.safety, self.effects = self._io_models(sensor, actuator, safety, effects)
         fx = self.effects
         self.model = self._compile(mach, fx)
@@ -203,6 +203,9 @@ class PlantCore:
             kf = self.actuator.force_constant
             self._kf_vec = np.array(self._kfg if self._kfg is not None else [kf] * self.n_actuators)
             self._body_mass = np.array(self.model.body_mass)
+            if fx.floor_velocity_rms:  # the floor's direction (the machine's [realism] table): nonzero components
+                fd = floor_direction(mach)
+                self._floor_dir = [(c, float(fd[c])) for c in range(3) if fd[c] != 0.0]
 
     def _io_models(self, sensor: Any, actuator: Any, safety: Any, effects: Any) -> tuple:
         """The sensor, amplifier, safety and effects models (checked; defaults from the machine)."""
@@ -228,7 +231,7 @@ class PlantCore:
     @staticmethod
     def _compile(mach: Machine, fx: Effects) -> Any:
         """The machine's MuJoCo model (with the effects' point masses in its MJCF), auto-reset off."""
-        model = model_with_masses(mach.xml(), fx.added_masses) if fx.added_masses else mach.load_mujoco()
+        model = machine_model_with_masses(mach, fx.added_masses) if fx.added_masses else mach.load_mujoco()
         mach.check_model(model)
         # MuJoCo would silently reset the state on a numerical blow-up; with auto-reset off
         # the blow-up shows as a non-finite reading, which trips the machine
@@ -248,12 +251,10 @@ class PlantCore:
     def _force_constants(self, mach: Machine, fx: Effects) -> list[float] | None:
         """Per-actuator force constants x the effects' mismatch; None when all equal the amplifier's."""
         kf = self.actuator.force_constant
-        gains = tuple(fx.kf_gain)
+        gains = tuple(fx.kf_gain) or (1.0,) * self.n_actuators
         if len(gains) != self.n_actuators:
-            if any(g != 1.0 for g in gains):
-                raise ValueError(f"effects.kf_gain must hold one factor per actuator ({self.n_actuators}); "
-                                 f"got {gains}")
-            gains = (1.0,) * self.n_actuators
+            raise ValueError(f"effects.kf_gain must hold one factor per actuator of machine {mach.name!r} "
+                             f"({self.n_actuators}); got {gains}")
         own = mach.force_constants
         if self.spec["actuator"] is not None or all(k == own[0] for k in own):
             own = (kf,) * self.n_actuators  # an explicit amplifier model sets the constant of every coil
@@ -590,7 +591,8 @@ class PlantCore:
             app[r + t] = sp
             spa = np.array(sp)
             if floor is not None:
-                xfrc[:, 1] = mass * -floor[r + t]
+                for c, dc in self._floor_dir:
+                    xfrc[:, c] = mass * (-floor[r + t] * dc) if dc != 1.0 else mass * -floor[r + t]
             for _ in range(ss):
                 if amp:
                     dev = ia - spa

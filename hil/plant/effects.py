@@ -46,15 +46,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from sdff._validation import check_int, check_nonnegative
 
-__all__ = ["Effects", "EffectRange", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES",
-           "PROFILES", "NOMINAL", "EXPERIMENT", "profile_effects", "range_table", "NoiseStream", "FloorStream",
-           "model_with_masses"]
+__all__ = ["Effects", "EffectRange", "EffectsError", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES",
+           "OVERRIDES", "PROFILES", "NOMINAL", "EXPERIMENT", "profile_effects", "machine_effects", "machine_nominal",
+           "range_table", "NoiseStream", "FloorStream", "model_with_masses", "machine_model_with_masses",
+           "floor_direction", "DAC_BITS"]
 
 #: Names of the effects, in the order of :data:`RANGES`.
 EFFECT_NAMES: tuple[str, ...] = ("delay", "amplifier", "dac", "adc", "sensor_noise", "floor", "force_constant",
@@ -68,9 +69,15 @@ PAPER_NAMED: frozenset[str] = frozenset({"delay", "amplifier", "dac", "adc", "se
 EFFECT_IDS: dict[str, int] = {"sensor_noise": 1, "floor": 2}
 #: Names of the realism profiles.
 PROFILES: tuple[str, ...] = ("ideal", "experiment")
-#: Positions of the two coupling masses of ``coupling_masses``, m: the sensor target at the
-#: +x tip and the cable clamp at x = -0.12 m.
+#: Positions of the beam's two coupling masses of ``coupling_masses``, m: the sensor target at the
+#: +x tip and the cable clamp at x = -0.12 m (the beam's ``[realism]`` table gives the same).
 COUPLING_X: tuple[float, float] = (0.24, -0.12)
+#: Resolution of the DAC of the nominal build, bits over the amplifier's +-current_limit range.
+DAC_BITS: int = 16
+
+
+class EffectsError(ValueError):
+    """A realism profile (or an effect) the machine cannot take: one line naming what is missing."""
 
 
 @dataclass(frozen=True)
@@ -106,10 +113,12 @@ class Effects:
         Pass band of the floor acceleration (4th-order Butterworth band pass), Hz.
     kf_curvature : float
         c of ``k_f(x) = k_f0 (1 - c x^2)``, 1/m^2 (x: coil displacement in its magnet).
-    kf_gain : tuple of 3 float
-        Per-coil force-constant factors (1 = nominal).
+    kf_gain : tuple of float
+        Per-actuator force-constant factors (1 = nominal), one per actuator of the machine;
+        empty = all 1.
     added_masses : tuple of (mass kg, x m) pairs
-        Point masses welded to the beam at x (merged into the segment that holds x).
+        Point masses at x of the machine's mass placement (the ``[realism]`` table's
+        ``mass_placement`` hook; the beam's welds them to the segment that holds x).
     """
 
     actuation_delay_ticks: int = 0
@@ -123,7 +132,7 @@ class Effects:
     floor_velocity_rms: float = 0.0
     floor_band_hz: tuple[float, float] = (2.0, 40.0)
     kf_curvature: float = 0.0
-    kf_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    kf_gain: tuple[float, ...] = ()
     added_masses: tuple[tuple[float, float], ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -144,9 +153,9 @@ class Effects:
         if self.sensor_quantization is not None:
             set_(self, "sensor_quantization", check_nonnegative("sensor_quantization", self.sensor_quantization))
         g = tuple(float(v) for v in self.kf_gain)
-        if len(g) != 3 or not all(0.5 <= v <= 1.5 for v in g):
-            raise ValueError(f"kf_gain must be 3 factors in [0.5, 1.5]; got kf_gain={self.kf_gain!r}")
-        set_(self, "kf_gain", g)
+        if not all(0.5 <= v <= 1.5 for v in g):
+            raise ValueError(f"kf_gain must be factors in [0.5, 1.5], one per actuator; got kf_gain={self.kf_gain!r}")
+        set_(self, "kf_gain", () if all(v == 1.0 for v in g) else g)
         masses = tuple((float(m), float(x)) for m, x in self.added_masses)
         for m, x in masses:
             if not (m >= 0 and math.isfinite(x)):
@@ -176,7 +185,7 @@ class Effects:
             "sensor_noise": self.noisy,
             "floor": bool(self.floor_velocity_rms),
             "force_constant": bool(self.kf_curvature),
-            "mismatch": self.kf_gain != (1.0, 1.0, 1.0),
+            "mismatch": any(v != 1.0 for v in self.kf_gain),
             "coupling": bool(self.added_masses),
         }
 
@@ -217,11 +226,11 @@ class EffectRange:
 _V16 = 3.0 / 2**16  # 16 bit over the amplifier's +-1.5 A input range
 #: The sourced range of every effect value; the table of ``docs/realism.md`` is this one.
 RANGES: tuple[EffectRange, ...] = (
-    EffectRange("delay", "actuation_delay_ticks", 0, 1, 2, "tick (1/1024 s)",
+    EffectRange("delay", "actuation_delay_ticks", 0, 1, 2, "I/O tick of the machine",
                 "paper 6.1: 1024 Hz Raspberry Pi controller on EtherCAT; the outputs computed in cycle k leave "
                 "with the frame of cycle k+1 (nominal), in the same frame (low), or one cycle late when the "
                 "computation overruns (high, assumption)"),
-    EffectRange("delay", "measurement_delay_ticks", 1, 1, 1, "tick (1/1024 s)",
+    EffectRange("delay", "measurement_delay_ticks", 1, 1, 1, "I/O tick of the machine",
                 "paper 6.1: EtherCAT inputs are latched at the start of the cycle that uses them (one cycle)"),
     EffectRange("amplifier", "amplifier_bandwidth_hz", 1000.0, 2000.0, 5000.0, "Hz",
                 "datasheet class: current-loop bandwidth of servo current amplifiers for low-inductance voice "
@@ -267,17 +276,18 @@ _FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-def _masses(v: Any) -> tuple[tuple[float, float], ...]:
+def _masses(v: Any, where: Sequence[float] = COUPLING_X) -> tuple[tuple[float, float], ...]:
     m = tuple(float(x) for x in v)
-    if len(m) != 2:
-        raise ValueError(f"coupling_masses must be 2 masses in kg (at x = {COUPLING_X} m); got coupling_masses={v!r}")
-    return tuple((mi, xi) for mi, xi in zip(m, COUPLING_X))
+    if len(m) != len(where):
+        raise ValueError(f"coupling_masses must be {len(where)} masses in kg (at x = {tuple(where)} m); "
+                         f"got coupling_masses={v!r}")
+    return tuple((mi, float(xi)) for mi, xi in zip(m, where))
 
 
-def _field_values(key: str, value: Any) -> dict[str, Any]:
-    """The :class:`Effects` fields that override key ``key`` sets."""
+def _field_values(key: str, value: Any, where: Sequence[float] = COUPLING_X) -> dict[str, Any]:
+    """The :class:`Effects` fields that override key ``key`` sets (coupling masses sit at ``where``)."""
     if key == "coupling_masses":
-        return {"added_masses": _masses(value)}
+        return {"added_masses": _masses(value, where)}
     return {key: tuple(value) if isinstance(value, (list, tuple)) else value}
 
 
@@ -290,12 +300,23 @@ EXPERIMENT: Effects = dataclasses.replace(
 _PROFILE_EFFECTS: dict[str, Effects] = {"ideal": Effects(), "experiment": EXPERIMENT}
 
 
+def _profile_base(profile: str, nominal: Effects) -> Effects:
+    """The effects of a profile built on the ``nominal`` values (a machine's, :func:`machine_nominal`)."""
+    if nominal is NOMINAL:
+        return _PROFILE_EFFECTS[profile]
+    if profile == "ideal":
+        return Effects()
+    return dataclasses.replace(
+        nominal, **{f: getattr(Effects(), f) for e in EFFECT_NAMES if e not in PAPER_NAMED for f in _FIELDS[e]})
+
+
 def range_table() -> list[dict[str, Any]]:
     """:data:`RANGES` as rows (effect, key, low, nominal, high, unit, named by the paper, source)."""
     return [{**dataclasses.asdict(r), "named_by_paper": r.effect in PAPER_NAMED} for r in RANGES]
 
 
-def profile_effects(profile: str = "ideal", switches: Mapping[str, Any] | None = None) -> Effects:
+def profile_effects(profile: str = "ideal", switches: Mapping[str, Any] | None = None, *,
+                    nominal: Effects | None = None, coupling_x: Sequence[float] = COUPLING_X) -> Effects:
     """The :class:`Effects` of a profile, with single effects switched or single values set.
 
     Parameters
@@ -308,6 +329,11 @@ def profile_effects(profile: str = "ideal", switches: Mapping[str, Any] | None =
         (:data:`OVERRIDES`) -> value: ``{"amplifier_bandwidth_hz": 1500.0}`` sets that
         value (turning its effect on), ``{"coupling_masses": [0.002, 0.01]}`` the two
         coupling masses. Overrides apply after the switches.
+    nominal : Effects, optional
+        The nominal values the profile and the switches use (default :data:`NOMINAL`, the
+        beam's; a machine's are :func:`machine_nominal`, through :func:`machine_effects`).
+    coupling_x : sequence of float
+        Where the coupling masses of a ``coupling_masses`` override sit.
 
     Returns
     -------
@@ -320,6 +346,7 @@ def profile_effects(profile: str = "ideal", switches: Mapping[str, Any] | None =
     """
     if profile not in _PROFILE_EFFECTS:
         raise ValueError(f"profile must be one of {list(_PROFILE_EFFECTS)}; got profile={profile!r}")
+    nominal = NOMINAL if nominal is None else nominal
     changes: dict[str, Any] = {}
     values: dict[str, Any] = {}
     off = Effects()
@@ -327,19 +354,134 @@ def profile_effects(profile: str = "ideal", switches: Mapping[str, Any] | None =
         if name in OVERRIDES:
             if isinstance(on, (bool, np.bool_)) or not isinstance(on, (int, float, list, tuple)):
                 raise ValueError(f"effects.{name} must be a number (or a list of numbers); got {name}={on!r}")
-            values.update(_field_values(name, on))
+            values.update(_field_values(name, on, coupling_x))
             continue
         if name not in _FIELDS:
             raise ValueError(f"effect names must be in {list(EFFECT_NAMES)} (or a value in {list(OVERRIDES)}); "
                              f"got {name!r}")
         if not isinstance(on, (bool, np.bool_)):
             raise ValueError(f"effects.{name} must be true or false; got {name}={on!r}")
-        src = NOMINAL if on else off
+        src = nominal if on else off
         for f in _FIELDS[name]:
             changes[f] = getattr(src, f)
     changes.update(values)
-    base = _PROFILE_EFFECTS[profile]
+    base = _profile_base(profile, nominal)
     return dataclasses.replace(base, **changes) if changes else base
+
+
+# ---------------------------------------------------------------------- per machine
+#: What each machine-specific effect needs from the machine's ``[realism]`` table.
+_NEEDS: dict[str, str] = {
+    "mismatch": "kf_gain (one factor per actuator, the nominal force-constant draw)",
+    "coupling": "coupling_masses, coupling_x and mass_placement (the masses, where they sit, and the hook that "
+                "puts them in the MJCF)",
+    "floor": "floor_direction (the floor vibration's direction in the world frame)",
+}
+
+
+def _realism_numbers(machine: Any, key: str, n: int | None = None) -> tuple[float, ...] | None:
+    v = machine.realism.get(key)
+    if v is None:
+        return None
+    items = list(v) if isinstance(v, (list, tuple)) else None
+    where = f"machine {machine.name!r}: realism.{key}"
+    if items is None or not items or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)
+                                         for x in items):
+        raise EffectsError(f"{where} must be a list of finite numbers; got {v!r}")
+    if n is not None and len(items) != n:
+        raise EffectsError(f"{where} must hold {n} values; got {len(items)} ({v!r})")
+    return tuple(float(x) for x in items)
+
+
+def machine_nominal(machine: Any) -> tuple[Effects, tuple[float, ...], dict[str, str]]:
+    """The nominal effects of a machine, where its coupling masses sit, and what it lacks.
+
+    The machine-independent values are :data:`NOMINAL`'s; the DAC's step is :data:`DAC_BITS`
+    bits over the machine's ``+-current_limit``; the force-constant mismatch, the coupling
+    masses and where they sit come from its ``[realism]`` table.
+
+    Returns
+    -------
+    (Effects, tuple, dict)
+        The nominal :class:`Effects`, the coupling positions, and per effect the machine cannot
+        take the ``[realism]`` keys it needs.
+    """
+    r = machine.realism
+    missing: dict[str, str] = {}
+    kf = _realism_numbers(machine, "kf_gain", machine.n_actuators)
+    if kf is None:
+        missing["mismatch"] = _NEEDS["mismatch"]
+    cm, cx = _realism_numbers(machine, "coupling_masses"), _realism_numbers(machine, "coupling_x")
+    if cm is None or cx is None or not r.get("mass_placement"):
+        missing["coupling"] = _NEEDS["coupling"]
+        cx = cx or ()
+    elif len(cm) != len(cx):
+        raise EffectsError(f"machine {machine.name!r}: realism.coupling_masses and realism.coupling_x must have "
+                           f"the same length; got {len(cm)} and {len(cx)}")
+    if _realism_numbers(machine, "floor_direction", 3) is None:
+        missing["floor"] = _NEEDS["floor"]
+    fx = dataclasses.replace(NOMINAL, dac_resolution=2.0 * machine.current_limit / 2**DAC_BITS,
+                             kf_gain=kf or (), added_masses=tuple(zip(cm, cx)) if "coupling" not in missing else ())
+    return (NOMINAL if fx == NOMINAL and tuple(cx) == COUPLING_X else fx), tuple(cx), missing
+
+
+def _requested(profile: str, switches: Mapping[str, Any]) -> set[str]:
+    """The effects a profile with ``switches`` turns on (by profile, switch or a value override)."""
+    on = set(PAPER_NAMED) if profile == "experiment" else set()
+    by_key = {r.key: r.effect for r in RANGES}
+    for name, v in switches.items():
+        if name in _FIELDS:
+            (on.add if v else on.discard)(name)
+        elif name in by_key:
+            on.add(by_key[name])
+    return on
+
+
+def machine_effects(machine: Any, profile: str = "ideal", switches: Mapping[str, Any] | None = None) -> Effects:
+    """The :class:`Effects` of a profile on ``machine`` (per actuator and sensor of it), or a refusal.
+
+    Parameters
+    ----------
+    machine : hil.model.machine.Machine
+    profile, switches
+        As :func:`profile_effects`.
+
+    Raises
+    ------
+    EffectsError
+        The profile or a switch turns on an effect the machine's ``[realism]`` table gives no data
+        for (one line naming the effects, the keys they need and how to switch them off), or a
+        value is sized for another machine (``kf_gain`` not one factor per actuator).
+    ValueError
+        As :func:`profile_effects`.
+    """
+    switches = dict(switches or {})
+    nominal, where, missing = machine_nominal(machine)
+    need = sorted(e for e in _requested(profile, switches) if e in missing
+                  and not (e == "mismatch" and "kf_gain" in switches))
+    if need:
+        keys = "; ".join(f"{e}: {missing[e]}" for e in need)
+        off = ", ".join(f"effects.{e} = false" for e in need)
+        raise EffectsError(f"machine {machine.name!r} cannot take profile {profile!r} with effects {need}: its "
+                           f"machine.toml's [realism] table lacks {keys}; switch them off ({off}) or add the keys")
+    gains = switches.get("kf_gain")
+    if isinstance(gains, (list, tuple)) and len(gains) != machine.n_actuators:
+        raise ValueError(f"kf_gain must hold one factor per actuator of machine {machine.name!r} "
+                         f"({machine.n_actuators}: {list(machine.actuator_names)}); got kf_gain={list(gains)}")
+    return profile_effects(profile, switches, nominal=nominal, coupling_x=where)
+
+
+def floor_direction(machine: Any) -> np.ndarray:
+    """The unit direction of the machine's floor vibration (``[realism] floor_direction``), world frame."""
+    d = _realism_numbers(machine, "floor_direction", 3)
+    if d is None:
+        raise EffectsError(f"machine {machine.name!r} cannot take the floor vibration: its [realism] table lacks "
+                           f"{_NEEDS['floor']}")
+    v = np.array(d)
+    n = float(np.linalg.norm(v))
+    if not n > 0:
+        raise EffectsError(f"machine {machine.name!r}: realism.floor_direction must not be zero; got {list(d)}")
+    return v / n
 
 
 # ---------------------------------------------------------------------- random streams
@@ -425,51 +567,24 @@ class FloorStream:
 
 
 # ---------------------------------------------------------------------- model change
-def model_with_masses(xml: str, masses: tuple[tuple[float, float], ...]) -> Any:
-    """Compile the beam MJCF with point masses merged into the segments that carry them.
+def machine_model_with_masses(machine: Any, masses: tuple[tuple[float, float], ...]) -> Any:
+    """Compile the machine's MJCF with point masses where its ``[realism] mass_placement`` hook puts them.
 
-    Parameters
-    ----------
-    xml : str
-        The beam MJCF (:func:`hil.model.beam.generate_mjcf`).
-    masses : tuple of (mass kg, x m)
-        Each mass is added to the ``<inertial>`` of the segment body ``seg*`` whose box
-        holds x (parallel-axis theorem; a point mass on the beam axis).
-
-    Returns
-    -------
-    mujoco.MjModel
+    The hook is ``"module:function"`` or ``"file.py:function"`` in the machine folder, called as
+    ``function(xml, masses) -> mujoco.MjModel`` (the beam's,
+    :func:`hil.models.flexible_beam.beam_mjcf.model_with_masses`, welds them to its segments).
     """
-    import mujoco
+    from hil.model.machine import _load_callable
 
-    base = mujoco.MjModel.from_xml_string(xml)
-    d = mujoco.MjData(base)
-    mujoco.mj_forward(base, d)
-    spec = mujoco.MjSpec.from_string(xml)
-    for m_add, x in masses:
-        best = None
-        for b in range(1, base.nbody):
-            name = mujoco.mj_id2name(base, mujoco.mjtObj.mjOBJ_BODY, b) or ""
-            if not name.startswith("seg"):
-                continue
-            g = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, name)
-            cx, hl = d.geom_xpos[g, 0], base.geom_size[g, 0]
-            if cx - hl - 1e-12 <= x <= cx + hl + 1e-12:
-                best = (b, name)
-                break
-        if best is None:
-            raise ValueError(f"added_masses x must lie on the beam; got x={x!r}")
-        b, name = best
-        body = spec.body(name)
-        xl = x - d.xpos[b, 0]  # body frames are aligned with the world at rest
-        m0, c0 = float(body.mass), np.array(body.ipos, dtype=float)
-        i0 = np.array(body.inertia, dtype=float)
-        m1 = m0 + m_add
-        c1 = (m0 * c0 + m_add * np.array([xl, 0.0, 0.0])) / m1
-        dx0, dx1 = c0[0] - c1[0], xl - c1[0]
-        # point masses on the x axis: Iyy and Izz grow by m dx^2 about the new centre
-        extra = m0 * dx0**2 + m_add * dx1**2
-        body.mass = m1
-        body.ipos = c1
-        body.inertia = [i0[0], i0[1] + extra, i0[2] + extra]
-    return spec.compile()
+    hook = machine.realism.get("mass_placement")
+    if not hook:
+        raise EffectsError(f"machine {machine.name!r} cannot take added masses: its [realism] table lacks "
+                           f"{_NEEDS['coupling']}")
+    return _load_callable(machine, str(hook))(machine.xml(), masses)
+
+
+def model_with_masses(xml: str, masses: tuple[tuple[float, float], ...]) -> Any:
+    """The beam's mass placement (:func:`hil.models.flexible_beam.beam_mjcf.model_with_masses`), for older code."""
+    from hil.models.flexible_beam.beam_mjcf import model_with_masses as place
+
+    return place(xml, masses)

@@ -20,7 +20,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from sdff.defaults import CONTROL_TS
 from sdff.registry import Registry
 
 __all__ = ["CampaignInfo", "TrialRecord", "CampaignSink", "SINKS", "make_sink"]
@@ -39,13 +38,13 @@ class CampaignInfo:
     trials : int
         Trials asked for.
     axes : tuple of str
-        Output axes, ``("y", "rz")``.
+        Output axes of the machine (keyword, required).
     axis_units : tuple of str
-        Units of the axes, ``("m", "rad")``.
+        Units of the axes (keyword, required).
     inputs : tuple of str
-        Input names, ``("F_y", "T_z")``.
+        The machine's decoupled inputs (keyword, required).
     input_units : tuple of str
-        ``("N", "N m")``.
+        Their units (keyword, required).
     parameter_names : tuple of str
         Names of theta's entries (e.g. ``"a11"``).
     parameter_units : tuple of str
@@ -53,7 +52,7 @@ class CampaignInfo:
     frozen : tuple of str
         Parameters the learning cannot move (zero basis columns); a viewer may hide them.
     Ts, tick : float
-        Controller sampling time and I/O tick, s.
+        The machine's controller sampling time and I/O tick, s (keyword, required).
     beam_groups : dict of str -> list of int
         Indices into the ``P`` points of ``beam_points``: ``"beam"`` (the beam's centre
         line, in order along x, for a line strip), ``"sensors"`` (s1..s5) and
@@ -67,15 +66,15 @@ class CampaignInfo:
     run_dir: str
     scenario: dict[str, Any]
     trials: int
-    axes: tuple[str, ...] = ("y", "rz")
-    axis_units: tuple[str, ...] = ("m", "rad")
-    inputs: tuple[str, ...] = ("F_y", "T_z")
-    input_units: tuple[str, ...] = ("N", "N m")
+    axes: tuple[str, ...] = field(kw_only=True)
+    axis_units: tuple[str, ...] = field(kw_only=True)
+    inputs: tuple[str, ...] = field(kw_only=True)
+    input_units: tuple[str, ...] = field(kw_only=True)
+    Ts: float = field(kw_only=True)
+    tick: float = field(kw_only=True)
     parameter_names: tuple[str, ...] = ()
     parameter_units: tuple[str, ...] = ()
     frozen: tuple[str, ...] = ()
-    Ts: float = CONTROL_TS
-    tick: float = 1.0 / 1024.0
     beam_groups: dict[str, list[int]] = field(default_factory=dict)
     beam_point_names: tuple[str, ...] = ()
     first_trial: int = 0

@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 from hil.cli.main import main
 from hil.fmi.build import build_fmu
-from hil.model.beam import IO_TICK
+from hil.models.flexible_beam.beam_mjcf import IO_TICK
 from hil.model.machine import MachineError
 
 

@@ -20,7 +20,7 @@ import pytest
 
 from hil.campaign.setup import TrialSetup, nominal_theta
 from hil.loop.ports import CorePort
-from hil.model.beam import IO_TICK, BeamParameters
+from hil.models.flexible_beam.beam_mjcf import IO_TICK, BeamParameters
 from hil.plant.core import PlantCore
 from hil.plant.io import SensorModel
 

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from hil.fmi.port import FmiError, FmiPort
 from hil.loop.ports import CorePort, PlantPort, open_port, transport_scheme
-from hil.model.beam import IO_TICK
+from hil.models.flexible_beam.beam_mjcf import IO_TICK
 from hil.plant.core import PlantCore
 
 

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 import hil.linear.design_cache as dc
 from hil.campaign.runfolder import RunFolder
 from hil.cli.main import main
-from hil.model.beam import BeamParameters
+from hil.models.flexible_beam.beam_mjcf import BeamParameters
 
 TS = 1.0 / 128.0
 HEAVY = ("control", "matplotlib", "scipy.signal", "scipy.interpolate")
@@ -79,7 +79,7 @@ def test_figures_are_drawn_after_the_trials_only_when_asked(tmp_path, cache):
 def test_the_cached_design_equals_the_fresh_one(cache):
     from sdff.ilc import process_sensitivity
 
-    from hil.linear.control_design import design_feedback, nominal_rigid_body_model
+    from hil.models.flexible_beam.beam_feedback import design_feedback, nominal_rigid_body_model
 
     made = dc.campaign_design(None, TS)
     assert made.source == "designed"

@@ -1,4 +1,4 @@
-"""Tests of hil.linear.euler_bernoulli: the Euler-Bernoulli finite-element reference model."""
+"""Tests of hil.models.flexible_beam.beam_linear: the Euler-Bernoulli finite-element reference model."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import control
 import numpy as np
 import pytest
 
-from hil.linear import euler_bernoulli as lm
-from hil.model.beam import BeamParameters, decoupling_matrices, suspension_frequencies
+from hil.models.flexible_beam import beam_linear as lm
+from hil.models.flexible_beam.beam_mjcf import BeamParameters, decoupling_matrices, suspension_frequencies
 
 FREE = dict(suspension_stiffness_y=0.0, suspension_stiffness_rz=0.0)
 

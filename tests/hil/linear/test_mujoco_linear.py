@@ -9,9 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from hil.linear import euler_bernoulli as lm
+from hil.models.flexible_beam import beam_linear as lm
 from hil.linear import mujoco_model as ml
-from hil.model.beam import BeamParameters, decoupling_matrices, load_model, suspension_frequencies
+from hil.models.flexible_beam.beam_mjcf import BeamParameters, decoupling_matrices, load_model, suspension_frequencies
 
 FREE = dict(suspension_stiffness_y=0.0, suspension_stiffness_rz=0.0)
 

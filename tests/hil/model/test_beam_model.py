@@ -1,4 +1,4 @@
-"""Tests of hil.model.beam: parameters, MJCF generation, committed model files, smoke stepping."""
+"""Tests of hil.models.flexible_beam.beam_mjcf: parameters, MJCF generation, committed model files, smoke stepping."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 from support import ROOT
 
-from hil.model.beam import (
+from hil.models.flexible_beam.beam_mjcf import (
     IO_TICK,
     BeamParameters,
     decoupling_matrices,

@@ -8,7 +8,7 @@ import control
 import numpy as np
 import pytest
 
-from hil.model.beam import BeamParameters, decoupling_matrices
+from hil.models.flexible_beam.beam_mjcf import BeamParameters, decoupling_matrices
 from hil.model.machine import MachineError, load_machine
 from hil.plant.core import PlantCore
 from support import ROOT

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.signal import csd, welch
 
-from hil.model.beam import IO_TICK, BeamParameters, decoupling_matrices
+from hil.models.flexible_beam.beam_mjcf import IO_TICK, BeamParameters, decoupling_matrices
 from hil.plant import PlantCore, SensorModel
 from hil.plant.effects import EFFECT_NAMES, EXPERIMENT, NOMINAL, PAPER_NAMED, Effects, NoiseStream, profile_effects
 
@@ -351,7 +351,7 @@ def test_scenario_effect_values_are_validated_before_running():
     assert sc["effects"] == {"amplifier_bandwidth_hz": 1500.0, "floor": True}
     with pytest.raises(ScenarioError, match=r"effects.noise_white_std must be a finite number.*got"):
         validate_scenario({"effects": {"noise_white_std": "1um"}})
-    with pytest.raises(ScenarioError, match="kf_gain must be 3 factors"):
+    with pytest.raises(ScenarioError, match=r"kf_gain must hold one factor per actuator of machine 'flexible_beam' \(3"):
         validate_scenario({"effects": {"kf_gain": [1.0, 1.0]}})
     with pytest.raises(ScenarioError, match="effects.delay must be true or false"):
         validate_scenario({"effects": {"delay": 2}})

@@ -6,7 +6,7 @@ import io
 import numpy as np
 import pytest
 
-from hil.model.beam import BeamParameters
+from hil.models.flexible_beam.beam_mjcf import BeamParameters
 from hil.campaign.setup import build
 from hil.campaign.scenario import ScenarioError, resolve_scenario, validate_scenario
 from hil.sweep import SweepSpecError, load_spec, parse_spec
