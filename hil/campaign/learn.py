@@ -345,6 +345,7 @@ def run_campaign(
     CampaignError
         The run folder became unwritable during the run (the summary updated if it can be).
     """
+    early: Setup | None = None
     if resume:
         if run_dir is None:
             raise CampaignError("resume needs the run folder; got run_dir=None")
@@ -353,6 +354,7 @@ def run_campaign(
             raise CampaignError(f"run folder to resume must contain scenario.json; got {str(run_dir)!r}")
     else:
         scenario = preflight({} if scenario is None else scenario, plant)  # refusals before anything is written
+        early = build(scenario, plant=plant, plant_secret=plant_secret)  # e.g. a learning problem it cannot solve
         rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
     try:
         rf.lock()
@@ -360,7 +362,7 @@ def run_campaign(
         raise CampaignError(str(exc)) from None
     try:
         sc, done = _open_folder(rf, scenario, resume, trials)
-        setup = build(sc, plant=plant, plant_secret=plant_secret)
+        setup = early if early is not None else build(sc, plant=plant, plant_secret=plant_secret)
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))

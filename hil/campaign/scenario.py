@@ -696,6 +696,8 @@ def _machine_defaults(mach: Any) -> dict[str, Any]:
     res = [s.resolution for s in mach.sensors if s.resolution is not None]
     if res:
         out["sensor.quantization"] = float(min(res))
+    if "structure" in mach.feedforward:  # the machine's default fixed structure ([feedforward] structure)
+        out["structure"] = mach.feedforward["structure"]
     return out
 
 

@@ -35,7 +35,7 @@ from hil.model.conditions import MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION
 from hil.loop.emulator import BeamEmulator
 from hil.loop.trial import EmulatorTrial
 from hil.plant.io import SensorModel
-from hil.campaign.scenario import Scenario, parse_scenario
+from hil.campaign.scenario import Scenario, ScenarioError, parse_scenario
 
 __all__ = ["Setup", "build", "preflight", "TrialSetup", "default_reference", "nominal_theta", "make_structure", "trial_summary",
            "run_default_trial", "TRIAL_DURATION", "MOTION_START"]
@@ -286,7 +286,16 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
     problem = LearningProblem(Psi=trial.Psi, G_d=None if cached else machine_design_model(mach, trial.emulator.Ts),
                               K=trial.feedback.K, SG=cached.learning_model if cached else None, W_e=w["W_e"], W_ff=w["W_ff"], W_dff=w["W_dff"],
                               names=trial.structure.names, theta0=theta0, on_violation="raise")
-    learner, x0 = LEARNERS.create(sc.learner, problem)
+    from sdff.ilc import ConvergenceError
+
+    try:
+        learner, x0 = LEARNERS.create(sc.learner, problem)
+    except ConvergenceError as exc:  # e.g. two axes on the same profile: their cross terms are not identifiable
+        why = next((ln.strip() for ln in str(exc).splitlines() if "VIOLATED" in ln), str(exc).splitlines()[0])
+        raise ScenarioError(f"structure {sc.structure!r} cannot be learned on this reference of machine "
+                            f"{mach.name!r}: {why}; when several axes follow the same profile, their cross terms "
+                            "cannot be told apart: use structure = 'diagonal' or give the axes different moves",
+                            "structure") from None
     return Setup(scenario=sc, machine=mach, trial=trial, learner=learner, theta0=x0, plant=plant,
                  plant_secret=plant_secret)
 

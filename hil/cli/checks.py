@@ -57,6 +57,8 @@ def translate(exc: Exception) -> UserError | None:
         ``None`` for anything that is not a user's mistake (a bug keeps its traceback).
     """
     classes = [(_loaded("hil.campaign.scenario", "ScenarioError"), BadInput),
+               (_loaded("hil.model.machine", "MachineError"), BadInput),
+               (_loaded("hil.plant.effects", "EffectsError"), BadInput),
                (_loaded("hil.campaign.runfolder", "RunFolderCorrupt"), RunFolderProblem),
                (_loaded("hil.campaign.runfolder", "RunFolderLocked"), RunFolderProblem),
                (_loaded("hil.campaign.learn", "CampaignError"), RunFolderProblem)]

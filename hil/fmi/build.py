@@ -166,7 +166,7 @@ def build_fmu(out: str | os.PathLike, *, machine: Any = None, profile: str = "id
         ``out`` exists and ``force`` is false.
     """
     from hil.model.machine import load_machine
-    from hil.plant.effects import PROFILES
+    from hil.plant.effects import PROFILES, machine_effects
 
     p = _check_out(out, force)
     if profile not in PROFILES:
@@ -175,6 +175,8 @@ def build_fmu(out: str | os.PathLike, *, machine: Any = None, profile: str = "id
     if mach.folder is None:
         raise ValueError(f"machine must have a machine folder to put into the FMU; got machine {mach.name!r} "
                          "built in code")
+    mach.check_mjcf()
+    machine_effects(mach, profile)  # a profile the machine cannot take is refused here, not in the FMU
     defaults = parameter_defaults(mach, profile)
     table = variable_table(mach, defaults)
     config = {"format": 1, "model_name": _model_name(mach.name), "machine": MACHINE_DIR, "defaults": defaults,

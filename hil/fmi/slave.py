@@ -304,13 +304,13 @@ class MachineSlave(Fmi2Slave):
 
     def _build_core(self) -> Any:
         from hil.plant.core import PlantCore
-        from hil.plant.effects import profile_effects
+        from hil.plant.effects import machine_effects
         from hil.plant.io import SensorModel
 
         p = self.parameter
         profile = str(p("profile"))
         try:
-            effects = profile_effects(profile)
+            effects = machine_effects(self.machine, profile)
             sensor = SensorModel(resolution=float(p("quantization")), noise_std=float(p("noise")),
                                  delay_ticks=int(p("delay")), seed=int(p("seed")))
             if int(p("trial")) < 0:

@@ -113,7 +113,7 @@ def test_the_key_depends_on_machine_design_and_versions(monkeypatch):
     with pytest.raises(ValueError, match="Ts"):
         dc.design_key(None, -1.0)
     with pytest.raises(TypeError, match="machine must be a hil.model.machine.Machine"):
-        dc.design_key({"density": 1.0}, TS)
+        dc.design_key(3.0, TS)  # neither a Machine nor parameters of its builder (a mapping of fields is: a build)
 
 
 def _damage_truncate(p):
