@@ -309,6 +309,7 @@ def run_campaign(
     sinks: Sequence[CampaignSink] = (),
     trials: int | None = None,
     plant_secret: bytes | None = None,
+    reference: Any = None,
 ) -> dict[str, Any]:
     """Run (or resume) an ILC campaign and return its summary.
 
@@ -336,6 +337,11 @@ def run_campaign(
         is updated).
     plant_secret : bytes, optional
         The served plant's shared secret (:func:`hil.net.secret.read_secret_file`).
+    reference : sdff.trajectory.Reference, optional
+        A caller's own reference on the machine's axes (arrays through
+        :func:`hil.campaign.reference.sampled_reference`), checked before anything is written; it is
+        not stored in the run folder: a resume must pass it again (a file reference, the scenario's
+        ``reference.file``, is resumed from the scenario).
 
     Raises
     ------
@@ -354,7 +360,8 @@ def run_campaign(
             raise CampaignError(f"run folder to resume must contain scenario.json; got {str(run_dir)!r}")
     else:
         scenario = preflight({} if scenario is None else scenario, plant)  # refusals before anything is written
-        early = build(scenario, plant=plant, plant_secret=plant_secret)  # e.g. a learning problem it cannot solve
+        early = build(scenario, plant=plant, plant_secret=plant_secret, reference=reference)  # e.g. a learning
+        # problem it cannot solve: refused before anything is written
         rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
     try:
         rf.lock()
@@ -362,7 +369,7 @@ def run_campaign(
         raise CampaignError(str(exc)) from None
     try:
         sc, done = _open_folder(rf, scenario, resume, trials)
-        setup = early if early is not None else build(sc, plant=plant, plant_secret=plant_secret)
+        setup = early if early is not None else build(sc, plant=plant, plant_secret=plant_secret, reference=reference)
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))

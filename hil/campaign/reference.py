@@ -156,7 +156,7 @@ def sampled_reference(samples: Any, rate_hz: float, axes: Sequence[str], *, cont
         raise ReferenceError(f"{key} must hold 6 to {MAX_REFERENCE_SAMPLES} samples per axis; got {x.shape[0]}", key)
     if not np.isfinite(x).all():
         bad = np.argwhere(~np.isfinite(x))[0]
-        raise ReferenceError(f"{key} must be finite; got {x[bad[0], bad[1]]!r} at sample {bad[0]} of axis "
+        raise ReferenceError(f"{key} must be finite; got {float(x[bad[0], bad[1]])!r} at sample {bad[0]} of axis "
                              f"{axes[bad[1]]!r}", key)
     fs = float(rate_hz)
     ratio = fs * control_ts
@@ -165,7 +165,7 @@ def sampled_reference(samples: Any, rate_hz: float, axes: Sequence[str], *, cont
                              f"multiple of it; got {rate_hz!r} Hz", key)
     if np.any(x[0] != 0.0):
         j = int(np.flatnonzero(x[0] != 0.0)[0])
-        raise ReferenceError(f"{key} must start at rest at 0 (the machine starts there); got {x[0, j]!r} on axis "
+        raise ReferenceError(f"{key} must start at rest at 0 (the machine starts there); got {float(x[0, j])!r} on axis "
                              f"{axes[j]!r} at t = 0", key)
     return Reference([SampledTrajectory(x[:, j], fs) for j in range(x.shape[1])], names=tuple(axes))
 
@@ -195,6 +195,8 @@ def read_reference_file(path: str | Path, axes: Sequence[str], *, key: str = "re
             return np.asarray(arr, dtype=float)
         if suffix == ".csv":
             return _read_csv(p, tuple(axes), key)
+    except ReferenceError:
+        raise
     except (OSError, ValueError) as exc:
         raise ReferenceError(f"{key} {str(p)!r} cannot be read: {str(exc).splitlines()[0] if str(exc) else exc}",
                              key) from None

@@ -238,13 +238,28 @@ class Setup:
                               secret=self.plant_secret)
 
 
-def _trial_setup(sc: Scenario) -> TrialSetup:
+def _trial_setup(sc: Scenario, reference: Reference | None = None) -> TrialSetup:
+    from hil.campaign.reference import ReferenceError, check_feasible
+
     ref, sen = sc.reference, sc.sensor
     sensor = SensorModel(resolution=sen.quantization, noise_std=sen.noise, delay_ticks=sen.delay_ticks, seed=sc.seed)
     mach = load_machine(sc.machine, dict(sc.plant_dict) or None)  # None: the folder's committed model
+    if reference is not None:  # a caller's own reference (arrays: hil.campaign.reference.sampled_reference)
+        if tuple(reference.names) != mach.axis_names:
+            raise ScenarioError(f"reference must have the machine's axes {list(mach.axis_names)}; got "
+                                f"{list(reference.names)}", "reference")
+        n = int(round(ref.duration / mach.control_ts))
+        if reference.t_end > n * mach.control_ts:
+            raise ScenarioError(f"reference.duration must cover the reference, which ends at {reference.t_end:.4g} s; "
+                                f"got reference.duration={ref.duration!r}", "reference.duration")
+        try:
+            check_feasible(mach, reference, n * mach.control_ts, key="reference")
+        except ReferenceError as exc:
+            raise ScenarioError(str(exc), exc.key) from None
     return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor,
                             duration=ref.duration, t_start=ref.t_start, order=ref.order, profile=sc.profile,
-                            effects=sc.effects_dict, machine=mach, design_cache=True, reference=ref.build(mach))
+                            effects=sc.effects_dict, machine=mach, design_cache=True,
+                            reference=reference if reference is not None else ref.build(mach))
 
 
 def preflight(scenario: Scenario | Mapping[str, Any], plant: str | None = None) -> Scenario:
@@ -259,7 +274,7 @@ def preflight(scenario: Scenario | Mapping[str, Any], plant: str | None = None) 
 
 
 def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
-          plant_secret: bytes | None = None) -> Setup:
+          plant_secret: bytes | None = None, reference: Reference | None = None) -> Setup:
     """Build a campaign's set-up from its scenario (module docstring).
 
     The learner is built by its registered factory from the diagonal rigid-body model G_d in
@@ -274,11 +289,15 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
         The port's address (``None``: the in-process plant core).
     plant_secret : bytes, optional
         The served plant's shared secret.
+    reference : sdff.trajectory.Reference, optional
+        A caller's own reference on the machine's axes (e.g. arrays through
+        :func:`hil.campaign.reference.sampled_reference`), checked like the scenario's
+        (duration, stroke, current); replaces the scenario's ``[reference]`` moves.
     """
     from hil.linear.control_design import machine_design_model
 
     sc = parse_scenario(scenario)
-    trial = _trial_setup(sc)
+    trial = _trial_setup(sc, reference)
     mach = trial.emulator.machine
     theta0 = nominal_theta(trial.structure, mach) if sc.initial == "model" else np.zeros(trial.structure.n_theta)
     w = sc.weights.lists()
