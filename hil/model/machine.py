@@ -281,7 +281,19 @@ class Machine:
         """The machine's continuous linear model (``control.StateSpace``), from ``linear_model``."""
         if not self.linear_model:
             raise MachineError(f"machine {self.name!r} names no linear_model in its machine.toml")
-        return _load_callable(self, self.linear_model)(self)
+        sys = _load_callable(self, self.linear_model)(self)
+        import control
+
+        if isinstance(sys, control.TransferFunction):  # a transfer function is accepted: its state-space form
+            sys = control.ss(sys)
+        if not isinstance(sys, control.StateSpace):
+            raise MachineError(f"machine {self.name!r}: linear_model {self.linear_model!r} must return a "
+                               f"control.StateSpace (or TransferFunction); got {type(sys).__name__}")
+        if (sys.ninputs, sys.noutputs) != (self.n_axes, self.n_axes):
+            raise MachineError(f"machine {self.name!r}: linear_model {self.linear_model!r} must map the {self.n_axes} "
+                               f"decoupled inputs to the {self.n_axes} axes; got {sys.ninputs} inputs, "
+                               f"{sys.noutputs} outputs")
+        return sys
 
     def with_changes(self, **changes: Any) -> "Machine":
         """A copy with some fields replaced (checked again)."""

@@ -1,0 +1,116 @@
+"""A user's mistakes in a machine folder (issue 33 in the machine core): one line naming the file and the key,
+exit 2, nothing written; and the beam read like any machine (issue 29)."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from click.testing import CliRunner
+
+from hil.cli.main import main as hil_main
+from hil.model.machine import MachineError, load_machine
+from support import ROOT
+
+XY = ROOT / "tests" / "machines" / "xy_stage"
+
+
+def _folder(tmp_path, edit):
+    folder = tmp_path / "m"
+    shutil.copytree(XY, folder)
+    edit(folder)
+    return folder
+
+
+def _toml(old: str, new: str):
+    def edit(folder):
+        p = folder / "machine.toml"
+        text = p.read_text()
+        assert old in text
+        p.write_text(text.replace(old, new, 1))
+    return edit
+
+
+def _append_bytes(data: bytes):
+    def edit(folder):
+        with open(folder / "machine.toml", "ab") as fh:
+            fh.write(data)
+    return edit
+
+
+MISTAKES = [
+    (_toml("tick_hz = 4000", 'tick_hz = "fast"'), r"machine.toml: tick_hz must be a positive number \(Hz\); got "
+                                                   r"tick_hz = 'fast'"),
+    (_toml("tick_hz = 4000", "tick_hz = 0"), r"machine.toml: tick_hz must be a positive number \(Hz\); got tick_hz = 0"),
+    (_toml("control_hz = 1000", "control_hz = -5"), r"control_hz must be a positive number \(Hz\); got control_hz = -5"),
+    (_toml("stroke = 0.1 ", "stroke = true "), r"stroke must be a positive number \(m\); got stroke = True"),
+    (_toml('force_constant = 20.0   # N/A', 'force_constant = "20"'), r"force_constant must be a positive number "
+                                                                      r"\(actuators.Fx, N per A\); got "),
+    (_toml('T_u = [[1.0, 0.0], [0.0, 1.0]]\n', 'T_u = [[1.0, 0.0], [0.0, 1.0]]\nsensors = ["enc_z"]\n'),
+     r"decoupling.sensors must name sensors of the machine \['enc_x', 'enc_y'\]; got \['enc_z'\]"),
+    (lambda f: (_toml('[realism]', '[spare]')(f), _toml('name = "xy_stage"', 'realism = 3\nname = "xy_stage"')(f)),
+     r"realism must be a table; got realism = 3"),
+    (_append_bytes(b"\n# caf\xe9\n"), r"machine.toml must be UTF-8 text; got byte 0xe9 at offset \d+ \(line \d+\)"),
+    (_append_bytes(b"\ndeep = " + b"[" * 4000 + b"]" * 4000 + b"\n"), r"machine.toml: its arrays or inline tables "
+                                                                      r"are nested too deeply to parse"),
+    (_append_bytes(b"\ntick_hz = \n"), r"machine.toml: not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("edit, match", MISTAKES)
+def test_a_broken_machine_toml_is_one_line_naming_file_and_key(tmp_path, edit, match):
+    folder = _folder(tmp_path, edit)
+    with pytest.raises(MachineError, match=match) as e:
+        load_machine(folder)
+    assert str(folder / "machine.toml") in str(e.value) and "\n" not in str(e.value)
+    run = tmp_path / "run"
+    res = CliRunner().invoke(hil_main, ["campaign", "--machine", str(folder), "--trials", "2", "--no-figures",
+                                        "--out", str(run)])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1 and not run.exists(), res.output
+    res = CliRunner().invoke(hil_main, ["validate", "--machine", str(folder)])
+    assert res.exit_code == 2 and res.stderr.strip().count("\n") == 0 and "machine.toml" in res.stderr, res.output
+
+
+def test_a_machine_folder_without_its_mjcf_is_refused_before_anything_is_written(tmp_path):
+    folder = _folder(tmp_path, lambda f: (f / "xy_stage.xml").unlink())
+    load_machine(folder)  # the description reads (an FMU-only plant needs no MJCF) ...
+    with pytest.raises(MachineError, match=r"mjcf must name the MJCF file of the machine folder; got mjcf = "
+                                           r"'xy_stage.xml', and .*xy_stage.xml is not a file"):
+        load_machine(folder).load_mujoco()  # ... but compiling it does not
+    run = tmp_path / "run"
+    res = CliRunner().invoke(hil_main, ["campaign", "--machine", str(folder), "--trials", "2", "--no-figures",
+                                        "--out", str(run)])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1 and "xy_stage.xml is not a file" in res.stderr
+    assert not run.exists()
+    res = CliRunner().invoke(hil_main, ["validate", "--machine", str(folder)])
+    assert res.exit_code == 2 and res.stderr.strip().splitlines()[-1].startswith("Error: ")
+    assert "xy_stage.xml is not a file" in res.stderr
+    out = tmp_path / "x.fmu"
+    res = CliRunner().invoke(hil_main, ["fmu", "export", "--machine", str(folder), "--out", str(out)])
+    assert res.exit_code == 2 and not out.exists()
+
+
+def test_the_beam_is_read_from_its_folder_like_any_machine():
+    beam = load_machine(None)
+    assert beam.builder == "hil.models.flexible_beam.beam_mjcf:machine_from_parameters"
+    assert set(beam.parameters) >= {"coil_mass", "youngs_modulus"} and beam.parameters["coil_mass"]["length"] == 3
+    assert beam.feedback["rigid_body"][0] > 0 and len(beam.feedback["stiffness"]) == beam.n_axes  # from its build
+    built = load_machine(None, {"coil_mass": [0.02, 0.02, 0.02]})
+    assert built.params.coil_mass == (0.02, 0.02, 0.02) and built.feedback["rigid_body"][0] > beam.feedback[
+        "rigid_body"][0]
+    import hil.model.beam as shim
+
+    from hil.models.flexible_beam import beam_mjcf
+
+    assert shim.BeamParameters is beam_mjcf.BeamParameters  # older imports still work
+
+
+def test_the_plant_keys_and_their_ranges_come_from_the_machine():
+    from hil.campaign.scenario import ScenarioError, plant_ranges, resolve
+
+    assert plant_ranges(None)["youngs_modulus"] == (5e10, 4e11, 0) and plant_ranges("h_gantry") == {}
+    with pytest.raises(ScenarioError, match=r"plant.youngs_modulus must be a finite number >= 5e\+10"):
+        resolve(None, {"plant.youngs_modulus": 1.0})
+    with pytest.raises(ScenarioError, match=r"unknown scenario key 'plant.x_c'"):
+        resolve(None, {"plant.x_c": 0.01})
+    assert dict(resolve(None, {"machine": "h_gantry", "plant.x_c": 0.05}).plant) == {"x_c": 0.05}
