@@ -55,19 +55,26 @@ _PROBE_FIELDS = ("actuator_x_offset", "sensor_x_offset", "mimo_sensors")
 
 
 def _open_plant_table() -> None:
-    """Let the probe's extra BeamParameters fields through the scenario's [plant] check."""
+    """Let the probe's extra BeamParameters fields through the scenario's [plant] check (the beam's
+    ``[parameters]`` table, opened in this process only)."""
+    from hil.model.machine import load_machine
+
+    table = load_machine(None).parameters  # the cached description's dict: every build shares it
+    for k in _PROBE_FIELDS:
+        table.setdefault(k, {"low": -0.01, "high": 0.01, "length": 0, "unit": ""})
     orig = scen._plant
 
-    def _plant(plant: dict) -> dict:
-        extra = {k: plant[k] for k in _PROBE_FIELDS if k in plant}
-        out = orig({k: v for k, v in plant.items() if k not in _PROBE_FIELDS})
-        if "mimo_sensors" in extra:
-            extra["mimo_sensors"] = [int(i) for i in extra["mimo_sensors"]]
-        return {**out, **extra}
+    def _plant(flat: dict, ranges: dict) -> tuple:
+        extra = {k: v for k, v in flat.items() if k[len("plant."):] in _PROBE_FIELDS}
+        out = orig({k: v for k, v in flat.items() if k not in extra}, ranges)
+        more = []
+        for k, v in extra.items():
+            name = k[len("plant."):]
+            v = [int(i) for i in v] if name == "mimo_sensors" else v
+            more.append((name, tuple(v) if isinstance(v, list) else v))
+        return tuple(out) + tuple(more)
 
     scen._plant = _plant
-    for k in _PROBE_FIELDS:
-        scen.PLANT_RANGES.setdefault(k, (-0.01, 0.01, 0))
 
 
 def _campaign(overrides: dict, root: Path, tag: str) -> list[dict]:

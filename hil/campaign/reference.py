@@ -30,7 +30,7 @@ import numpy as np
 
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
 
-__all__ = ["ReferenceError", "BOUND_NAMES", "SampledTrajectory", "point_to_point_reference", "sampled_reference",
+__all__ = ["ReferenceError", "BOUND_NAMES", "SampledTrajectory", "default_moves", "point_to_point_reference", "sampled_reference",
            "read_reference_file", "check_feasible", "MAX_REFERENCE_SAMPLES"]
 
 #: The bounds of a point-to-point profile, in order (order n uses the first n).
@@ -52,6 +52,31 @@ class ReferenceError(ValueError):
     def __init__(self, message: str, key: str | None = None) -> None:
         super().__init__(message)
         self.key = key
+
+
+def default_moves(machine: Any) -> list[dict[str, float]]:
+    """The machine's default moves, one per axis, from the ``[reference]`` table of its ``machine.toml``.
+
+    ``distance`` is one number (the first axis; the others at rest) or one per axis; a bound is one
+    number for every axis or one per axis; a ``[reference.AXIS]`` table sets one axis by name. The
+    scenario's ``[reference]`` table reads the same way (:mod:`hil.campaign.scenario`).
+    """
+    n, tab = machine.n_axes, machine.reference
+    moves: list[dict[str, float]] = [{} for _ in range(n)]
+    for k in ("distance", *BOUND_NAMES):
+        v = tab.get(k)
+        if v is None:
+            continue
+        vals = list(v) if isinstance(v, (list, tuple)) else ([v] + [0.0] * (n - 1) if k == "distance" else [v] * n)
+        if len(vals) != n:
+            raise ValueError(f"machine {machine.name!r}: reference.{k} must be one number or {n} (one per axis); "
+                             f"got {v!r}")
+        for i, x in enumerate(vals):
+            moves[i][k] = float(x)
+    for i, a in enumerate(machine.axis_names):
+        for k, x in (tab.get(a) or {}).items():
+            moves[i][k] = float(x)
+    return moves
 
 
 def point_to_point_reference(axes: Sequence[str], moves: Sequence[Mapping[str, float]], *, t_start: float,

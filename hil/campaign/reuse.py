@@ -72,8 +72,8 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
         The campaign whose final theta to use.
     reference : dict, optional
         Reference keys to change (those of a scenario's ``[reference]`` table:
-        ``distance``, ``v_max``, ..., ``order``, ``rz_distance``, ``t_start``,
-        ``duration``); the rest are the campaign's.
+        ``distance``, ``v_max``, ..., ``order``, ``t_start``, ``duration``, ``file``, and the old
+        ``rz_distance``); the rest are the campaign's.
     out : path, optional
         Run folder for the trial (default a new ``runs/<time>_<random>_trial``).
     sensor : dict, optional
@@ -96,7 +96,7 @@ def run_with_theta(run_dir: str | Path, reference: dict[str, Any] | None = None,
     theta, scenario, source = final_theta(run_dir)
     sc = copy.deepcopy(scenario)
     for key, val in (reference or {}).items():
-        if key not in sc["reference"]:
+        if key not in sc["reference"] and key != "rz_distance":  # rz_distance: the old spelling, still read
             raise ScenarioError(f"unknown reference key {key!r}; expected one of {sorted(sc['reference'])}")
         sc["reference"][key] = val
     for key, val in (sensor or {}).items():

@@ -28,7 +28,7 @@ from sdff.metrics import rms_per_axis
 from sdff.structure import FeedforwardStructure
 from sdff.trajectory import Reference
 
-from hil.campaign.reference import BOUND_NAMES, point_to_point_reference
+from hil.campaign.reference import BOUND_NAMES, default_moves, point_to_point_reference
 from hil.linear.control_design import machine_feedback, rigid_body_data
 from hil.model.machine import Machine, load_machine
 from hil.model.conditions import MOTION_START, REFERENCE_BOUNDS, TRIAL_DURATION
@@ -144,9 +144,9 @@ class TrialSetup:
         duration = check_positive("duration", dflt.get("duration", TRIAL_DURATION) if duration is None else duration)
         t_start = dflt.get("t_start", MOTION_START) if t_start is None else t_start
         emu = BeamEmulator(machine=mach, sensor=sensor, effects=machine_effects(mach, profile, effects))
-        if reference is None:
-            if bounds is None:
-                bounds = {k: v for k, v in dflt.items() if k in REFERENCE_BOUNDS}
+        if reference is None and bounds is None and not rz_distance:  # the machine's own default moves
+            reference = point_to_point_reference(mach.axis_names, default_moves(mach), t_start=t_start, order=order)
+        elif reference is None:
             reference = default_reference(bounds, t_start=t_start, order=order, rz_distance=rz_distance,
                                           axes=mach.axis_names)
         elif tuple(reference.names) != mach.axis_names:
