@@ -591,8 +591,8 @@ class PlantCore:
             app[r + t] = sp
             spa = np.array(sp)
             if floor is not None:
-                for c, dc in self._floor_dir:
-                    xfrc[:, c] = mass * (-floor[r + t] * dc) if dc != 1.0 else mass * -floor[r + t]
+                for comp, dc in self._floor_dir:  # (not ``c``: that is the force-stroke curvature)
+                    xfrc[:, comp] = mass * (-floor[r + t] * dc) if dc != 1.0 else mass * -floor[r + t]
             for _ in range(ss):
                 if amp:
                     dev = ia - spa

@@ -89,3 +89,25 @@ def test_the_floor_acts_along_the_machines_own_direction():
     core.hold([0.0, 0.0], 4000)
     raw = core.record()["raw"]
     assert np.abs(raw[:, 1]).max() > 1e-9 and np.abs(raw[:, 0]).max() < 1e-12
+
+
+def test_the_floor_and_the_drive_superpose_on_a_linear_machine():
+    """The floor's load and the motors' force add on the XY stage (linear guides, no force-stroke curve): a
+    regression test for a floor loop that once changed the force constant."""
+    from hil.plant.core import PlantCore
+    from hil.plant.io import SensorModel
+
+    m = load_machine(XY)
+
+    def run(switches, cmd):
+        core = PlantCore(machine=m, sensor=SensorModel(resolution=0.0), effects=machine_effects(m, "ideal", switches))
+        core.start(0, capacity=4000)
+        core.hold(cmd, 4000)
+        return core.record()["raw"]
+
+    cmd, zero = [2.0, 3.0], [0.0, 0.0]  # about 0.1 m in a second: the stroke trips only past 0.1 m
+    both = run({"floor": True, "amplifier": True}, cmd)
+    only_floor, only_drive = run({"floor": True, "amplifier": True}, zero), run({"amplifier": True}, cmd)
+    scale = np.abs(only_drive).max()
+    assert scale > 1e-3
+    np.testing.assert_allclose(both - only_floor, only_drive, rtol=0, atol=1e-12 * scale)
