@@ -16,7 +16,7 @@ Two kinds of reference (the scenario's ``[reference]`` table, :mod:`hil.campaign
 (the MIMO sensors' readings of a rigid move, ``pinv(T_y) r``, against the machine's
 ``stroke``) and the current the rigid-body model needs (``T_u (M r'' + C r' + K r)`` per
 MIMO actuator divided by its force constant, against ``current_limit``; M, C, K of
-:func:`hil.linear.control_design.rigid_body_data`). It raises :class:`ReferenceError`, one
+:func:`hil.linear.control_design.rigid_body_data`). It raises :class:`BadReference`, one
 line naming the key, the axis, the time and the margin.
 """
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
 
-__all__ = ["ReferenceError", "BOUND_NAMES", "SampledTrajectory", "default_moves", "point_to_point_reference", "sampled_reference",
+__all__ = ["BadReference", "BOUND_NAMES", "SampledTrajectory", "default_moves", "point_to_point_reference", "sampled_reference",
            "read_reference_file", "check_feasible", "MAX_REFERENCE_SAMPLES"]
 
 #: The bounds of a point-to-point profile, in order (order n uses the first n).
@@ -39,7 +39,7 @@ BOUND_NAMES: tuple[str, ...] = ("v_max", "a_max", "j_max", "s_max")
 MAX_REFERENCE_SAMPLES: int = 60_000_000
 
 
-class ReferenceError(ValueError):
+class BadReference(ValueError):
     """A reference the machine cannot follow, or a reference file that cannot be read (one line).
 
     Parameters
@@ -167,7 +167,7 @@ def sampled_reference(samples: Any, rate_hz: float, axes: Sequence[str], *, cont
 
     Raises
     ------
-    ReferenceError
+    BadReference
         Wrong shape, non-finite values, a rate below the control rate or not a whole multiple of
         it, or a first row that is not at rest at 0.
     """
@@ -175,22 +175,22 @@ def sampled_reference(samples: Any, rate_hz: float, axes: Sequence[str], *, cont
     if x.ndim == 1 and len(axes) == 1:
         x = x[:, None]
     if x.ndim != 2 or x.shape[1] != len(axes):
-        raise ReferenceError(f"{key} must hold one column per axis {tuple(axes)}; got an array of shape {x.shape}",
+        raise BadReference(f"{key} must hold one column per axis {tuple(axes)}; got an array of shape {x.shape}",
                              key)
     if x.shape[0] < 6 or x.shape[0] > MAX_REFERENCE_SAMPLES:
-        raise ReferenceError(f"{key} must hold 6 to {MAX_REFERENCE_SAMPLES} samples per axis; got {x.shape[0]}", key)
+        raise BadReference(f"{key} must hold 6 to {MAX_REFERENCE_SAMPLES} samples per axis; got {x.shape[0]}", key)
     if not np.isfinite(x).all():
         bad = np.argwhere(~np.isfinite(x))[0]
-        raise ReferenceError(f"{key} must be finite; got {float(x[bad[0], bad[1]])!r} at sample {bad[0]} of axis "
+        raise BadReference(f"{key} must be finite; got {float(x[bad[0], bad[1]])!r} at sample {bad[0]} of axis "
                              f"{axes[bad[1]]!r}", key)
     fs = float(rate_hz)
     ratio = fs * control_ts
     if not (math.isfinite(fs) and fs > 0 and ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio):
-        raise ReferenceError(f"{key}'s sample rate must be the control rate {1 / control_ts:g} Hz or a whole "
+        raise BadReference(f"{key}'s sample rate must be the control rate {1 / control_ts:g} Hz or a whole "
                              f"multiple of it; got {rate_hz!r} Hz", key)
     if np.any(x[0] != 0.0):
         j = int(np.flatnonzero(x[0] != 0.0)[0])
-        raise ReferenceError(f"{key} must start at rest at 0 (the machine starts there); got {float(x[0, j])!r} on axis "
+        raise BadReference(f"{key} must start at rest at 0 (the machine starts there); got {float(x[0, j])!r} on axis "
                              f"{axes[j]!r} at t = 0", key)
     return Reference([SampledTrajectory(x[:, j], fs) for j in range(x.shape[1])], names=tuple(axes))
 
@@ -203,14 +203,14 @@ def read_reference_file(path: str | Path, axes: Sequence[str], *, key: str = "re
 
     Raises
     ------
-    ReferenceError
+    BadReference
         The file is missing, of another kind, unreadable or not numeric (one line naming it).
     """
     p = Path(path)
     if not p.is_file():
-        raise ReferenceError(f"{key} must be a .csv or .npy file; got {str(p)!r} (no such file)", key)
+        raise BadReference(f"{key} must be a .csv or .npy file; got {str(p)!r} (no such file)", key)
     if p.stat().st_size > 16 * MAX_REFERENCE_SAMPLES:
-        raise ReferenceError(f"{key} {str(p)!r} is larger than {16 * MAX_REFERENCE_SAMPLES} bytes", key)
+        raise BadReference(f"{key} {str(p)!r} is larger than {16 * MAX_REFERENCE_SAMPLES} bytes", key)
     suffix = p.suffix.lower()
     try:
         if suffix == ".npy":
@@ -220,12 +220,12 @@ def read_reference_file(path: str | Path, axes: Sequence[str], *, key: str = "re
             return np.asarray(arr, dtype=float)
         if suffix == ".csv":
             return _read_csv(p, tuple(axes), key)
-    except ReferenceError:
+    except BadReference:
         raise
     except (OSError, ValueError) as exc:
-        raise ReferenceError(f"{key} {str(p)!r} cannot be read: {str(exc).splitlines()[0] if str(exc) else exc}",
+        raise BadReference(f"{key} {str(p)!r} cannot be read: {str(exc).splitlines()[0] if str(exc) else exc}",
                              key) from None
-    raise ReferenceError(f"{key} must be a .csv or .npy file; got {str(p)!r}", key)
+    raise BadReference(f"{key} must be a .csv or .npy file; got {str(p)!r}", key)
 
 
 def _read_csv(p: Path, axes: tuple[str, ...], key: str) -> np.ndarray:
@@ -239,7 +239,7 @@ def _read_csv(p: Path, axes: tuple[str, ...], key: str) -> np.ndarray:
     except ValueError:
         missing = [a for a in axes if a not in head]
         if missing:
-            raise ReferenceError(f"{key} {str(p)!r}: its header {head} must name every axis {list(axes)}; "
+            raise BadReference(f"{key} {str(p)!r}: its header {head} must name every axis {list(axes)}; "
                                  f"missing {missing}", key) from None
         order = [head.index(a) for a in axes]
         lines = lines[1:]
@@ -269,7 +269,7 @@ def check_feasible(machine: Any, reference: Reference, duration: float, *, key: 
 
     Raises
     ------
-    ReferenceError
+    BadReference
         The move takes a sensor beyond the stroke, or needs more current than the limit.
     """
     from hil.linear.control_design import rigid_body_data
@@ -282,7 +282,7 @@ def check_feasible(machine: Any, reference: Reference, duration: float, *, key: 
     if peak[j] > machine.stroke:
         k = int(np.argmax(np.abs(s[:, j])))
         sensor = machine.sensors[machine.mimo_sensors[j]].name
-        raise ReferenceError(f"{key} must keep every sensor within the machine's stroke {machine.stroke:g} m; the "
+        raise BadReference(f"{key} must keep every sensor within the machine's stroke {machine.stroke:g} m; the "
                              f"move takes sensor {sensor!r} to {s[k, j]:.4g} m at t = {t[k]:.4g} s "
                              f"({peak[j] / machine.stroke:.3g}x the stroke)", key)
     try:
@@ -299,7 +299,7 @@ def check_feasible(machine: Any, reference: Reference, duration: float, *, key: 
     if ipk[a] > machine.current_limit:
         k = int(np.argmax(np.abs(cur[:, a])))
         act = machine.actuators[machine.mimo_actuators[a]].name
-        raise ReferenceError(f"{key} must need at most the machine's current limit {machine.current_limit:g} A "
+        raise BadReference(f"{key} must need at most the machine's current limit {machine.current_limit:g} A "
                              f"through its rigid-body model; the move needs {cur[k, a]:.4g} A on actuator {act!r} "
                              f"at t = {t[k]:.4g} s ({ipk[a] / machine.current_limit:.3g}x the limit): lower the "
                              "acceleration bound or the distance", key)

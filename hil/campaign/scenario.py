@@ -641,12 +641,12 @@ def _check_lifted(learner: str, w: Weights) -> None:
 def _check_motion_fits(ref: ReferenceSpec, mach: Any) -> None:
     """The reference of ``ref`` must be computable, end within the trial (on the machine's own control
     period) and be feasible: stroke and current (:func:`hil.campaign.reference.check_feasible`)."""
-    from hil.campaign.reference import ReferenceError, check_feasible
+    from hil.campaign.reference import BadReference, check_feasible
     from hil.model.conditions import MAX_TRIAL_DURATION
 
     try:
         reference = ref.build(mach)
-    except ReferenceError as exc:
+    except BadReference as exc:
         raise ScenarioError(str(exc), exc.key) from None
     except (ArithmeticError, ValueError, RuntimeError) as exc:
         order = ref.order
@@ -660,7 +660,7 @@ def _check_motion_fits(ref: ReferenceSpec, mach: Any) -> None:
     horizon = min(max(n * Ts, t_end if math.isfinite(t_end) else 0.0), MAX_TRIAL_DURATION)
     try:  # the stroke and current first: a move too far is refused as such, whatever its duration
         check_feasible(mach, reference, horizon, key="reference.file" if ref.file else "reference.distance")
-    except ReferenceError as exc:
+    except BadReference as exc:
         raise ScenarioError(str(exc), exc.key) from None
     if not (math.isfinite(t_end) and t_end <= n * Ts):
         what = "the reference file's samples, which end" if ref.file else "the motion, which ends"

@@ -239,7 +239,7 @@ class Setup:
 
 
 def _trial_setup(sc: Scenario, reference: Reference | None = None) -> TrialSetup:
-    from hil.campaign.reference import ReferenceError, check_feasible
+    from hil.campaign.reference import BadReference, check_feasible
 
     ref, sen = sc.reference, sc.sensor
     sensor = SensorModel(resolution=sen.quantization, noise_std=sen.noise, delay_ticks=sen.delay_ticks, seed=sc.seed)
@@ -254,7 +254,7 @@ def _trial_setup(sc: Scenario, reference: Reference | None = None) -> TrialSetup
                                 f"got reference.duration={ref.duration!r}", "reference.duration")
         try:
             check_feasible(mach, reference, n * mach.control_ts, key="reference")
-        except ReferenceError as exc:
+        except BadReference as exc:
             raise ScenarioError(str(exc), exc.key) from None
     return TrialSetup.build(structure=sc.structure, differentiator=sc.differentiator, sensor=sensor,
                             duration=ref.duration, t_start=ref.t_start, order=ref.order, profile=sc.profile,

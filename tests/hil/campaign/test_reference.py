@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.campaign.reference import (ReferenceError, SampledTrajectory, check_feasible, point_to_point_reference,
+from hil.campaign.reference import (BadReference, SampledTrajectory, check_feasible, point_to_point_reference,
                                     read_reference_file, sampled_reference)
 from hil.campaign.scenario import ScenarioError, parse_scenario, resolve
 from hil.campaign.setup import default_reference
@@ -138,7 +138,7 @@ def test_a_users_reference_from_a_file_or_from_arrays(tmp_path):
     (np.array([[0.0, 0.0]] * 50 + [[np.nan, 0.0]] * 50), 1000.0, r"must be finite; got nan at sample 50 of axis 'x'"),
 ])
 def test_a_users_reference_is_refused_in_one_line(samples, rate, match):
-    with pytest.raises(ReferenceError, match=match):
+    with pytest.raises(BadReference, match=match):
         sampled_reference(samples, rate, ("x", "y"), control_ts=1e-3)
 
 
