@@ -151,6 +151,7 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
         ``feedback`` and the experiment's settings.
     """
     mach = load_machine(machine)
+    mach.check_mjcf()  # a folder without its MJCF: one line, before any progress is printed
     say = progress if progress is not None else (lambda text: None)
     say(f"machine {mach.name}: MuJoCo linearisation, linear model, feedback design")
     emu = BeamEmulator(machine=mach, sensor=SensorModel.ideal())

@@ -83,8 +83,7 @@ def test_a_machine_folder_without_its_mjcf_is_refused_before_anything_is_written
     assert res.exit_code == 2 and res.stderr.count("\n") == 1 and "xy_stage.xml is not a file" in res.stderr
     assert not run.exists()
     res = CliRunner().invoke(hil_main, ["validate", "--machine", str(folder)])
-    assert res.exit_code == 2 and res.stderr.strip().splitlines()[-1].startswith("Error: ")
-    assert "xy_stage.xml is not a file" in res.stderr
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1 and "xy_stage.xml is not a file" in res.stderr
     out = tmp_path / "x.fmu"
     res = CliRunner().invoke(hil_main, ["fmu", "export", "--machine", str(folder), "--out", str(out)])
     assert res.exit_code == 2 and not out.exists()
