@@ -42,7 +42,7 @@ from hil.model.trust import UntrustedMachineCode, check_machine_code
 from hil.campaign.records import layout_from_setup, record_header, trial_entry
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, UnsafePathError, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
-from hil.campaign.setup import Setup, build
+from hil.campaign.setup import Setup, build, preflight
 from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord, make_sink
 
 __all__ = ["CampaignError", "CampaignOutcome", "run_campaign", "learn", "default_run_dir", "trial_arrays",
@@ -300,6 +300,7 @@ def run_campaign(
     trials: int | None = None,
     plant_secret: bytes | None = None,
     trust_machine_code: bool | None = None,
+    reference: Any = None,
 ) -> dict[str, Any]:
     """Run (or resume) an ILC campaign and return its summary.
 
@@ -330,6 +331,11 @@ def run_campaign(
     trust_machine_code : bool, optional
         Resume only: run the Python of the machine folder the run folder's scenario names
         (:mod:`hil.model.trust`); default the process-wide setting (off: refused).
+    reference : sdff.trajectory.Reference, optional
+        A caller's own reference on the machine's axes (arrays through
+        :func:`hil.campaign.reference.sampled_reference`), checked before anything is written; it is
+        not stored in the run folder: a resume must pass it again (a file reference, the scenario's
+        ``reference.file``, is resumed from the scenario).
 
     Raises
     ------
@@ -339,6 +345,7 @@ def run_campaign(
     CampaignError
         The run folder became unwritable during the run (the summary updated if it can be).
     """
+    early: Setup | None = None
     if resume:
         if run_dir is None:
             raise CampaignError("resume needs the run folder; got run_dir=None")
@@ -346,7 +353,9 @@ def run_campaign(
         if not rf.exists():
             raise CampaignError(f"run folder to resume must contain scenario.json; got {str(run_dir)!r}")
     else:
-        scenario = parse_scenario({} if scenario is None else scenario)
+        scenario = preflight({} if scenario is None else scenario, plant)  # refusals before anything is written
+        early = build(scenario, plant=plant, plant_secret=plant_secret, reference=reference)  # e.g. a learning
+        # problem it cannot solve: refused before anything is written
         rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
     try:
         rf.lock()
@@ -354,7 +363,7 @@ def run_campaign(
         raise CampaignError(str(exc)) from None
     try:
         sc, done = _open_folder(rf, scenario, resume, trials, trust_machine_code)
-        setup = build(sc, plant=plant, plant_secret=plant_secret)
+        setup = early if early is not None else build(sc, plant=plant, plant_secret=plant_secret, reference=reference)
         rf.layout = layout_from_setup(setup)  # the trial files are read against the built campaign's shapes
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,

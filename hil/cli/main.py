@@ -774,7 +774,7 @@ def _serve_plant(mach, sensor, stroke, current_limit, max_saturated_ticks, profi
     (exit 2 naming ``--profile`` for effects the machine cannot take)."""
     from hil.loop.emulator import SafetyLimits
     from hil.plant.core import PlantCore
-    from hil.plant.effects import profile_effects
+    from hil.plant.effects import machine_effects
     from hil.plant.io import ActuatorModel
 
     actuator = None  # the machine's amplifier (its own force constant per coil), as a campaign builds it
@@ -785,7 +785,7 @@ def _serve_plant(mach, sensor, stroke, current_limit, max_saturated_ticks, profi
     try:
         return PlantCore(machine=mach, sensor=sensor, actuator=actuator,
                          safety=None if stroke is None else SafetyLimits(stroke=stroke),
-                         effects=profile_effects(profile))
+                         effects=machine_effects(mach, profile))
     except ValueError as exc:  # e.g. a profile whose effects do not fit this machine
         _bad("--profile", f"--profile {profile} cannot be served for machine {mach.name!r}: {exc}")
 

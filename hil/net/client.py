@@ -48,7 +48,6 @@ from sdff._validation import check_int, check_positive
 
 from hil.net import protocol as P
 from hil.net import session as S
-from hil.model.beam import BeamParameters
 from hil.loop.batch import EmulatorRunner
 from hil.loop.ports import PortRecord
 from hil.loop.transports import Transport, register_transport
@@ -760,14 +759,14 @@ def scenario_plant(scenario: Any) -> tuple[SensorModel, dict]:
     """The sensor model and the realism effects (described) a scenario asks of its plant: those a
     served plant must have (the sensor's resolution is the ADC's when the effects set one, as
     in :class:`hil.plant.core.PlantCore`)."""
-    from hil.plant.effects import profile_effects
+    from hil.plant.effects import machine_effects
 
     sc = scenario.to_dict() if hasattr(scenario, "to_dict") else dict(scenario or {})
     sen = sc.get("sensor") or {}
     sensor = SensorModel(resolution=sen.get("quantization", SensorModel.resolution),
                          noise_std=sen.get("noise", SensorModel.noise_std),
                          delay_ticks=sen.get("delay_ticks", SensorModel.delay_ticks), seed=sc.get("seed", 0))
-    fx = profile_effects(sc.get("profile", "ideal"), sc.get("effects") or None)
+    fx = machine_effects(load_machine(sc.get("machine")), sc.get("profile", "ideal"), sc.get("effects") or None)
     if fx.sensor_quantization is not None:
         sensor = dataclasses.replace(sensor, resolution=fx.sensor_quantization)
     return sensor, fx.describe()
@@ -816,7 +815,7 @@ class UdpPlantRunner(EmulatorRunner):
         Controller samples per trial N.
     controller : control.StateSpace, optional
         Discrete feedback, dt = Ts, from the axes' errors to the decoupled inputs.
-    params : Machine or BeamParameters, optional
+    params : Machine or builder parameters, optional
         The machine (default: the one the server serves); its name, channels, tick and
         force constants must be the server's.
     timeout : float
@@ -844,12 +843,10 @@ class UdpPlantRunner(EmulatorRunner):
     """
 
     def __init__(self, address: str, reference: Any, n_samples: int, *, controller: Any = None,
-                 params: Machine | BeamParameters | None = None, timeout: float = 1.0, Ts: float | None = None,
+                 params: Any = None, timeout: float = 1.0, Ts: float | None = None,
                  first_trial_index: int = 0, sensor: SensorModel | None = None,
                  secret: bytes | str | None = None, period_lockstep: bool | None = None,
                  realtime: RealtimeOptions | None = None) -> None:
-        if params is not None and not isinstance(params, (Machine, BeamParameters)):
-            raise TypeError(f"params must be a Machine, a BeamParameters or None; got params={params!r}")
         machine = params if isinstance(params, Machine) or params is None else load_machine(None, params)
         check_int("n_samples", n_samples, minimum=1)
         check_int("first_trial_index", first_trial_index, minimum=0)
