@@ -53,12 +53,10 @@ def _file(name: str, data: bytes) -> Path:
 # ----------------------------------------------------------------------------- machine.toml
 
 
-#: Exceptions of a decoder another branch fixes (issue 30 item 4: hil/model/machine.py is the machines
-#: helper's), tolerated while fuzzing so that the fuzzer looks further; ``HIL_FUZZ_STRICT=1`` (the
-#: regression tests) tolerates nothing. Empty this once that branch is merged.
-PENDING: dict[str, tuple[type[BaseException], ...]] = {
-    "machine_toml": (UnicodeDecodeError, ZeroDivisionError, RecursionError),
-}
+#: Exceptions of a decoder known to crash and not yet fixed, tolerated while fuzzing so that the fuzzer
+#: looks further (target -> exception types); ``HIL_FUZZ_STRICT=1`` (the regression tests) tolerates
+#: nothing. Empty: every crash found so far is fixed.
+PENDING: dict[str, tuple[type[BaseException], ...]] = {}
 
 
 def _pending(target: str) -> tuple[type[BaseException], ...]:

@@ -44,13 +44,9 @@ CRASHES = _inputs("crashes")
 
 @pytest.mark.parametrize("target, path", CRASHES or [pytest.param(None, None, marks=pytest.mark.skip(
     reason="no crash kept yet"))], ids=lambda v: v if isinstance(v, str) else getattr(v, "name", "none"))
-def test_every_crash_found_by_fuzzing_is_fixed(target, path, request, monkeypatch):
+def test_every_crash_found_by_fuzzing_is_fixed(target, path, monkeypatch):
     """A kept crash input (fuzz/crashes/TARGET/crash-*) is decoded or refused in one line now."""
     monkeypatch.setenv("HIL_FUZZ_STRICT", "1")
-    if target == "machine_toml":  # hil/model/machine.py is the machines helper's (issue 30 item 4, merged later)
-        request.applymarker(pytest.mark.xfail(raises=(UnicodeDecodeError, ZeroDivisionError, RecursionError),
-                                              strict=False, reason="machine.toml decoding errors are fixed on the "
-                                              "machines branch; drop this mark once it is merged"))
     harnesses.TARGETS[target](path.read_bytes())
 
 
