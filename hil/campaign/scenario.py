@@ -45,6 +45,8 @@ A scenario file is TOML with top-level keys and four tables::
     kelvin_voigt_time = 8e-5               # s, [0, 1e-3]: beam (structural) damping
 
     machine = "flexible_beam"     # the machine description: a name under models/ or a path (a top-level key)
+    controller = "my_controller.npz"  # your own feedback (A, B, C, D[, dt]) or "module:function";
+                                  # absent: the machine's PD + notch (hil.loop.controller.user_feedback)
 
 The ``[plant]`` keys are fields of :class:`hil.model.beam.BeamParameters`; only the keys given
 are stored in the resolved scenario (an empty table is the nominal machine, built from
@@ -217,6 +219,35 @@ def _check_machine_plant(machine: str, plant: tuple) -> None:
                             "plant")
 
 
+def _controller(key: str, v: Any) -> str:
+    """A user's feedback controller: ``""`` (the machine's own), ``PATH.npz`` or a ``module:function`` hook;
+    file paths are made absolute (a resumed run finds them from any directory)."""
+    if not isinstance(v, str):
+        raise ScenarioError(f"controller must be a string (PATH.npz or module:function); got controller={_r(v)}", key)
+    if not v:
+        return v
+    mod, _, attr = v.partition(":")
+    if v.endswith(".npz"):
+        return str(Path(v).expanduser().resolve())
+    if not attr or not mod:
+        raise ScenarioError(f"controller must be PATH.npz or 'module:function'; got controller={_r(v)}", key)
+    return f"{Path(mod).expanduser().resolve()}:{attr}" if mod.endswith(".py") else v
+
+
+def _check_controller(sc: "Scenario") -> None:
+    """Load the scenario's own controller and check its closed loop with the machine (before any trial)."""
+    if not sc.controller:
+        return
+    from hil.loop.controller import ControllerRefused, load_controller, user_feedback
+    from hil.model.machine import load_machine
+
+    mach = load_machine(sc.machine)
+    try:
+        user_feedback(load_controller(sc.controller, mach), mach, source=sc.controller)
+    except ControllerRefused as exc:
+        raise ScenarioError(str(exc), "controller") from None
+
+
 def _duration(key: str, v: Any) -> float:
     from hil.model.conditions import MAX_TRIAL_DURATION
 
@@ -302,11 +333,13 @@ KEYS: tuple[Key, ...] = (
         "experiment's effects", "--profile", kind="profile"),
     Key("machine", DEFAULT_MACHINE, _machine, "Machine description: a name under models/ or a machine folder",
         "--machine", kind="str"),
+    Key("controller", "", _controller, "Your own feedback controller: PATH.npz (A, B, C, D, optional dt) or "
+        "module:function (docs/guide/controller.md); empty: the machine's PD + notch", "--controller", kind="str"),
 )
 _BY_KEY: dict[str, Key] = {k.key: k for k in KEYS}
 #: Top-level keys in the layout of ``scenario.json``, and the tables among them.
 _TOP: tuple[str, ...] = ("trials", "structure", "differentiator", "initial", "learner", "seed", "weights",
-                         "reference", "sensor", "profile", "effects", "plant", "machine")
+                         "reference", "sensor", "profile", "effects", "plant", "machine", "controller")
 _TABLES = ("weights", "reference", "sensor", "effects", "plant")
 _REFERENCE_LAYOUT = ("distance", "v_max", "a_max", "j_max", "s_max", "t_start", "duration", "order", "rz_distance")
 
@@ -388,6 +421,7 @@ class Scenario:
     effects: tuple[tuple[str, Any], ...] = ()
     plant: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
     machine: str = DEFAULT_MACHINE
+    controller: str = ""
 
     @classmethod
     def parse(cls, data: Mapping[str, Any] | "Scenario") -> "Scenario":
@@ -407,6 +441,9 @@ class Scenario:
                 out[key] = {f.name: getattr(v, f.name) for f in fields(v)}
             elif key in ("effects", "plant"):
                 out[key] = {k: _plain(x) for k, x in v}
+            elif key == "controller":
+                if v:  # absent = the machine's own (scenario.json of older runs unchanged)
+                    out[key] = v
             else:
                 out[key] = v
         return out
@@ -439,7 +476,7 @@ def _defaults() -> dict[str, Any]:
         else:
             out[k.key] = k.default
     out["reference"] = {k: out["reference"][k] for k in _REFERENCE_LAYOUT}
-    return {k: out[k] for k in _TOP}
+    return {k: out[k] for k in _TOP if k != "controller"}  # no controller key: the machine's own
 
 
 #: The defaults as a scenario mapping (what an empty scenario file resolves to).
@@ -642,10 +679,12 @@ def parse_scenario(data: Mapping[str, Any] | Scenario) -> Scenario:
                   initial=v["initial"], learner=v["learner"], seed=v["seed"], weights=weights, reference=ref,
                   sensor=SensorSpec(**tables["sensor"]), profile=v["profile"],
                   effects=tuple((k[len("effects."):], b) for k, b in flat.items() if k.startswith("effects.")),
-                  plant=_plant(flat) if mach is None else _machine_plant(mach, flat), machine=v["machine"])
+                  plant=_plant(flat) if mach is None else _machine_plant(mach, flat), machine=v["machine"],
+                  controller=v["controller"])
     _check_machine_plant(sc.machine, sc.plant)
     _check_effect_values(sc.profile, sc.effects_dict)
     _check_motion_fits(ref)
+    _check_controller(sc)
     return sc
 
 

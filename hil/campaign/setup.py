@@ -217,7 +217,7 @@ class Setup:
 
     @property
     def controller(self) -> Any:
-        """The discrete feedback controller K (PD + notch)."""
+        """The discrete feedback controller K (PD + notch, or the scenario's own ``controller``)."""
         return self.trial.feedback.K
 
     @property
@@ -287,6 +287,11 @@ def build(scenario: Scenario | Mapping[str, Any], *, plant: str | None = None,
     sc = parse_scenario(scenario)
     trial = _trial_setup(sc)
     mach = trial.emulator.machine
+    if sc.controller:  # your own feedback (checked by parse_scenario): the learning model S G_d is its loop's
+        from hil.loop.controller import load_controller, user_feedback
+
+        trial.feedback = user_feedback(load_controller(sc.controller, mach), mach, source=sc.controller)
+        trial.design = None
     theta0 = nominal_theta(trial.structure, mach) if sc.initial == "model" else np.zeros(trial.structure.n_theta)
     w = sc.weights.lists()
     cached = trial.design  # the feedback and S G_d from the design cache (python-control not imported)

@@ -14,10 +14,22 @@ One implementation, used by every runner (in-process, batched, and the UDP clien
 
 No computation delay is modelled here (the command of sample k acts from t = k Ts on); a
 delay belongs to the plant (its realism effects), where every runner gets it.
+
+Your own feedback controller (instead of the PD + notch designed from the machine's
+``[feedback]`` table) is taken by :func:`user_feedback`: a python-control ``StateSpace`` or
+``TransferFunction`` with one input (the axis's error) and one output (the decoupled input)
+per axis, continuous (discretised with the zero-order hold at the machine's control rate) or
+discrete at that rate; before any trial the closed loop with the machine's linear model
+(``Machine.linear()``, ZOH-discretised) is checked, and an unstable or badly sized controller
+is refused with :class:`ControllerRefused`, one line naming the unstable poles or the shapes.
+A scenario names it with its ``controller`` key (:func:`load_controller`: a ``.npz`` file of
+``A``, ``B``, ``C``, ``D`` and optionally ``dt``, or a ``module:function`` hook).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,7 +40,8 @@ from sdff.trajectory import as_reference
 from hil.model.beam import BeamParameters
 from hil.model.machine import Machine, load_machine
 
-__all__ = ["ControllerBlock", "controller_matrices", "SampleLog"]
+__all__ = ["ControllerBlock", "controller_matrices", "SampleLog", "ControllerRefused", "UserFeedback",
+           "discretise_controller", "user_feedback", "load_controller", "machine_plant_model"]
 
 
 def controller_matrices(controller: Any, Ts: float, n_axes: int = 2) -> tuple[np.ndarray, ...] | None:
@@ -148,6 +161,11 @@ class ControllerBlock:
         self.log = log
         self._N = N
 
+    def set_feedforward(self, k: int, u_ff_k: np.ndarray) -> None:
+        """Set the feedforward of sample ``k`` (n_axes,) after :meth:`start` (a stepped trial's action)."""
+        nk, p = self.nk, self.n_axes
+        self.log.Z[k, nk + p:nk + p + self.n_actuators] = self.command_to_currents @ u_ff_k
+
     def sample(self, k: int, measured: Any) -> np.ndarray:
         """Sample k: the measured sensors (n_sensors,) of tick k F in, the currents (n_act,) to hold out.
 
@@ -215,3 +233,243 @@ class ControllerBlock:
         if u.shape != (N, p):
             raise ValueError(f"u_ff must have shape (n_samples, {p})=({N}, {p}); got shape {u.shape}")
         return u
+
+
+# ----------------------------------------------------------------------------- your own controller
+
+class ControllerRefused(ValueError):
+    """A user's feedback controller cannot run on the machine (its shapes, its rate, or an unstable loop)."""
+
+
+def _shape_text(K: Any) -> str:
+    return f"{K.noutputs} output(s) x {K.ninputs} input(s)"
+
+
+def discretise_controller(controller: Any, machine: Machine, *, Ts: float | None = None) -> Any:
+    """The discrete ``control.StateSpace`` (dt = Ts) of a user's controller, checked for shape and rate.
+
+    Parameters
+    ----------
+    controller : control.StateSpace, control.TransferFunction or tuple
+        Errors of the machine's axes -> its decoupled inputs (one input and one output per axis).
+        Continuous (``dt = 0``): discretised with the zero-order hold at ``Ts``; discrete: its
+        ``dt`` must be ``Ts``; a tuple ``(A, B, C, D)`` is discrete at ``Ts``.
+    machine : Machine
+    Ts : float, optional
+        The control rate's period (default the machine's ``control_ts``).
+
+    Raises
+    ------
+    ControllerRefused
+        Not an LTI system, the wrong shape, a discrete system at another rate (or with an
+        unspecified ``dt=True``).
+    """
+    import control
+
+    Ts = machine.control_ts if Ts is None else check_positive("Ts", Ts)
+    p = machine.n_axes
+    want = f"{p} output(s) x {p} input(s) (one per axis {list(machine.axis_names)})"
+    if isinstance(controller, tuple) and len(controller) == 4:
+        try:
+            A, B, C, D = controller_matrices(controller, Ts, p)
+        except ValueError as exc:
+            raise ControllerRefused(f"controller for machine {machine.name!r}: {exc}") from None
+        return control.ss(A, B, C, D, Ts)
+    if not isinstance(controller, (control.StateSpace, control.TransferFunction)):
+        raise ControllerRefused(f"controller must be a python-control StateSpace or TransferFunction (or a tuple "
+                                f"(A, B, C, D)); got {type(controller).__name__}")
+    if controller.ninputs != p or controller.noutputs != p:
+        raise ControllerRefused(f"controller for machine {machine.name!r} must have {want}; got "
+                                f"{_shape_text(controller)}")
+    dt = controller.dt
+    if dt is True or dt is None:
+        raise ControllerRefused(f"controller must be continuous (dt=0) or discrete at the machine's control rate "
+                                f"(dt={Ts!r} s); got dt={dt!r} (unspecified sampling time)")
+    if dt == 0:
+        K = control.c2d(control.ss(controller), Ts, method="zoh")
+    elif np.isclose(float(dt), Ts, rtol=1e-9, atol=0.0):
+        K = control.ss(controller)
+        K = control.ss(K.A, K.B, K.C, K.D, Ts)
+    else:
+        raise ControllerRefused(f"a discrete controller must run at machine {machine.name!r}'s control rate "
+                                f"(dt={Ts!r} s, {1 / Ts:g} Hz); got dt={float(dt)!r} s ({1 / float(dt):g} Hz)")
+    mats = [np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D)]
+    if not all(np.isfinite(M).all() for M in mats):
+        raise ControllerRefused(f"controller for machine {machine.name!r} must have finite matrices; got NaN or inf")
+    return K
+
+
+def machine_plant_model(machine: Machine) -> Any:
+    """The continuous linear model the closed loop is checked with: inputs -> axes.
+
+    ``Machine.linear()`` (the folder's model) when the machine names one, else MuJoCo's own
+    linearisation (:func:`hil.linear.machine_model.mujoco_decoupled_model`).
+    """
+    if machine.linear_model:
+        return machine.linear()
+    from hil.linear.machine_model import mujoco_decoupled_model
+
+    return mujoco_decoupled_model(machine)
+
+
+@dataclass(frozen=True)
+class UserFeedback:
+    """A user's feedback controller, accepted for a machine by :func:`user_feedback`.
+
+    Stands for :class:`sdff.feedback.FeedbackDesign` where a trial or a campaign uses it:
+    ``K`` drives the loop, :meth:`as_dict` goes into the run summary.
+
+    Attributes
+    ----------
+    K : control.StateSpace
+        The discrete controller (dt = Ts), errors -> decoupled inputs.
+    Ts : float
+        The machine's control period, s.
+    check : sdff.feedback.FeedbackCheck
+        The closed loop with the machine's linear model: stable, spectral radius, modulus
+        margins and crossover per axis.
+    poles : ndarray
+        The closed-loop poles (z-plane).
+    source : str
+        Where it came from (``"python"``, a file or a hook).
+    """
+
+    K: Any
+    Ts: float
+    check: Any
+    poles: np.ndarray = field(repr=False)
+    source: str = "python"
+
+    @property
+    def ok(self) -> bool:
+        """The loop is stable (a controller that is not is never accepted)."""
+        return bool(self.check.stable)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly: where it came from, its matrices, and the closed-loop check."""
+        return {"design": "user", "source": self.source, "Ts": self.Ts, "ok": self.ok,
+                "states": int(self.K.nstates), "check": self.check.as_dict(),
+                "matrices": {k: np.asarray(getattr(self.K, k), dtype=float).tolist() for k in "ABCD"}}
+
+
+def _pole_text(z: np.ndarray, limit: int = 4) -> str:
+    z = z[np.argsort(-np.abs(z))]
+    z = z[z.imag >= -1e-12]  # one of each conjugate pair
+    txt = ", ".join((f"z={x.real:.4g}+-{x.imag:.4g}j" if x.imag > 1e-12 else f"z={x.real:.4g}") + f" (|z|={abs(x):.4g})"
+                    for x in z[:limit])
+    return txt + (f" and {len(z) - limit} more" if len(z) > limit else "")
+
+
+def user_feedback(controller: Any, machine: Machine | str | None = None, *, plant: Any = None,
+                  source: str = "python") -> UserFeedback:
+    """Accept a user's feedback controller for ``machine``, or refuse it in one line.
+
+    The controller is discretised (:func:`discretise_controller`), and the closed loop of its
+    discrete form with the ZOH-discretised linear model of the machine (``plant``, default
+    :func:`machine_plant_model`) is checked with :func:`sdff.feedback.check_feedback`
+    (negative feedback ``u_fb = K e``, ``e = r - y``).
+
+    Parameters
+    ----------
+    controller : control.StateSpace, control.TransferFunction or tuple (A, B, C, D)
+    machine : Machine or str, optional
+        Default the flexible beam.
+    plant : control.LTI, optional
+        The linear model to check against (continuous, inputs -> axes).
+    source : str
+        Recorded with it.
+
+    Raises
+    ------
+    ControllerRefused
+        The shapes or the rate are wrong, or a closed-loop pole lies on or outside the unit
+        circle (the message lists the largest).
+    """
+    from sdff.feedback import check_feedback
+
+    mach = machine if isinstance(machine, Machine) else load_machine(machine)
+    K = discretise_controller(controller, mach)
+    G = machine_plant_model(mach) if plant is None else plant
+    chk = check_feedback(K, G, mach.control_ts)
+    import control
+
+    Gd = control.c2d(control.ss(G), mach.control_ts, method="zoh") if control.isctime(G) else control.ss(G)
+    cl = control.feedback(Gd, K, sign=-1)
+    poles = np.linalg.eigvals(np.asarray(cl.A)) if cl.nstates else np.zeros(0, dtype=complex)
+    bad = poles[np.abs(poles) >= 1.0]
+    if not chk.stable or bad.size:
+        raise ControllerRefused(f"controller does not stabilise machine {mach.name!r}: {bad.size} closed-loop "
+                                f"pole(s) on or outside the unit circle (spectral radius {chk.spectral_radius:.6g}): "
+                                f"{_pole_text(bad)}")
+    return UserFeedback(K=K, Ts=mach.control_ts, check=chk, poles=poles, source=source)
+
+
+def load_controller(spec: str, machine: Machine | str | None = None, *, base: Path | None = None) -> Any:
+    """The controller a scenario's ``controller`` key names (not yet checked: see :func:`user_feedback`).
+
+    Parameters
+    ----------
+    spec : str
+        ``PATH.npz`` holding arrays ``A``, ``B``, ``C``, ``D`` and optionally ``dt`` (0:
+        continuous, discretised with the ZOH; absent: discrete at the control rate); or a hook
+        ``module:function`` / ``file.py:function`` called with the :class:`Machine` and
+        returning a python-control system.
+    machine : Machine or str, optional
+    base : Path, optional
+        Folder relative paths are taken from (default the working directory).
+
+    Raises
+    ------
+    ControllerRefused
+        The file or hook is missing or holds no controller.
+    """
+    import importlib
+    import importlib.util
+
+    mach = machine if isinstance(machine, Machine) else load_machine(machine)
+    if not isinstance(spec, str) or not spec:
+        raise ControllerRefused(f"controller must be a PATH.npz or a 'module:function' hook; got {spec!r}")
+    base = Path.cwd() if base is None else Path(base)
+    if spec.endswith(".npz"):
+        path = base / spec
+        if not path.is_file():
+            raise ControllerRefused(f"controller file must exist; got {str(path)!r}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: np.asarray(z[k], dtype=float) for k in z.files}
+        except Exception as exc:  # a corrupt or foreign file
+            raise ControllerRefused(f"controller file {str(path)!r} is not a .npz of arrays: {exc}") from None
+        missing = [k for k in "ABCD" if k not in data]
+        if missing:
+            raise ControllerRefused(f"controller file {str(path)!r} must hold arrays A, B, C, D; missing {missing}")
+        A, B, C, D = (np.atleast_2d(data[k]) if data[k].size else data[k].reshape(
+            {"A": (0, 0), "B": (0, mach.n_axes), "C": (mach.n_axes, 0), "D": (mach.n_axes, mach.n_axes)}[k])
+            for k in "ABCD")
+        dt = data.get("dt")
+        if dt is None:
+            return (A, B, C, D)
+        import control
+
+        try:
+            return control.ss(A, B, C, D, float(dt))
+        except Exception as exc:
+            raise ControllerRefused(f"controller file {str(path)!r}: A, B, C, D do not form a system: {exc}") from None
+    mod_name, _, attr = spec.partition(":")
+    if not attr:
+        raise ControllerRefused(f"controller must be a PATH.npz or a 'module:function' hook; got {spec!r}")
+    try:
+        if mod_name.endswith(".py"):
+            path = base / mod_name
+            sp = importlib.util.spec_from_file_location(f"_controller_{path.stem}", path)
+            if sp is None or sp.loader is None or not path.is_file():
+                raise ControllerRefused(f"controller hook {spec!r}: no file {str(path)!r}")
+            mod = importlib.util.module_from_spec(sp)
+            sp.loader.exec_module(mod)
+        else:
+            mod = importlib.import_module(mod_name)
+        fn = getattr(mod, attr)
+        return fn(mach)
+    except ControllerRefused:
+        raise
+    except Exception as exc:  # the user's hook: its failure in one line
+        raise ControllerRefused(f"controller hook {spec!r} failed: {type(exc).__name__}: {exc}") from None
