@@ -1,8 +1,14 @@
-"""hil: a MuJoCo hardware-in-the-loop emulator of the paper's flexible-beam setup.
+"""hil: a MuJoCo hardware-in-the-loop emulator of motion machines described by machine folders.
 
 Depends on sdff and mujoco; rerun is imported only by :mod:`hil.sinks.rerun` (streaming).
-The public names below are re-exported lazily (PEP 562), so that ``import hil`` and the
-``hil`` command (e.g. ``hil serve``) start without importing every module.
+
+The stable surface is ``hil.__all__`` (:mod:`hil.api`; docs/tutorials/python.md): load a
+machine, build a scenario, run one trial or a campaign, bring your own feedback controller,
+open a port, read a run folder, write a sink. The names are re-exported lazily (PEP 562), so
+that ``import hil`` and the ``hil`` command (e.g. ``hil serve``) start without importing every
+module. Everything else is importable from its own module (``hil.model.beam.BeamParameters``,
+``hil.loop.batch.BatchedRunner``, ...) and may change between versions; the Gymnasium
+environment is :mod:`hil.gym`.
 """
 
 from __future__ import annotations
@@ -10,28 +16,39 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+#: Public name -> the module (under hil) that defines it.
 _EXPORTS = {
+    # machines
+    "load_machine": "model.machine", "Machine": "model.machine", "MachineError": "model.machine",
+    # scenarios
+    "scenario": "api", "Scenario": "campaign.scenario", "ScenarioError": "campaign.scenario",
+    # one trial, a campaign
+    "build": "api", "Setup": "campaign.setup", "run_trial": "api", "EmulatorTrial": "loop.trial",
+    "run_campaign": "api", "CampaignError": "campaign.learn",
+    # your own feedback controller
+    "user_feedback": "loop.controller", "UserFeedback": "loop.controller", "ControllerRefused": "loop.controller",
+    "save_controller": "api",
+    # ports and run folders
+    "open_port": "api", "PlantPort": "loop.ports", "open_run": "api", "RunFolder": "campaign.runfolder",
+    # sinks (a campaign's observers; plug-ins register in hil.sinks.base.SINKS)
+    "CampaignSink": "sinks.base", "CampaignInfo": "sinks.base", "TrialRecord": "sinks.base",
+}
+
+#: Names the top level exported before its stable surface: where they live now.
+_MOVED = {
     "IO_TICK": "model.beam", "BeamParameters": "model.beam", "decoupling_matrices": "model.beam",
     "default_model_path": "model.beam", "generate_mjcf": "model.beam", "load_model": "model.beam",
-    "CampaignError": "campaign.learn", "run_campaign": "campaign.learn",
     "design_feedback": "linear.control_design", "nominal_rigid_body_model": "linear.control_design",
-    "CONTROL_TS": "model.conditions",
-    "BeamEmulator": "loop.emulator",
-    "PlantCore": "plant.core", "Block": "plant.core",
-    "ActuatorModel": "plant.io", "SensorModel": "plant.io",
-    "Fault": "plant.safety", "SafetyLimits": "plant.safety", "CoilHeat": "plant.safety",
-    "Effects": "plant.effects", "profile_effects": "plant.effects",
-    "ControllerBlock": "loop.controller", "EmulatorTrial": "loop.trial", "run_trial": "loop.trial",
-    "EmulatorRunner": "loop.batch", "BatchedRunner": "loop.batch", "TrialJob": "loop.batch",
-    "CampaignInfo": "sinks.base", "CampaignSink": "sinks.base", "TrialRecord": "sinks.base",
-    "RunFolder": "campaign.runfolder", "RunFolderCorrupt": "campaign.runfolder", "RunFolderLocked": "campaign.runfolder",
-    "ScenarioError": "campaign.scenario", "resolve_scenario": "campaign.scenario", "Scenario": "campaign.scenario",
-    "resolve": "campaign.scenario",
-    "TrialSetup": "campaign.setup", "run_default_trial": "campaign.setup", "Setup": "campaign.setup",
-    "build": "campaign.setup", "learn": "campaign.learn", "SINKS": "sinks.base",
-    "final_theta": "campaign.reuse", "run_with_theta": "campaign.reuse",
-    "PlantClient": "net.client", "UdpPlantRunner": "net.client", "UdpPort": "net.client",
-    "PlantServer": "net.server", "ServerConfig": "net.server",
+    "CONTROL_TS": "model.conditions", "BeamEmulator": "loop.emulator", "PlantCore": "plant.core",
+    "Block": "plant.core", "ActuatorModel": "plant.io", "SensorModel": "plant.io", "Fault": "plant.safety",
+    "SafetyLimits": "plant.safety", "CoilHeat": "plant.safety", "Effects": "plant.effects",
+    "profile_effects": "plant.effects", "ControllerBlock": "loop.controller", "EmulatorRunner": "loop.batch",
+    "BatchedRunner": "loop.batch", "TrialJob": "loop.batch", "RunFolderCorrupt": "campaign.runfolder",
+    "RunFolderLocked": "campaign.runfolder", "resolve_scenario": "campaign.scenario",
+    "resolve": "campaign.scenario", "TrialSetup": "campaign.setup", "run_default_trial": "campaign.setup",
+    "learn": "campaign.learn", "SINKS": "sinks.base", "final_theta": "campaign.reuse",
+    "run_with_theta": "campaign.reuse", "PlantClient": "net.client", "UdpPlantRunner": "net.client",
+    "UdpPort": "net.client", "PlantServer": "net.server", "ServerConfig": "net.server",
 }
 
 __all__ = sorted(_EXPORTS)
@@ -42,6 +59,9 @@ def __getattr__(name: str) -> Any:
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
         globals()[name] = value
         return value
+    if name in _MOVED:
+        raise AttributeError(f"hil.{name} is not part of hil's stable surface; import it from its module: "
+                             f"from hil.{_MOVED[name]} import {name}")
     raise AttributeError(f"module 'hil' has no attribute {name!r}")
 
 
