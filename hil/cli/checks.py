@@ -358,6 +358,18 @@ def check_trial_plant(address: str, profile: str, sensor: Any, machine: str | No
     check_plant(address, scenario)
 
 
+def plugin_sinks(names: tuple[str, ...]) -> list[Any]:
+    """The ``--sink`` plug-ins built (:func:`hil.sinks.base.plugin_sinks`), or a BadParameter before any write."""
+    if not names:
+        return []
+    from hil.sinks.base import plugin_sinks as _build
+
+    try:
+        return _build(names)
+    except (ValueError, LookupError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--sink") from None
+
+
 def check_rerun_save(rerun_mode: str) -> None:
     """Check the file of ``--rerun save=PATH.rrd`` (a file path in a writable place)."""
     if rerun_mode.startswith("save="):

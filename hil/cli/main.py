@@ -385,9 +385,11 @@ def _summary_table(summary: dict) -> str:
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE", help=_PARAM_HELP)
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Write the PNG figures into the run folder at the end.")
+@click.option("--sink", "sink_names", multiple=True, metavar="NAME",
+              help="A sink from another package (entry-point group hil.sinks, docs/guide/plugins.md); repeatable.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file, params, figures, as_json,
-             **flags) -> None:
+def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file, params, figures, sink_names,
+             as_json, **flags) -> None:
     """Run N ILC trials on the emulator (defaults: the paper's section 6.2).
 
     Trials are numbered from 0. Everything is checked before anything is computed or
@@ -428,7 +430,8 @@ def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file,
         run_dir = out_dir
     secret = plant_secret(secret_file, plant)
     checks.check_plant(plant, scenario, secret)  # reached before the run folder is created
-    from hil.campaign.learn import run_campaign
+    sinks = checks.plugin_sinks(sink_names)
+    from hil.api import run_campaign
 
     from hil.cli.trial_progress import TrialProgress
 
@@ -436,7 +439,7 @@ def campaign(scenario_file, out_dir, resume_dir, rerun_mode, plant, secret_file,
     try:
         summary = run_campaign(None if resume_dir is not None else scenario, run_dir,
                                resume=resume_dir is not None, rerun=rerun_mode,
-                               plant=plant, progress=progress, figures=figures,
+                               plant=plant, progress=progress, figures=figures, sinks=sinks,
                                trials=trials if resume_dir is not None else None, plant_secret=secret)
     finally:
         progress.close()

@@ -23,7 +23,7 @@ import numpy as np
 from sdff.defaults import CONTROL_TS
 from sdff.registry import Registry
 
-__all__ = ["CampaignInfo", "TrialRecord", "CampaignSink", "SINKS", "make_sink"]
+__all__ = ["CampaignInfo", "TrialRecord", "CampaignSink", "SINKS", "BUILT_IN_SINKS", "make_sink", "plugin_sinks"]
 
 
 @dataclass(frozen=True)
@@ -126,8 +126,36 @@ class CampaignSink(Protocol):
 
 #: The sink registry: each sink registers its factory next to its implementation
 #: (``@SINKS.add("name", "summary")``); ``rerun`` is listed before its module (and the
-#: Rerun SDK) is imported.
-SINKS = Registry("sink", ("hil.sinks.persist", "hil.sinks.callback"), lazy={"rerun": "hil.sinks.rerun"})
+#: Rerun SDK) is imported. Other packages add sinks through the entry-point group
+#: ``hil.sinks`` (``name = "pkg.mod:Factory"``, a factory called without arguments; the sink
+#: learns the campaign from :meth:`CampaignSink.start`), which ``hil campaign --sink NAME`` builds.
+SINKS = Registry("sink", ("hil.sinks.persist", "hil.sinks.callback"), lazy={"rerun": "hil.sinks.rerun"},
+                 entry_points="hil.sinks")
+
+#: The sinks a campaign builds itself (from its run folder, ``--rerun`` and its progress bar).
+BUILT_IN_SINKS: tuple[str, ...] = ("runfolder", "progress", "rerun")
+
+
+def plugin_sinks(names: Any) -> list[CampaignSink]:
+    """Build the sinks ``names`` (entry points of ``hil.sinks``, factories without arguments), checked.
+
+    Raises
+    ------
+    ValueError
+        A name is not a registered sink, is one a campaign builds itself, or its factory does not
+        return a :class:`CampaignSink`.
+    """
+    out = []
+    for name in names:
+        if name in BUILT_IN_SINKS:
+            raise ValueError(f"sink {name!r} is built by the campaign itself (run folder, --rerun, progress); "
+                             f"--sink takes the others: {[n for n in SINKS.names() if n not in BUILT_IN_SINKS]}")
+        choice = SINKS.get(name, key="sink")
+        sink = choice.factory()
+        if not isinstance(sink, CampaignSink):
+            raise ValueError(f"sink {name!r} must build a CampaignSink (start, trial, close); got {type(sink).__name__}")
+        out.append(sink)
+    return out
 
 
 def make_sink(name: str, *args: Any, **kwargs: Any) -> CampaignSink:
