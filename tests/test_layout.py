@@ -70,8 +70,9 @@ def test_sdff_never_imports_hil():
 
 
 def test_hil_has_only_packages_at_its_top_level():
+    """Packages, and the one module of the stable surface (hil/api.py, re-exported by hil/__init__.py)."""
     mods = sorted(p.name for p in (ROOT / "hil").glob("*.py"))
-    assert mods == ["__init__.py"]
+    assert mods == ["__init__.py", "api.py"]
 
 
 #: Code that may name the beam's channel counts: its own parameters and MJCF generator, its linear model,

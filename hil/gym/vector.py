@@ -3,7 +3,7 @@
 :class:`HilVectorEnv` steps B environments (each with a plant core of its own) in lockstep,
 in this process (Gymnasium's :class:`~gymnasium.vector.SyncVectorEnv`: a per-sample step
 needs the observation before the next action, which a pool of worker processes would pay
-for with a round trip per sample). :meth:`HilVectorEnv.rollout` runs B whole episodes of
+for with a round trip per sample). :meth:`HilVectorEnv.run_episodes` runs B whole episodes of
 given action sequences (open-loop plans, e.g. the candidates of a sampling optimiser or a
 learning law's next feedforward) on :class:`hil.loop.batch.BatchedRunner`, on several
 cores at once; each is, bit for bit, the episode :class:`HilEnv` gives for the same seed and
@@ -32,7 +32,7 @@ class HilVectorEnv(SyncVectorEnv):
         self._args = (machine, scenario, feedback)
         super().__init__([lambda: HilEnv(machine, scenario, feedback=feedback) for _ in range(num_envs)], **kwargs)
 
-    def rollout(self, actions: Sequence[Any], seeds: Sequence[int], *, workers: int | None = None,
+    def run_episodes(self, actions: Sequence[Any], seeds: Sequence[int], *, workers: int | None = None,
                 backend: str = "process") -> list[Any]:
         """Whole episodes of the action sequences ``actions[b]`` (N, n_axes) with seeds ``seeds[b]``, batched.
 

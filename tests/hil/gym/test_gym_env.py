@@ -102,13 +102,13 @@ def test_a_safety_abort_terminates_the_episode():
         env.step([np.nan])
 
 
-def test_vector_env_steps_in_lockstep_and_its_batched_rollout_matches():
+def test_vector_env_steps_in_lockstep_and_its_batched_episodes_matches():
     venv = gym.make_vec("sdff_hil/TwoMass-v0", num_envs=2, vectorization_mode="vector_entry_point")
     obs, _ = venv.reset(seed=[1, 2])
     assert obs.shape == (2, 1)
     acts = np.random.default_rng(1).uniform(-0.005, 0.005, (2, venv.unwrapped.envs[0].N, 1))
     single = hil.gym.HilEnv("two_mass")
-    trials = venv.unwrapped.rollout(list(acts), [1, 2], backend="thread")
+    trials = venv.unwrapped.run_episodes(list(acts), [1, 2], backend="thread")
     for b, seed in enumerate((1, 2)):
         _episode(single, acts[b], seed)
         for f in FIELDS:
