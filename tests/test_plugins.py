@@ -1,6 +1,6 @@
 """Plug-ins from another package: a learner (`--learner ptype`, a sweep key) and a sink (`--sink jsonl`).
 
-The package is tests/plugins/hil_ptype_plugin. It is put on a temporary sys.path with a
+The package is examples/hil_ptype_plugin. It is put on a temporary sys.path with a
 dist-info written from its own pyproject.toml (the entry points a `pip install` would write),
 and the command lines run in subprocesses with that PYTHONPATH: this project's files and its
 virtual environment are left as they are.
@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PLUGIN = ROOT / "tests" / "plugins" / "hil_ptype_plugin"
+PLUGIN = ROOT / "examples" / "hil_ptype_plugin"
 
 
 def install_beside(site: Path, project: Path = PLUGIN) -> Path:
