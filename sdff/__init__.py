@@ -4,10 +4,15 @@ Pure control mathematics (numpy, scipy, python-control); never imports MuJoCo or
 Equation numbers refer to Mae et al., "Fixed-structure sampled-data feedforward control
 for multivariable motion systems", Mechatronics 106 (2025).
 
-The public names below are re-exported lazily (PEP 562): ``import sdff`` and the ``sdff``
-command (e.g. ``sdff --help``) start without importing python-control or scipy; a name's
-module is imported on first access (``sdff.g2``, ``from sdff import learn``).
-The paper's section-6 conditions are in :mod:`sdff.defaults`.
+The public names below (``sdff.__all__``, the stable surface) are re-exported lazily (PEP 562):
+``import sdff`` and the ``sdff`` command (e.g. ``sdff --help``) start without importing
+python-control or scipy; a name's module is imported on first access (``sdff.g2``, ``from sdff
+import learn``). The paper's section-6 conditions are in :mod:`sdff.defaults`.
+
+Other packages add learners, structures and differentiators through the entry-point groups
+``sdff.learners``, ``sdff.structures`` and ``sdff.differentiators`` (:mod:`sdff.registry`; a
+learner factory takes a :class:`LearningProblem` and returns a :class:`Learner` with its initial
+parameters; docs/guide/plugins.md).
 """
 
 from __future__ import annotations
