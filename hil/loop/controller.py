@@ -285,11 +285,15 @@ def discretise_controller(controller: Any, machine: Machine, *, Ts: float | None
     if dt is True or dt is None:
         raise ControllerRefused(f"controller must be continuous (dt=0) or discrete at the machine's control rate "
                                 f"(dt={Ts!r} s); got dt={dt!r} (unspecified sampling time)")
+    try:
+        Kss = control.ss(controller)
+    except ValueError as exc:  # an improper transfer function (a PD without its filter)
+        raise ControllerRefused(f"controller for machine {machine.name!r} must be proper (a realisable state space); "
+                                f"got {exc}") from None
     if dt == 0:
-        K = control.c2d(control.ss(controller), Ts, method="zoh")
+        K = control.c2d(Kss, Ts, method="zoh")
     elif np.isclose(float(dt), Ts, rtol=1e-9, atol=0.0):
-        K = control.ss(controller)
-        K = control.ss(K.A, K.B, K.C, K.D, Ts)
+        K = control.ss(Kss.A, Kss.B, Kss.C, Kss.D, Ts)
     else:
         raise ControllerRefused(f"a discrete controller must run at machine {machine.name!r}'s control rate "
                                 f"(dt={Ts!r} s, {1 / Ts:g} Hz); got dt={float(dt)!r} s ({1 / float(dt):g} Hz)")

@@ -78,6 +78,8 @@ def test_a_discrete_controller_at_another_rate_or_without_a_rate_is_refused():
         discretise_controller(control.ss([], [], [], [[1.0]], True), mach)
     with pytest.raises(ControllerRefused, match="StateSpace or TransferFunction"):
         discretise_controller("K", mach)
+    with pytest.raises(ControllerRefused, match="must be proper"):
+        discretise_controller(1 + control.tf("s"), mach)  # a PD without its filter
     Kd = control.c2d(control.ss(lead(4e-4)), mach.control_ts, "zoh")
     assert np.allclose(discretise_controller(Kd, mach).A, Kd.A)
 
