@@ -138,3 +138,28 @@ def test_cli_campaign_runs_with_an_accepted_controller(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["feedback"]["design"] == "user"
     assert summary["feedback"]["source"] == str((tmp_path / "good.npz").resolve())
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(gain=st.floats(-3.0, 30.0).filter(lambda g: abs(g) > 1e-3), ratio=st.floats(1.5, 6.0), crossover=st.floats(0.5, 40.0))
+def test_accepted_exactly_when_the_closed_loop_poles_are_inside_the_unit_circle(gain, ratio, crossover):
+    mach = load_machine("two_mass")
+    K = gain * lead(4e-4, crossover, ratio)
+    Ts = mach.control_ts
+    G = control.c2d(control.ss(mach.linear()), Ts, "zoh")
+    Kd = control.c2d(control.ss(K), Ts, "zoh")
+    Ad, Bd, Cd = (np.asarray(M) for M in (G.A, G.B, G.C))
+    Ak, Bk, Ck, Dk = (np.asarray(M) for M in (Kd.A, Kd.B, Kd.C, Kd.D))
+    assert not np.asarray(G.D).any()  # a strictly proper plant: u = K (r - C x) closes without an algebraic loop
+    A_cl = np.block([[Ad - Bd @ Dk @ Cd, Bd @ Ck], [-Bk @ Cd, Ak]])
+    rho = np.max(np.abs(np.linalg.eigvals(A_cl)))
+    if abs(rho - 1.0) < 1e-9:
+        return  # on the boundary: either answer is a rounding
+    if rho < 1.0:
+        assert user_feedback(K, mach).check.spectral_radius == pytest.approx(rho, rel=1e-9)
+    else:
+        with pytest.raises(ControllerRefused, match=f"spectral radius {rho:.6g}"):
+            user_feedback(K, mach)
