@@ -49,6 +49,7 @@ _MOVED = {
     "learn": "campaign.learn", "SINKS": "sinks.base", "final_theta": "campaign.reuse",
     "run_with_theta": "campaign.reuse", "PlantClient": "net.client", "UdpPlantRunner": "net.client",
     "UdpPort": "net.client", "PlantServer": "net.server", "ServerConfig": "net.server",
+    "RealtimeOptions": "net.realtime", "RealtimeRefused": "net.realtime", "MarginRefused": "net.realtime",
 }
 
 __all__ = sorted(_EXPORTS)
