@@ -14,11 +14,14 @@ import numpy as np
 import pytest
 
 from hil.net import protocol as P
+
 from hil.net import session as S
 from hil.net.server import PlantServer, ServerConfig
 from hil.plant.core import PlantCore
 from hil.plant.io import ActuatorModel, SensorModel
 from hil.plant.safety import SafetyLimits
+
+BEAM = P.Layout(5, 3)  # the beam's row layout: 5 sensors, 3 currents
 
 SECRET = b"0123456789abcdef-attack-secret"
 OWNER, EVIL = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
@@ -53,7 +56,7 @@ def answers(srv, addr, ch=None):
     srv.out[:] = [(d, a) for d, a in srv.out if a != addr]
     out = []
     for d in got:
-        out.append(P.decode_challenge(d, S.handshake_key(SECRET)) if d[5] == P.CHALLENGE else P.decode(d, ch))
+        out.append(P.decode_challenge(d, S.handshake_key(SECRET)) if d[5] == P.CHALLENGE else P.decode(d, ch, BEAM))
     return out
 
 
@@ -174,7 +177,7 @@ def test_a_busy_plant_is_a_one_line_exit_5(tmp_path):
         squat = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         squat.sendto(P.pack_reset(0, 1), (host, int(port)))
         squat.settimeout(5.0)
-        assert isinstance(P.decode(squat.recv(2048)), P.SensorPacket)
+        assert isinstance(P.decode(squat.recv(2048), layout=BEAM), P.SensorPacket)
         res = CliRunner().invoke(main, ["campaign", "--trials", "1", "--plant", srv.address,
                                         "--out", str(tmp_path / "run"), "--no-figures"])
         squat.close()
@@ -289,7 +292,7 @@ def test_clear_spam_cannot_keep_current_flowing_on_a_controlled_clock():
 # ---------------------------------------------------------------------- 8. minor
 def test_hold_of_zero_ticks_is_refused_and_stats_do_not_amplify():
     """Before: HOLD n=0 was applied as a COMMAND, and any loopback sender got 1.9 kB of
-    statistics for 16 bytes. After: n must be 1..16; a stranger's small request gets at most
+    statistics for 16 bytes. After: n must be 1..max_hold_ticks (the layout's); a stranger's small request gets at most
     a 32-byte BUSY or a small JSON answer; the full statistics cost a padded request."""
     srv, clock = make_server()
     srv.handle(P.pack_stats_request(1), EVIL)  # nobody owns the plant: a small answer
@@ -300,17 +303,17 @@ def test_hold_of_zero_ticks_is_refused_and_stats_do_not_amplify():
     answers(srv, OWNER)
     srv.handle(P.pack_hold(srv.epoch, 0, 0, [0.1, 0.0, 0.0]), OWNER)
     assert srv.drops["bad_hold"] == 1 and srv.tick == 0 and answers(srv, OWNER) == []
-    srv.handle(P.pack_hold(srv.epoch, 0, 17, [0.1, 0.0, 0.0]), OWNER)
+    srv.handle(P.pack_hold(srv.epoch, 0, BEAM.max_hold + 1, [0.1, 0.0, 0.0]), OWNER)
     assert srv.drops["bad_hold"] == 2 and srv.tick == 0
     for padded in (False, True):  # the plant is owned: BUSY, whatever the request's size
         srv.handle(P.pack_stats_request(2, padded=padded), EVIL)
         (busy,) = [d for d, a in srv.out if a == EVIL]
-        assert len(busy) == 32 and isinstance(P.decode(busy), P.BusyPacket)
+        assert len(busy) == 32 and isinstance(P.decode(busy, layout=BEAM), P.BusyPacket)
         srv.out.clear()
     srv.handle(P.pack_release(srv.epoch, 3), OWNER)
     srv.handle(P.pack_stats_request(3, padded=True), EVIL)  # free: padded requests get the full statistics
     (full,) = [d for d, a in srv.out if a == EVIL]
-    assert len(full) <= 3 * P.STATS_PADDED and "config" in P.decode(full).stats
+    assert len(full) <= 3 * P.STATS_PADDED and "config" in P.decode(full, layout=BEAM).stats
 
 
 def test_secret_files_readable_by_others_are_refused(tmp_path):
@@ -391,3 +394,67 @@ def test_the_realtime_loop_paces_ticks_to_the_clock(monkeypatch):
     assert st.resyncs == 1 and st.missed_deadlines == 3
     assert 819 <= st.rt_ticks <= 820  # (1 s - 0.2 s) * 1024, the re-anchored schedule starting within a tick
     assert st.jit_n == st.rt_ticks and 1_000_000 < st.jit_max < 1_500_000
+
+
+# ---------------------------------------------------------------------- issue 30 item 5: the HELLO flood
+def test_a_hello_flood_cannot_evict_a_connecting_client_s_pending_session():
+    """Before: every HELLO evicted the oldest of 8 sessions, a connecting client's included, so 20k
+    HELLO/s kept a new owner out (0/5). After: pending sessions are bounded per source address and in
+    all, evicted by inactivity; a flood from other addresses churns its own entries. A client whose
+    HELLO came before 10,000 foreign HELLOs (from one address, then from 100 addresses: 200 pending
+    sessions, within the table's bound of 256) still completes its handshake and becomes the owner.
+    (More flooding addresses than the table holds evict the least recently active: a client then has
+    ``max_pending`` foreign HELLOs' time, 12.8 ms at 20k HELLO/s, to answer its CHALLENGE.)"""
+    srv, clock = make_server(secret=SECRET)
+    me = ("127.0.0.1", 40100)
+    cn = S.fresh_nonce()
+    srv.handle(P.pack_hello(cn), me)
+    (chal,) = answers(srv, me)
+    for i in range(5000):  # one flooder
+        clock.advance(50e-6)  # 20k HELLO/s
+        srv.handle(P.pack_hello(S.fresh_nonce()), EVIL)
+    for i in range(5000):  # then 100 flooder addresses, 50 HELLOs each
+        clock.advance(50e-6)
+        srv.handle(P.pack_hello(S.fresh_nonce()), ("127.0.0.1", 50000 + i % 100))
+    srv.out.clear()
+    t = srv.sessions
+    assert len(t.pending) <= t.max_pending and all(len(v) <= t.per_address for v in t._by_addr.values())
+    assert chal.sid in t.pending and t.evicted_pending > 0
+    # the single flooder is stopped at its address's rate (1 HELLO/s, burst 3) before any work
+    assert srv.drops["hello_rate"] >= 5000 - 3 - 1 and srv.counts["handshakes"] < 5000 + 5000
+    c2s, s2c = S.session_keys(SECRET, cn, chal.sn, chal.sid, chal.peer)
+    ch = S.Channel(chal.sid, c2s, s2c)
+    srv.handle(P.pack_reset(0, 7, ch=ch), me)
+    (pkt,) = answers(srv, me, ch)
+    assert isinstance(pkt, P.SensorPacket) and pkt.nonce == 7 and srv.peer == me
+    assert chal.sid in t.established and chal.sid not in t.pending
+
+
+def test_pending_sessions_are_evicted_by_inactivity_and_session_ids_never_collide():
+    """The table's rules on a clock the test controls: an address keeps at most ``per_address``
+    pending sessions (its own least recently active goes); a full table drops its least recently
+    active; a retransmitted HELLO makes its session active again; an id already held is never given
+    twice (the random source forced to collide)."""
+    clock = Clock()
+    draws = iter([5, 5, 0, 5, 6, 7, 8, 9, 10, 11])
+    t = S.SessionTable(clock, per_address=2, max_pending=3, random_sid=lambda: next(draws))
+    a, b, c = ("h", 1), ("h", 2), ("h", 3)
+    p1 = t.add_pending(b"1" * 16, b"s", "p", a)
+    clock.advance(1)
+    p2 = t.add_pending(b"2" * 16, b"s", "p", a)
+    assert (p1.sid, p2.sid) == (5, 6) and t.collisions == 3  # 5 again, 0 and 5: redrawn
+    clock.advance(1)
+    assert t.add_pending(b"1" * 16, b"s", "p", a) is p1  # retransmitted: p1 is now the more recent
+    clock.advance(1)
+    p3 = t.add_pending(b"3" * 16, b"s", "p", a)  # a at its limit: its least recently active (p2) goes
+    assert set(t.pending) == {p1.sid, p3.sid}
+    clock.advance(1)
+    q = t.add_pending(b"4" * 16, b"s", "p", b)
+    clock.advance(1)
+    r = t.add_pending(b"5" * 16, b"s", "p", c)  # full (3): the least recently active of all (p1) goes
+    assert set(t.pending) == {p3.sid, q.sid, r.sid} and t.evicted_pending == 2
+    ch = S.Channel(q.sid, b"k", b"k", b)
+    t.establish(ch, owner_sid=None)
+    assert t.channel(q.sid) is ch and q.sid not in t.pending
+    with pytest.raises(ValueError, match="per_address must be an integer >= 1; got per_address=0"):
+        S.SessionTable(clock, per_address=0)
