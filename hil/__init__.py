@@ -29,7 +29,8 @@ _EXPORTS = {
     "user_feedback": "loop.controller", "UserFeedback": "loop.controller", "ControllerRefused": "loop.controller",
     "save_controller": "api",
     # ports and run folders
-    "open_port": "api", "PlantPort": "loop.ports", "open_run": "api", "RunFolder": "campaign.runfolder",
+    "open_port": "api", "PlantPort": "loop.ports", "check_port": "loop.conformance", "open_run": "api",
+    "RunFolder": "campaign.runfolder",
     # sinks (a campaign's observers; plug-ins register in hil.sinks.base.SINKS)
     "CampaignSink": "sinks.base", "CampaignInfo": "sinks.base", "TrialRecord": "sinks.base",
 }

@@ -21,7 +21,8 @@ Everything a study script needs, in the order it needs it (the names are re-expo
   campaign into a run folder;
 * :func:`user_feedback` / :func:`save_controller` -- your own python-control controller,
   checked against the machine (:class:`ControllerRefused` says why not);
-* :func:`open_port` -- a transport's plant port (``udp://``, ``fmi://``);
+* :func:`open_port` -- a transport's plant port (``udp://``, ``fmi://``, a plug-in's scheme), and
+  :func:`hil.loop.conformance.check_port` (``hil.check_port``) the contract check of a port;
 * :func:`open_run` -- a run folder to read (scenario, summary, trial arrays).
 
 Which names are stable: those of ``hil.__all__``. Everything else (``hil.model.beam``,
@@ -162,8 +163,11 @@ def run_campaign(sc: Scenario | Mapping[str, Any] | None = None, run_dir: str | 
 
 
 def open_port(address: str, **options: Any) -> Any:
-    """The plant port of a transport address (``udp://HOST:PORT``, ``fmi://PATH.fmu``); :func:`hil.loop.ports.open_port`."""
-    from hil.loop.ports import open_port as _open
+    """The plant port of a transport address (``udp://HOST:PORT``, ``fmi://PATH.fmu``, a plug-in's scheme).
+
+    :func:`hil.loop.transports.open_port`; :func:`hil.check_port` holds a port to the contract.
+    """
+    from hil.loop.transports import open_port as _open
 
     return _open(address, **options)
 
