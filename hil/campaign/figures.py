@@ -77,9 +77,12 @@ def _axes(summary: dict) -> tuple[tuple[str, ...], dict[str, str]]:
     if not names or names == AXES:
         return AXES, UNITS
     from hil.model.machine import MachineError, load_machine
+    from hil.model.trust import check_machine_code
 
     try:
-        mach = load_machine((summary.get("scenario") or {}).get("machine"))
+        machine = (summary.get("scenario") or {}).get("machine")
+        check_machine_code(machine, origin="a run folder's summary.json")  # the units are not worth its code
+        mach = load_machine(machine)
         units = dict(zip(mach.axis_names, mach.axis_units))
     except (MachineError, TypeError):
         units = {}
@@ -330,8 +333,7 @@ def campaign_figures(run_dir: str | Path) -> list[Path]:
     done = rf.completed_trials()
     if not done:
         return []
-    out = rf.figures_dir
-    out.mkdir(parents=True, exist_ok=True)
+    out = rf.make_dir(rf.figures_dir)  # no link inside the run folder is followed
     s = rf.read_summary()
     paths = [_errors_figure(plt, (done[0], rf.read_trial(done[0])), (done[-1], rf.read_trial(done[-1])),
                             out / "errors.png", _axes(s)),

@@ -123,6 +123,7 @@ def _print_trial(summary: dict, with_theta: bool) -> None:
 
 
 @main.command(short_help="Run one paper-like trial and report its RMS errors.")
+@checks.trust_option
 @click.option("--feedforward", type=click.Choice(["model", "none"]), default="model", show_default=True,
               help="Rigid-body feedforward from the nominal model, or none.")
 @registry_option("--structure", "structure", _DEFAULT["structure"])
@@ -372,6 +373,7 @@ def _summary_table(summary: dict) -> str:
 
 
 @main.command(short_help="Run N ILC trials on the emulator into a run folder.")
+@checks.trust_option
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TOML scenario file (flags override it).")
 @checks.scenario_options
@@ -530,6 +532,7 @@ def demo(ctx, out_dir) -> None:
 
 
 @main.command(short_help="Put several campaign runs side by side (table and figures).")
+@checks.trust_option
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", "out_file", type=click.Path(path_type=Path), default=None,
               help="RMS figure path [compare.png next to the first run]; FILE_errors.png and "
@@ -587,6 +590,7 @@ SERVE_MAX_DURATION = 30 * 86400.0
 
 
 @main.command()
+@checks.trust_option
 @click.argument("spec_file", metavar="SPEC.toml", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Worker processes of the local Dask cluster [the usable CPUs].")
@@ -632,6 +636,12 @@ def sweep(spec_file, workers, scheduler, out_dir, resume, retry_failed, figure, 
         raise BadInput(str(exc)) from None
     except SweepError as exc:  # the sweep folder (exists, locked, another SPEC)
         raise RunFolderProblem(str(exc)) from None
+    if summary.get("forgotten"):  # interrupted before its first point: nothing kept
+        click.echo(f"sweep interrupted before its first point: nothing kept ({summary['forgotten']} removed)",
+                   err=True)
+        if as_json:
+            emit_json(summary)
+        sys.exit(130)
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["by_status"].items()))
     msg = (f"sweep {summary['status']}: {summary['rows']}/{summary['points']} points done ({counts or 'none'}); "
            f"table {summary['table']}" + (f"; figure {summary['figure']}" if summary["figure"] else ""))

@@ -88,11 +88,61 @@ def test_suspension_modes_vs_rigid_closed_form(model: mujoco.MjModel) -> None:
 # ------------------------------------------------------------- time step / integrator
 def test_timestep_is_well_inside_the_stability_region(model: mujoco.MjModel,
                                                       lin: ml.Linearization) -> None:
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     w_max = ml.highest_frequency(model)
-    # semi-implicit Euler on the springs is stable for omega*dt < 2; keep a wide margin
-    assert w_max * model.opt.timestep < 1.0
+    # RK4 on an undamped oscillator is stable for omega*dt < 2 sqrt(2) = 2.83; keep a margin
+    assert w_max * model.opt.timestep < 2.0
     rho = np.abs(np.linalg.eigvals(lin.A)).max()
     assert rho < 1.0
+
+
+def _step_fd(m: mujoco.MjModel, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Independent check: centred finite differences of one mj_step (the model's own integrator) at rest."""
+    nv, nu = m.nv, m.nu
+    d = mujoco.MjData(m)
+
+    def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = m.qpos0 + x[:nv]
+        d.qvel[:] = x[nv:]
+        d.ctrl[:] = u
+        mujoco.mj_step(m, d)
+        return np.concatenate([d.qpos - m.qpos0, d.qvel])
+
+    x0, u0 = np.zeros(2 * nv), np.zeros(nu)
+    A = np.column_stack([(step(x0 + e, u0) - step(x0 - e, u0)) / (2 * eps) for e in eps * np.eye(2 * nv)])
+    B = np.column_stack([(step(x0, u0 + e) - step(x0, u0 - e)) / (2 * eps) for e in eps * np.eye(nu)])
+    return A, B
+
+
+def test_rk4_linearization_equals_differences_of_one_rk4_step(model: mujoco.MjModel,
+                                                              lin: ml.Linearization) -> None:
+    """RK4's closed form on the continuous linearisation = finite differences of one RK4 mj_step."""
+    A, B = _step_fd(model)
+    np.testing.assert_allclose(lin.A, A, rtol=0, atol=1e-9 * np.abs(A).max())
+    np.testing.assert_allclose(lin.B, B, rtol=0, atol=1e-9 * np.abs(B).max())
+    c = ml.continuous_linearization(model)
+    np.testing.assert_allclose(lin.C, c.C, rtol=0, atol=1e-9)
+
+
+def test_rk4_closed_form_is_exact_to_fourth_order_for_a_scalar_ode() -> None:
+    a, b, h = -3.0, 2.0, 0.1
+    A, B = ml.rk4_transition(np.array([[a]]), np.array([[b]]), h)
+    z = a * h
+    assert A[0, 0] == pytest.approx(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24, rel=1e-15)
+    assert B[0, 0] == pytest.approx(b * h * (1 + z / 2 + z**2 / 6 + z**3 / 24), rel=1e-15)
+    assert abs(A[0, 0] - math.exp(z)) < abs(z) ** 5 / 100  # the fifth-order remainder
+    with pytest.raises(ValueError, match="h must be"):
+        ml.rk4_transition(np.eye(1), np.eye(1), 0.0)
+
+
+@pytest.mark.parametrize("integrator", ["Euler", "implicitfast", "implicit"])
+def test_linearization_of_the_euler_family_equals_differences_of_one_step(integrator: str) -> None:
+    m = load_model(BeamParameters(integrator=integrator, timestep=1 / 4096))
+    own = ml.linearize(m)
+    A, B = _step_fd(m)
+    np.testing.assert_allclose(own.A, A, rtol=0, atol=1e-9 * np.abs(A).max())
+    np.testing.assert_allclose(own.B, B, rtol=0, atol=1e-9 * np.abs(B).max())
 
 
 def test_discrete_modes_agree_with_the_continuous_ones(model: mujoco.MjModel) -> None:
@@ -100,9 +150,8 @@ def test_discrete_modes_agree_with_the_continuous_ones(model: mujoco.MjModel) ->
     lam = np.linalg.eigvals(ml.continuous_linearization(model).A)
     lam = lam[lam.imag > 0]
     lam = lam[np.argsort(np.abs(lam))]
-    # the integrator's error on the modes that matter (< 150 Hz) grows like (omega dt)^2:
-    # at dt = 1/4096 s it is 0.01 % for the first bending mode and 0.22 % for the second
-    # (0.06 % at 1/8192 s); the budget is 0.3 %, far inside the 2 % Euler-Bernoulli one
+    # RK4's error on the modes that matter (< 150 Hz) grows like (omega dt)^4 (relative):
+    # at dt = 1/2048 s the budget of 0.05 % / 0.3 % is far inside the 2 % Euler-Bernoulli one
     np.testing.assert_allclose(w_d[:3], np.abs(lam[:3]), rtol=5e-4)
     np.testing.assert_allclose(w_d[3], np.abs(lam[3]), rtol=3e-3)
     np.testing.assert_allclose(z_d[:4], -lam[:4].real / np.abs(lam[:4]), rtol=0.05, atol=2e-3)
@@ -135,7 +184,9 @@ def test_frf_matches_the_euler_bernoulli_model(model: mujoco.MjModel,
     g_mj = ml.mujoco_frf(model, f)
     assert g_mj.shape == (3, 5, 3) and np.iscomplexobj(g_mj)
     g_ct = ml.mujoco_frf(model, f, kind="continuous")
-    np.testing.assert_allclose(g_mj, g_ct, rtol=0.01)  # one physics step of delay is tiny
+    # a control held over each physics step (ZOH) lags by half a step: exp(-j w dt / 2)
+    half_step = np.exp(-1j * np.pi * f * model.opt.timestep)[:, None, None]
+    np.testing.assert_allclose(g_mj, g_ct * half_step, rtol=1e-3)
     sys_fe = lm.linear_model(params, n_modes=20)
     g_fe = np.stack([sys_fe(2j * np.pi * fk) for fk in f])
     iy, iu = list(params.mimo_sensors), list(params.mimo_actuators)
