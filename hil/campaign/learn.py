@@ -40,6 +40,7 @@ from sdff.runner import TrialResult
 
 from hil.model.conditions import AXES
 from hil.model.trust import UntrustedMachineCode, check_machine_code
+from hil.loop.controller import check_controller_code
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, UnsafePathError, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
 from hil.campaign.setup import Setup, build
@@ -279,6 +280,8 @@ def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials:
         raw = rf.read_scenario()
         check_machine_code(raw.get("machine"), origin=f"run folder {str(rf.path)!r} (scenario.json)",
                            trust=trust_machine_code)
+        check_controller_code(raw.get("controller"), origin=f"run folder {str(rf.path)!r} (scenario.json)",
+                              trust=trust_machine_code)
         scenario = parse_scenario(raw)
         if trials is not None and trials != scenario.trials:
             scenario = scenario.replace({"trials": trials})

@@ -56,6 +56,9 @@ def final_theta(run_dir: str | Path) -> tuple[np.ndarray, dict[str, Any], dict[s
 
     try:
         check_machine_code(raw.get("machine"), origin=f"--theta-from {str(run_dir)!r} (its scenario.json)")
+        from hil.loop.controller import check_controller_code
+
+        check_controller_code(raw.get("controller"), origin=f"--theta-from {str(run_dir)!r} (its scenario.json)")
     except UntrustedMachineCode as exc:
         raise RunFolderCorrupt(rf.path, str(exc)) from None
     scenario = validate_scenario(raw)

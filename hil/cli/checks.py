@@ -286,6 +286,9 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
         done = rf.verify()
         raw = rf.read_scenario()
         check_machine_code(raw.get("machine"), origin=f"--resume {str(resume_dir)!r} (its scenario.json)")
+        from hil.loop.controller import check_controller_code
+
+        check_controller_code(raw.get("controller"), origin=f"--resume {str(resume_dir)!r} (its scenario.json)")
         scenario = parse_scenario(raw)
     except (RunFolderCorrupt, UnsafePathError, UntrustedMachineCode) as exc:
         raise RunFolderProblem(str(exc)) from None

@@ -41,7 +41,7 @@ from hil.model.beam import BeamParameters
 from hil.model.machine import Machine, load_machine
 
 __all__ = ["ControllerBlock", "controller_matrices", "SampleLog", "ControllerRefused", "UserFeedback",
-           "discretise_controller", "user_feedback", "load_controller", "machine_plant_model"]
+           "discretise_controller", "user_feedback", "load_controller", "machine_plant_model", "check_controller_code"]
 
 
 def controller_matrices(controller: Any, Ts: float, n_axes: int = 2) -> tuple[np.ndarray, ...] | None:
@@ -477,3 +477,28 @@ def load_controller(spec: str, machine: Machine | str | None = None, *, base: Pa
         raise
     except Exception as exc:  # the user's hook: its failure in one line
         raise ControllerRefused(f"controller hook {spec!r} failed: {type(exc).__name__}: {exc}") from None
+
+
+def check_controller_code(spec: Any, *, origin: str, trust: bool | None = None) -> None:
+    """Refuse a controller hook reached through data (a run folder's or a SPEC's ``controller``), unless trusted.
+
+    A ``.npz`` file holds arrays only (read without pickles) and always loads; a hook
+    (``module:function``, ``file.py:function``) runs Python, so it follows the policy of a machine
+    folder's hooks (:mod:`hil.model.trust`): from a scenario you give (``--controller``, a
+    ``--scenario`` file, Python) it runs, from a run folder or a sweep SPEC only with
+    ``--trust-machine-code``.
+
+    Raises
+    ------
+    hil.model.trust.UntrustedMachineCode
+        One line: the origin, the hook and the flag that allows it.
+    """
+    from hil.model.trust import TRUST_FLAG, UntrustedMachineCode, trust_machine_code
+
+    if not isinstance(spec, str) or not spec or spec.endswith(".npz"):
+        return
+    if trust if trust is not None else trust_machine_code():
+        return
+    raise UntrustedMachineCode(f"{origin} names controller hook {spec!r}, which runs Python; sdff-hil runs a "
+                               f"controller hook only from a scenario you give (--controller, --scenario, Python) or "
+                               f"a .npz file: read that code, then pass {TRUST_FLAG} to run it")

@@ -372,11 +372,23 @@ def _base_scenario(sw: dict[str, Any], table: dict[str, Any], base_dir: str | Pa
         else:
             base[k] = v
     _check_machine_code(base.get("machine"), "base.machine")
+    _check_controller_code(base.get("controller"), "base.controller")
     try:
         validate_scenario(base)
     except ScenarioError as exc:
         raise SweepSpecError(f"base: {exc}") from None
     return base
+
+
+def _check_controller_code(spec: Any, where: str) -> None:
+    """A controller hook named by a SPEC runs only with ``--trust-machine-code`` (a .npz always loads)."""
+    from hil.loop.controller import check_controller_code
+    from hil.model.trust import UntrustedMachineCode
+
+    try:
+        check_controller_code(spec, origin=f"the SPEC's {where}")
+    except UntrustedMachineCode as exc:
+        raise SweepSpecError(str(exc)) from None
 
 
 def _check_machine_code(machine: Any, where: str) -> None:
@@ -423,6 +435,8 @@ def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
             raise SweepSpecError(f"{k} must be varied in [grid] or in [random], not both")
     for v in grid.get("machine", []):
         _check_machine_code(v, "grid.machine")
+    for v in grid.get("controller", []):
+        _check_controller_code(v, "grid.controller")
     if isinstance(random.get("machine"), dict):
         for v in random["machine"].get("values", []) or []:
             _check_machine_code(v, "random.machine")

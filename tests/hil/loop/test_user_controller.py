@@ -163,3 +163,25 @@ def test_accepted_exactly_when_the_closed_loop_poles_are_inside_the_unit_circle(
     else:
         with pytest.raises(ControllerRefused, match=f"spectral radius {rho:.6g}"):
             user_feedback(K, mach)
+
+
+def test_a_controller_hook_from_a_run_folder_needs_trust(tmp_path, monkeypatch):
+    from hil.campaign.learn import CampaignError, run_campaign
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine.py").write_text(
+        "import numpy as np, control\n"
+        "def K(machine):\n"
+        "    s = control.tf('s'); wc = 2 * np.pi * 5\n"
+        "    return 4e-4 * wc**2 / 3 * (1 + s / (wc / 3)) / (1 + s / (wc * 3))\n")
+    sc = parse_scenario({"machine": "two_mass", "trials": 1, "controller": "mine.py:K"})  # yours: it runs
+    run_campaign(sc, tmp_path / "run", figures=False)
+    with pytest.raises(CampaignError, match="controller hook .*mine.py:K.*--trust-machine-code"):
+        run_campaign(None, tmp_path / "run", resume=True, trials=2, figures=False)
+    out = run_campaign(None, tmp_path / "run", resume=True, trials=2, figures=False, trust_machine_code=True)
+    assert out["feedback"]["design"] == "user" and len(out["trials"]) == 2
+    # a .npz holds arrays only: resumed without the flag
+    _save(tmp_path / "k.npz", lead(4e-4), dt=0.0)
+    run_campaign(parse_scenario({"machine": "two_mass", "trials": 1, "controller": "k.npz"}), tmp_path / "npz",
+                 figures=False)
+    assert len(run_campaign(None, tmp_path / "npz", resume=True, trials=2, figures=False)["trials"]) == 2
