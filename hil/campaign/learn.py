@@ -35,12 +35,12 @@ import numpy as np
 
 from sdff.learning import RmsGrowth, StopRule
 from sdff.learning import learn as learn_trials
-from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
 from hil.model.conditions import AXES
 from hil.model.trust import UntrustedMachineCode, check_machine_code
 from hil.loop.controller import check_controller_code
+from hil.campaign.records import layout_from_setup, record_header, trial_entry
 from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, UnsafePathError, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
 from hil.campaign.setup import Setup, build
@@ -76,25 +76,11 @@ def trial_arrays(j: int, res: TrialResult, theta: np.ndarray, theta_next: np.nda
     return arrays
 
 
-def _rms(x: np.ndarray | None, axes: Sequence[str]) -> dict[str, float | None]:
-    if x is None:
-        return {a: None for a in axes}
-    ok = ~np.isnan(x).any(axis=1)
-    return rms_per_axis(x[ok], tuple(axes)) if ok.any() else {a: None for a in axes}
-
-
 def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str],
                          axes: Sequence[str] = AXES) -> dict[str, Any]:
-    """JSON-friendly summary of one trial (a line of ``trials.jsonl``); ``axes``: the machine's."""
-    return {
-        "trial": j,
-        "rms_ek": _rms(data["e"], axes),
-        "rms_et": _rms(data["e_fine"], axes),
-        "rms_et_true": _rms(data.get("e_fine_true"), axes),
-        "theta": {n: float(v) for n, v in zip(names, data["theta"])} if names else {},
-        "aborted": bool(data["aborted"]),
-        "abort_reason": str(data["abort_reason"]) or None,
-    }
+    """JSON-friendly summary of one trial (a line of ``trials.jsonl``, :func:`hil.campaign.records.trial_entry`);
+    ``axes``: the machine's."""
+    return trial_entry(j, data, axes, names)
 
 
 class _SinkObserver:
@@ -372,6 +358,7 @@ def run_campaign(
     try:
         sc, done = _open_folder(rf, scenario, resume, trials, trust_machine_code)
         setup = build(sc, plant=plant, plant_secret=plant_secret)
+        rf.layout = layout_from_setup(setup)  # the trial files are read against the built campaign's shapes
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))
@@ -426,6 +413,7 @@ def _summary(rf: RunFolder, setup: Setup, trials: list[dict], status: str, extra
     lrn, sc = setup.learner, setup.scenario
     lifted = bool(lrn.reference_specific)
     return {
+        **record_header(setup, rf.layout),
         "run_dir": str(rf.path),
         "status": status,
         "scenario": sc.to_dict(),

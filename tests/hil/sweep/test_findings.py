@@ -181,3 +181,14 @@ def test_findings_per_dac_class_and_the_weighting_is_the_sweeps_share(tmp_path):
     assert by["12-bit"]["median"]["a_rz_gain"] == pytest.approx(0.5)
     assert dac_class(0.0, 1.5) == "no DAC" and dac_class(3.0 / 2**12, 1.5) == "12-bit"
     assert dac_class(1e-3, 1.5).startswith("DAC step")
+
+
+def test_a_sweep_of_another_machine_is_refused_in_one_line(tmp_path):
+    """The findings are about the beam's (y, rz): a 2-axis machine with other axes is refused, naming it."""
+    import hil.sweep.findings as fnd
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with pytest.raises(fnd.FindingsError, match="beam's axes") as info:
+        fnd._check_beam({"trials": [{"rms_ek": {"y": 1.0, "yaw": 1.0}}]}, run)
+    assert "\n" not in str(info.value) and "yaw" in str(info.value)
