@@ -30,7 +30,8 @@ _EXPORTS = {
     "save_controller": "api",
     # ports and run folders
     "open_port": "api", "PlantPort": "loop.ports", "check_port": "loop.conformance", "open_run": "api",
-    "RunFolder": "campaign.runfolder",
+    "RunFolder": "campaign.runfolder", "read_run": "campaign.records", "RunRecord": "campaign.records",
+    "RecordError": "campaign.records",
     # sinks (a campaign's observers; plug-ins register in hil.sinks.base.SINKS)
     "CampaignSink": "sinks.base", "CampaignInfo": "sinks.base", "TrialRecord": "sinks.base",
 }

@@ -9,7 +9,7 @@ Everything a study script needs, in the order it needs it (the names are re-expo
     sc = hil.scenario(machine="two_mass", trials=5)    # defaults + your keys, validated once
     trial = hil.run_trial(sc)                          # one trial: an EmulatorTrial (arrays)
     summary = hil.run_campaign(sc, "runs/mine")        # ILC trials into a run folder
-    run = hil.open_run("runs/mine")                    # read it back
+    run = hil.read_run("runs/mine")                    # read it back: the typed record
 
 * :func:`load_machine` -- :class:`Machine`, the description of a machine folder;
 * :func:`scenario` -- a validated :class:`Scenario` from defaults, a TOML file or a mapping,
@@ -23,7 +23,9 @@ Everything a study script needs, in the order it needs it (the names are re-expo
   checked against the machine (:class:`ControllerRefused` says why not);
 * :func:`open_port` -- a transport's plant port (``udp://``, ``fmi://``, a plug-in's scheme), and
   :func:`hil.loop.conformance.check_port` (``hil.check_port``) the contract check of a port;
-* :func:`open_run` -- a run folder to read (scenario, summary, trial arrays).
+* :func:`hil.campaign.records.read_run` (``hil.read_run``) -- a run folder's typed record (machine,
+  axes, units, per-trial RMS and parameters); :func:`open_run` -- the folder itself (scenario,
+  summary, trial arrays).
 
 Which names are stable: those of ``hil.__all__``. Everything else (``hil.model.beam``,
 ``hil.plant``, ``hil.loop.batch``, ...) is importable from its module and documented in the

@@ -14,7 +14,7 @@ from hil.cli.main import main
 
 STABLE = {"load_machine", "Machine", "MachineError", "scenario", "Scenario", "ScenarioError", "build", "Setup",
           "run_trial", "EmulatorTrial", "run_campaign", "CampaignError", "user_feedback", "UserFeedback",
-          "ControllerRefused", "save_controller", "open_port", "PlantPort", "check_port", "open_run", "RunFolder",
+          "ControllerRefused", "save_controller", "open_port", "PlantPort", "check_port", "open_run", "RunFolder", "read_run", "RunRecord",
           "CampaignSink", "CampaignInfo", "TrialRecord"}
 
 
