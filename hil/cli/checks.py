@@ -289,6 +289,9 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
         done = rf.verify()
         raw = rf.read_scenario()
         check_machine_code(raw.get("machine"), origin=f"--resume {str(resume_dir)!r} (its scenario.json)")
+        from hil.loop.controller import check_controller_code
+
+        check_controller_code(raw.get("controller"), origin=f"--resume {str(resume_dir)!r} (its scenario.json)")
         scenario = parse_scenario(raw)
     except (RunFolderCorrupt, UnsafePathError, UntrustedMachineCode) as exc:
         raise RunFolderProblem(str(exc)) from None
@@ -372,6 +375,18 @@ def check_trial_plant(address: str, profile: str, sensor: Any, machine: str | No
     except ScenarioError as exc:
         raise BadInput(str(exc)) from None
     check_plant(address, scenario, secret)
+
+
+def plugin_sinks(names: tuple[str, ...]) -> list[Any]:
+    """The ``--sink`` plug-ins built (:func:`hil.sinks.base.plugin_sinks`), or a BadParameter before any write."""
+    if not names:
+        return []
+    from hil.sinks.base import plugin_sinks as _build
+
+    try:
+        return _build(names)
+    except (ValueError, LookupError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--sink") from None
 
 
 def check_rerun_save(rerun_mode: str) -> None:
