@@ -348,22 +348,7 @@ def run_campaign(
     CampaignError
         The run folder became unwritable during the run (the summary updated if it can be).
     """
-    early: Setup | None = None
-    if resume:
-        if run_dir is None:
-            raise CampaignError("resume needs the run folder; got run_dir=None")
-        rf = RunFolder(run_dir)
-        if not rf.exists():
-            raise CampaignError(f"run folder to resume must contain scenario.json; got {str(run_dir)!r}")
-    else:
-        scenario = preflight({} if scenario is None else scenario, plant)  # refusals before anything is written
-        early = build(scenario, plant=plant, plant_secret=plant_secret, reference=reference)  # e.g. a learning
-        # problem it cannot solve: refused before anything is written
-        rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
-    try:
-        rf.lock()
-    except (RunFolderLocked, UnsafePathError) as exc:
-        raise CampaignError(str(exc)) from None
+    rf, scenario, early = _locked_folder(scenario, run_dir, resume, plant, plant_secret, reference)
     try:
         sc, done = _open_folder(rf, scenario, resume, trials, trust_machine_code)
         setup = early if early is not None else build(sc, plant=plant, plant_secret=plant_secret, reference=reference)
@@ -374,6 +359,28 @@ def run_campaign(
         return _finish(rf, setup, out, all_sinks, figures)
     finally:
         rf.unlock()
+
+
+def _locked_folder(scenario: Any, run_dir: str | Path | None, resume: bool, plant: str | None,
+                   plant_secret: bytes | None, reference: Any) -> tuple[RunFolder, Any, Setup | None]:
+    """The run folder, locked, with the scenario checked and (new campaigns) built before anything is
+    written: a scenario or learning problem it cannot take is refused with no folder created."""
+    early: Setup | None = None
+    if resume:
+        if run_dir is None:
+            raise CampaignError("resume needs the run folder; got run_dir=None")
+        rf = RunFolder(run_dir)
+        if not rf.exists():
+            raise CampaignError(f"run folder to resume must contain scenario.json; got {str(run_dir)!r}")
+    else:
+        scenario = preflight({} if scenario is None else scenario, plant)
+        early = build(scenario, plant=plant, plant_secret=plant_secret, reference=reference)
+        rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
+    try:
+        rf.lock()
+    except (RunFolderLocked, UnsafePathError) as exc:
+        raise CampaignError(str(exc)) from None
+    return rf, scenario, early
 
 
 def _finish(rf: RunFolder, setup: Setup, out: CampaignOutcome, sinks: Sequence[CampaignSink],
