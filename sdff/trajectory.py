@@ -25,6 +25,7 @@ so every derivative is exact (no numerical differentiation).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from fractions import Fraction
 from itertools import combinations
 from math import factorial, prod
@@ -170,44 +171,7 @@ class PointToPoint:
         w = self.widths
         scale = float(np.prod(w[1:])) if n > 1 else 1.0
         self.peak_nth = self.distance / (w[0] * scale)  # U, signed
-        # the n-th derivative: sum over subsets S of {w1..w_{n-1}} of (-1)^|S| U box(w_n) at sum(S).
-        # The event times and the Taylor coefficients below are computed in exact rational
-        # arithmetic from the (float) widths: the truncated powers cancel (for a long profile
-        # they are ~1e10 times the result), so event times rounded to doubles alone moved
-        # the end position by 1e-8 relative; each coefficient is rounded once at the end.
-        wq = [Fraction(x) for x in w]
-        prod_w = Fraction(1)
-        for x in wq:
-            prod_w *= x
-        U = Fraction(self.distance) / prod_w  # exact: the profile ends exactly at the distance
-        events: list[tuple[Fraction, int]] = []
-        for k in range(n):
-            for subset in combinations(range(n - 1), k):
-                start = sum((wq[i] for i in subset), Fraction(0))
-                sign = (-1) ** k
-                events.append((start, sign))
-                events.append((start + wq[n - 1], -sign))
-        duration = float(sum(wq, Fraction(0)))
-        times = sorted({float(t) for t, _ in events})
-        tol = 1e-12 * duration
-        knots = [times[0]]
-        for tk in times[1:]:
-            if tk - knots[-1] > tol:
-                knots.append(tk)
-        knots = np.array(knots)
-        knots[-1] = duration
-        mids = 0.5 * (knots[:-1] + knots[1:])
-        levels = [self.peak_nth * sum(sg for t, sg in events if t <= Fraction(float(mid))) for mid in mids]
-        # local Taylor coefficients at each knot: x^(i)(t) = sum_e c_e (t - tau_e)_+^(n-i) / (n-i)!
-        coeffs = np.zeros((n + 1, len(mids)))
-        for j, lev in enumerate(levels):
-            kj = Fraction(float(knots[j]))
-            on = [(U * sg, kj - t) for t, sg in events if kj >= t]
-            for i in range(n):
-                p_ = n - i
-                xi = sum((c_ * dt**p_ for c_, dt in on), Fraction(0))
-                coeffs[n - i, j] = float(xi / (factorial(p_) * factorial(i)))
-            coeffs[0, j] = lev / factorial(n)
+        coeffs, knots, duration = _exact_profile(n, self.distance, self.widths, self.peak_nth)
         self._pp = PiecewisePolynomial(coeffs, knots + self.t_start)
         self._pp_derivs = [self._pp] + [self._pp.derivative(m) for m in range(1, n + 1)]
         self.t_end = self.t_start + duration
@@ -264,6 +228,58 @@ class PointToPoint:
         )
 
 
+@lru_cache(maxsize=256)
+def _exact_profile(n: int, distance: float, w: tuple[float, ...], peak_nth: float
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The local Taylor coefficients, knots and duration of a profile (:class:`PointToPoint`), read-only.
+
+    A pure function of the order, distance and widths, memoised: the exact rational
+    arithmetic is the costliest part of a campaign's set-up, and a sweep or a resumed
+    campaign plans the same profiles again and again.
+    """
+    # the n-th derivative: sum over subsets S of {w1..w_{n-1}} of (-1)^|S| U box(w_n) at sum(S).
+    # The event times and the Taylor coefficients below are computed in exact rational
+    # arithmetic from the (float) widths: the truncated powers cancel (for a long profile
+    # they are ~1e10 times the result), so event times rounded to doubles alone moved
+    # the end position by 1e-8 relative; each coefficient is rounded once at the end.
+    wq = [Fraction(x) for x in w]
+    prod_w = Fraction(1)
+    for x in wq:
+        prod_w *= x
+    U = Fraction(distance) / prod_w  # exact: the profile ends exactly at the distance
+    events: list[tuple[Fraction, int]] = []
+    for k in range(n):
+        for subset in combinations(range(n - 1), k):
+            start = sum((wq[i] for i in subset), Fraction(0))
+            sign = (-1) ** k
+            events.append((start, sign))
+            events.append((start + wq[n - 1], -sign))
+    duration = float(sum(wq, Fraction(0)))
+    times = sorted({float(t) for t, _ in events})
+    tol = 1e-12 * duration
+    knots = [times[0]]
+    for tk in times[1:]:
+        if tk - knots[-1] > tol:
+            knots.append(tk)
+    knots = np.array(knots)
+    knots[-1] = duration
+    mids = 0.5 * (knots[:-1] + knots[1:])
+    levels = [peak_nth * sum(sg for t, sg in events if t <= Fraction(float(mid))) for mid in mids]
+    # local Taylor coefficients at each knot: x^(i)(t) = sum_e c_e (t - tau_e)_+^(n-i) / (n-i)!
+    coeffs = np.zeros((n + 1, len(mids)))
+    for j, lev in enumerate(levels):
+        kj = Fraction(float(knots[j]))
+        on = [(U * sg, kj - t) for t, sg in events if kj >= t]
+        for i in range(n):
+            p_ = n - i
+            xi = sum((c_ * dt**p_ for c_, dt in on), Fraction(0))
+            coeffs[n - i, j] = float(xi / (factorial(p_) * factorial(i)))
+        coeffs[0, j] = lev / factorial(n)
+    coeffs.flags.writeable = False
+    knots.flags.writeable = False
+    return coeffs, knots, duration
+
+
 def _greedy_widths(distance: float, bounds: Sequence[float]) -> list[float]:
     """Plan widths (w1..wn) with the n-th derivative at its bound, greedily from wn down."""
     n = len(bounds)
@@ -317,6 +333,12 @@ def _greedy_widths(distance: float, bounds: Sequence[float]) -> list[float]:
     prod = float(np.prod([widths[j] for j in range(2, n + 1)]))
     widths[1] = X / (U * prod)
     return [widths[k] for k in range(1, n + 1)]
+
+
+@lru_cache(maxsize=256)
+def _planned_widths(distance: float, bounds: tuple[float, ...]) -> tuple[float, ...]:
+    """:func:`_greedy_widths`, memoised (a pure function of its arguments)."""
+    return tuple(_greedy_widths(distance, bounds))
 
 
 def plan_point_to_point(
@@ -378,7 +400,7 @@ def plan_point_to_point(
     t0 = float(check_finite_array("t_start", t_start))
     if d == 0.0:
         return ZeroTrajectory(t_start=t0, t_end=t0)
-    widths = _greedy_widths(d, bounds)
+    widths = list(_planned_widths(d, tuple(bounds)))
     return PointToPoint(order, d, widths, t_start=t0)
 
 

@@ -382,12 +382,13 @@ def _finish(rf: RunFolder, setup: Setup, out: CampaignOutcome, sinks: Sequence[C
         print(f"warning: {w}", file=sys.stderr)
     extra["stream_warning"] = "; ".join(warnings) or None
     summary = _summary(rf, setup, out.trials, out.status, extra)
+    if warnings:  # without warnings the summary on disk is already this one (no second synced write)
+        rf.write_summary(summary)
     if figures:
         from hil.campaign.figures import campaign_figures
 
-        rf.write_summary(summary)
         summary["figures"] = [str(p) for p in campaign_figures(rf.path)]
-    rf.write_summary(summary)
+        rf.write_summary(summary)
     return summary
 
 

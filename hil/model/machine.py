@@ -19,6 +19,7 @@ the description ``base`` read from the file.
 
 from __future__ import annotations
 
+import copy
 import importlib
 import importlib.util
 import math
@@ -388,6 +389,30 @@ def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
 
 
 _CACHE: dict[Path, Machine] = {}
+_DOCS: dict[Path, tuple[tuple[int, int], dict[str, Any]]] = {}
+
+
+def _read_doc(doc_path: Path) -> dict[str, Any]:
+    """``machine.toml`` parsed, memoised per file while its modification time and size stay the same.
+
+    A campaign's set-up asks for its machine several times; each caller gets its own copy
+    of the parsed document (a caller that changes it changes no other's).
+    """
+    try:
+        st = doc_path.stat()
+    except OSError:
+        st = None
+    key = None if st is None else (st.st_mtime_ns, st.st_size)
+    hit = _DOCS.get(doc_path)
+    if key is None or hit is None or hit[0] != key:
+        try:
+            doc = tomllib.loads(doc_path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise MachineError(f"{doc_path}: not valid TOML: {exc}") from None
+        if key is None:
+            return doc
+        hit = _DOCS[doc_path] = (key, doc)
+    return copy.deepcopy(hit[1])
 
 
 def load_machine(name_or_path: str | Path | Machine | None = None, params: Any = None) -> Machine:
@@ -408,10 +433,7 @@ def load_machine(name_or_path: str | Path | Machine | None = None, params: Any =
         name_or_path = name_or_path.folder or name_or_path.name
     folder = machine_folder(DEFAULT_MACHINE if name_or_path is None else name_or_path)
     doc_path = folder / "machine.toml"
-    try:
-        doc = tomllib.loads(doc_path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise MachineError(f"{doc_path}: not valid TOML: {exc}") from None
+    doc = _read_doc(doc_path)
     if folder not in _CACHE:
         _CACHE[folder] = _from_toml(doc, folder)
     base = _CACHE[folder]

@@ -99,3 +99,26 @@ def test_bad_bounds(kwargs, match):
 def test_bad_distance():
     with pytest.raises(ValueError, match="distance must be finite"):
         plan_point_to_point(float("inf"), 1, v_max=1.0)
+
+
+@settings(max_examples=20, deadline=None)
+@given(order=st.integers(1, 4), distance=st.floats(1e-3, 1.0), t_start=st.floats(0.0, 1.0))
+def test_memoised_profile_equals_a_fresh_computation(order, distance, t_start):
+    """The memoised planning (widths, exact coefficients) gives bit for bit what a fresh computation gives."""
+    from sdff import trajectory as tr
+
+    bounds = dict(zip(("v_max", "a_max", "j_max", "s_max"), (0.4, 4.0, 80.0, 2000.0)[:order]))
+    first = plan_point_to_point(distance, order, t_start=t_start, **bounds)
+    again = plan_point_to_point(distance, order, t_start=t_start, **bounds)  # from the caches
+    widths = tr._greedy_widths(distance, list(bounds.values()))
+    fresh = tr._exact_profile.__wrapped__(order, distance, tuple(widths), first.peak_nth)
+    cached = tr._exact_profile(order, distance, tuple(widths), first.peak_nth)
+    assert list(first.widths) == widths
+    np.testing.assert_array_equal(cached[0], fresh[0])
+    np.testing.assert_array_equal(cached[1], fresh[1])
+    assert cached[2] == fresh[2]
+    t = np.linspace(t_start - 0.1, first.t_end + 0.1, 257)
+    for m in range(order + 1):
+        np.testing.assert_array_equal(first.derivative(t, m), again.derivative(t, m))
+    with pytest.raises(ValueError):  # the shared arrays are read-only: no trajectory can change another's
+        cached[0][0, 0] = 1.0

@@ -100,3 +100,19 @@ def test_a_three_trial_campaign_learns_on_the_stage(tmp_path):
     rms = [t["rms_ek"]["x"] for t in out["trials"]]
     assert set(out["trials"][0]["rms_ek"]) == {"x"} and not any(t["aborted"] for t in out["trials"])
     assert rms[2] < 0.1 * rms[0]
+
+
+def test_an_edited_machine_toml_is_read_again(tmp_path):
+    """machine.toml is parsed once per version of the file: an edit after a load is seen by the next load."""
+    from hil.model import machine as machine_mod
+
+    folder = tmp_path / "stage"
+    shutil.copytree(STAGE, folder)
+    assert load_machine(str(folder)).axis_names == ("x",)
+    doc = machine_mod._read_doc(folder / "machine.toml")
+    doc.clear()  # a caller's copy: the memoised document is untouched
+    assert machine_mod._read_doc(folder / "machine.toml") != {}
+    toml = folder / "machine.toml"
+    toml.write_text(toml.read_text() + "\n[[[")
+    with pytest.raises(MachineError, match="not valid TOML"):
+        load_machine(str(folder))
