@@ -37,6 +37,7 @@ readings (a non-finite or out-of-stroke reading ends the trial with the reason t
 from __future__ import annotations
 
 import ctypes
+import itertools
 import math
 import re
 import shutil
@@ -454,8 +455,9 @@ class FmiPort:
         if not self._rows:
             raise RuntimeError("record needs a trial; call start() first")
         ns, na = self.machine.n_sensors, self.machine.n_actuators
-        A = np.array(self._rows, dtype=float)
-        k = A.shape[0]
+        rows = self._rows
+        k, w = len(rows), len(rows[0])  # every row: the same outputs of one tick
+        A = np.fromiter(itertools.chain.from_iterable(rows), float, count=k * w).reshape(k, w)
         meas = np.full((self._capacity + 1, ns), np.nan)
         meas[:k] = A[:, :ns]
         raw = None

@@ -115,6 +115,8 @@ class _Template:
                         for k in ("Real", "Integer", "String", "Boolean")}
         self.vr = {v.name: i for i, v in enumerate(table)}
         self.inputs = [i for i, v in enumerate(table) if v.role == "actuator"]
+        #: the Real inputs (the currents): settable in every mode, only their finiteness to check
+        self.free_inputs = frozenset(i for i in self.inputs if table[i].causality == "input" and table[i].type == "Real")
         self.role = {r: [i for i, v in enumerate(table) if v.role == r] for r in ("measured", "true", "axis", "applied")}
         # the outputs per group, and the locals of every tick of the last step (one run of value
         # references, tick-major: per tick the measured, true and applied values)
@@ -165,6 +167,7 @@ class MachineSlave(Fmi2Slave):
         self._t = t
         self._values: list[Any] = list(t.starts)
         self._of_kind, self._vr, self._inputs, self._span = t.of_kind, t.vr, t.inputs, t.span
+        self._free_inputs = t.free_inputs
         self._block, self._ticks = t.block, t.ticks
         self._block_filled = 0
         self._t0 = 0.0
@@ -253,7 +256,13 @@ class MachineSlave(Fmi2Slave):
 
     @_guarded
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        self._set(vrs, [float(x) for x in values], "Real")
+        vals = [float(x) for x in values]
+        if len(vals) == len(vrs) and self._free_inputs.issuperset(vrs) and all(map(math.isfinite, vals)):
+            store = self._values  # the currents of every step: what _set would check, in one pass
+            for vr, x in zip(vrs, vals):
+                store[vr] = x
+            return
+        self._set(vrs, vals, "Real")
 
     @_guarded
     def set_integer(self, vrs: list[int], values: list[int]) -> None:
@@ -358,8 +367,9 @@ class MachineSlave(Fmi2Slave):
         if n == 1:  # the block of one tick is what was just published (no numpy for one row)
             self._publish_ticks(reading + raw + applied)
         else:
-            self._publish_ticks(np.hstack([tape.meas[r - n + 1:r + 1], tape.raw[r - n + 1:r + 1],
-                                           tape.applied[r - n:r]]).ravel().tolist() if 0 < n <= self._block else [])
+            self._publish_ticks(np.concatenate((tape.meas[r - n + 1:r + 1], tape.raw[r - n + 1:r + 1],
+                                                tape.applied[r - n:r]), axis=1).ravel().tolist()
+                                if 0 < n <= self._block else [])
         mach = self.machine
         mimo = [reading[j] for j in mach.mimo_sensors]
         a, _ = span["axis"]

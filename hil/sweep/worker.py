@@ -17,9 +17,10 @@ nominal machine's design when the worker starts. No point draws figures.
 Without a shared file system (``ship=True``) the campaign runs in a scratch folder of the
 worker and its files go back to the client in the result (:mod:`hil.sweep.shipping`).
 
-The stop flag: the sweep client sets a :class:`distributed.Event`; a campaign checks it
-after a trial, at most once a second (:class:`StopSink`), and ends as ``interrupted``
-(resumable); a task that has not started returns at once.
+The stop flag: the sweep client sets a :class:`distributed.Event`; a watcher thread of the
+point long-polls it and a campaign reads the watcher's flag after each trial
+(:class:`StopSink`: no round trip to the scheduler in the campaign's thread), and ends as
+``interrupted`` (resumable); a task that has not started returns at once.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import os
 import shutil
 import socket
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -69,18 +71,25 @@ class _Stopped(KeyboardInterrupt):
 class StopSink:
     """Campaign sink that ends the campaign after a trial once the sweep's stop event is set.
 
+    The campaign's thread never waits for the scheduler after the first question: a
+    watcher thread (:meth:`watch`) long-polls the event (``Event.wait``, ``every_s`` at a
+    time) and raises a local flag, which :meth:`trial` reads.
+
     Parameters
     ----------
     event_name : str or None
         Name of the :class:`distributed.Event`; None never stops.
     every_s : float
-        Ask the scheduler at most this often (a stop takes effect within ``every_s`` plus a trial).
+        The watcher's wait per question (a stop takes effect within about ``every_s``
+        plus a trial when the scheduler answers only at the timeout).
     """
 
     def __init__(self, event_name: str | None, every_s: float = 1.0) -> None:
         self.event = None
         self.every_s = every_s
-        self._next = 0.0
+        self._stopped = threading.Event()  # the sweep asked to stop (seen by the watcher)
+        self._done = threading.Event()  # the campaign ended: the watcher returns
+        self._watcher: threading.Thread | None = None
         if event_name is not None:
             from distributed import Event
 
@@ -89,19 +98,41 @@ class StopSink:
     def is_set(self, *, throttled: bool = False) -> bool:
         """Whether the sweep asked to stop (False when the scheduler cannot be asked).
 
-        With ``throttled``, the scheduler is asked at most every ``every_s`` seconds (one
-        round trip per trial would cost a few percent of a short trial).
+        With ``throttled``, only what the watcher has seen (no round trip to the
+        scheduler in the campaign's thread); without, the scheduler is asked now.
         """
         if self.event is None:
             return False
-        now = time.monotonic()
-        if throttled and now < self._next:
-            return False
-        self._next = now + self.every_s
+        if throttled or self._stopped.is_set():
+            return self._stopped.is_set()
         try:
-            return bool(self.event.is_set())
+            stop = bool(self.event.is_set())
         except Exception:  # noqa: BLE001 - a lost scheduler must not fail the campaign
             return False
+        if stop:
+            self._stopped.set()
+        return stop
+
+    def watch(self) -> None:
+        """Start the watcher thread (once; nothing without an event)."""
+        if self.event is None or self._watcher is not None:
+            return
+        self._watcher = threading.Thread(target=self._watch, name="hil-sweep-stop-watch", daemon=True)
+        self._watcher.start()
+
+    def _watch(self) -> None:
+        while not self._done.is_set():
+            try:
+                if self.event.wait(timeout=self.every_s):
+                    self._stopped.set()
+                    return
+            except Exception:  # noqa: BLE001 - a lost scheduler: ask again after a while, never fail
+                if self._done.wait(self.every_s):
+                    return
+
+    def stop_watching(self) -> None:
+        """End the watcher (it returns within ``every_s``; it is a daemon thread)."""
+        self._done.set()
 
     def start(self, info: Any) -> None:
         """Nothing to do."""
@@ -112,7 +143,8 @@ class StopSink:
             raise _Stopped("sweep stopped")
 
     def close(self, status: str, reason: str | None) -> str | None:
-        """Nothing to report."""
+        """End the watcher; nothing to report."""
+        self.stop_watching()
         return None
 
 
@@ -202,6 +234,7 @@ def _run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: s
     if stop.is_set():
         return {**base, "status": "interrupted", "reason": "sweep stopped before the point started",
                 "wall_s": 0.0}
+    stop.watch()
     try:
         from hil.campaign.learn import run_campaign
         from hil.campaign.runfolder import RunFolder
@@ -229,3 +262,5 @@ def _run_point(index: int, run_dir: str, scenario: dict[str, Any], stop_event: s
     except Exception as exc:  # noqa: BLE001 - a failed point is a result, not a sweep failure
         return {**base, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
                 "wall_s": time.perf_counter() - t0}
+    finally:
+        stop.stop_watching()
