@@ -2,7 +2,7 @@
 """Sweep speed: a sweep over its campaigns' physics, 2 workers over 1, 1000 campaigns, a 64-core estimate.
 
 Usage: ``python scripts/bench_sweep.py [--points 8] [--trials 20] [--repeats 2] [--out runs/bench_sweep]
-[--transfer shared|dask] [--docs-dir DIR] [--small] [--json OUT]``
+[--transfer shared|dask] [--write-docs | --docs-dir DIR] [--small] [--json OUT]``
 
 On the default campaign (the paper's section 6.2: 20 trials of 2 s), ``--points`` points
 differing only in the noise seed:
@@ -22,9 +22,10 @@ the time inside the campaigns -- set-up, run-folder writes, learning -- and the 
 the throughput of 2 workers over 1 (target >= 1.9x on two idle cores); 1000 default
 campaigns with the 2-worker sweep over their physics (measured alone, on one worker)
 divided by the 2 cores (target <= 1.15x); and an estimate for a 64-core Dask cluster from
-the measured per-task costs. The table goes to ``<docs-dir>/sweep-speed.md``
-(:func:`_docgen.write_fragment`). Nothing is asserted: on a loaded machine the ratios
-say what the load left, and the table says the load.
+the measured per-task costs. The table is printed, and with ``--write-docs`` written to
+``docs/generated/sweep-speed.md`` (``--docs-dir DIR``: into DIR; :func:`_docgen.write_fragment`).
+Nothing is asserted: on a loaded machine the ratios say what the load left, and the table
+says the load.
 """
 
 from __future__ import annotations
@@ -209,14 +210,15 @@ def table(res: dict, s: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = _Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=8, help="campaigns per phase (>= 2)")
     ap.add_argument("--trials", type=int, default=20, help="trials per campaign (>= 1)")
     ap.add_argument("--repeats", type=int, default=2, help="interleaved repeats of the two sweeps (>= 1)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_sweep"))
     ap.add_argument("--transfer", choices=["shared", "dask"], default="shared",
                     help="how the sweeps' points reach the sweep folder (hil sweep --transfer)")
-    ap.add_argument("--docs-dir", default=None, help="where sweep-speed.md goes (default docs/generated)")
+    ap.add_argument("--write-docs", action="store_true", help="write docs/generated/sweep-speed.md")
+    ap.add_argument("--docs-dir", default=None, help="write sweep-speed.md into this folder instead")
     ap.add_argument("--small", action="store_true", help="2 points of 1 trial, 1 repeat (the suite's mode)")
     ap.add_argument("--json", type=Path, default=None, help="also write the measurements to this file")
     args = ap.parse_args(argv)
@@ -240,12 +242,19 @@ def main(argv: list[str] | None = None) -> int:
                                       "two": _plain_processes(args.out / "control2", args.points, args.trials, 2)}
     s = res["summary"] = summarise(res)
     body = table(res, s)
-    path = write_fragment("sweep-speed", body, docs_dir=args.docs_dir)
     if args.json is not None:
         args.json.write_text(json.dumps(res, indent=2))
     print(body)
-    print(f"\n(written to {path})")
+    if args.write_docs or args.docs_dir is not None:
+        print(f"\n(written to {write_fragment('sweep-speed', body, docs_dir=args.docs_dir)})")
     return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """A mistake in the arguments is one line and exit status 2, before anything runs."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"bench_sweep.py: error: {message}\n")
 
 
 if __name__ == "__main__":
