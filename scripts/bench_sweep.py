@@ -120,6 +120,9 @@ def _plain_processes(out: Path, points: int, trials: int, procs: int) -> dict:
 
 
 def _in_process(spec, out: Path) -> dict:
+    # one campaign first, untimed: the process's one-off costs (lazy imports, the design
+    # cache) are not a campaign's (a sweep's workers pay them at their start, WarmUp)
+    run_campaign({"trials": 1}, out / "warm-up", figures=False)
     load0, walls, physics, sinks = _load(), [], [], []
     for p in spec.points():
         t0 = time.perf_counter()

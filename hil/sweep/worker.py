@@ -18,7 +18,7 @@ Without a shared file system (``ship=True``) the campaign runs in a scratch fold
 worker and its files go back to the client in the result (:mod:`hil.sweep.shipping`).
 
 The stop flag: the sweep client sets a :class:`distributed.Event`; a watcher thread of the
-point long-polls it and a campaign reads the watcher's flag after each trial
+point asks for it once a second and a campaign reads the watcher's flag after each trial
 (:class:`StopSink`: no round trip to the scheduler in the campaign's thread), and ends as
 ``interrupted`` (resumable); a task that has not started returns at once.
 """
@@ -72,16 +72,16 @@ class StopSink:
     """Campaign sink that ends the campaign after a trial once the sweep's stop event is set.
 
     The campaign's thread never waits for the scheduler after the first question: a
-    watcher thread (:meth:`watch`) long-polls the event (``Event.wait``, ``every_s`` at a
-    time) and raises a local flag, which :meth:`trial` reads.
+    watcher thread (:meth:`watch`) asks every ``every_s`` and raises a local flag, which
+    :meth:`trial` reads.
 
     Parameters
     ----------
     event_name : str or None
         Name of the :class:`distributed.Event`; None never stops.
     every_s : float
-        The watcher's wait per question (a stop takes effect within about ``every_s``
-        plus a trial when the scheduler answers only at the timeout).
+        How often the watcher asks the scheduler (a stop takes effect within ``every_s``
+        plus a trial).
     """
 
     def __init__(self, event_name: str | None, every_s: float = 1.0) -> None:
@@ -121,17 +121,18 @@ class StopSink:
         self._watcher.start()
 
     def _watch(self) -> None:
-        while not self._done.is_set():
+        # is_set, not a long-polling Event.wait: a wait still pending on the scheduler when the
+        # cluster closes is cancelled there and logged as an error
+        while not self._done.wait(self.every_s):
             try:
-                if self.event.wait(timeout=self.every_s):
+                if self.event.is_set():
                     self._stopped.set()
                     return
             except Exception:  # noqa: BLE001 - a lost scheduler: ask again after a while, never fail
-                if self._done.wait(self.every_s):
-                    return
+                pass
 
     def stop_watching(self) -> None:
-        """End the watcher (it returns within ``every_s``; it is a daemon thread)."""
+        """End the watcher (at once, unless it is asking the scheduler; it is a daemon thread)."""
         self._done.set()
 
     def start(self, info: Any) -> None:
