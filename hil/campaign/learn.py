@@ -35,11 +35,12 @@ import numpy as np
 
 from sdff.learning import RmsGrowth, StopRule
 from sdff.learning import learn as learn_trials
-from sdff.metrics import rms_per_axis
 from sdff.runner import TrialResult
 
 from hil.model.conditions import AXES
-from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, unique_run_dir
+from hil.model.trust import UntrustedMachineCode, check_machine_code
+from hil.campaign.records import layout_from_setup, record_header, trial_entry
+from hil.campaign.runfolder import RunFolder, RunFolderCorrupt, RunFolderLocked, UnsafePathError, unique_run_dir
 from hil.campaign.scenario import Scenario, parse_scenario
 from hil.campaign.setup import Setup, build
 from hil.sinks.base import CampaignInfo, CampaignSink, TrialRecord, make_sink
@@ -74,25 +75,11 @@ def trial_arrays(j: int, res: TrialResult, theta: np.ndarray, theta_next: np.nda
     return arrays
 
 
-def _rms(x: np.ndarray | None, axes: Sequence[str]) -> dict[str, float | None]:
-    if x is None:
-        return {a: None for a in axes}
-    ok = ~np.isnan(x).any(axis=1)
-    return rms_per_axis(x[ok], tuple(axes)) if ok.any() else {a: None for a in axes}
-
-
 def trial_summary_record(j: int, data: dict[str, Any], names: Sequence[str],
                          axes: Sequence[str] = AXES) -> dict[str, Any]:
-    """JSON-friendly summary of one trial (a line of ``trials.jsonl``); ``axes``: the machine's."""
-    return {
-        "trial": j,
-        "rms_ek": _rms(data["e"], axes),
-        "rms_et": _rms(data["e_fine"], axes),
-        "rms_et_true": _rms(data.get("e_fine_true"), axes),
-        "theta": {n: float(v) for n, v in zip(names, data["theta"])} if names else {},
-        "aborted": bool(data["aborted"]),
-        "abort_reason": str(data["abort_reason"]) or None,
-    }
+    """JSON-friendly summary of one trial (a line of ``trials.jsonl``, :func:`hil.campaign.records.trial_entry`);
+    ``axes``: the machine's."""
+    return trial_entry(j, data, axes, names)
 
 
 class _SinkObserver:
@@ -268,14 +255,17 @@ def learn(setup: Setup, stop: StopRule | None, sinks: Sequence[CampaignSink], *,
                            failure)
 
 
-def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials: int | None
-                 ) -> tuple[Scenario, list[int]]:
+def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials: int | None,
+                 trust_machine_code: bool | None = None) -> tuple[Scenario, list[int]]:
     """Create the campaign in ``rf``, or verify it and read its scenario (extended to ``trials``)."""
     try:
         if not resume:
             return scenario, rf.create(scenario.to_dict())
         done = rf.verify()
-        scenario = parse_scenario(rf.read_scenario())
+        raw = rf.read_scenario()
+        check_machine_code(raw.get("machine"), origin=f"run folder {str(rf.path)!r} (scenario.json)",
+                           trust=trust_machine_code)
+        scenario = parse_scenario(raw)
         if trials is not None and trials != scenario.trials:
             scenario = scenario.replace({"trials": trials})
             rf.write_scenario(scenario.to_dict())
@@ -283,7 +273,7 @@ def _open_folder(rf: RunFolder, scenario: Scenario | None, resume: bool, trials:
         elif rf.read_manifest() is None:  # a folder made before run.json
             rf.write_manifest(scenario.to_dict())
         return scenario, done
-    except (RunFolderCorrupt, FileExistsError) as exc:
+    except (RunFolderCorrupt, FileExistsError, UntrustedMachineCode) as exc:
         raise CampaignError(str(exc)) from None
 
 
@@ -309,6 +299,7 @@ def run_campaign(
     sinks: Sequence[CampaignSink] = (),
     trials: int | None = None,
     plant_secret: bytes | None = None,
+    trust_machine_code: bool | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) an ILC campaign and return its summary.
 
@@ -336,6 +327,9 @@ def run_campaign(
         is updated).
     plant_secret : bytes, optional
         The served plant's shared secret (:func:`hil.net.secret.read_secret_file`).
+    trust_machine_code : bool, optional
+        Resume only: run the Python of the machine folder the run folder's scenario names
+        (:mod:`hil.model.trust`); default the process-wide setting (off: refused).
 
     Raises
     ------
@@ -356,11 +350,12 @@ def run_campaign(
         rf = RunFolder(run_dir if run_dir is not None else default_run_dir(scenario))
     try:
         rf.lock()
-    except RunFolderLocked as exc:
+    except (RunFolderLocked, UnsafePathError) as exc:
         raise CampaignError(str(exc)) from None
     try:
-        sc, done = _open_folder(rf, scenario, resume, trials)
+        sc, done = _open_folder(rf, scenario, resume, trials, trust_machine_code)
         setup = build(sc, plant=plant, plant_secret=plant_secret)
+        rf.layout = layout_from_setup(setup)  # the trial files are read against the built campaign's shapes
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))
@@ -416,6 +411,7 @@ def _summary(rf: RunFolder, setup: Setup, trials: list[dict], status: str, extra
     lrn, sc = setup.learner, setup.scenario
     lifted = bool(lrn.reference_specific)
     return {
+        **record_header(setup, rf.layout),
         "run_dir": str(rf.path),
         "status": status,
         "scenario": sc.to_dict(),

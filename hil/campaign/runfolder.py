@@ -40,6 +40,11 @@ by a killed campaign is recovered by the next opener. :meth:`RunFolder.verify` c
 folder before ``--resume``: the scenario against the hash recorded at creation, the index
 stored in each trial file, the chain ``theta_j == theta_next_{j-1}`` and the
 readability of every trial file, of the records and of the summary.
+
+A run folder may come from elsewhere (``--resume``, ``hil compare``): it is untrusted input.
+No symbolic link below the folder is followed for anything written, created, locked or
+deleted, and its files are read only when they are regular files (:mod:`hil.campaign.safefs`;
+:meth:`RunFolder.check_layout` refuses a linked entry in one line before anything is written).
 """
 
 from __future__ import annotations
@@ -62,14 +67,20 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from hil.campaign import safefs
+from hil.campaign.safefs import UnsafePathError
+
 __all__ = [
     "FORMAT_VERSION",
     "REQUIRED_TRIAL_KEYS",
     "RunFolder",
     "RunFolderCorrupt",
     "RunFolderLocked",
+    "UnsafePathError",
     "atomic_write_bytes",
     "atomic_write_json",
+    "read_checked_npz",
+    "MAX_ENTRY_BYTES",
     "scenario_hash",
     "unique_run_dir",
 ]
@@ -186,7 +197,7 @@ def scenario_hash(scenario: dict[str, Any]) -> str:
     return "sha256:" + hashlib.sha256(_canonical_json(scenario)).hexdigest()
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+def atomic_write_bytes(path: str | Path, data: bytes, *, root: str | Path | None = None) -> None:
     """Write ``data`` to ``path`` atomically (temp file + fsync + rename).
 
     The temporary ``.NAME.<random>.tmp`` is created in the target's folder with mode
@@ -199,9 +210,13 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         Target file; its folder is created (0777 minus the umask) if needed.
     data : bytes
         The full new content.
+    root : path, optional
+        An untrusted folder the target lies in (a run folder): its folders are created and
+        checked with :func:`hil.campaign.safefs.makedirs`, so no symbolic link below ``root``
+        is followed (:class:`~hil.campaign.safefs.UnsafePathError` otherwise).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path, root)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
     for _ in range(100):
         tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
@@ -236,9 +251,17 @@ def _close_all(fds: list[int]) -> None:
             pass
 
 
-def _write_renamed(path: Path, data: bytes) -> int:
+def _make_parent(path: Path, root: str | Path | None) -> None:
+    if root is None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    else:
+        safefs.makedirs(root, path.parent)
+        safefs.check_path(root, path, kind="file")  # not a link nor a folder: replaced, never followed
+
+
+def _write_renamed(path: Path, data: bytes, *, root: str | Path | None = None) -> int:
     """Write ``data`` to a temporary beside ``path`` and rename it over ``path`` (no sync); return its open descriptor."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path, root)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
     for _ in range(100):
         tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
@@ -262,9 +285,9 @@ def _write_renamed(path: Path, data: bytes) -> int:
     return fd
 
 
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    """Atomically write ``obj`` as indented JSON (NaN/inf are refused)."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+def atomic_write_json(path: str | Path, obj: Any, *, root: str | Path | None = None) -> None:
+    """Atomically write ``obj`` as indented JSON (NaN/inf are refused); ``root`` as for :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode(), root=root)
 
 
 def unique_run_dir(root: str | Path = "runs", label: str | None = None, *, attempts: int = 100) -> Path:
@@ -306,6 +329,144 @@ def unique_run_dir(root: str | Path = "runs", label: str | None = None, *, attem
     raise FileExistsError(f"could not create a unique run folder in {str(root)!r} after {attempts} attempts")
 
 
+# --------------------------------------------------------------------------- checked trial files
+
+#: The largest entry a trial file may hold when no layout is known (no scenario): 256 MiB.
+MAX_ENTRY_BYTES: int = 256 << 20
+#: The longest abort reason a trial file may hold, characters.
+MAX_REASON_CHARS: int = 4096
+_KINDS = {"f": (np.dtype("<f8"), "float64"), "i": (np.dtype("<i8"), "int64"), "b": (np.dtype("bool"), "bool")}
+
+
+def _npy_header(f: Any) -> tuple[tuple[int, ...], bool, np.dtype, int]:
+    """``(shape, fortran_order, dtype, header_bytes)`` of the ``.npy`` stream ``f`` (read from its start)."""
+    fmt = np.lib.format
+    major, minor = fmt.read_magic(f)
+    if (major, minor) == (1, 0):
+        shape, fortran, dtype = fmt.read_array_header_1_0(f, max_header_size=10000)
+    elif (major, minor) == (2, 0):
+        shape, fortran, dtype = fmt.read_array_header_2_0(f, max_header_size=10000)
+    else:
+        raise ValueError(f"npy format version {major}.{minor} is not one numpy.savez writes (1.0 or 2.0)")
+    return tuple(int(n) for n in shape), bool(fortran), dtype, int(f.tell())
+
+
+def _shape_ok(shape: tuple[int, ...], want: tuple[int | None, ...], bound: int) -> bool:
+    return len(shape) == len(want) and all(n == w if w is not None else 0 <= n <= bound
+                                           for n, w in zip(shape, want))
+
+
+def _check_entry(p: Path, key: str, shape: tuple[int, ...], dtype: np.dtype, layout: Any) -> int:
+    """The byte size of entry ``key`` after checking its dtype and shape against ``layout``; raise if wrong."""
+    recover = f"delete {p.name} and the trial files after it, then resume"
+    if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None:
+        raise RunFolderCorrupt(p, f"{p}: entry {key!r} must be a plain numeric or text array; it is {dtype} "
+                                  f"(objects are never stored in a trial file): {recover}")
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if shape else dtype.itemsize
+    if any(n < 0 for n in shape) or nbytes < 0:
+        raise RunFolderCorrupt(p, f"{p}: entry {key!r} has an invalid shape {shape}: {recover}")
+    if layout is None:
+        if nbytes > MAX_ENTRY_BYTES:
+            raise RunFolderCorrupt(p, f"{p}: entry {key!r} must be at most {MAX_ENTRY_BYTES >> 20} MiB; it declares "
+                                      f"shape {shape} of {dtype} ({_size(nbytes)}): {recover}")
+        return nbytes
+    expected = layout.expected()
+    if key not in expected:
+        raise RunFolderCorrupt(p, f"{p} must hold only the entries of a trial ({', '.join(expected)}); it holds "
+                                  f"{key!r}: {recover}")
+    want, kind = expected[key]
+    from hil.campaign.records import MAX_POINTS
+
+    bound = MAX_POINTS if key == "beam_points" else layout.max_theta
+    if kind == "U":
+        ok = dtype.kind == "U" and shape == () and dtype.itemsize <= 4 * MAX_REASON_CHARS
+        need = f"a text scalar of at most {MAX_REASON_CHARS} characters"
+    elif want is None:  # theta of a layout that does not know the learner: a vector or a signal (N, m)
+        ok = dtype == _KINDS[kind][0] and (_shape_ok(shape, (None,), bound)
+                                            or shape == (layout.n_samples, layout.n_axes))
+        need = (f"float64 of shape (n,) with n <= {bound} or ({layout.n_samples}, {layout.n_axes})")
+    else:
+        ok = dtype == _KINDS[kind][0] and _shape_ok(shape, want, bound)
+        need = f"{_KINDS[kind][1]} of shape ({', '.join('n' if w is None else str(w) for w in want)}{',' if len(want) == 1 else ''})"
+    if not ok:
+        raise RunFolderCorrupt(p, f"{p}: entry {key!r} must be {need} (the scenario's {layout.n_samples} samples, "
+                                  f"{layout.n_axes} axes); it declares {dtype} of shape {shape} ({_size(nbytes)}): "
+                                  f"{recover}")
+    return nbytes
+
+
+def _size(n: int) -> str:
+    for unit, k in (("GiB", 30), ("MiB", 20), ("KiB", 10)):
+        if n >= 1 << k:
+            return f"{n / (1 << k):.1f} {unit}"
+    return f"{n} B"
+
+
+def read_checked_npz(path: str | Path, layout: Any = None, *, source: Any = None) -> dict[str, np.ndarray]:
+    """The arrays of a trial file, each checked against ``layout`` before it is read into memory.
+
+    For every entry of the zip: the name is ``KEY.npy`` and appears once; its ``.npy`` header is
+    read (not the data); its dtype and shape are those of ``layout.expected()`` (or, without a
+    layout, it is at most :data:`MAX_ENTRY_BYTES`); the zip's declared uncompressed size equals
+    the header plus the shape's bytes. Only then is the entry read, from a stream that the zip
+    bounds to that size (and whose CRC it checks). Nothing is allocated beyond what the layout
+    allows.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.npz`` file.
+    layout : TrialLayout, optional
+        :class:`hil.campaign.records.TrialLayout`.
+    source : binary file, optional
+        An open handle of ``path`` to read instead (the run folder passes one opened without
+        following links, :mod:`hil.campaign.safefs`); ``path`` then only names it in messages.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    RunFolderCorrupt
+        One line naming the file, the entry, what was expected and what it declares.
+    """
+    import zipfile
+
+    p = Path(path)
+    out: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(source if source is not None else p) as zf:
+            infos = zf.infolist()
+            limit = 64 if layout is None else len(layout.expected())
+            if len(infos) > limit:
+                raise RunFolderCorrupt(p, f"{p} must hold at most {limit} entries; it holds {len(infos)}: delete "
+                                          f"{p.name} and the trial files after it, then resume")
+            plan = []
+            for info in infos:
+                key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                if not info.filename.endswith(".npy") or key in (k for k, _, _ in plan):
+                    raise RunFolderCorrupt(p, f"{p} must hold each entry once as KEY.npy; it holds "
+                                              f"{info.filename!r} {'twice' if info.filename.endswith('.npy') else ''}"
+                                              f": delete {p.name} and the trial files after it, then resume")
+                with zf.open(info) as f:
+                    shape, fortran, dtype, head = _npy_header(f)
+                nbytes = _check_entry(p, key, shape, dtype, layout)
+                if info.file_size != head + nbytes:
+                    raise RunFolderCorrupt(p, f"{p}: entry {key!r} must store {head + nbytes} bytes for its shape "
+                                              f"{shape} of {dtype}; the zip declares {info.file_size}: delete "
+                                              f"{p.name} and the trial files after it, then resume")
+                plan.append((key, info, nbytes))
+            for key, info, _ in plan:
+                with zf.open(info) as f:
+                    out[key] = np.lib.format.read_array(f, allow_pickle=False)
+    except (FileNotFoundError, RunFolderCorrupt):
+        raise
+    except Exception as exc:  # BadZipFile, zlib.error, ValueError, EOFError, OSError, ...
+        raise RunFolderCorrupt(p, f"{p} must be a complete numpy .npz file; reading it failed "
+                                  f"({type(exc).__name__}: {exc}): delete {p.name} and the trial files after it, "
+                                  "then resume") from None
+    return out
+
+
 # --------------------------------------------------------------------------- the run folder
 
 
@@ -340,8 +501,9 @@ class RunFolder:
     SCENARIO_NAME = "scenario.json"
     SUMMARY_NAME = "summary.json"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, layout: Any = None) -> None:
         self.path = Path(path)
+        self.layout = layout  # hil.campaign.records.TrialLayout: the shapes of the trial arrays (trial_layout())
         self._lock_fd: int | None = None
         self._sync: threading.Thread | None = None  # the last group's sync (write_trial_group)
         self._sync_error: BaseException | None = None
@@ -431,8 +593,9 @@ class RunFolder:
             self.path.mkdir(parents=True, exist_ok=True)
         elif not self.path.is_dir():
             raise FileNotFoundError(f"run folder to lock must exist; got no folder {str(self.path)!r}")
+        self.check_layout()
         for _ in range(10):
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            fd = safefs.open_file(self.path, self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -441,7 +604,7 @@ class RunFolder:
                     raise RunFolderLocked(self.path, self.lock_holder()) from None
                 raise
             try:  # the file we locked must still be the one at the path (not unlinked meanwhile)
-                same = os.path.samestat(os.fstat(fd), os.stat(self.lock_path))
+                same = os.path.samestat(os.fstat(fd), os.lstat(self.lock_path))
             except FileNotFoundError:
                 same = False
             if same:
@@ -488,8 +651,8 @@ class RunFolder:
         :meth:`unlock` but stays behind when the holder is killed.
         """
         try:
-            text = self.lock_path.read_text()
-        except (FileNotFoundError, UnicodeDecodeError):
+            text = safefs.read_bytes(self.lock_path, root=self.path, limit=1 << 20).decode()
+        except (OSError, UnicodeDecodeError):
             return None
         try:
             obj = json.loads(text)
@@ -510,6 +673,33 @@ class RunFolder:
 
     # ---- housekeeping
 
+    def check_layout(self) -> None:
+        """Refuse a folder whose known entries are symbolic links (or of the wrong kind).
+
+        ``run.lock``, ``run.json``, ``scenario.json``, ``trials.jsonl``, ``summary.json``,
+        ``campaign.rrd`` must be regular files when present, ``trials/`` and ``figures/`` real folders, and so must every
+        ``trials/trial_NNN.npz``: nothing the folder is used for may lead outside it
+        (:mod:`hil.campaign.safefs`). Called by :meth:`lock` before anything is written.
+
+        Raises
+        ------
+        UnsafePathError
+            One line naming the entry.
+        """
+        for name in (self.LOCK_NAME, self.MANIFEST_NAME, self.SCENARIO_NAME, self.RECORDS_NAME, self.SUMMARY_NAME,
+                     "campaign.rrd"):  # the recording hil demo saves into the folder
+            safefs.check_path(self.path, self.path / name, kind="file")
+        for d in (self.trials_dir, self.figures_dir):
+            safefs.check_path(self.path, d, kind="dir")
+        if self.trials_dir.is_dir():
+            for p in self.trials_dir.iterdir():
+                if _TRIAL_RE.match(p.name):
+                    safefs.check_path(self.path, p, kind="file")
+
+    def make_dir(self, path: str | Path) -> Path:
+        """Create a folder inside the run folder (e.g. :attr:`figures_dir`), following no link."""
+        return safefs.makedirs(self.path, path)
+
     def clean_temporaries(self) -> list[Path]:
         """Remove the ``.NAME.*.tmp`` files left by killed atomic writes (needs the lock).
 
@@ -521,6 +711,7 @@ class RunFolder:
         self._require_lock("clean_temporaries")
         removed = []
         for d in (self.path, self.trials_dir, self.figures_dir):
+            safefs.check_path(self.path, d, kind="dir")
             if not d.is_dir():
                 continue
             for p in d.iterdir():
@@ -563,10 +754,7 @@ class RunFolder:
         self.write_manifest(scenario, tool_version=tool_version)  # first: a crash leaves no unhashed scenario
         self.write_scenario(scenario)
         for p in (self.records_path, self.summary_path):
-            try:
-                p.unlink()
-            except FileNotFoundError:
-                pass
+            safefs.unlink(self.path, p)
         return []
 
     def write_manifest(self, scenario: dict[str, Any], *, tool_version: str | None = None) -> dict[str, Any]:
@@ -578,13 +766,13 @@ class RunFolder:
             "created": _utc_now(),
             "tool_version": tool_version if tool_version is not None else _tool_version(),
         }
-        atomic_write_json(self.manifest_path, manifest)
+        atomic_write_json(self.manifest_path, manifest, root=self.path)
         return manifest
 
     def read_manifest(self) -> dict[str, Any] | None:
         """The manifest, or ``None`` for a folder made before format 1 (no ``run.json``)."""
         p = self.manifest_path
-        if not p.is_file():
+        if not os.path.lexists(p):
             return None
         obj = self._read_json(p, "delete it and recreate it with RunFolder.write_manifest(scenario) if "
                                  "scenario.json is the original, then resume")
@@ -601,7 +789,9 @@ class RunFolder:
 
         Checks, in order: ``scenario.json`` parses and matches the hash recorded in
         ``run.json`` at creation (and ``scenario``, when given); every trial file from
-        ``trial_000.npz`` on is readable in full, holds :data:`REQUIRED_TRIAL_KEYS`, and
+        ``trial_000.npz`` on has the entries of :meth:`trial_layout` (dtype, shape and size
+        checked from each entry's header before it is read, :func:`read_checked_npz`), is
+        readable in full, holds :data:`REQUIRED_TRIAL_KEYS`, and
         stores its own index; ``theta`` of trial j equals ``theta_next`` of trial j-1
         exactly; no trial file follows a gap; ``trials.jsonl`` and ``summary.json``, when
         present, parse. Nothing is modified. A folder without ``run.json`` (made before
@@ -680,10 +870,7 @@ class RunFolder:
 
     def _checked_trial(self, j: int, p: Path) -> dict[str, np.ndarray]:
         recover = f"delete {p.name} and the trial files after it, then resume"
-        try:
-            data = self.read_trial(j)  # reads every entry: zip CRCs and sizes are checked
-        except RunFolderCorrupt as exc:
-            raise RunFolderCorrupt(p, f"{exc}; {recover}") from None
+        data = self.read_trial(j)  # every entry: header checked first, then zip CRCs and sizes
         missing = [k for k in REQUIRED_TRIAL_KEYS if k not in data]
         if missing:
             raise RunFolderCorrupt(p, f"{p} must hold {', '.join(REQUIRED_TRIAL_KEYS)}; it lacks "
@@ -702,20 +889,22 @@ class RunFolder:
 
     def write_scenario(self, scenario: dict[str, Any]) -> None:
         """Atomically write ``scenario.json`` (prefer :meth:`create`, which also hashes it)."""
-        atomic_write_json(self.scenario_path, scenario)
+        atomic_write_json(self.scenario_path, scenario, root=self.path)
 
     def read_scenario(self) -> dict[str, Any]:
         """The stored scenario (:class:`FileNotFoundError` if none, :class:`RunFolderCorrupt` if unreadable)."""
         p = self.scenario_path
-        if not p.is_file():
+        if not os.path.lexists(p):
             raise FileNotFoundError(f"run folder must contain scenario.json; got none in {str(self.path)!r}")
         return self._read_json(p, "restore it (summary.json holds a copy under 'scenario') or start a "
                                   "new run folder")
 
     def _read_json(self, p: Path, recover: str) -> dict[str, Any]:
         try:
-            obj = json.loads(p.read_bytes())
-        except (ValueError, UnicodeDecodeError) as exc:
+            obj = json.loads(safefs.read_bytes(p, root=self.path))
+        except UnsafePathError as exc:
+            raise RunFolderCorrupt(p, f"{exc}: {recover}") from None
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             raise RunFolderCorrupt(p, f"{p} must be a JSON object; it does not parse "
                                       f"({type(exc).__name__}: {exc}): {recover}") from None
         if not isinstance(obj, dict):
@@ -727,7 +916,7 @@ class RunFolder:
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
         path = self.trial_path(j)
-        atomic_write_bytes(path, buf.getvalue())
+        atomic_write_bytes(path, buf.getvalue(), root=self.path)
         return path
 
     def write_trial_group(self, j: int, arrays: dict[str, Any], record: dict[str, Any],
@@ -761,9 +950,9 @@ class RunFolder:
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
         path = self.trial_path(j)
-        fds = [_write_renamed(path, buf.getvalue())]
+        fds = [_write_renamed(path, buf.getvalue(), root=self.path)]
         try:
-            fds.append(os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY))
+            fds.append(os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW))
             fds.append(self._append_line(line))
         except BaseException:
             _close_all(fds)
@@ -801,17 +990,52 @@ class RunFolder:
             raise OSError(err.errno, f"syncing the last trial of run folder {str(self.path)!r} to disk failed: "
                                      f"{err.strerror}") from err
 
-    def read_trial(self, j: int) -> dict[str, np.ndarray]:
-        """All arrays of trial ``j`` (:class:`FileNotFoundError` if absent, :class:`RunFolderCorrupt` if unreadable)."""
-        p = self.trial_path(j)
+    def trial_layout(self) -> Any:
+        """The :class:`~hil.campaign.records.TrialLayout` the trial files are checked against.
+
+        :attr:`layout` if set (a campaign sets it from its built set-up), else the one derived
+        from ``scenario.json`` (:func:`~hil.campaign.records.layout_from_scenario`: the machine's
+        channel counts and the trial's samples), else ``None`` (no scenario: every entry is then
+        bounded by :data:`MAX_ENTRY_BYTES`).
+        """
+        if self.layout is not None:
+            return self.layout
+        from hil.campaign.records import layout_from_scenario
+
         try:
-            with np.load(p, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # BadZipFile, zlib.error, ValueError, EOFError, OSError, ...
-            raise RunFolderCorrupt(p, f"{p} must be a complete numpy .npz file; reading it failed "
-                                      f"({type(exc).__name__}: {exc})") from None
+            scenario = self.read_scenario()
+        except (FileNotFoundError, RunFolderCorrupt):
+            return None
+        try:
+            self.layout = layout_from_scenario(scenario)
+        except (ValueError, TypeError, OSError) as exc:
+            raise RunFolderCorrupt(self.scenario_path, f"{self.scenario_path} must name a machine and a trial "
+                                                       f"length the trial files can be checked against; {exc}") from None
+        return self.layout
+
+    def read_trial(self, j: int, layout: Any = None) -> dict[str, np.ndarray]:
+        """All arrays of trial ``j``, each checked against the layout before it is read.
+
+        Every entry's ``.npy`` header is read inside the zip first: its dtype and shape must be
+        those of ``layout`` (default :meth:`trial_layout`), and its stored size must match
+        them, so a file whose entry would inflate past what the scenario asks for is refused
+        without allocating it (:func:`read_checked_npz`).
+
+        Raises
+        ------
+        FileNotFoundError
+            No such trial file.
+        RunFolderCorrupt
+            Unreadable, or an entry of another shape, dtype or size (one line naming the file).
+        """
+        p = self.trial_path(j)
+        layout = layout if layout is not None else self.trial_layout()
+        try:
+            fd = safefs.open_file(self.path, p, os.O_RDONLY)  # no link inside the run folder is followed
+        except UnsafePathError as exc:
+            raise RunFolderCorrupt(p, str(exc)) from None
+        with os.fdopen(fd, "rb") as fh:
+            return read_checked_npz(p, layout, source=fh)
 
     def completed_trials(self) -> list[int]:
         """Indices of the trials whose files are complete, consecutive from 0."""
@@ -827,12 +1051,12 @@ class RunFolder:
     def write_summary(self, summary: dict[str, Any]) -> None:
         """Atomically write ``summary.json`` (at a campaign's start and end), after the last group's sync."""
         self.sync_pending()
-        atomic_write_json(self.summary_path, summary)
+        atomic_write_json(self.summary_path, summary, root=self.path)
 
     def read_summary(self) -> dict[str, Any]:
         """The summary (:class:`FileNotFoundError` if none, :class:`RunFolderCorrupt` if unreadable)."""
         p = self.summary_path
-        if not p.is_file():
+        if not os.path.lexists(p):
             raise FileNotFoundError(f"run folder must contain summary.json; got none in {str(self.path)!r}")
         recover = "delete it: a resumed campaign rewrites it from the trial files"
         obj = self._read_json(p, recover)
@@ -867,7 +1091,7 @@ class RunFolder:
     def _append_line(self, line: bytes) -> int:
         """Append ``line`` to ``trials.jsonl`` (a torn last line cut off first); return the open descriptor."""
         self.path.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.records_path, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_CLOEXEC, 0o666)
+        fd = safefs.open_file(self.path, self.records_path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666)
         try:
             size = os.fstat(fd).st_size
             if size and os.pread(fd, 1, size - 1) != b"\n":
@@ -881,7 +1105,7 @@ class RunFolder:
     def reset_records(self, records: Iterable[dict[str, Any]] = ()) -> None:
         """Atomically replace ``trials.jsonl`` with ``records`` (e.g. rebuilt from the trial files on resume)."""
         data = b"".join((json.dumps(r, separators=(",", ":"), allow_nan=False) + "\n").encode() for r in records)
-        atomic_write_bytes(self.records_path, data)
+        atomic_write_bytes(self.records_path, data, root=self.path)
 
     def read_records(self) -> list[dict[str, Any]]:
         """The records of ``trials.jsonl`` in order (``[]`` if none); a torn last line is ignored.
@@ -893,9 +1117,12 @@ class RunFolder:
         """
         p = self.records_path
         try:
-            data = p.read_bytes()
+            data = safefs.read_bytes(p, root=self.path)
         except FileNotFoundError:
             return []
+        except UnsafePathError as exc:
+            raise RunFolderCorrupt(p, f"{exc}: delete {p.name}, a resumed campaign rebuilds it from the trial "
+                                      "files") from None
         end = data.rfind(b"\n") + 1  # what follows the last newline is a torn append
         out = []
         for n, raw in enumerate(data[:end].split(b"\n")[:-1], start=1):
@@ -903,7 +1130,7 @@ class RunFolder:
                 continue
             try:
                 obj = json.loads(raw)
-            except (ValueError, UnicodeDecodeError) as exc:
+            except (ValueError, UnicodeDecodeError, RecursionError) as exc:
                 obj = exc
             if not isinstance(obj, dict):
                 found = f"{type(obj).__name__}: {obj}" if isinstance(obj, Exception) else type(obj).__name__
@@ -916,7 +1143,7 @@ class RunFolder:
         """Cut a torn last line off ``trials.jsonl`` (needs the lock); return the bytes removed."""
         self._require_lock("repair_records")
         try:
-            fd = os.open(self.records_path, os.O_RDWR | os.O_CLOEXEC)
+            fd = safefs.open_file(self.path, self.records_path, os.O_RDWR)
         except FileNotFoundError:
             return 0
         try:

@@ -28,7 +28,7 @@ from hil.campaign.scenario import KEYS, Key, Scenario
 
 __all__ = ["HilGroup", "translate", "PROFILE_CHOICE", "reference_options", "reference_overrides", "scenario_options", "scenario_overrides", "scenario_from",
            "check_campaign_out",
-           "check_resume_dir", "check_plant", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
+           "check_resume_dir", "check_plant", "trust_option", "check_trial_plant", "check_rerun_save", "read_run_summary", "RUN_FOLDER_ENTRIES"]
 
 #: Names a run folder may hold (anything else means the folder is someone else's).
 RUN_FOLDER_ENTRIES: frozenset[str] = frozenset({
@@ -59,6 +59,7 @@ def translate(exc: Exception) -> UserError | None:
     classes = [(_loaded("hil.campaign.scenario", "ScenarioError"), BadInput),
                (_loaded("hil.campaign.runfolder", "RunFolderCorrupt"), RunFolderProblem),
                (_loaded("hil.campaign.runfolder", "RunFolderLocked"), RunFolderProblem),
+               (_loaded("hil.campaign.safefs", "UnsafePathError"), RunFolderProblem),
                (_loaded("hil.campaign.learn", "CampaignError"), RunFolderProblem)]
     for cls, user in classes:
         if cls is not None and isinstance(exc, cls):
@@ -78,6 +79,22 @@ class HilGroup(OneLineErrorGroup):
 
     def translate(self, exc: Exception) -> UserError | None:
         return translate(exc)
+
+
+def _set_trust(ctx: click.Context, param: click.Parameter, value: bool) -> bool:
+    from hil.model.trust import set_trust_machine_code
+
+    set_trust_machine_code(value)
+    return value
+
+
+def trust_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    """``--trust-machine-code``: run the Python of machine folders reached through data (:mod:`hil.model.trust`)."""
+    return click.option("--trust-machine-code", is_flag=True, expose_value=False, is_eager=True,
+                        callback=_set_trust,
+                        help="Run the Python (builder, linear_model) of a machine folder named by data: a run "
+                             "folder's scenario.json, a sweep SPEC, an FMU or the machine.toml next to it. "
+                             "Off: such a folder is refused (docs: guide/machines, What runs when).")(f)
 
 
 def _profiles() -> tuple[str, ...]:
@@ -261,10 +278,16 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
     if not rf.exists():
         raise RunFolderProblem(f"--resume must name a campaign's run folder (with scenario.json); got "
                                f"{str(resume_dir)!r}, which has none")
+    from hil.campaign.safefs import UnsafePathError
+    from hil.model.trust import UntrustedMachineCode, check_machine_code
+
     try:
+        rf.check_layout()  # no link inside the folder may lead a write, lock or delete outside it
         done = rf.verify()
-        scenario = parse_scenario(rf.read_scenario())
-    except RunFolderCorrupt as exc:
+        raw = rf.read_scenario()
+        check_machine_code(raw.get("machine"), origin=f"--resume {str(resume_dir)!r} (its scenario.json)")
+        scenario = parse_scenario(raw)
+    except (RunFolderCorrupt, UnsafePathError, UntrustedMachineCode) as exc:
         raise RunFolderProblem(str(exc)) from None
     except ScenarioError as exc:
         raise RunFolderProblem(f"{rf.scenario_path} must hold a valid scenario; {exc}: restore it (summary.json "
@@ -354,8 +377,8 @@ def check_rerun_save(rerun_mode: str) -> None:
         check_out_file(rerun_mode[len("save="):], "--rerun save=PATH")
 
 
-def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
-    """A run folder's summary for ``hil compare``, checked for the keys compare reads.
+def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> Any:
+    """A run folder's typed summary for ``hil compare`` (:func:`hil.campaign.records.read_run`).
 
     Parameters
     ----------
@@ -366,49 +389,35 @@ def read_run_summary(run_dir: Path, name: str = "RUN_DIR") -> dict[str, Any]:
 
     Returns
     -------
-    dict
-        The summary; every trial has ``rms_ek``, ``rms_et`` (``y``, ``rz``), ``theta``, ``aborted``.
+    RunRecord
+        The summary with its machine, layout, parameters and trials (a summary of record
+        version 1 migrated).
 
     Raises
     ------
     RunFolderProblem
-        Exit 4: missing, not a run folder, or ``summary.json`` corrupt, truncated or lacking keys
-        (the message names the file and how to recover).
+        Exit 4: missing, not a run folder, or ``summary.json`` corrupt, truncated, malformed or
+        unreadable here (the message names the file and how to recover).
     """
-    from hil.campaign.runfolder import RunFolder, RunFolderCorrupt
+    from hil.campaign.records import RecordError, read_run
 
     if not run_dir.is_dir():
         raise RunFolderProblem(f"{name} must be a campaign run folder; got {str(run_dir)!r} "
                                f"({'a file' if run_dir.exists() else 'no such folder'})")
-    rf = RunFolder(run_dir)
     try:
-        s = rf.read_summary()
+        return read_run(run_dir)
     except FileNotFoundError:
         raise RunFolderProblem(f"{name} must be a campaign run folder with summary.json; got {str(run_dir)!r}, "
                                "which has none") from None
-    except RunFolderCorrupt as exc:
+    except RecordError as exc:
         raise RunFolderProblem(str(exc)) from None
-    recover = f"delete it and run hil campaign --resume {run_dir} to rebuild it from the trial files"
-    try:
-        sc = s["scenario"]
-        for k in ("structure", "differentiator"):
-            if not isinstance(sc[k], str):
-                raise TypeError(f"scenario.{k} is not a string")
-        float(sc["sensor"]["quantization"])
-        for j, t in enumerate(s["trials"]):
-            for k in ("rms_ek", "rms_et"):
-                for a in ("y", "rz"):
-                    v = t[k][a]
-                    if v is not None:
-                        float(v)
-            if not isinstance(t["theta"], dict):
-                raise TypeError(f"trials[{j}].theta is not an object")
-            bool(t["aborted"])
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        what = f"lacks {exc}" if isinstance(exc, KeyError) else f"is malformed ({exc})"
-        raise RunFolderProblem(f"{rf.summary_path} must hold the campaign's scenario and per-trial RMS, theta and "
-                               f"aborted; it {what}: {recover}") from None
-    return s
+
+
+def _number(where: str, v: Any) -> float:
+    """``v`` if it is a JSON number (not a string, a boolean or null), else TypeError naming ``where``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"{where} is not a number: {v!r}"[:200])
+    return float(v)
 
 
 #: Seconds ``hil sweep --scheduler`` waits for the scheduler to accept a connection.
