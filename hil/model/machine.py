@@ -19,6 +19,7 @@ the description ``base`` read from the file.
 
 from __future__ import annotations
 
+import copy
 import importlib
 import importlib.util
 import math
@@ -524,6 +525,27 @@ def _read_toml(doc_path: Path) -> dict[str, Any]:
 
 
 _CACHE: dict[Path, Machine] = {}
+_DOCS: dict[Path, tuple[tuple[int, int], dict[str, Any]]] = {}
+
+
+def _read_doc(doc_path: Path) -> dict[str, Any]:
+    """``machine.toml`` parsed, memoised per file while its modification time and size stay the same.
+
+    A campaign's set-up asks for its machine several times; each caller gets its own copy
+    of the parsed document (a caller that changes it changes no other's).
+    """
+    try:
+        st = doc_path.stat()
+    except OSError:
+        st = None
+    key = None if st is None else (st.st_mtime_ns, st.st_size)
+    hit = _DOCS.get(doc_path)
+    if key is None or hit is None or hit[0] != key:
+        doc = _read_toml(doc_path)
+        if key is None:
+            return doc
+        hit = _DOCS[doc_path] = (key, doc)
+    return copy.deepcopy(hit[1])
 
 
 def default_description() -> Machine:
@@ -552,7 +574,7 @@ def load_machine(name_or_path: str | Path | Machine | None = None, params: Any =
             return name_or_path
         name_or_path = name_or_path.folder or name_or_path.name
     folder = machine_folder(DEFAULT_MACHINE if name_or_path is None else name_or_path)
-    doc = _read_toml(folder / "machine.toml")
+    doc = _read_doc(folder / "machine.toml")
     if folder not in _CACHE:
         _CACHE[folder] = _from_toml(doc, folder)
     base = _CACHE[folder]
