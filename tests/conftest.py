@@ -43,3 +43,22 @@ def figures_drawn_in_this_process(monkeypatch):
     import hil.campaign.figures as figures
 
     monkeypatch.setattr(figures, "_can_fork", lambda: False)
+
+
+_START_DIR = os.getcwd()
+
+
+@pytest.fixture(autouse=True)
+def every_test_leaves_the_working_directory_as_it_found_it():
+    """A test (or a library it drives: FMPy changes into an FMU's binary folder) that leaves the process
+    in another folder, perhaps one already removed, fails here instead of breaking every later test
+    that starts a process."""
+    yield
+    try:
+        here = os.getcwd()
+    except FileNotFoundError:
+        here = None
+    if here != _START_DIR:
+        os.chdir(_START_DIR)
+        pytest.fail(f"the test left the working directory at {here or 'a removed folder'}; it must stay "
+                    f"{_START_DIR}")

@@ -101,7 +101,9 @@ def _run(block: Block, cwd: Path, env: dict[str, str], background: list[subproce
         assert old in body, f"{block.page}:{block.line}: replace mark {old!r} not in the block"
         body = body.replace(old, new)
     if block.mark("file"):
-        (cwd / block.mark("file")[0]).write_text(body + "\n")
+        target = cwd / block.mark("file")[0]
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(body + "\n")
         return
     # scripts/demo and scripts/test set up .venv from the folder they run in: from the scratch
     # folder they would reinstall the project there. The page's set-up is what runs this suite;
@@ -142,6 +144,8 @@ def test_every_block_of_the_page_runs(page, tmp_path):
                     _run(block, tmp_path, env, background)
                 continue
             if block.lang not in ("bash", "python"):
+                if block.mark("file"):  # an MJCF, a README: written for the blocks after it
+                    _run(block, tmp_path, env, background)
                 continue
             if block.mark("skip"):
                 reason = block.mark("skip")[0]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -41,15 +42,23 @@ _PARAM_HELP = ("A [plant] parameter of the machine's builder, e.g. --param x_c=0
                "scenario key plant.KEY).")
 
 
-def _sensor(quantization: float, noise: float, delay: int, seed: int):
+def _sensor(quantization: float | None, noise: float, delay: int, seed: int, machine: Any = None):
+    """The sensor model of the options; ``--quantization`` omitted: the machine's encoder resolution
+    (its ``machine.toml``, as a scenario's default), else the paper's 1 um."""
     from hil.plant.io import SensorModel
 
+    if quantization is None:
+        from hil.model.machine import Machine, load_machine
+
+        mach = machine if isinstance(machine, Machine) else load_machine(machine)
+        res = [x.resolution for x in mach.sensors if x.resolution is not None]
+        quantization = float(min(res)) if res else float(_DEFAULT["sensor"]["quantization"])
     return SensorModel(resolution=quantization, noise_std=noise, delay_ticks=delay, seed=seed)
 
 
 sensor_options = [
-    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=_DEFAULT["sensor"]["quantization"],
-                 show_default=True,
+    click.option("--quantization", type=FiniteFloat(0, 1e-4), default=None,
+                 show_default="the machine's encoder resolution, else 1e-06",
                  help="Sensor quantization step in m (0 = off)."),
     click.option("--noise", type=FiniteFloat(0, 1e-4), default=0.0, show_default=True,
                  help="Sensor noise standard deviation in m."),
@@ -183,10 +192,11 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
             raise click.UsageError("the reference options and --out go with --theta-from RUN_DIR")
         secret = plant_secret(secret_file, plant)
         if plant is not None:
-            checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed), machine,
-                                     mparams, secret)
-        summary = _default_trial(feedforward, structure, differentiator, _sensor(quantization, noise, delay, seed),
-                                 profile, plant, secret, machine, mparams)
+            checks.check_trial_plant(plant, profile or "ideal", _sensor(quantization, noise, delay, seed, machine),
+                                     machine, mparams, secret)
+        summary = _default_trial(feedforward, structure, differentiator,
+                                 _sensor(quantization, noise, delay, seed, machine), profile, plant, secret, machine,
+                                 mparams)
     else:
         if plant is not None or secret_file is not None:
             raise click.UsageError("--plant / --secret-file run the default trial; with --theta-from the trial runs "
@@ -889,7 +899,7 @@ def serve(machine, mode, bind, port, secret_file, insecure, lease_s, watchdog_ms
                               duration=duration, secret=secret, insecure=insecure, lease=lease_s)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
-    emu = _serve_plant(mach, _sensor(quantization, noise, delay, seed), stroke, current_limit, max_saturated_ticks,
+    emu = _serve_plant(mach, _sensor(quantization, noise, delay, seed, mach), stroke, current_limit, max_saturated_ticks,
                        profile)
     checks.check_udp_port_free(ip, port)
     from hil.net.realtime import MarginRefused, RealtimeOptions, RealtimeRefused

@@ -45,6 +45,7 @@ readings (a non-finite or out-of-stroke reading ends the trial with the reason t
 from __future__ import annotations
 
 import ctypes
+import os
 import itertools
 import math
 import re
@@ -281,12 +282,16 @@ class FmiPort:
         from fmpy.fmi2 import FMU2Slave
 
         md = self.model_description
-        try:
+        cwd = os.open(".", os.O_RDONLY)  # FMPy changes into the binary's folder and, when the load fails,
+        try:                              # stays there (a folder removed with the extraction)
             self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir),
                                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
         except Exception as exc:  # no binary for this platform, or it does not load
             raise FmiError(f"plant {str(self.path)!r} must have a loadable binary for this platform: "
                            f"{' '.join(str(exc).split())}") from None
+        finally:
+            os.fchdir(cwd)
+            os.close(cwd)
 
     def _load(self, instance_name: str) -> None:
         f = self._fmu._functions
