@@ -92,16 +92,22 @@ def scenario(source: str | Path | Mapping[str, Any] | Scenario | None = None, /,
 
 
 def build(sc: Scenario | Mapping[str, Any] | None = None, *, plant: str | None = None,
-          plant_secret: bytes | None = None) -> Any:
-    """The :class:`~hil.campaign.setup.Setup` of a scenario (:func:`hil.campaign.setup.build`)."""
+          plant_secret: bytes | None = None, reference: Any = None) -> Any:
+    """The :class:`~hil.campaign.setup.Setup` of a scenario (:func:`hil.campaign.setup.build`).
+
+    ``reference``: your own reference on the machine's axes (arrays through
+    :func:`hil.campaign.reference.sampled_reference`), checked against the stroke and the
+    current limit before anything runs; default the scenario's (its moves or ``reference.file``).
+    """
     from hil.campaign.setup import build as _build
 
-    return _build(parse_scenario({} if sc is None else sc), plant=plant, plant_secret=plant_secret)
+    return _build(parse_scenario({} if sc is None else sc), plant=plant, plant_secret=plant_secret,
+                  reference=reference)
 
 
 def run_trial(sc: Scenario | Mapping[str, Any] | None = None, *, theta: Any = None, u_ff: Any = None,
               controller: Any = None, plant: str | None = None, plant_secret: bytes | None = None,
-              trial_index: int = 0) -> Any:
+              trial_index: int = 0, reference: Any = None) -> Any:
     """Run one trial of a scenario's machine, reference and feedback; return its record.
 
     Parameters
@@ -122,6 +128,8 @@ def run_trial(sc: Scenario | Mapping[str, Any] | None = None, *, theta: Any = No
         The served plant's shared secret.
     trial_index : int
         Selects the trial's sensor-noise stream (trial j of a campaign uses j).
+    reference : sdff.trajectory.Reference, optional
+        Your own reference (as :func:`build`).
 
     Returns
     -------
@@ -129,7 +137,7 @@ def run_trial(sc: Scenario | Mapping[str, Any] | None = None, *, theta: Any = No
         The trial's arrays: ``t``, ``r``, ``y``, ``e``, ``u_ff``, ``u_fb``, ``currents`` at the
         samples, ``y_fine``, ``e_fine``, ``sensors_fine`` at the I/O ticks, the abort status.
     """
-    setup = build(sc, plant=plant, plant_secret=plant_secret)
+    setup = build(sc, plant=plant, plant_secret=plant_secret, reference=reference)
     if controller is not None:
         from hil.loop.controller import user_feedback
 
@@ -157,7 +165,8 @@ def run_campaign(sc: Scenario | Mapping[str, Any] | None = None, run_dir: str | 
     """Run (or resume) an ILC campaign into a run folder; :func:`hil.campaign.learn.run_campaign`.
 
     ``options``: ``resume``, ``rerun``, ``plant``, ``progress``, ``figures``, ``sinks``, ``trials``,
-    ``plant_secret`` (see there). Returns the run's summary (also ``RUN_DIR/summary.json``).
+    ``plant_secret``, ``trust_machine_code``, ``reference`` (your own reference, as :func:`build`;
+    see there). Returns the run's summary (also ``RUN_DIR/summary.json``).
     """
     from hil.campaign.learn import run_campaign as _run
 

@@ -19,6 +19,7 @@ FIGURES = {
     "own_machine.py": "own_machine.png",
     "fmu_fmpy.py": "fmu_fmpy.png",
     "sweep_dask_pandas.py": "sweep_dask_pandas.png",
+    "measured_reference.py": "measured_reference.png",
     "mujoco_viewer.py": None,
 }
 
