@@ -109,11 +109,13 @@ def sweep_spec(data: bytes) -> None:
     from hil.sweep import spec as S
 
     p = _file("spec/spec.toml", data)
-    S.MAX_POINTS = 64  # each point is validated: keep one input fast (the limit itself is tested elsewhere)
-    try:
+    limit, S.MAX_POINTS = S.MAX_POINTS, 64  # each point is validated: keep one input fast (the limit
+    try:                                     # itself is tested elsewhere); restored for the rest of the process
         S.load_spec(p)
     except S.SweepSpecError as exc:
         _one_line(exc)
+    finally:
+        S.MAX_POINTS = limit
 
 
 # ----------------------------------------------------------------------------- run folder files

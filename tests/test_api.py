@@ -24,7 +24,8 @@ def test_the_stable_names_and_nothing_beam_specific():
         assert getattr(hil, name) is not None, name
     for beam in ("BeamParameters", "BeamEmulator", "IO_TICK", "generate_mjcf"):
         assert beam not in hil.__all__
-        with pytest.raises(AttributeError, match=rf"from hil\.model\.beam import {beam}|from hil\.loop\.emulator"):
+        with pytest.raises(AttributeError, match=rf"from hil\.(models\.flexible_beam\.beam_mjcf|model\.conditions) "
+                                                 rf"import {beam}|from hil\.loop\.emulator"):
             getattr(hil, beam)
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         hil.nothing  # noqa: B018

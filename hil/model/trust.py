@@ -11,7 +11,7 @@ folder runs that code with the user's rights. The policy (docs: ``docs/guide/unt
   Python code (:func:`hil.model.machine.load_machine`); a folder named by a scenario file the
   user names on the command line (``--scenario FILE`` with ``machine = "DIR"``: the file is the
   user's own input, like ``--machine``); and, from any folder, a module hook that one of the
-  library's own machines names (``hil.model.beam:machine_from_parameters``, ...), or a file hook
+  library's own machines names (``hil.models.flexible_beam.beam_mjcf:machine_from_parameters``, ...), or a file hook
   whose file is byte for byte one of the library machines' own files (the copy of a library
   machine that ``hil fmu export`` puts into an FMU): that is installed code, not the folder's.
 * **Needs** ``--trust-machine-code`` (``trust_machine_code=True`` in Python): a machine folder

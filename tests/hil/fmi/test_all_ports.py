@@ -48,6 +48,15 @@ def _id(m: str) -> str:
     return Path(m).name
 
 
+@pytest.fixture(autouse=True)
+def trusted_machine_code(monkeypatch):
+    """An FMU carries its machine folder; the test stage's names Python (its linear model), which an
+    FMU import runs only with --trust-machine-code (hil.model.trust): these tests export it themselves."""
+    import hil.model.trust as trust
+
+    monkeypatch.setattr(trust, "_TRUST", {**trust._TRUST, "all": True})
+
+
 @pytest.fixture(scope="module")
 def batch():
     with BatchedRunner(1, backend="process") as b:

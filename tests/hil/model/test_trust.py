@@ -53,7 +53,7 @@ def _untrusted():
 def test_library_machines_and_their_module_hooks_are_trusted():
     for name in ("flexible_beam", "h_gantry", "two_mass", None):
         assert machine_hooks(name)[1] == []
-    assert "hil.model.beam:machine_from_parameters" in trust.library_hooks()
+    assert "hil.models.flexible_beam.beam_mjcf:machine_from_parameters" in trust.library_hooks()
 
 
 def test_a_foreign_folder_with_hooks_is_refused_without_the_flag(evil):
