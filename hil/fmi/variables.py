@@ -7,8 +7,9 @@ An exported machine FMU (:mod:`hil.fmi.slave`) has, in this order of value refer
   description (``u1``, ``u2``, ``u3`` for the beam);
 * **outputs** (``discrete``: they change only at the ticks): per sensor the measured reading
   (named as the sensor, ``s1`` .. ``s5``) and the true one (``s1_true`` ..: no noise,
-  quantisation or delay); per decoupled axis ``T_y`` times the measured MIMO sensors (``y``
-  [m], ``rz`` [rad]); per actuator the current the amplifier drove on the last tick of the
+  quantisation or delay); per decoupled axis ``T_y`` times the measured MIMO sensors (named
+  as the axis, or ``AXIS_axis`` where a channel already has the axis's name, :data:`AXIS_SUFFIX`);
+  per actuator the current the amplifier drove on the last tick of the
   step (``u1_applied`` ..: clipped, zero after a fault); ``fault`` (Integer, 0 none, else
   :data:`FAULT_CODES`), ``fault_tick`` (Integer, -1 none) and ``fault_reason`` (String);
 * **parameters** (``fixed``: set before initialisation): ``profile`` (String, ``ideal`` or
@@ -32,7 +33,7 @@ from typing import Any
 from hil.plant.safety import FAULT_KINDS
 
 __all__ = ["Variable", "FAULT_CODES", "FAULT_KINDS_BY_CODE", "TRUE_SUFFIX", "APPLIED_SUFFIX", "TICKS_SUFFIX",
-           "PARAMETERS", "variable_table", "parameter_defaults", "block_ticks", "tick_name", "BASE_UNITS"]
+           "AXIS_SUFFIX", "PARAMETERS", "variable_table", "parameter_defaults", "block_ticks", "tick_name", "BASE_UNITS"]
 
 #: Fault kind -> the ``fault`` output's code (0: no fault).
 FAULT_CODES: dict[str, int] = {kind: i + 1 for i, kind in enumerate(FAULT_KINDS)}
@@ -42,6 +43,9 @@ FAULT_KINDS_BY_CODE: dict[int, str] = {c: k for k, c in FAULT_CODES.items()}
 TRUE_SUFFIX = "_true"
 #: Suffix of the outputs with the currents the amplifier drove.
 APPLIED_SUFFIX = "_applied"
+#: Suffix of a decoupled axis's output whose name a channel of the machine already has (a sensor ``x`` and an
+#: axis ``x``: the axis's output is ``x_axis``); other axes' outputs are their names.
+AXIS_SUFFIX = "_axis"
 #: Suffix of the locals with every tick of the last step (``s1_ticks[3]``).
 TICKS_SUFFIX = "_ticks"
 
@@ -158,7 +162,8 @@ def variable_table(machine: Any, defaults: dict[str, Any]) -> list[Variable]:
     Raises
     ------
     ValueError
-        Two variables would share a name (e.g. a sensor named like an axis).
+        Two variables would share a name (e.g. a sensor ``s`` and another named ``s_true``); an axis named
+        like a channel is the output ``AXIS + AXIS_SUFFIX`` instead.
     """
     out: list[Variable] = []
     for i, a in enumerate(machine.actuators):
@@ -173,8 +178,9 @@ def variable_table(machine: Any, defaults: dict[str, Any]) -> list[Variable]:
         out.append(Variable(s.name + TRUE_SUFFIX, "Real", "output", "discrete", s.unit,
                             f"true reading of sensor {s.name} (no noise, quantisation or delay)", None, "true", i))
     mimo = ", ".join(machine.sensors[j].name for j in machine.mimo_sensors)
+    taken = {v.name for v in out} | {a.name + APPLIED_SUFFIX for a in machine.actuators}
     for i, c in enumerate(machine.axes):
-        out.append(Variable(c.name, "Real", "output", "discrete", c.unit,
+        out.append(Variable(c.name + AXIS_SUFFIX if c.name in taken else c.name, "Real", "output", "discrete", c.unit,
                             f"decoupled axis {c.name}: row {i} of T_y times the measured ({mimo})", None, "axis", i))
     for i, a in enumerate(machine.actuators):
         out.append(Variable(a.name + APPLIED_SUFFIX, "Real", "output", "discrete", a.unit or "A",

@@ -103,16 +103,34 @@ def _flank_intersection(f: np.ndarray, inv: np.ndarray, k: int) -> float:
     return float(x) if f[k - 1] <= x <= f[k + 1] else float(f[k])
 
 
+def _mode_axis(mags: np.ndarray) -> int:
+    """The axis of ``mags`` (n_bins, n_axes) where a mode shows most: of the axes whose largest value lies
+    inside the band (a peak, not a neighbouring mode's flank), the one of the highest peak over its lower band
+    edge; without such an axis, the one of the highest peak over its median."""
+    k = np.argmax(mags, axis=0)
+    interior = (k > 0) & (k < mags.shape[0] - 1)
+    if interior.any():
+        score = mags.max(axis=0) / np.minimum(mags[0], mags[-1])
+        return int(np.flatnonzero(interior)[np.argmax(score[interior])])
+    return int(np.argmax(mags.max(axis=0) / np.median(mags, axis=0)))
+
+
 def resonance_peaks(f_hz: np.ndarray, G: np.ndarray, modes_hz: Sequence[float], *,
-                    band: float = 0.1) -> list[dict[str, Any]]:
-    """The measured resonance near each mode (module docstring, step 3); a mode without bins is skipped."""
+                    band: float = 0.1, model: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """The measured resonance near each mode (module docstring, step 3); a mode without bins is skipped.
+
+    ``model`` (the linear model's response at ``f_hz``, shaped as ``G``) picks the axis where each mode
+    shows most; without it the data do (on a machine of several close modes, a neighbouring mode's flank
+    can then outweigh the mode's own peak).
+    """
     out = []
     for fm in modes_hz:
         sel = np.flatnonzero(np.abs(f_hz - fm) <= band * fm)
         if sel.size < 5:
             continue
         mags = np.abs(np.diagonal(G[sel], axis1=1, axis2=2)) * f_hz[sel, None] ** 2  # (n_sel, n_axes)
-        i = int(np.argmax(mags.max(axis=0) / np.median(mags, axis=0)))
+        pick = mags if model is None else np.abs(np.diagonal(model[sel], axis1=1, axis2=2)) * f_hz[sel, None] ** 2
+        i = _mode_axis(pick)
         k = int(np.argmax(mags[:, i]))
         if k in (0, sel.size - 1):
             out.append({"mode_hz": float(fm), "axis": i, "measured_hz": None, "rel_diff": None})
@@ -193,7 +211,7 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
         "machine": mach.name, "Ts": Ts,
         "modes": {"mujoco": {"hz": f_mj.tolist(), "zeta": z_mj.tolist()},
                   "linear_model": {"hz": f_lm.tolist(), "zeta": z_lm.tolist()}},
-        "resonances": resonance_peaks(f, G, [x for x in f_lm if x < 0.5 / Ts]),
+        "resonances": resonance_peaks(f, G, [x for x in f_lm if x < 0.5 / Ts], model=H_lm),
         "frf": {"f_range_hz": [float(f[0]), float(f[-1])], "n_lines": int(f.size), "first_mode_hz": f1,
                 "max_rel_error_below_0.8_first_mode": {k: float(v[below].max()) if below.any() else None
                                                        for k, v in pairs.items()},

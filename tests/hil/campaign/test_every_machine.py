@@ -1,6 +1,7 @@
-"""Every machine first-class (issue 29): each machine of the library and the test-only stages (one, two and
-three axes, written from scratch) learns a move of every axis, takes or refuses the experiment profile in one
-line, and validates against its own linear model."""
+"""Every machine first-class (issue 29): each machine of the library and the test-only stages (one, two,
+three and six axes, written from scratch) learns a move of every axis and takes or refuses the experiment profile
+in one line. Validation against each machine's own linear model is in the matrix of every user path
+(tests/test_every_path.py)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from hil.model.machine import MODELS_DIR, load_machine
 from support import ROOT
 
 LIBRARY = sorted(d.name for d in MODELS_DIR.iterdir() if (d / "machine.toml").is_file())
-TEST_ONLY = [str(ROOT / "tests" / "machines" / n) for n in ("one_axis_stage", "xy_stage", "uvw_stage")]
+TEST_ONLY = [str(ROOT / "tests" / "machines" / n) for n in ("one_axis_stage", "xy_stage", "uvw_stage",
+                                                                "six_axis_stage")]
 MACHINES = LIBRARY + TEST_ONLY
 
 
@@ -60,9 +62,3 @@ def test_the_experiment_profile_runs_or_is_refused_in_one_line(tmp_path, name):
                             "effects": {"mismatch": False, "coupling": False}})
         out = run_campaign(sc.to_dict(), tmp_path / "run2", figures=False)
         assert len(out["trials"]) == 2 and not out["trials"][-1]["aborted"]
-
-
-@pytest.mark.parametrize("name", [n for n in MACHINES if n != "flexible_beam"])
-def test_validate_compares_the_machine_with_its_own_linear_model(name):
-    res = CliRunner().invoke(hil_main, ["validate", "--machine", name, "--json"])
-    assert res.exit_code == 0, res.output

@@ -1,19 +1,18 @@
-"""One trial, every port, every machine: the in-process core, the batched workers, the served plant
-(UDP, lockstep) and the FMU, all driven by the one ``run_trial``, give the same arrays bit for bit,
-and each port passes the port contract's conformance check (``check_port``), for every machine of
-the library (``hil/models/*``) and the test-only one-axis stage."""
+"""The port contract's conformance check (``check_port``): the batched runner's worker loop passes it, a port that
+breaks one rule is named by it, and the served plant of a machine folder from the command line. The same trial
+through every port of every machine (in process, batched, served, FMU: the same arrays bit for bit, each port
+passing ``check_port``) is in the matrix of every user path, ``tests/test_every_path.py``."""
 
 from __future__ import annotations
 
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hil.loop import BatchedRunner, ControllerBlock, TrialJob, run_trial
+from hil.loop import ControllerBlock, run_trial
 from hil.loop.conformance import PortConformanceError, check_port
-from hil.loop.ports import CorePort, PlantPort
+from hil.loop.ports import CorePort
 from hil.loop.transports import open_port
 from hil.model.machine import load_machine
 from hil.plant import PlantCore
@@ -26,22 +25,6 @@ N = 48  # samples: the move has started and the feedback is acting
 SENSOR = SensorModel(resolution=1e-6, noise_std=5e-8, seed=3)
 MACHINES = sorted(p.name for p in (ROOT / "hil" / "models").iterdir() if (p / "machine.toml").is_file()) + [
     str(ROOT / "tests" / "machines" / "one_axis_stage")]
-
-
-#: Machines an FMU cannot be exported for, and why (hil.fmi.variables refuses them in one line):
-#: the mass-damper-spring names its sensor and its axis both ``x``, one FMU variable name twice.
-FMU_REFUSED = {"mass_damper_spring": "must give distinct FMU variables; got ['x'] twice"}
-
-
-def _fmu(tmp_path: Path, machine: str, mach) -> Path | None:
-    """The machine's FMU, or None where the export refuses it (checked to refuse it as documented)."""
-    from hil.fmi.build import build_fmu
-
-    if mach.name in FMU_REFUSED:
-        with pytest.raises(ValueError, match=__import__("re").escape(FMU_REFUSED[mach.name])):
-            build_fmu(tmp_path / f"{mach.name}.fmu", machine=machine)
-        return None
-    return build_fmu(tmp_path / f"{mach.name}.fmu", machine=machine)
 
 
 def _id(m: str) -> str:
@@ -57,29 +40,6 @@ def trusted_machine_code(monkeypatch):
     monkeypatch.setattr(trust, "_TRUST", {**trust._TRUST, "all": True})
 
 
-@pytest.fixture(scope="module")
-def batch():
-    with BatchedRunner(1, backend="process") as b:
-        yield b
-
-
-class ThreadServer:
-    """A lockstep :class:`PlantServer` of ``core`` in a thread of this process (loopback, port 0)."""
-
-    def __init__(self, core: PlantCore) -> None:
-        from hil.net.server import PlantServer, ServerConfig
-
-        self.srv = PlantServer(core, ServerConfig(mode="lockstep", port=0))
-        self.address = self.srv.address
-        self.th = threading.Thread(target=self.srv.serve_forever, daemon=True)
-        self.th.start()
-
-    def close(self) -> None:
-        self.srv.stop()
-        self.th.join(10)
-        self.srv.close()
-
-
 def _setup(machine: str):
     from hil.campaign.setup import TrialSetup, nominal_theta
 
@@ -92,58 +52,6 @@ def _setup(machine: str):
     r, rf = cb.reference_samples(s.reference, n)
     u = s.structure.feedforward(s.Psi, nominal_theta(s.structure, mach))[:n]
     return mach, s, cb, r, rf, u
-
-
-@pytest.mark.parametrize("machine", MACHINES, ids=_id)
-def test_the_same_trial_through_each_port_gives_the_same_arrays(machine, tmp_path, batch):
-    from hil.fmi.port import FmiPort
-
-    mach, s, cb, r, rf, u = _setup(machine)
-    trials = {"in-process": run_trial(PlantCore(machine=mach, sensor=SENSOR), cb, r, rf, u, trial_index=5)}
-    trials["batched"] = batch.run([TrialJob(PlantCore(machine=mach, sensor=SENSOR), ControllerBlock(s.feedback.K, mach),
-                                            r, rf, u, trial_index=5)])[0]
-    srv = ThreadServer(PlantCore(machine=mach, sensor=SENSOR))
-    try:
-        port = open_port(srv.address, timeout=2.0, machine=mach, sensor=SENSOR)
-        try:
-            assert isinstance(port, PlantPort)
-            trials["udp"] = run_trial(port, cb, r, rf, u, trial_index=5)
-        finally:
-            port.close()
-    finally:
-        srv.close()
-    fmu = _fmu(tmp_path, machine, mach)
-    if fmu is not None:
-        with FmiPort(fmu, parameters={"noise": 5e-8, "seed": 3}) as port:
-            assert isinstance(port, PlantPort)
-            trials["fmi"] = run_trial(port, cb, r, rf, u, trial_index=5)
-    ref = trials["in-process"]
-    assert np.isfinite(ref.e_fine).all() and not ref.aborted
-    assert np.abs(ref.y_fine).max() > 0  # the machine moved: the comparison is not of zeros
-    for name, tr in trials.items():
-        for key in TRIAL_KEYS:
-            np.testing.assert_array_equal(getattr(tr, key), getattr(ref, key), err_msg=f"{mach.name} {name}: {key}")
-
-
-@pytest.mark.parametrize("machine", MACHINES, ids=_id)
-def test_every_port_of_every_machine_passes_check_port(machine, tmp_path):
-    from hil.fmi.port import FmiPort
-
-    mach = load_machine(machine)
-    check_port(CorePort(PlantCore(machine=mach, sensor=SENSOR)))
-    srv = ThreadServer(PlantCore(machine=mach, sensor=SENSOR))
-    try:
-        port = open_port(srv.address, timeout=2.0, machine=mach)
-        try:
-            check_port(port)
-        finally:
-            port.close()
-    finally:
-        srv.close()
-    fmu = _fmu(tmp_path, machine, mach)
-    if fmu is not None:
-        with FmiPort(fmu, parameters={"noise": 5e-8, "seed": 3}) as port:
-            check_port(port)
 
 
 def test_the_batched_runner_s_worker_loop_passes_check_port():
