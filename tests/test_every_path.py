@@ -37,7 +37,7 @@ MACHINES = LIBRARY + TEST_MACHINES
 #: The sensor of every port's trial: quantisation, noise and its seed (the served process and the FMU get the same).
 QUANT, NOISE, SEED = 1e-6, 5e-8, 3
 SENSOR = SensorModel(resolution=QUANT, noise_std=NOISE, seed=SEED)
-N = 48  # samples of the port trial: the move has started and the feedback is acting
+N = 48  # samples of the port trial after the move starts: the feedback is acting
 
 def _id(m: str) -> str:
     return Path(m).name
@@ -164,9 +164,18 @@ def test_campaign_with_figures_and_a_rerun_recording_of_every_axis(machine, camp
     assert len(summary["trials"]) == 2
     for fig in ("errors.png", "rms.png", "parameters.png"):
         assert (run / "figures" / fig).stat().st_size > 0, fig
-    paths = {ch.entity_path for ch in rrc.RrdReader(rrd).store().stream()}
-    for axis in m.axis_names:
-        assert f"/errors/{axis}/e_k" in paths, (axis, sorted(paths)[:20])
+    names: dict[str, list] = {}  # entity path -> the series names of its static style
+    for ch in rrc.RrdReader(rrd).store().stream():
+        rb = ch.to_record_batch()
+        names.setdefault(ch.entity_path, [])
+        if "SeriesLines:names" in rb.schema.names or "SeriesPoints:names" in rb.schema.names:
+            col = "SeriesLines:names" if "SeriesLines:names" in rb.schema.names else "SeriesPoints:names"
+            names[ch.entity_path] += [str(v) for v in rb.column(col).to_pylist()]
+    tick_hz, ctrl_hz = f"{1 / m.tick:.6g} Hz", f"{1 / m.control_ts:.6g} Hz"
+    for axis in m.axis_names:  # every axis's errors, labelled with the machine's own rates
+        assert f"/errors/{axis}/e_k" in names and f"/errors/{axis}/e_t" in names, (axis, sorted(names)[:20])
+        assert any(tick_hz in n for n in names[f"/errors/{axis}/e_t"]), names[f"/errors/{axis}/e_t"]
+        assert any(ctrl_hz in n for n in names[f"/errors/{axis}/e_k"]), names[f"/errors/{axis}/e_k"]
 
 
 def test_sweep_of_two_points_with_its_figure(machine, sweep):
@@ -198,7 +207,7 @@ def test_a_campaign_on_the_served_plant_in_lockstep(machine, server, work):
 
 def test_a_campaign_on_the_machine_s_fmu(machine, fmu, work):
     res = _cli("campaign", "--machine", machine, "--plant", f"fmi://{fmu}", "--trials", 2, "--no-figures",
-               "--out", work / "run_fmu")
+               "--out", work / "run_fmu", "--trust-machine-code")
     _ok(res)
 
 
@@ -218,7 +227,8 @@ def _port_trial_inputs(machine: str):
     ref = {k: float(v) for k, v in mach.reference.items() if k in ("duration", "t_start")}
     s = TrialSetup.build(machine=mach, **ref)
     cb = ControllerBlock(s.feedback.K, mach)
-    n = min(N, s.n_samples)
+    r_all = cb.reference_samples(s.reference, s.n_samples)[0]
+    n = min(int(np.flatnonzero(np.abs(r_all).max(axis=1) > 0)[0]) + N, s.n_samples)  # N samples into the move
     r, rf = cb.reference_samples(s.reference, n)
     u = s.structure.feedforward(s.Psi, nominal_theta(s.structure, mach))[:n]
     return mach, s, cb, r, rf, u

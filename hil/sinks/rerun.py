@@ -19,11 +19,11 @@ only, for plotting them against the trial index. Recover the trial of a sample a
 
 Entity paths (``{a}`` an output axis ``y``/``rz``, ``{u}`` an input ``F_y``/``T_z``)
 -------------------------------------------------------------------------------
-* ``errors/{a}/e_t`` -- e(t) as measured (1024 Hz, ``e_fine``), ``errors/{a}/e_t_true`` --
+* ``errors/{a}/e_t`` -- e(t) as measured (the I/O tick's rate, ``e_fine``), ``errors/{a}/e_t_true`` --
   e(t) from the noise-free positions (``e_fine_true``, when recorded), ``errors/{a}/e_k`` --
-  e[k] (128 Hz, points);
-* ``signals/{a}/reference`` and ``signals/{a}/output`` (1024 Hz, measured output);
-* ``inputs/{u}/u_ff`` and ``inputs/{u}/u_fb`` (128 Hz);
+  e[k] (the control rate, points);
+* ``signals/{a}/reference`` and ``signals/{a}/output`` (the tick's rate, measured output);
+* ``inputs/{u}/u_ff`` and ``inputs/{u}/u_fb`` (the control rate);
 * ``rms/{a}/{e_k,e_t,e_t_true}`` (RMS in the axis' display unit, :func:`display_unit`) and
   ``rms_log10/{a}/...`` (log10 of it: the viewer has no log axis); ``rms_trials/{a}`` -- a bar
   chart of log10 RMS e(t) true (e[k] where no true one) against the trial number, resent after
@@ -433,7 +433,7 @@ class RerunSink:
                 self._series(f"errors/{ax}/e_t_true", tF, k * np.asarray(a["e_fine_true"][:, i], float))
             self._series(f"errors/{ax}/e_k", tk, k * np.asarray(a["e"][:, i], float))
             # the reference is a smooth polynomial: its controller samples draw the same line
-            # as its 1024 Hz samples, for an eighth of the recording
+            # as its samples at the tick, for a fraction of the recording
             self._series(f"signals/{ax}/reference", tk, k * np.asarray(a["r"][:, i], float))
             self._series(f"signals/{ax}/output", tF, k * np.asarray(a["y_fine"][:, i], float))
         for i, u in enumerate(info.inputs):
@@ -514,14 +514,15 @@ class RerunSink:
         rec = _Collect
         c = COLORS
         units = dict(zip(info.axes, info.axis_units))
+        fine, coarse = f"{1.0 / float(info.tick):.6g} Hz", f"{1.0 / float(info.Ts):.6g} Hz"  # the machine's rates
         for ax in info.axes:
             eu = display_unit(units[ax])[1]
             u = eu  # one unit per quantity across the views
-            rec.log(f"errors/{ax}/e_t", rr.SeriesLines(colors=c["e_t"], names=f"e_{ax}(t) measured, 1024 Hz [{eu}]",
+            rec.log(f"errors/{ax}/e_t", rr.SeriesLines(colors=c["e_t"], names=f"e_{ax}(t) measured, {fine} [{eu}]",
                                                        widths=1.0), static=True)
             rec.log(f"errors/{ax}/e_t_true", rr.SeriesLines(colors=c["e_t_true"], widths=2.0,
                                                             names=f"e_{ax}(t) true (noise-free) [{eu}]"), static=True)
-            rec.log(f"errors/{ax}/e_k", rr.SeriesPoints(colors=c["e_k"], names=f"e_{ax}[k], 128 Hz [{eu}]",
+            rec.log(f"errors/{ax}/e_k", rr.SeriesPoints(colors=c["e_k"], names=f"e_{ax}[k], {coarse} [{eu}]",
                                                         markers="circle", marker_sizes=2.0), static=True)
             rec.log(f"signals/{ax}/reference", rr.SeriesLines(colors=c["reference"], names=f"r_{ax} [{u}]",
                                                               widths=2.0), static=True)
