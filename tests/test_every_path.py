@@ -149,9 +149,14 @@ def test_validate_writes_the_bode_figure_and_the_frf_file(machine, work):
     assert frd.frdata.shape[:2] == (m.n_axes, m.n_axes) and np.isfinite(frd.frdata).all()
     assert list(frd.output_labels) == list(m.axis_names)
     if machine in TEST_MACHINES:  # an exact linear model (each folder's README): MuJoCo's modes are its modes
-        modes = json.loads(res.stdout)["modes"]
+        out = json.loads(res.stdout)
+        modes = out["modes"]
         np.testing.assert_allclose(modes["mujoco"]["hz"], modes["linear_model"]["hz"], rtol=1e-9)
         np.testing.assert_allclose(modes["mujoco"]["zeta"], modes["linear_model"]["zeta"], rtol=1e-9)
+        # each mode with bins around it is found in the data, on its own axis: a damped mode's peak of
+        # f^2 |G| on a grid of bins lies within 2 % of its natural frequency (zeta <= 0.1 here)
+        for peak in out["resonances"]:
+            assert peak["measured_hz"] is not None and abs(peak["rel_diff"]) < 0.02, out["resonances"]
 
 
 def test_campaign_with_figures_and_a_rerun_recording_of_every_axis(machine, campaign):

@@ -44,3 +44,22 @@ def test_the_default_trial_moves_every_axis():
     sc = resolve(None, {"machine": str(STAGE)})
     assert len(sc.reference.distance) == 6 and all(d != 0 for d in sc.reference.distance)
     assert pytest.approx(sc.reference.distance) == [2e-3, -1.5e-3, 1e-3, 2e-3, -1.5e-3, 1e-3]
+
+
+def test_each_resonance_is_read_on_its_own_axis():
+    """Modes 30.2 Hz (b) and 40.3 Hz (c) lie close: in the +-10 % band of c's mode, b's flank rises as high over
+    its median as c's own peak. The axis of a mode is the one where it peaks inside the band (before: the
+    highest peak over the median, b's flank: the resonance was read on the wrong axis and not found)."""
+    import control
+
+    from hil.linear.machine_model import frequency_response
+    from hil.linear.validate_machine import resonance_peaks
+
+    m = load_machine(STAGE)
+    f = np.arange(1, 189) * 1.25  # the bins of hil validate's default experiment (400 Ts)
+    H = frequency_response(control.c2d(m.linear(), m.control_ts, method="zoh"), f)
+    hz = [np.sqrt(k / mm) / (2 * np.pi) for mm, _, k in JOINTS]
+    peaks = resonance_peaks(f, H, hz)
+    assert [p["axis"] for p in peaks] == [4, 5]  # the two modes with five bins in their band: b's and c's
+    for p in peaks:
+        assert p["measured_hz"] == pytest.approx(hz[p["axis"]], rel=0.02)
