@@ -221,6 +221,11 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
     }
 
 
+#: An off-diagonal panel of the Bode figure whose curves all stay below this fraction of the input's largest
+#: response (any axis) shows a coupling neither model has: its data are round-off, said in words, not drawn.
+ROUND_OFF = 1e-9
+
+
 def _unit(out: str, inp: str) -> str:
     return f"{out}/{inp}" if " " not in inp else f"{out}/({inp})"
 
@@ -233,7 +238,9 @@ def bode_figure(path: str | Path, machine: Machine, f: np.ndarray, G: np.ndarray
     The FRF data and the ZOH-at-Ts views of both linear models up to the controller's Nyquist
     frequency ``1 / (2 Ts)`` (where the ZOH-equivalent responses begin to repeat), and both models'
     continuous responses up to the I/O tick's Nyquist frequency ``1 / (2 tick)``, so modes above the
-    controller's Nyquist frequency show; the linear model's modes marked.
+    controller's Nyquist frequency show; the linear model's modes marked. An off-diagonal pair that
+    neither model couples, and whose data stay at round-off (:data:`ROUND_OFF`), is said in words
+    (exactly 0, or the round-off's size) instead of drawn.
     """
     import io
 
@@ -252,12 +259,25 @@ def bode_figure(path: str | Path, machine: Machine, f: np.ndarray, G: np.ndarray
     for i in range(n):
         for j in range(n):
             a = ax[i][j]
-            a.loglog(f, np.abs(G[:, i, j]), ls="none", marker=".", ms=3, color="k", label="FRF data (multisine)")
-            a.loglog(f, np.abs(H_mj[:, i, j]), color="tab:blue", label="MuJoCo linearization, ZOH at Ts")
-            a.loglog(f, np.abs(H_lm[:, i, j]), color="tab:orange", ls="--", label="linear model, ZOH at Ts")
-            a.loglog(fc, np.abs(C_mj[:, i, j]), color="tab:blue", lw=0.7, alpha=0.6,
-                     label="MuJoCo linearization, continuous")
-            a.loglog(fc, np.abs(C_lm[:, i, j]), color="tab:green", lw=0.7, alpha=0.8, label="linear model, continuous")
+            col = max(float(np.abs(G[:, :, j]).max()), float(np.abs(H_lm[:, :, j]).max()))  # input j's response
+            panel = max(float(np.abs(x[:, i, j]).max()) for x in (G, H_mj, H_lm, C_mj, C_lm))
+            if i != j and panel <= ROUND_OFF * col:  # a coupling both models lack: the data are round-off
+                a.set_xscale("log")
+                a.set_xlim(float(fc[0]), float(fc[-1]))
+                a.set_yticks([])
+                peak = float(np.abs(G[:, i, j]).max())
+                data = ("FRF data exactly 0" if peak == 0 else f"FRF data at round-off: max {peak:.1e},\n"
+                        f"below {ROUND_OFF:g} x the largest response to {machine.input_names[j]}")
+                a.text(0.5, 0.5, f"no coupling in either model\n{data}", transform=a.transAxes, ha="center",
+                       va="center", fontsize=7, color="0.35")
+            else:
+                a.loglog(f, np.abs(G[:, i, j]), ls="none", marker=".", ms=3, color="k", label="FRF data (multisine)")
+                a.loglog(f, np.abs(H_mj[:, i, j]), color="tab:blue", label="MuJoCo linearization, ZOH at Ts")
+                a.loglog(f, np.abs(H_lm[:, i, j]), color="tab:orange", ls="--", label="linear model, ZOH at Ts")
+                a.loglog(fc, np.abs(C_mj[:, i, j]), color="tab:blue", lw=0.7, alpha=0.6,
+                         label="MuJoCo linearization, continuous")
+                a.loglog(fc, np.abs(C_lm[:, i, j]), color="tab:green", lw=0.7, alpha=0.8,
+                         label="linear model, continuous")
             a.axvline(f_ctrl, color="k", ls=":", lw=1)
             a.axvline(f_tick, color="k", ls="-.", lw=1)
             for fm in modes_hz:

@@ -86,3 +86,40 @@ def test_the_bode_figure_draws_the_models_up_to_the_ticks_nyquist(tmp_path, monk
 
     mach = load_machine("mass_damper_spring")
     assert max(top) == pytest.approx(0.5 / mach.tick) and res["frf"]["f_range_hz"][1] < 0.5 / mach.control_ts
+
+
+def test_the_bode_figure_says_a_coupling_neither_model_has_in_words(tmp_path, monkeypatch):
+    """A decoupled machine's off-diagonal pairs: both models exactly 0, the data 0 or round-off. Before, those
+    panels were drawn on log axes (an empty panel and matplotlib's 'cannot be log-scaled' warning, or round-off
+    scatter at 1e-20 that reads as a coupling); now each says so in words and only the diagonal is drawn."""
+    import warnings
+
+    import control
+    import matplotlib.axes
+
+    from hil.linear.machine_model import frequency_response
+    from hil.linear.validate_machine import ROUND_OFF, bode_figure
+    from hil.model.machine import load_machine
+    from support import ROOT
+
+    mach = load_machine(ROOT / "tests" / "machines" / "xy_stage")
+    G_lm = mach.linear()
+    f = np.linspace(5.0, 450.0, 90)
+    H = frequency_response(control.c2d(G_lm, mach.control_ts, method="zoh"), f)
+    data = H.copy()
+    data[:, 1, 0] = 0.0  # exactly 0
+    data[:, 0, 1] = 1e-3 * ROUND_OFF * np.abs(H[:, 1, 1]).max()  # round-off
+    texts = []
+    monkeypatch.setattr(matplotlib.axes.Axes, "text", lambda self, x, y, s, *a, **k: texts.append(s))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        bode_figure(tmp_path / "b.png", mach, f, data, H, H, G_lm, G_lm, Ts=mach.control_ts, tick=mach.tick)
+    assert sorted(texts) == sorted(["no coupling in either model\nFRF data exactly 0",
+                                    f"no coupling in either model\nFRF data at round-off: max "
+                                    f"{np.abs(data[:, 0, 1]).max():.1e},\nbelow {ROUND_OFF:g} x the largest "
+                                    "response to F_y"])
+    assert (tmp_path / "b.png").stat().st_size > 0
+    data[:, 0, 1] = 1e3 * ROUND_OFF * np.abs(H[:, 1, 1]).max()  # above round-off: a coupling the data show, drawn
+    texts.clear()
+    bode_figure(tmp_path / "c.png", mach, f, data, H, H, G_lm, G_lm, Ts=mach.control_ts, tick=mach.tick)
+    assert texts == ["no coupling in either model\nFRF data exactly 0"]
