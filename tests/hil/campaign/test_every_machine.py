@@ -27,7 +27,7 @@ def _every_axis_moves(name: str) -> dict:
     profile, so that the full structure's cross terms stay identifiable)."""
     m = load_machine(name)
     d0 = resolve(None, {"machine": name}).reference.distance[0]
-    return {"machine": name, "reference.distance": [0.5 * d0 * (1.0 - 0.2 * i) for i in range(m.n_axes)]}
+    return {"machine": name, "reference.distance": [0.5 * d0 * 0.8**i for i in range(m.n_axes)]}
 
 
 @pytest.mark.parametrize("name", MACHINES)
