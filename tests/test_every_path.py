@@ -94,8 +94,14 @@ def cluster():
 @pytest.fixture(scope="module")
 def campaign(machine, work):
     """``hil campaign`` of two trials with its figures and a Rerun recording (the file sink)."""
+    import warnings
+
     run, rrd = work / "run_a", work / "run_a.rrd"
-    res = _cli("campaign", "--machine", machine, "--trials", 2, "--out", run, "--rerun", f"save={rrd}", "--json")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = _cli("campaign", "--machine", machine, "--trials", 2, "--out", run, "--rerun", f"save={rrd}", "--json")
+    dropped = [str(w.message) for w in caught if "Converting data" in str(w.message)]
+    assert not dropped, dropped  # rerun dropped a value it could not convert (a property's type changed)
     return res, run, rrd
 
 

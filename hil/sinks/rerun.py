@@ -208,6 +208,11 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
             out[key] = "none"
         elif isinstance(v, (bool, int, float, str)):
             out[key] = v
+        elif isinstance(v, (list, tuple)) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                         for x in v):
+            # one value per axis: one number per key (``reference.distance.0`` ..), so that a key keeps its
+            # type across the recordings of one process (rerun fixes a component's type at its first use)
+            out.update({f"{key}.{i}": float(x) for i, x in enumerate(v)})
         else:
             out[key] = str(v)
     return out
