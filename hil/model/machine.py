@@ -20,6 +20,7 @@ the description ``base`` read from the file.
 from __future__ import annotations
 
 import copy
+import difflib
 import importlib
 import importlib.util
 import math
@@ -458,6 +459,68 @@ def _sensors(doc: Mapping[str, Any], where: str) -> tuple[Sensor, ...]:
     return tuple(out)
 
 
+#: The keys a ``machine.toml`` may hold, per table (``[[actuators]]`` / ``[[sensors]]``: per entry); any other
+#: key is refused (a misspelt key would otherwise be ignored and its default used silently).
+KNOWN_KEYS: dict[str, tuple[str, ...]] = {
+    "": ("name", "description", "mjcf", "builder", "tick_hz", "control_hz", "stroke", "current_limit",
+         "linear_model", "actuators", "sensors", "decoupling", "feedback", "feedforward", "reference",
+         "parameters", "realism"),
+    "actuators": ("name", "mjcf", "force_constant", "description"),
+    "sensors": ("name", "mjcf", "component", "unit", "resolution", "description"),
+    "decoupling": ("inputs", "axes", "actuators", "sensors", "T_u", "T_y"),
+    "decoupling.inputs": ("name", "unit", "description"),
+    "decoupling.axes": ("name", "unit", "description"),
+    "feedback": ("bandwidth_hz", "modulus_margin_db", "design", "rigid_body", "damping", "stiffness", "notch_hz"),
+    "feedforward": ("orders", "structure"),
+    "reference": ("distance", "v_max", "a_max", "j_max", "s_max", "t_start", "duration"),
+    "reference.AXIS": ("distance", "v_max", "a_max", "j_max", "s_max"),
+    "parameters.*": ("low", "high", "length", "unit"),
+    "realism": ("kf_gain", "coupling_masses", "coupling_x", "mass_placement", "floor_direction"),
+}
+
+
+def _refuse_unknown(table: Any, section: str, where: str, *, extra: tuple[str, ...] = (),
+                    label: str | None = None) -> None:
+    """One line naming the first key of ``table`` that :data:`KNOWN_KEYS` [section] does not list."""
+    if not isinstance(table, dict):
+        return
+    known = KNOWN_KEYS[section] + tuple(extra)
+    for key in table:
+        if key not in known:
+            near = difflib.get_close_matches(str(key), known, n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            name = f"{label or section}.{key}" if (label or section) else str(key)
+            raise MachineError(f"{where}: unknown key {name!r}{hint}; the known keys are {', '.join(known)}")
+
+
+def _check_keys(doc: Mapping[str, Any], where: str) -> None:
+    """Refuse every key of ``machine.toml`` the loader does not read (:data:`KNOWN_KEYS`)."""
+    _refuse_unknown(doc, "", where)
+    for section in ("actuators", "sensors"):
+        items = doc.get(section)
+        for k, item in enumerate(items if isinstance(items, list) else []):
+            label = f"{section}.{item.get('name', k)}" if isinstance(item, dict) else section
+            _refuse_unknown(item, section, where, label=label)
+    dec = doc.get("decoupling")
+    _refuse_unknown(dec, "decoupling", where)
+    for key in ("inputs", "axes"):
+        items = dec.get(key) if isinstance(dec, dict) else None
+        for item in items if isinstance(items, list) else []:
+            _refuse_unknown(item, f"decoupling.{key}", where)
+    for section in ("feedback", "feedforward", "realism"):
+        _refuse_unknown(doc.get(section), section, where)
+    axes = dec.get("axes") if isinstance(dec, dict) else None
+    names = tuple(str(a["name"]) for a in axes if isinstance(a, dict) and "name" in a) if isinstance(axes, list) else ()
+    ref = doc.get("reference")
+    _refuse_unknown(ref, "reference", where, extra=names)
+    for a in names:  # a [reference.AXIS] table sets the distance and the bounds of one axis
+        sub = ref.get(a) if isinstance(ref, dict) else None
+        _refuse_unknown(sub, "reference.AXIS", where, label=f"reference.{a}")
+    params = doc.get("parameters")
+    for name, spec in (params.items() if isinstance(params, dict) else ()):
+        _refuse_unknown(spec, "parameters.*", where, label=f"parameters.{name}")
+
+
 def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
     where = str(folder / "machine.toml")
     try:
@@ -475,6 +538,7 @@ def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
         for key in ("feedback", "feedforward", "reference", "realism"):
             if not isinstance(doc.get(key, {}), dict):
                 raise MachineError(f"{where}: {key} must be a table; got {key} = {_short(doc[key])}")
+        _check_keys(doc, where)
         return Machine(
             name=str(doc.get("name", folder.name)), description=str(doc.get("description", "")), folder=folder,
             mjcf=str(doc["mjcf"]), tick=1.0 / _positive(doc, "tick_hz", where, what=" (Hz)"),

@@ -50,6 +50,17 @@ MISTAKES = [
      r"decoupling.sensors must name sensors of the machine \['enc_x', 'enc_y'\]; got \['enc_z'\]"),
     (lambda f: (_toml('[realism]', '[spare]')(f), _toml('name = "xy_stage"', 'realism = 3\nname = "xy_stage"')(f)),
      r"realism must be a table; got realism = 3"),
+    (_toml("tick_hz = 4000", "tick_hz = 4000\ntick_rate = 4000"), r"machine.toml: unknown key 'tick_rate' \(did you "
+                                                                   r"mean 'tick_hz'\?\); the known keys are name, "),
+    (_toml("force_constant = 20.0   # N/A", "force_constant = 20.0\nforce_konstant = 2"),
+     r"unknown key 'actuators.Fx.force_konstant' \(did you mean 'force_constant'\?\); the known keys are name, mjcf"),
+    (_toml("bandwidth_hz = 20.0", "bandwith_hz = 20.0"), r"unknown key 'feedback.bandwith_hz' \(did you mean "
+                                                        r"'bandwidth_hz'\?\)"),
+    (_toml("duration = 0.5", "duration = 0.5\n[reference.x]\ndistanse = 0.01"),
+     r"unknown key 'reference.x.distanse' \(did you mean 'distance'\?\)"),
+    (_toml("floor_direction", "floor_dir"), r"unknown key 'realism.floor_dir' \(did you mean 'floor_direction'\?\)"),
+    (_toml('axes = [{ name = "x", unit = "m" }', 'axes = [{ name = "x", units = "m" }'),
+     r"unknown key 'decoupling.axes.units' \(did you mean 'unit'\?\)"),
     (_append_bytes(b"\n# caf\xe9\n"), r"machine.toml must be UTF-8 text; got byte 0xe9 at offset \d+ \(line \d+\)"),
     (_append_bytes(b"\ndeep = " + b"[" * 4000 + b"]" * 4000 + b"\n"), r"machine.toml: its arrays or inline tables "
                                                                       r"are nested too deeply to parse"),
@@ -113,3 +124,24 @@ def test_the_plant_keys_and_their_ranges_come_from_the_machine():
     with pytest.raises(ScenarioError, match=r"unknown scenario key 'plant.x_c'"):
         resolve(None, {"plant.x_c": 0.01})
     assert dict(resolve(None, {"machine": "h_gantry", "plant.x_c": 0.05}).plant) == {"x_c": 0.05}
+
+
+ALL_FOLDERS = sorted(p.parent for base in ("hil/models", "tests/machines", "examples/machines")
+                     for p in (ROOT / base).glob("*/machine.toml"))
+
+
+@pytest.mark.parametrize("folder", ALL_FOLDERS, ids=lambda p: p.name)
+def test_every_machine_folder_of_the_project_has_only_known_keys(folder):
+    """Every library, test and example machine loads under the unknown-key check (and names its axes)."""
+    m = load_machine(folder)
+    assert m.n_axes >= 1 and len(m.axis_names) == m.n_axes
+
+
+def test_an_unknown_key_of_a_parameter_range_is_refused(tmp_path):
+    def edit(folder):
+        with open(folder / "machine.toml", "a") as fh:
+            fh.write('\n[parameters]\ntool_mass = { low = 0.1, hihg = 0.3, unit = "kg" }\n')
+    folder = _folder(tmp_path, edit)
+    with pytest.raises(MachineError, match=r"unknown key 'parameters.tool_mass.hihg' \(did you mean 'high'\?\); "
+                                           r"the known keys are low, high, length, unit"):
+        load_machine(folder)
