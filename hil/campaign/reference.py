@@ -22,6 +22,8 @@ line naming the key, the axis, the time and the margin.
 
 from __future__ import annotations
 
+import hashlib
+import io
 import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -31,7 +33,7 @@ import numpy as np
 from sdff.trajectory import Reference, ZeroTrajectory, plan_point_to_point
 
 __all__ = ["BadReference", "BOUND_NAMES", "SampledTrajectory", "default_moves", "point_to_point_reference", "sampled_reference",
-           "read_reference_file", "check_feasible", "MAX_REFERENCE_SAMPLES"]
+           "read_reference_file", "reference_file_hash", "check_feasible", "MAX_REFERENCE_SAMPLES"]
 
 #: The bounds of a point-to-point profile, in order (order n uses the first n).
 BOUND_NAMES: tuple[str, ...] = ("v_max", "a_max", "j_max", "s_max")
@@ -195,31 +197,58 @@ def sampled_reference(samples: Any, rate_hz: float, axes: Sequence[str], *, cont
     return Reference([SampledTrajectory(x[:, j], fs) for j in range(x.shape[1])], names=tuple(axes))
 
 
-def read_reference_file(path: str | Path, axes: Sequence[str], *, key: str = "reference.file") -> np.ndarray:
+def _file_bytes(path: str | Path, key: str) -> bytes:
+    """The content of a reference file (at most ``16 * MAX_REFERENCE_SAMPLES`` bytes), one line if not."""
+    p = Path(path)
+    if not p.is_file():
+        raise BadReference(f"{key} must be a .csv or .npy file; got {str(p)!r} (no such file)", key)
+    limit = 16 * MAX_REFERENCE_SAMPLES
+    try:
+        with open(p, "rb") as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise BadReference(f"{key} {str(p)!r} cannot be read: {exc.strerror or exc}", key) from None
+    if len(data) > limit:
+        raise BadReference(f"{key} {str(p)!r} is larger than {limit} bytes", key)
+    return data
+
+
+def reference_file_hash(path: str | Path, *, key: str = "reference.file") -> str:
+    """``"sha256:<64 hex digits>"`` of a reference file's content (the scenario records it: a resumed
+    campaign whose file changed is refused, :mod:`hil.campaign.scenario`)."""
+    return "sha256:" + hashlib.sha256(_file_bytes(path, key)).hexdigest()
+
+
+def read_reference_file(path: str | Path, axes: Sequence[str], *, key: str = "reference.file",
+                        sha256: str | None = None) -> np.ndarray:
     """The samples of a user's reference file: ``.npy`` (shape (n, n_axes) or (n,)) or ``.csv``.
 
     A CSV has one column per axis, optionally under a header row naming the axes (then the
-    columns are taken by name, in any order); ``#`` starts a comment line.
+    columns are taken by name, in any order); ``#`` starts a comment line. The file is read
+    once; with ``sha256`` (``"sha256:<hex>"``) the bytes read must hash to it.
 
     Raises
     ------
     BadReference
-        The file is missing, of another kind, unreadable or not numeric (one line naming it).
+        The file is missing, of another kind, unreadable, not numeric, or (with ``sha256``) its
+        content is not the one recorded (one line naming it).
     """
     p = Path(path)
-    if not p.is_file():
-        raise BadReference(f"{key} must be a .csv or .npy file; got {str(p)!r} (no such file)", key)
-    if p.stat().st_size > 16 * MAX_REFERENCE_SAMPLES:
-        raise BadReference(f"{key} {str(p)!r} is larger than {16 * MAX_REFERENCE_SAMPLES} bytes", key)
+    data = _file_bytes(p, key)
+    if sha256 is not None:
+        now = "sha256:" + hashlib.sha256(data).hexdigest()
+        if now != sha256:
+            raise BadReference(f"{key} {str(p)!r} changed since the scenario was recorded: its content hashes to "
+                               f"{now}, the scenario records {sha256}", key)
     suffix = p.suffix.lower()
     try:
         if suffix == ".npy":
-            arr = np.load(p, allow_pickle=False)
+            arr = np.load(io.BytesIO(data), allow_pickle=False)
             if arr.dtype.kind not in "fiu":
                 raise ValueError(f"dtype {arr.dtype} is not numeric")
             return np.asarray(arr, dtype=float)
         if suffix == ".csv":
-            return _read_csv(p, tuple(axes), key)
+            return _read_csv(p, data.decode("utf-8"), tuple(axes), key)
     except BadReference:
         raise
     except (OSError, ValueError) as exc:
@@ -228,8 +257,8 @@ def read_reference_file(path: str | Path, axes: Sequence[str], *, key: str = "re
     raise BadReference(f"{key} must be a .csv or .npy file; got {str(p)!r}", key)
 
 
-def _read_csv(p: Path, axes: tuple[str, ...], key: str) -> np.ndarray:
-    lines = [ln for ln in p.read_text(encoding="utf-8").splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+def _read_csv(p: Path, text: str, axes: tuple[str, ...], key: str) -> np.ndarray:
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise ValueError("no data rows")
     head = [c.strip() for c in lines[0].split(",")]

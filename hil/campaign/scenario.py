@@ -99,7 +99,7 @@ from sdff import defaults as _paper
 from sdff.cli.usererrors import short_repr as _r
 from sdff.registry import registry as _registry
 
-__all__ = ["ScenarioError", "Scenario", "Weights", "ReferenceSpec", "SensorSpec", "Key", "KEYS", "DEFAULT_SCENARIO",
+__all__ = ["ScenarioError", "ReferenceFileChanged", "Scenario", "Weights", "ReferenceSpec", "SensorSpec", "Key", "KEYS", "DEFAULT_SCENARIO",
            "DEFAULT_MACHINE", "plant_ranges", "MAX_SCENARIO_BYTES", "MAX_TRIALS", "MIN_WEIGHT", "MAX_WEIGHT",
            "load_scenario", "merge_overrides", "parse_scenario", "resolve", "resolve_scenario", "validate_scenario"]
 
@@ -255,6 +255,16 @@ def _file(key: str, v: Any) -> str:
     return str(p.resolve())
 
 
+def _sha256(key: str, v: Any) -> str:
+    """A recorded content hash: ``""`` or ``"sha256:"`` and 64 hex digits."""
+    ok = isinstance(v, str) and (v == "" or (v.startswith("sha256:") and len(v) == 71
+                                             and all(c in "0123456789abcdef" for c in v[7:])))
+    if not ok:
+        raise ScenarioError(f"{key} must be \"sha256:\" and 64 lowercase hex digits (\"\" to take the file as it "
+                            f"is); got {key}={_r(v)}", key)
+    return v
+
+
 def _controller(key: str, v: Any) -> str:
     """A user's feedback controller: ``""`` (the machine's own), ``PATH.npz`` or a ``module:function`` hook;
     file paths are made absolute (a resumed run finds them from any directory)."""
@@ -369,6 +379,9 @@ KEYS: tuple[Key, ...] = (
         "control rate or a whole multiple of it (replaces the point-to-point moves)", "--reference-file",
         "reference_file", kind="str"),
     Key("reference.file_hz", 0.0, _number(0.0, 1e7), "Sample rate of reference.file in Hz (0: the control rate)"),
+    Key("reference.file_sha256", "", _sha256, "The sha256 of reference.file's content, recorded when the scenario is "
+        "first read (empty: taken from the file); a file whose content differs is refused (a resumed run "
+        "learns on the reference it started with)", kind="str"),
     Key("sensor.quantization", _paper.SENSOR_RESOLUTION, _number(0.0, 1e-4), "Sensor quantization in m, 0 = off",
         "--quantization"),
     Key("sensor.noise", 0.0, _number(0.0, 1e-4), "Sensor noise std in m", "--noise"),
@@ -442,6 +455,7 @@ class ReferenceSpec:
     order: int
     file: str = ""
     file_hz: float = 0.0
+    file_sha256: str = ""
 
     def moves(self) -> list[dict[str, float]]:
         """Per axis: ``distance`` and the bounds ``v_max .. s_max`` (those above ``order`` are not used)."""
@@ -457,7 +471,8 @@ class ReferenceSpec:
 
         if self.file:
             rate = self.file_hz or 1.0 / machine.control_ts
-            return sampled_reference(read_reference_file(self.file, machine.axis_names), rate, machine.axis_names,
+            samples = read_reference_file(self.file, machine.axis_names, sha256=self.file_sha256 or None)
+            return sampled_reference(samples, rate, machine.axis_names,
                                      control_ts=machine.control_ts, key="reference.file")
         return point_to_point_reference(machine.axis_names, self.moves(), t_start=self.t_start, order=self.order)
 
@@ -508,6 +523,8 @@ class Scenario:
                 out[key] = v.lists()
             elif key == "reference":
                 out[key] = {k: _compact(k, getattr(v, k)) for k in _REFERENCE_LAYOUT}
+                if v.file_sha256:  # only with a file (the scenario.json of a run without one unchanged)
+                    out[key]["file_sha256"] = v.file_sha256
             elif key == "sensor":
                 out[key] = {f.name: getattr(v, f.name) for f in fields(v)}
             elif key in ("effects", "plant"):
@@ -760,6 +777,32 @@ def _machine_plant(mach: Any, flat: Mapping[str, Any]) -> tuple[tuple[str, Any],
     return tuple(plant.items())
 
 
+class ReferenceFileChanged(ScenarioError):
+    """The content of a scenario's ``reference.file`` is not the one its ``reference.file_sha256`` records
+    (a resumed campaign would learn on another reference than the trials on disk)."""
+
+
+def _file_hash(path: str, recorded: str) -> str:
+    """The content hash of the reference file ``path`` ("" without one); refused if ``recorded`` differs."""
+    if not path:
+        if recorded:
+            raise ScenarioError(f"reference.file_sha256 goes with a reference.file; got reference.file_sha256="
+                                f"{_r(recorded)} and no file", "reference.file_sha256")
+        return ""
+    from hil.campaign.reference import BadReference, reference_file_hash
+
+    try:
+        now = reference_file_hash(path)
+    except BadReference as exc:
+        raise ScenarioError(str(exc), exc.key) from None
+    if recorded and recorded != now:
+        raise ReferenceFileChanged(f"reference.file {path!r} changed since the scenario was recorded: its content hashes to "
+                            f"{now}, the scenario records reference.file_sha256={recorded!r} (restore the file; "
+                            "or start a new campaign, without reference.file_sha256, to learn on the new one)",
+                            "reference.file")
+    return now
+
+
 def _reference_spec(tables: Mapping[str, Any], flat: Mapping[str, Any], defaults: Mapping[str, Any],
                     mach: Any) -> ReferenceSpec:
     """The ``[reference]`` values on the machine's axes: one value or one per axis, ``[reference.AXIS]``
@@ -782,6 +825,7 @@ def _reference_spec(tables: Mapping[str, Any], flat: Mapping[str, Any], defaults
             if dotted in flat or dotted in defaults:
                 check = _BY_KEY[f"reference.{k}"].check
                 per[k][i] = check(dotted, flat.get(dotted, defaults.get(dotted)))
+    tab["file_sha256"] = _file_hash(tab.get("file", ""), tab.get("file_sha256", ""))
     rz = tab.pop("rz_distance")
     if rz:
         if n < 2:

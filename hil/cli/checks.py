@@ -275,7 +275,7 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
     if not resume_dir.is_dir():
         raise RunFolderProblem(f"--resume must name a run folder; got {str(resume_dir)!r}, which is a file")
     from hil.campaign.runfolder import RunFolder, RunFolderCorrupt
-    from hil.campaign.scenario import ScenarioError, parse_scenario
+    from hil.campaign.scenario import ReferenceFileChanged, ScenarioError, parse_scenario
 
     rf = RunFolder(resume_dir)
     if not rf.exists():
@@ -295,6 +295,8 @@ def check_resume_dir(resume_dir: Path, trials: int | None) -> Scenario:
         scenario = parse_scenario(raw)
     except (RunFolderCorrupt, UnsafePathError, UntrustedMachineCode) as exc:
         raise RunFolderProblem(str(exc)) from None
+    except ReferenceFileChanged as exc:  # the user's file, not the folder: exit 2
+        raise BadInput(f"--resume {str(resume_dir)!r}: {exc}") from None
     except ScenarioError as exc:
         raise RunFolderProblem(f"{rf.scenario_path} must hold a valid scenario; {exc}: restore it (summary.json "
                                "holds a copy under 'scenario') or start a new run folder") from None

@@ -187,3 +187,42 @@ def test_a_python_caller_gives_arrays(tmp_path):
     assert not (tmp_path / "far").exists()
     with pytest.raises(ScenarioError, match="reference must have the machine's axes"):
         build({"machine": XYZ}, reference=default_reference(axes=("a", "b")))
+
+
+def test_a_resumed_campaign_whose_reference_file_changed_is_refused(tmp_path):
+    """The scenario records the file's content hash: --resume on a changed file is one line, nothing run."""
+    ref = tmp_path / "r.npy"
+    np.save(ref, _smooth_move(401, (0.02, -0.01)))
+    run = tmp_path / "run"
+    args = ["campaign", "--machine", XY, "--reference-file", str(ref), "--duration", "0.45", "--no-figures"]
+    res = CliRunner().invoke(hil_main, [*args, "--trials", "2", "--out", str(run)])
+    assert res.exit_code == 0, res.output
+    import hashlib
+    import json
+
+    stored = json.loads((run / "scenario.json").read_text())["reference"]
+    assert stored["file_sha256"] == "sha256:" + hashlib.sha256(ref.read_bytes()).hexdigest()
+    before = sorted(p.name for p in (run / "trials").iterdir())
+    np.save(ref, _smooth_move(401, (0.02, -0.011)))  # another move under the same name
+    res = CliRunner().invoke(hil_main, ["campaign", "--resume", str(run), "--trials", "3", "--no-figures",
+                                        "--trust-machine-code"])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.output
+    assert "changed since the scenario was recorded" in res.stderr and str(ref) in res.stderr
+    assert sorted(p.name for p in (run / "trials").iterdir()) == before
+    np.save(ref, _smooth_move(401, (0.02, -0.01)))  # the file restored: the campaign resumes
+    res = CliRunner().invoke(hil_main, ["campaign", "--resume", str(run), "--trials", "3", "--no-figures",
+                                        "--trust-machine-code"])
+    assert res.exit_code == 0, res.output
+
+
+def test_the_bytes_read_must_be_the_ones_recorded(tmp_path):
+    m = load_machine(XY)
+    np.save(tmp_path / "r.npy", _smooth_move(401, (0.02, -0.01)))
+    with pytest.raises(BadReference, match=r"changed since the scenario was recorded"):
+        read_reference_file(tmp_path / "r.npy", m.axis_names, sha256="sha256:" + "0" * 64)
+    with pytest.raises(ScenarioError, match=r"reference.file_sha256 must be \"sha256:\" and 64"):
+        resolve(None, {"machine": XY, "reference.file": str(tmp_path / "r.npy"), "reference.file_sha256": "abc"})
+    with pytest.raises(ScenarioError, match=r"reference.file_sha256 goes with a reference.file"):
+        resolve(None, {"machine": XY, "reference.file_sha256": "sha256:" + "0" * 64})
+    sc = resolve(None, {"machine": XY})
+    assert "file_sha256" not in sc.to_dict()["reference"]  # runs without a file: scenario.json unchanged
