@@ -30,9 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.docs_dir is not None and Path(args.docs_dir).exists() and not Path(args.docs_dir).is_dir():
         ap.error(f"--docs-dir must be a folder; got --docs-dir {args.docs_dir}")
-    from hil.linear.mujoco_model import _report
+    from hil.models.flexible_beam.beam_report import modes_report
 
-    text = _report()
+    text = modes_report()
     print(text)
     if args.write_docs or args.docs_dir:
         readme = README

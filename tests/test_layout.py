@@ -108,9 +108,8 @@ def _hits(pattern: re.Pattern, allowed: tuple[str, ...]) -> list[str]:
     return out
 
 
-#: Beam-only code outside the beam's folder, still to move or to generalise (this list only shrinks):
-#: the beam's own validation (``hil validate`` without --machine) and the sweep figure's units.
-BEAM_PARAMETERS_TODO = ("hil/linear/validate.py", "hil/linear/mujoco_model.py", "hil/sweep/figure.py")
+#: Beam-only code outside the beam's folder, still to move or to generalise (this list only shrinks).
+BEAM_PARAMETERS_TODO: tuple[str, ...] = ()
 
 
 def test_the_beams_parameters_live_in_its_machine_folder():
@@ -123,8 +122,7 @@ def test_the_beams_parameters_live_in_its_machine_folder():
 #: Modules that still name the beam's axes (the run records, figures, sweep outputs and the CLI's tables:
 #: issue 29's typed run records, another branch); this list only shrinks.
 AXIS_NAMES_TODO = ("hil/campaign/figures.py", "hil/sweep/worker.py", "hil/sweep/findings.py", "hil/sweep/table.py",
-                   "hil/sweep/figure.py", "hil/cli/main.py", "hil/cli/trial_progress.py", "hil/cli/checks.py",
-                   "hil/linear/validate.py")
+                   "hil/cli/main.py", "hil/cli/trial_progress.py", "hil/cli/checks.py")
 AXIS_LITERALS = re.compile(r"""["'](rz|yaw)["']|\(\s*["']y["']\s*,\s*["']rz["']\s*\)""")
 
 
@@ -135,7 +133,7 @@ def test_hil_names_no_axis_of_any_machine():
 
 #: Modules that still write one machine's rate (the served plant's options, the sweep's cache warm-up and
 #: figure units, the beam's validation); this list only shrinks.
-RATES_TODO = ("hil/cli/main.py", "hil/sweep/worker.py", "hil/sweep/figure.py", "hil/linear/validate.py")
+RATES_TODO = ("hil/cli/main.py", "hil/sweep/worker.py")
 RATE_LITERALS = re.compile(r"\b1(\.0)?\s*/\s*(128|1024|4096)(\.0)?\b(?!\s*s\b)|=\s*CONTROL_TS\b"
                            r"|\bTs: float = [0-9]|\btick: float = [0-9]")
 

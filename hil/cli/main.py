@@ -230,61 +230,52 @@ def trial(feedforward, structure, differentiator, quantization, noise, delay, se
               callback=out_dir_callback("--out"),
               help="Write validate_bode.png and the measured FRF validate_frf.npz here "
                    "(read it with hil.linear.validate.load_frf).")
-@click.option("--period", "period_s", type=FiniteFloat(1.0, 60.0), default=8.0, show_default=True,
-              help="Multisine period in s (frequency resolution 1/period).")
+@click.option("--period", "period_s", type=FiniteFloat(1.0, 60.0), default=None,
+              help="Multisine period in s (frequency resolution 1/period) [the machine's: 8 s for the beam, "
+                   "400 controller samples for a machine without its own validation].")
 @click.option("--periods", type=click.IntRange(2, 20), default=3, show_default=True,
               help="Periods per experiment; the first is discarded as transient.")
 @click.option("--profile", type=checks.PROFILE_CHOICE, default="ideal", show_default=True,
               help="Realism profile of the plant (hil.plant.effects): ideal twin or the experiment's effects (the FRF gets those that belong in it).")
 @click.option("--machine", default=None, metavar="NAME|DIR",
-              help="Validate another machine of the library against its own linear model (modes, multisine FRF, "
-                   "measured resonances; --period and --periods keep their meaning, the period's default is "
-                   "400 controller samples) [flexible_beam].")
+              help="The machine to validate: its own validation hook (machine.toml's validation, the beam's "
+                   "Fig. 9) or modes, multisine FRF and measured resonances against its linear model "
+                   "[flexible_beam].")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.pass_context
 def validate(ctx, out_dir, period_s, periods, profile, machine, as_json) -> None:
-    """Validate the emulator: modes and 2x2 FRF vs MuJoCo linearization vs Euler-Bernoulli model."""
+    """Validate the emulator: modes and FRF vs MuJoCo linearization vs the machine's linear model."""
     import time
 
-    from hil.linear.validate import validate as run
+    from hil.model.machine import MachineError, _load_callable, load_machine
 
     t0 = time.monotonic()
-    if machine is not None and machine != "flexible_beam":
-        _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json, t0)
-        return
-    res = run(out_dir=out_dir, period_s=period_s, periods=periods, profile=profile,
-              progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}", err=True))
-    click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
-    if as_json:
-        emit_json(res)
-        return
-    click.echo(_validate_table(res))
-    if out_dir is not None:
-        click.echo(f"wrote {res['figure']} and {res['frf_file']} (load it with hil.linear.validate.load_frf)", err=True)
-
-
-def _validate_machine(ctx, machine, period_s, periods, profile, out_dir, as_json, t0) -> None:
-    """``hil validate --machine NAME`` for a machine other than the beam (:mod:`hil.linear.validate_machine`)."""
-    import time
-
-    from hil.linear.validate_machine import validate_machine
-    from hil.model.machine import MachineError, load_machine
-
-    if profile != "ideal":
-        raise click.UsageError("--machine validates the ideal twin; drop --profile")
     try:
         mach = load_machine(machine)
     except MachineError as exc:
         raise click.BadParameter(str(exc), param_hint="--machine") from None
-    explicit = ctx.get_parameter_source("period_s") == click.core.ParameterSource.COMMANDLINE
-    res = validate_machine(mach, period_s=period_s if explicit else None, periods=periods, out_dir=out_dir,
-                           progress=lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}",
-                                                            err=True))
-    click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: done", err=True)
+    say = lambda text: click.echo(f"hil validate [{time.monotonic() - t0:5.1f} s]: {text}", err=True)  # noqa: E731
+    if mach.validation:  # the machine's own validation (the beam's Fig. 9)
+        try:
+            hook = _load_callable(mach, mach.validation)
+        except MachineError as exc:
+            raise click.BadParameter(str(exc), param_hint="--machine") from None
+        res = hook(mach, out_dir=out_dir, period_s=period_s, periods=periods,
+                   profile=profile, progress=say)
+        text = res.pop("text", None)
+    else:
+        from hil.linear.validate_machine import validate_machine
+
+        if profile != "ideal":
+            raise click.UsageError(f"hil validate of machine {mach.name!r} validates the ideal twin; drop --profile")
+        res = validate_machine(mach, period_s=period_s, periods=periods, out_dir=out_dir,
+                               progress=say)
+        text = _validate_machine_table(res)
+    say("done")
     if as_json:
         emit_json(res)
         return
-    click.echo(_validate_machine_table(res))
+    click.echo(text if text is not None else _validate_machine_table(res))
     if out_dir is not None:
         click.echo(f"wrote {res['figure']} and {res['frf_file']} (load it with hil.linear.validate.load_frf)", err=True)
 
@@ -311,28 +302,6 @@ def _validate_machine_table(res: dict) -> str:
         lines.append(f"{label:50s} {'-' if b is None else f'{b:.3g}':>13} {frf['max_rel_error'][key]:10.3g}")
     lines.append(f"{frf['n_lines']} lines from {frf['f_range_hz'][0]:.3g} to {frf['f_range_hz'][1]:.3g} Hz, "
                  f"{frf['periods']} periods of {frf['period_s']:g} s; peak displacement "
-                 f"{frf['peak_displacement_m']:.3g} m")
-    return "\n".join(lines)
-
-
-def _validate_table(res: dict) -> str:
-    """Human-readable ``hil validate`` result: modes, then the largest relative FRF errors."""
-    lines = [f"{'mode':>4}  {'MuJoCo [Hz]':>11}  {'linear model [Hz]':>17}  difference"]
-    for i, (a, b) in enumerate(zip(res["modes_hz"]["mujoco"], res["modes_hz"]["linear_model"]), start=1):
-        lines.append(f"{i:>4}  {a:11.3f}  {b:17.3f}  {a / b - 1:+9.2%}")
-    frf = res["frf"]
-    below, around = frf["max_rel_error_below_hz"], frf["max_rel_error_around_first_resonance"]
-    lo, hi = around["band_hz"]
-    c1, c2 = f"below {below['f_hz']:.1f} Hz", f"{lo:.1f}-{hi:.1f} Hz"
-    lines += ["", f"{'largest relative 2x2 FRF error ||Ga - Gb|| / ||Gb||':52s} {c1:>14}  {c2:>14}"]
-    names = {"frf_vs_mujoco_linearization": "FRF data vs MuJoCo linearization",
-             "frf_vs_linear_model": "FRF data vs Euler-Bernoulli model",
-             "mujoco_linearization_vs_linear_model": "MuJoCo linearization vs Euler-Bernoulli"}
-    for key, label in names.items():
-        b = around.get(key)
-        lines.append(f"{label:52s} {below[key]:14.3g}  {'-' if b is None else f'{b:.3g}':>14}")
-    lines.append(f"first bending mode {frf['first_bending_hz']:.2f} Hz; {frf['n_lines']} lines from "
-                 f"{frf['f_range_hz'][0]:.3g} to {frf['f_range_hz'][1]:.3g} Hz; peak displacement "
                  f"{frf['peak_displacement_m']:.3g} m")
     return "\n".join(lines)
 

@@ -130,6 +130,10 @@ class Machine:
         The ``[realism]`` table: the machine's own parts of the realism effects
         (:mod:`hil.plant.effects`): the force-constant mismatch per actuator, the coupling masses
         and where they sit, the floor's direction (module docstring of :mod:`hil.plant.effects`).
+    validation : str or None
+        The ``validation`` hook of ``machine.toml`` (``"module:function"`` or ``"file.py:function"``):
+        the machine's own ``hil validate`` (the beam's Fig. 9 comparison); ``None``: the generic
+        :func:`hil.linear.validate_machine.validate_machine`.
     """
 
     name: str
@@ -157,6 +161,7 @@ class Machine:
     builder: str | None = None
     parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, compare=False)
     realism: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    validation: str | None = None
 
     def __post_init__(self) -> None:
         _check_machine(self)
@@ -464,7 +469,7 @@ def _sensors(doc: Mapping[str, Any], where: str) -> tuple[Sensor, ...]:
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "": ("name", "description", "mjcf", "builder", "tick_hz", "control_hz", "stroke", "current_limit",
          "linear_model", "actuators", "sensors", "decoupling", "feedback", "feedforward", "reference",
-         "parameters", "realism"),
+         "parameters", "realism", "validation"),
     "actuators": ("name", "mjcf", "force_constant", "description"),
     "sensors": ("name", "mjcf", "component", "unit", "resolution", "description"),
     "decoupling": ("inputs", "axes", "actuators", "sensors", "T_u", "T_y"),
@@ -550,7 +555,8 @@ def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
             feedback=dict(doc.get("feedback", {})), feedforward=dict(doc.get("feedforward", {})),
             reference=dict(doc.get("reference", {})), linear_model=doc.get("linear_model"),
             builder=None if doc.get("builder") is None else str(doc["builder"]),
-            parameters=_parameters(doc, where), realism=dict(doc.get("realism", {})))
+            parameters=_parameters(doc, where), realism=dict(doc.get("realism", {})),
+            validation=None if doc.get("validation") is None else str(doc["validation"]))
     except KeyError as exc:
         raise MachineError(f"{where}: a required key is missing: {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:

@@ -37,7 +37,7 @@ __all__ = ["UntrustedMachineCode", "HOOK_KEYS", "TRUST_FLAG", "check_machine_cod
            "set_trust_machine_code", "trust_machine_code"]
 
 #: The keys of ``machine.toml`` whose value names Python that loading the machine may run.
-HOOK_KEYS: tuple[str, ...] = ("builder", "linear_model")
+HOOK_KEYS: tuple[str, ...] = ("builder", "linear_model", "validation")
 
 #: The command-line flag that allows a machine folder's code reached through data.
 TRUST_FLAG = "--trust-machine-code"

@@ -16,9 +16,9 @@ e(t) when the true one is missing) of the points that ran (not ``failed``):
 
 from __future__ import annotations
 
-import functools
 import math
 from pathlib import Path
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -30,11 +30,11 @@ __all__ = ["sweep_figure", "influence", "is_identifier", "key_unit", "MIN_RANK_P
 
 #: Fewest points for which a rank correlation is worth ranking parameters by.
 MIN_RANK_POINTS = 10
-#: Units of the scenario keys a sweep varies (``plant.*``: from :class:`hil.model.beam.BeamParameters`).
-KEY_UNITS = {"reference.distance": "m", "reference.duration": "s", "reference.t_start": "s",
-             "reference.v_max": "m/s", "reference.a_max": "m/s^2", "reference.j_max": "m/s^3",
-             "reference.s_max": "m/s^4", "reference.rz_distance": "rad", "sensor.noise": "m",
-             "sensor.quantization": "m", "sensor.delay_ticks": "ticks of 1/1024 s", "trials": "trials"}
+#: Units of the scenario keys a sweep varies that do not depend on the machine.
+KEY_UNITS = {"reference.duration": "s", "reference.t_start": "s", "trials": "trials"}
+#: The reference keys in the unit of the axes, and the power of 1/s of each.
+_AXIS_KEYS = {"reference.distance": "", "reference.v_max": "/s", "reference.a_max": "/s^2",
+              "reference.j_max": "/s^3", "reference.s_max": "/s^4"}
 
 
 def is_identifier(column: str) -> bool:
@@ -42,44 +42,43 @@ def is_identifier(column: str) -> bool:
     return column.split("[")[0].split(".")[-1] in ("seed", "point", "variant", "sample")
 
 
-@functools.lru_cache(maxsize=1)
-def _plant_units() -> dict[str, str]:
-    """``name -> unit`` from :class:`BeamParameters`' numpydoc (the text after the last comma of
-    each parameter's first sentence, parentheses dropped)."""
-    import re
-
-    from hil.model.beam import BeamParameters
-
-    si = {"m", "s", "kg", "N", "Pa", "A", "rad", "Hz", "V"}
-
-    def is_unit(text: str) -> bool:
-        parts = [p for p in re.split(r"[ /*]", text) if p]
-        return bool(parts) and all(re.sub(r"\^-?\d+$", "", p) in si for p in parts)
-
-    out = {}
-    doc = BeamParameters.__doc__ or ""
-    for m in re.finditer(r"^    (\w+) : [^\n]*\n((?:        [^\n]*\n)+)", doc, flags=re.M):
-        first = " ".join(m.group(2).split()).split(". ")[0]
-        for chunk in first.split(",")[1:]:
-            unit = re.sub(r"\(.*?\)", "", chunk.split(":")[0]).strip().lstrip("+-").rstrip(".")
-            if is_unit(unit):
-                out[m.group(1)] = unit
-                break
-    return out
+def _one(units: Sequence[str]) -> str:
+    """The unit every entry shares, else ``""``."""
+    return units[0] if units and all(u == units[0] for u in units) else ""
 
 
-def key_unit(column: str) -> str:
-    """The unit of a sweep column (``plant.coil_mass[1]`` -> ``kg``), or ``""`` if unknown."""
-    key = column.split("[")[0]
+def key_unit(column: str, machine: Any = None) -> str:
+    """The unit of a sweep column on ``machine`` (``plant.coil_mass[1]`` -> ``kg`` on the beam), or ``""``.
+
+    ``plant.*`` from the ``unit`` of the machine's ``[parameters]`` table; the reference's
+    distance and bounds from its axes' units (an indexed column ``[i]`` from axis ``i``; a key
+    of axes of different units has none); the sensor keys from its sensors' unit; the delay in
+    its I/O ticks. ``machine``: a :class:`hil.model.machine.Machine` (``None``: the units that do
+    not depend on a machine only).
+    """
+    key, _, rest = column.partition("[")
     if key in KEY_UNITS:
         return KEY_UNITS[key]
+    if machine is None:
+        return ""
+    index = int(rest.rstrip("]")) if rest.rstrip("]").isdigit() else None
     if key.startswith("plant."):
-        return _plant_units().get(key[len("plant."):], "")
+        return str(machine.parameters.get(key[len("plant."):], {}).get("unit", ""))
+    if key in _AXIS_KEYS:
+        units = list(machine.axis_units)
+        u = units[index] if index is not None and index < len(units) else _one(units)
+        return f"{u}{_AXIS_KEYS[key]}" if u else ""
+    if key == "reference.rz_distance":  # the old spelling of the second axis's distance
+        return machine.axis_units[1] if machine.n_axes > 1 else ""
+    if key in ("sensor.noise", "sensor.quantization"):
+        return _one([s.unit for s in machine.sensors])
+    if key == "sensor.delay_ticks":
+        return f"ticks of {machine.tick:.6g} s"
     return ""
 
 
-def _with_unit(column: str) -> str:
-    u = key_unit(column)
+def _with_unit(column: str, machine: Any = None) -> str:
+    u = key_unit(column, machine)
     return f"{column} [{u}]" if u else column
 
 
@@ -135,7 +134,7 @@ _LABELS = {"rms_et_true": "RMS e(t) true", "rms_et": "RMS e(t)"}
 
 
 def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a: str, colours,
-                        units: dict[str, str]) -> None:
+                        units: dict[str, str], machine: Any = None) -> None:
     data = [vals[[int(r["variant"]) == v for r in rows]] for v in variants]
     data = [d[np.isfinite(d) & (d > 0)] for d in data]
     pos = np.arange(1, len(variants) + 1)
@@ -165,7 +164,7 @@ def _distribution_panel(ax, rows, variants, vals, spec: SweepSpec, name: str, a:
     ax.grid(True, which="both", alpha=0.3)
 
 
-def _influence_panel(ax, rho: dict, n_points: int, grid: tuple[str, ...] = ()) -> list[str]:
+def _influence_panel(ax, rho: dict, n_points: int, grid: tuple[str, ...] = (), machine: Any = None) -> list[str]:
     """Bars of |rho| per parameter and axis (light: p >= 0.05); returns the names, most influential first."""
     axes = tuple(rho)
     names = sorted(set().union(*(set(rho[a]) for a in axes)),
@@ -178,7 +177,7 @@ def _influence_panel(ax, rho: dict, n_points: int, grid: tuple[str, ...] = ()) -
             for b, (_, p) in zip(bars, vals):
                 b.set_alpha(1.0 if p < 0.05 else 0.3)
         ax.set_yticks(y)
-        ax.set_yticklabels([_with_unit(c) for c in names], fontsize=7)
+        ax.set_yticklabels([_with_unit(c, machine) for c in names], fontsize=7)
         ax.invert_yaxis()
         ax.set_xlim(0, 1)
         ax.legend(fontsize=8, title="light: p >= 0.05", title_fontsize=7)
@@ -198,7 +197,7 @@ def _influence_panel(ax, rho: dict, n_points: int, grid: tuple[str, ...] = ()) -
 
 
 def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, colours,
-                   units: dict[str, str]) -> None:
+                   units: dict[str, str], machine: Any = None) -> None:
     if not names:
         ax.axis("off")
         return
@@ -216,7 +215,7 @@ def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, col
     if (np.isfinite(vals) & (vals > 0)).any():
         ax.set_yscale("log")
     ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
-    ax.set_xlabel(_with_unit(top))
+    ax.set_xlabel(_with_unit(top, machine))
     ax.set_ylabel(f"final {_LABELS[metrics[axis][0]]}, {axis} [{units.get(axis, '')}]")
     ax.set_title(f"{axis} against {'the most influential parameter' if top not in spec.grid else top.split('.')[-1]}",
                  fontsize=10)
@@ -225,15 +224,21 @@ def _scatter_panel(ax, rows, variants, metrics, rho, names, spec: SweepSpec, col
     ax.grid(True, which="both", alpha=0.3)
 
 
-def _axis_units(spec: SweepSpec, axes: tuple[str, ...]) -> dict[str, str]:
-    """The units of the axes of the sweep's machine (its ``[base]`` machine; empty if unknown)."""
+def _sweep_machine(spec: SweepSpec) -> Any:
+    """The sweep's machine (its ``[base]`` machine), ``None`` if it cannot be read."""
     from hil.model.machine import MachineError, load_machine
 
     try:
-        m = load_machine(spec.base.get("machine"))
+        return load_machine(spec.base.get("machine"))
     except (MachineError, TypeError, AttributeError):
+        return None
+
+
+def _axis_units(machine: Any, axes: tuple[str, ...]) -> dict[str, str]:
+    """The units of the machine's axes named in ``axes`` (empty without a machine)."""
+    if machine is None:
         return {}
-    return {a: u for a, u in zip(m.axis_names, m.axis_units) if a in axes}
+    return {a: u for a, u in zip(machine.axis_names, machine.axis_units) if a in axes}
 
 
 def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
@@ -268,7 +273,8 @@ def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
     hi = header.index(first) if first is not None else lo
     # the machine's axes, in the order of the table's metric columns (written from the run records)
     axes = tuple(c[len("final_rms_ek_"):] for c in header if c.startswith("final_rms_ek_"))
-    units = _axis_units(spec, axes)
+    machine = _sweep_machine(spec)
+    units = _axis_units(machine, axes)
     params = header[lo:hi]
     variants = sorted({int(r["variant"]) for r in rows})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -282,11 +288,11 @@ def sweep_figure(table: str | Path, out: str | Path, spec: SweepSpec) -> Path:
                             metrics[a][0], a, colours, units)
     vidx = np.array([int(r["variant"]) for r in rows])
     rho = {a: influence(rows, params, _within_variant(metrics[a][1], vidx), with_p=True) for a in axes}
-    names = _influence_panel(fig.add_subplot(2, 2, 3), rho, len(rows), tuple(spec.grid))
+    names = _influence_panel(fig.add_subplot(2, 2, 3), rho, len(rows), tuple(spec.grid), machine)
     if not names:  # nothing varies within a variant: show the final RMS against a numeric grid key (the x_c question)
         names = [c for c in params if c in spec.grid and not is_identifier(c)
                  and np.isfinite([_float(r.get(c, "")) for r in rows]).all()][:1]
-    _scatter_panel(fig.add_subplot(2, 2, 4), rows, variants, metrics, rho, names, spec, colours, units)
+    _scatter_panel(fig.add_subplot(2, 2, 4), rows, variants, metrics, rho, names, spec, colours, units, machine)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from hil.linear.validate import multisine, validate
+from hil.linear.validate import multisine
+from hil.models.flexible_beam.beam_validate import validate
 
 
 def test_multisine_has_energy_only_at_its_bins():
@@ -80,7 +81,12 @@ def test_save_and_load_frf_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     G = rng.normal(size=(5, 2, 2)) + 1j * rng.normal(size=(5, 2, 2))
     frf = MultisineFRF(f_hz=np.array([0.5, 1.0, 2.0, 4.0, 8.0]), G=G, peak_displacement=1e-5, periods=3)
-    p = save_frf(tmp_path / "f.npz", frf, 1 / 128)
+    names = {"inputs": ("F_a", "F_b"), "outputs": ("a", "b"), "input_units": ("N", "N"), "output_units": ("m", "m")}
+    p = save_frf(tmp_path / "f.npz", frf, 1 / 128, **names)
+    assert load_frf(p).input_labels == ["F_a", "F_b"] and load_frf(p).output_labels == ["a", "b"]
+    with pytest.raises(ValueError, match=r"frf.G must have shape \(n_f, 3, 2\) for outputs \['a', 'b', 'c'\]"):
+        save_frf(tmp_path / "g.npz", frf, 1 / 128, **{**names, "outputs": ("a", "b", "c"),
+                                                     "output_units": ("m",) * 3})
     sys = load_frf(p)
     np.testing.assert_array_equal(sys.omega, 2 * np.pi * frf.f_hz)
     np.testing.assert_array_equal(np.moveaxis(sys.frdata, -1, 0), G)

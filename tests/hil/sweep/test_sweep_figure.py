@@ -25,9 +25,32 @@ def test_a_perfect_rank_correlation_is_one_and_significant():
 
 @pytest.mark.parametrize("column, unit", [("plant.coil_mass[1]", "kg"), ("plant.suspension_stiffness_y", "N/m"),
                                           ("plant.youngs_modulus", "Pa"), ("sensor.noise", "m"),
-                                          ("reference.duration", "s"), ("structure", "")])
+                                          ("reference.duration", "s"), ("structure", ""),
+                                          ("reference.v_max", ""), ("reference.distance[1]", "rad"),
+                                          ("reference.a_max[0]", "m/s^2"), ("sensor.delay_ticks", "ticks of 0.000976562 s")])
 def test_units_of_sweep_keys(column, unit):
-    assert key_unit(column) == unit
+    from hil.model.machine import load_machine
+
+    assert key_unit(column, load_machine("flexible_beam")) == unit
+
+
+def test_units_come_from_the_swept_machines_own_folder(tmp_path):
+    """The [parameters] unit of the machine's machine.toml, its axes' units, its tick: nothing of the beam's."""
+    import shutil
+
+    from hil.model.machine import load_machine
+    from support import ROOT
+
+    folder = tmp_path / "m"
+    shutil.copytree(ROOT / "tests" / "machines" / "uvw_stage", folder)
+    toml = folder / "machine.toml"
+    toml.write_text(toml.read_text().replace('axes = [{ name = "u", unit = "m" }', 'axes = [{ name = "u", unit = "mm" }')
+                    .replace('{ name = "w", unit = "m" }', '{ name = "w", unit = "mm" }')
+                    .replace('{ name = "v", unit = "m" }', '{ name = "v", unit = "mm" }'))
+    m = load_machine(folder)
+    assert key_unit("reference.distance", m) == "mm" and key_unit("reference.j_max[2]", m) == "mm/s^3"
+    assert key_unit("sensor.delay_ticks", m) == "ticks of 0.0002 s"
+    assert key_unit("plant.coil_mass[1]", m) == "" and key_unit("plant.coil_mass[1]") == ""
 
 
 def test_identifiers():
