@@ -63,7 +63,7 @@ sensor_options = [
     click.option("--noise", type=FiniteFloat(0, 1e-4), default=0.0, show_default=True,
                  help="Sensor noise standard deviation in m."),
     click.option("--delay", type=click.IntRange(0, 1024), default=0, show_default=True,
-                 help="Sensor delay in 1024 Hz ticks."),
+                 help="Sensor delay in the machine's I/O ticks."),
     click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True, help="Noise seed."),
 ]
 

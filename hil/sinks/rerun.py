@@ -514,14 +514,15 @@ class RerunSink:
         rec = _Collect
         c = COLORS
         units = dict(zip(info.axes, info.axis_units))
+        f_tick, f_ctrl = f"{1.0 / float(info.tick):.6g} Hz", f"{1.0 / float(info.Ts):.6g} Hz"  # the machine's rates
         for ax in info.axes:
             eu = display_unit(units[ax])[1]
             u = eu  # one unit per quantity across the views
-            rec.log(f"errors/{ax}/e_t", rr.SeriesLines(colors=c["e_t"], names=f"e_{ax}(t) measured, 1024 Hz [{eu}]",
+            rec.log(f"errors/{ax}/e_t", rr.SeriesLines(colors=c["e_t"], names=f"e_{ax}(t) measured, {f_tick} [{eu}]",
                                                        widths=1.0), static=True)
             rec.log(f"errors/{ax}/e_t_true", rr.SeriesLines(colors=c["e_t_true"], widths=2.0,
                                                             names=f"e_{ax}(t) true (noise-free) [{eu}]"), static=True)
-            rec.log(f"errors/{ax}/e_k", rr.SeriesPoints(colors=c["e_k"], names=f"e_{ax}[k], 128 Hz [{eu}]",
+            rec.log(f"errors/{ax}/e_k", rr.SeriesPoints(colors=c["e_k"], names=f"e_{ax}[k], {f_ctrl} [{eu}]",
                                                         markers="circle", marker_sizes=2.0), static=True)
             rec.log(f"signals/{ax}/reference", rr.SeriesLines(colors=c["reference"], names=f"r_{ax} [{u}]",
                                                               widths=2.0), static=True)

@@ -28,6 +28,7 @@ weights are reported next to it.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -36,7 +37,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["PAPER", "TITLES", "FINDING_AXES", "INTERSAMPLE_TOLERANCE", "FindingsError", "Finding", "load_finals",
+from hil.model.machine import DEFAULT_MACHINE
+
+__all__ = ["PAPER", "TITLES", "PAPER_MACHINE", "finding_axes", "INTERSAMPLE_TOLERANCE", "FindingsError", "Finding", "load_finals",
            "compute_findings", "findings_table", "findings_figure", "dac_class"]
 
 #: The paper's numbers (sections 6.4-6.5); None where it gives no number.
@@ -61,11 +64,31 @@ TITLES: dict[str, str] = {
     "d_et_over_ek_y": "(d) intersample y,\nRMS e(t) / RMS e[k], full + multirate",
     "d_et_over_ek_rz": "(d) intersample R_z,\nRMS e(t) / RMS e[k], full + multirate",
 }
-#: The axes the paper's findings are about: the flexible beam's.
-FINDING_AXES: tuple[str, ...] = ("y", "rz")
+#: The machine the paper's findings are about: the flexible beam (the default machine).
+PAPER_MACHINE: str = DEFAULT_MACHINE
+
+
+@functools.cache
+def finding_axes() -> tuple[str, str]:
+    """The axes the findings are about, from the paper machine's ``machine.toml``: the main axis (b) and the
+    axis the interaction compensation acts on (a)."""
+    from hil.model.machine import machine_folder, _from_toml, _read_toml
+
+    folder = machine_folder(PAPER_MACHINE)
+    axes = _from_toml(_read_toml(folder / "machine.toml"), folder).axis_names
+    return axes[0], axes[1]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "FINDING_AXES":  # the axes of the paper's machine (read from its folder)
+        return finding_axes()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 #: RMS e(t) / RMS e[k] counts as "approximately the same" within 1 +- this (decided with the
 #: held-out list of docs/realism.md, before the sweep ran).
 INTERSAMPLE_TOLERANCE: float = 0.25
+#: The findings' tags of the main axis and the interaction axis, as the keys of :data:`PAPER` spell them (the
+#: paper's y and R_z): parts of the findings' names, not axis names of a machine.
+_TAGS = tuple(k[len("d_et_over_ek_"):] for k in PAPER if k.startswith("d_et_over_ek_"))
 _VARIANTS = {"full_multirate": ("full", "multirate"), "diagonal_multirate": ("diagonal", "multirate"),
              "full_backward": ("full", "backward")}
 
@@ -109,7 +132,7 @@ def _final(trials: Sequence[Mapping[str, Any]], last: int) -> dict[str, dict[str
     good = [t for t in trials if not t.get("aborted")][-last:]
     if len(good) < last:
         raise FindingsError(f"a campaign has {len(good)} good trials, fewer than last={last}")
-    return {view: {a: float(np.mean([t[view][a] for t in good])) for a in ("y", "rz")}
+    return {view: {a: float(np.mean([t[view][a] for t in good])) for a in finding_axes()}
             for view in ("rms_et", "rms_et_true", "rms_ek")}
 
 
@@ -159,9 +182,9 @@ def _check_beam(summary: Mapping[str, Any], run: Path) -> None:
     else:  # a summary of before the typed records: its trials' axes
         trials = summary.get("trials") or [{}]
         name, axes = "of another machine", tuple((trials[0] or {}).get("rms_ek") or ())
-    if axes != FINDING_AXES:
-        raise FindingsError(f"the findings (a)-(d) are the paper's, about the flexible beam's axes "
-                            f"({', '.join(FINDING_AXES)}); {run} is machine {name} with axes "
+    if tuple(axes) != finding_axes():
+        raise FindingsError(f"the findings (a)-(d) are the paper's, about the axes of its machine {PAPER_MACHINE} "
+                            f"({', '.join(finding_axes())}); {run} is machine {name} with axes "
                             f"({', '.join(axes)}): compare its runs with hil compare or its sweep's sweep.png")
 
 
@@ -218,9 +241,10 @@ def load_finals(sweep_dirs: str | Path | Sequence[str | Path], last: int) -> dic
 
 
 def _ratio_findings(draws: list[dict[str, Any]], view: str) -> dict[str, np.ndarray]:
+    main, inter = finding_axes()
     fm = [d["full_multirate"][view] for d in draws]
-    a = np.array([d["diagonal_multirate"][view]["rz"] for d in draws]) / np.array([f["rz"] for f in fm])
-    b = np.array([d["full_backward"][view]["y"] for d in draws]) / np.array([f["y"] for f in fm])
+    a = np.array([d["diagonal_multirate"][view][inter] for d in draws]) / np.array([f[inter] for f in fm])
+    b = np.array([d["full_backward"][view][main] for d in draws]) / np.array([f[main] for f in fm])
     return {"a_rz_gain": a, "b_y_gain": b}
 
 
@@ -251,16 +275,17 @@ def compute_findings(finals: Mapping[int, Any], simulation: Mapping[int, Any] | 
         raise FindingsError("the sweep has no draw with all of diagonal+multirate, full+multirate and "
                             "full+backward completed")
     vals = _ratio_findings(draws, view)
-    for ax in ("y", "rz"):
-        vals[f"d_et_over_ek_{ax}"] = np.array([d["full_multirate"][view][ax] / d["full_multirate"]["rms_ek"][ax]
-                                               for d in draws])
+    axes = finding_axes()
+    for ax, tag in zip(axes, _TAGS):
+        vals[f"d_et_over_ek_{tag}"] = np.array([d["full_multirate"][view][ax] / d["full_multirate"]["rms_ek"][ax]
+                                                for d in draws])
     sim_out = None
     if simulation:
         sim = list(simulation.values())
-        mean = {k: {a: float(np.mean([s[k][view][a] for s in sim])) for a in ("y", "rz")} for k in _VARIANTS}
+        mean = {k: {a: float(np.mean([s[k][view][a] for s in sim])) for a in axes} for k in _VARIANTS}
         for sec, k in (("6.4", "full_multirate"), ("6.5", "full_backward")):
-            for ax in ("y", "rz"):
-                vals[f"c_scale_{ax}_{sec}"] = np.array([d[k][view][ax] for d in draws]) / mean[k][ax]
+            for ax, tag in zip(axes, _TAGS):
+                vals[f"c_scale_{tag}_{sec}"] = np.array([d[k][view][ax] for d in draws]) / mean[k][ax]
         sim_out = {k: float(np.median(v)) for k, v in _ratio_findings(sim, view).items()}
         sim_out["final_rms"] = mean
     for k, v in vals.items():

@@ -35,23 +35,24 @@ from typing import Any, Iterable, Sequence
 
 from hil.campaign.runfolder import atomic_write_bytes
 
-__all__ = ["HEAD_COLUMNS", "METRIC_COLUMNS", "TAIL_COLUMNS", "ResultsTable", "format_cell", "table_columns",
+__all__ = ["HEAD_COLUMNS", "TAIL_COLUMNS", "ResultsTable", "format_cell", "table_columns",
            "metric_columns"]
 
 HEAD_COLUMNS: tuple[str, ...] = ("point", "variant", "sample", "status", "reason", "trials_run", "resumed_from")
-def metric_columns(axes: Sequence[str] = ("y", "rz")) -> tuple[str, ...]:
-    """The metric columns of a machine with these axes (the beam's by default)."""
+def metric_columns(axes: Sequence[str]) -> tuple[str, ...]:
+    """The metric columns of a machine with these axes (``Machine.axis_names``, in its order)."""
+    if isinstance(axes, str) or not axes:
+        raise ValueError(f"axes must be the machine's axis names (a non-empty sequence); got axes={axes!r}")
     return tuple(f"{which}_{m}_{a}" for which in ("final", "best") for m in ("rms_ek", "rms_et", "rms_et_true")
                  for a in axes)
 
 
-METRIC_COLUMNS: tuple[str, ...] = metric_columns()
 TAIL_COLUMNS: tuple[str, ...] = ("wall_s", "physics_s", "worker", "run_dir")
 
 
 def table_columns(param_columns: Sequence[str], theta_names: Sequence[str],
-                  axes: Sequence[str] = ("y", "rz")) -> list[str]:
-    """The full header: head, varied keys, metrics, ``theta_<name>``, tail."""
+                  axes: Sequence[str]) -> list[str]:
+    """The full header: head, varied keys, the metrics of the machine's ``axes``, ``theta_<name>``, tail."""
     return [*HEAD_COLUMNS, *param_columns, *metric_columns(axes), *(f"theta_{n}" for n in theta_names),
             *TAIL_COLUMNS]
 

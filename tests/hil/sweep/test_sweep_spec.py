@@ -134,7 +134,11 @@ def test_plant_table_validates_and_reaches_the_emulator():
 
 def test_results_table_is_exact_appends_and_cuts_a_torn_line(tmp_path):
     t = ResultsTable(tmp_path / "r.csv")
-    cols = table_columns(["plant.coil_mass[0]"], ["a11"])
+    cols = table_columns(["plant.coil_mass[0]"], ["a11"], ("y", "rz"))
+    assert [c for c in table_columns([], [], ("u", "v", "w")) if c.startswith("final_rms_ek_")] == [
+        "final_rms_ek_u", "final_rms_ek_v", "final_rms_ek_w"]
+    with pytest.raises(ValueError, match="axes must be the machine's axis names"):
+        table_columns([], [], "xy")
     t.create(cols)
     assert t.open() == []
     x = 0.1 + 0.2
