@@ -594,7 +594,9 @@ def _read_toml(doc_path: Path) -> dict[str, Any]:
                            "machine.toml nests tables a few levels at most)") from None
 
 
-_CACHE: dict[Path, Machine] = {}
+#: The description read from a folder's machine.toml, with the file's (mtime, size) it was read at: a
+#: machine.toml changed in a running process is read again.
+_CACHE: dict[Path, tuple[Any, Machine]] = {}
 _DOCS: dict[Path, tuple[tuple[int, int], dict[str, Any]]] = {}
 
 
@@ -621,9 +623,27 @@ def _read_doc(doc_path: Path) -> dict[str, Any]:
 def default_description() -> Machine:
     """The default machine's description as its ``machine.toml`` reads (no builder run, no physics)."""
     folder = machine_folder(DEFAULT_MACHINE)
-    if folder not in _CACHE:
-        _CACHE[folder] = _from_toml(_read_toml(folder / "machine.toml"), folder)
-    return _CACHE[folder]
+    return _cached(folder, None)
+
+
+def _stamp(doc_path: Path) -> Any:
+    try:
+        st = doc_path.stat()
+    except OSError:
+        return None
+    return (st.st_mtime_ns, st.st_size)
+
+
+def _cached(folder: Path, doc: dict[str, Any] | None) -> Machine:
+    """The description of ``folder`` (``doc``: its parsed machine.toml, read if None), cached per file stamp."""
+    stamp = _stamp(folder / "machine.toml")
+    hit = _CACHE.get(folder)
+    if hit is None or stamp is None or hit[0] != stamp:
+        m = _from_toml(_read_doc(folder / "machine.toml") if doc is None else doc, folder)
+        if stamp is None:
+            return m
+        hit = _CACHE[folder] = (stamp, m)
+    return hit[1]
 
 
 def load_machine(name_or_path: str | Path | Machine | None = None, params: Any = None) -> Machine:
@@ -645,9 +665,7 @@ def load_machine(name_or_path: str | Path | Machine | None = None, params: Any =
         name_or_path = name_or_path.folder or name_or_path.name
     folder = machine_folder(DEFAULT_MACHINE if name_or_path is None else name_or_path)
     doc = _read_doc(folder / "machine.toml")
-    if folder not in _CACHE:
-        _CACHE[folder] = _from_toml(doc, folder)
-    base = _CACHE[folder]
+    base = _cached(folder, doc)
     builder = doc.get("builder")
     if builder:
         return _load_callable(None, str(builder), folder)(base, params)

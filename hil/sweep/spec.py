@@ -32,12 +32,12 @@ import tomllib
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
 from hil.campaign.runfolder import scenario_hash
-from hil.campaign.scenario import PLANT_RANGES, ScenarioError, load_scenario, merge_overrides, validate_scenario
+from hil.campaign.scenario import ScenarioError, load_scenario, merge_overrides, validate_scenario
 
 __all__ = ["SweepSpecError", "SweepSpec", "Point", "DISTRIBUTIONS", "MAX_POINTS", "MAX_SPEC_BYTES", "load_spec", "parse_spec"]
 
@@ -168,16 +168,49 @@ def _dist_table(where: str, v: Any) -> tuple[str, dict[str, Any]]:
     return dist, args
 
 
-def _dist_size(key: str, where: str, args: dict[str, Any]) -> int | None:
-    """Pop ``size``: given, else the length of list arguments, else a vector plant key's length (None: scalar)."""
+def _swept_machines(base: Mapping[str, Any], grid: Mapping[str, Any], random: Mapping[str, Any]) -> list[Any]:
+    """The machines a sweep's points can run on: the base's, every ``grid.machine`` and ``random.machine`` value."""
+    out = [base.get("machine")] if "machine" not in grid and "machine" not in random else []
+    out += list(grid.get("machine", []))
+    if isinstance(random.get("machine"), dict):
+        out += list(random["machine"].get("values", []) or [])
+    return list(dict.fromkeys(m if m is None or isinstance(m, str) else str(m) for m in out))
+
+
+def plant_lengths(base: Mapping[str, Any], grid: Mapping[str, Any], random: Mapping[str, Any]
+                  ) -> dict[str, dict[str, int]]:
+    """Per ``[plant]`` key of the swept machines (:func:`_swept_machines`): ``{machine: length}`` from each
+    machine's ``[parameters]`` table (0: a scalar); a machine without the key is left out."""
+    from hil.campaign.scenario import plant_ranges
+    from hil.model.machine import MachineError
+
+    out: dict[str, dict[str, int]] = {}
+    for m in _swept_machines(base, grid, random):
+        try:
+            ranges = plant_ranges(m)
+        except (MachineError, TypeError, ValueError):  # the point's validation names a machine it cannot load
+            continue
+        for k, (_, _, n) in ranges.items():
+            out.setdefault(k, {})[str(m or "the default machine")] = int(n)
+    return out
+
+
+def _dist_size(key: str, where: str, args: dict[str, Any],
+               plant: Mapping[str, Mapping[str, int]] | None = None) -> int | None:
+    """Pop ``size``: given, else the length of list arguments, else a vector plant key's length on the swept
+    machines (``plant``: :func:`plant_lengths`; refused if they differ) (None: scalar)."""
     size = args.pop("size", None)
     if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
         raise SweepSpecError(f"{where}.size must be an integer >= 1; got {where}.size={size!r}")
     lengths = {len(x) for x in args.values() if isinstance(x, list)}
     if size is None and lengths:
         size = lengths.pop() if len(lengths) == 1 else -1
-    if size is None and key.startswith("plant.") and PLANT_RANGES.get(key[6:], (0, 0, 0))[2]:
-        size = PLANT_RANGES[key[6:]][2]
+    per = (plant or {}).get(key[6:], {}) if key.startswith("plant.") else {}
+    if size is None and any(per.values()):
+        if len(set(per.values())) > 1:
+            raise SweepSpecError(f"{where}: the length of {key} differs between the swept machines "
+                                 f"({', '.join(f'{m}: {n or 1}' for m, n in per.items())}); give {where}.size")
+        size = next(iter(per.values()))
     for k, x in args.items():
         for i, e in enumerate(x if isinstance(x, list) else [x]):
             _number(f"{where}.{k}" + (f"[{i}]" if isinstance(x, list) else ""), e)
@@ -208,14 +241,15 @@ class _Distribution:
     size: int | None  # None: a scalar
 
     @classmethod
-    def parse(cls, key: str, v: Any) -> "_Distribution":
+    def parse(cls, key: str, v: Any, lengths: Mapping[str, Mapping[str, int]] | None = None) -> "_Distribution":
+        """``lengths``: the vector lengths of the swept machines' ``[plant]`` keys (:func:`plant_lengths`)."""
         where = f"random.{key}"
         dist, args = _dist_table(where, v)
         if dist == "choice":
             if not isinstance(args["values"], list) or not args["values"]:
                 raise SweepSpecError(f"{where}.values must be a non-empty list; got {where}.values={args['values']!r}")
             return cls(key, dist, args, None)
-        size = _dist_size(key, where, args)
+        size = _dist_size(key, where, args, lengths)
         _check_dist_values(where, dist, args)
         return cls(key, dist, args, size)
 
@@ -302,7 +336,9 @@ class SweepSpec:
 
     def points(self) -> list[Point]:
         """Every point, validated (raises :class:`SweepSpecError` naming the key and value)."""
-        dists = [_Distribution.parse(k, v) for k, v in self.random.items()]
+        lengths = plant_lengths(self.base, self.grid, self.random) if any(
+            k.startswith("plant.") for k in self.random) else {}
+        dists = [_Distribution.parse(k, v, lengths) for k, v in self.random.items()]
         rngs = [np.random.default_rng([self.seed, zlib.crc32(d.key.encode())]) for d in dists]
         draws = [{d.key: d.draw(rng) for d, rng in zip(dists, rngs)} for _ in range(self.samples)]
         out = []
@@ -432,17 +468,18 @@ def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
                      lambda n: isinstance(n, list) or (isinstance(n, dict) and len(n) == 1
                                                        and next(iter(n)) in _GRID_FORMS)).items()}
     random = _flatten("random", raw.get("random", {}), lambda n: isinstance(n, dict) and "dist" in n)
-    for k, v in random.items():
-        _Distribution.parse(k, v)
-        if k in grid:
-            raise SweepSpecError(f"{k} must be varied in [grid] or in [random], not both")
-    for v in grid.get("machine", []):
+    for v in grid.get("machine", []):  # before any machine is loaded (the sizes of its [plant] keys)
         _check_machine_code(v, "grid.machine")
     for v in grid.get("controller", []):
         _check_controller_code(v, "grid.controller")
     if isinstance(random.get("machine"), dict):
         for v in random["machine"].get("values", []) or []:
             _check_machine_code(v, "random.machine")
+    lengths = plant_lengths(base, grid, random) if any(k.startswith("plant.") for k in random) else {}
+    for k, v in random.items():
+        _Distribution.parse(k, v, lengths)
+        if k in grid:
+            raise SweepSpecError(f"{k} must be varied in [grid] or in [random], not both")
     if samples > 1 and not random:
         raise SweepSpecError(f"sweep.samples > 1 needs [random] keys (the draws would be identical); "
                              f"got sweep.samples={samples} and no [random] table")

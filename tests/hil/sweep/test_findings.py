@@ -189,6 +189,6 @@ def test_a_sweep_of_another_machine_is_refused_in_one_line(tmp_path):
 
     run = tmp_path / "run"
     run.mkdir()
-    with pytest.raises(fnd.FindingsError, match="beam's axes") as info:
+    with pytest.raises(fnd.FindingsError, match=r"about the axes of its machine flexible_beam \(y, rz\)") as info:
         fnd._check_beam({"trials": [{"rms_ek": {"y": 1.0, "yaw": 1.0}}]}, run)
     assert "\n" not in str(info.value) and "yaw" in str(info.value)

@@ -186,3 +186,49 @@ def test_progress_line_and_eta():
     line = buf.getvalue()
     assert "4/10 done, 2 running, 1 failed" in line and "ETA" in line
     assert format_duration(3725) == "1h02m" and format_duration(187) == "3m07s" and format_duration(None) == "--"
+
+
+def _stage_with_a_vector_parameter(tmp_path):
+    """The XY stage with a no-op builder and one vector [plant] key of length 2 (the beam's coil_mass has 3)."""
+    import shutil
+
+    from support import ROOT
+
+    folder = tmp_path / "stage"
+    shutil.copytree(ROOT / "tests" / "machines" / "xy_stage", folder)
+    (folder / "builder.py").write_text(
+        "def build(base, params=None):\n"
+        "    params = dict(params or {})\n"
+        "    if set(params) - {'probe_mass'}:\n"
+        "        raise ValueError(f'unknown parameters {sorted(set(params) - {\"probe_mass\"})}')\n"
+        "    return base.with_changes(params=params)\n")
+    toml = folder / "machine.toml"
+    text = toml.read_text().replace('linear_model = "xy_linear.py:linear_model"',
+                                    'linear_model = "xy_linear.py:linear_model"\nbuilder = "builder.py:build"')
+    toml.write_text(text + '\n[parameters]\nprobe_mass = { low = 0.0, high = 0.1, length = 2, unit = "kg" }\n')
+    return folder
+
+
+def test_a_random_vector_plant_key_takes_its_length_from_the_swept_machine(tmp_path):
+    """Before: sized by the default machine's ranges (the beam: coil_mass of 3, probe_mass unknown, a scalar)."""
+    from hil.model.trust import set_trust_machine_code
+
+    folder = _stage_with_a_vector_parameter(tmp_path)
+    set_trust_machine_code(True)
+    try:
+        spec = parse_spec({"sweep": {"name": "v", "seed": 1, "samples": 3},
+                           "base": {"machine": str(folder), "trials": 2},
+                           "random": {"plant": {"probe_mass": {"dist": "uniform", "low": 0.0, "high": 0.1}}}})
+        vals = [p.params["plant.probe_mass"] for p in spec.points()]
+        assert all(isinstance(v, list) and len(v) == 2 and all(0.0 <= x <= 0.1 for x in v) for v in vals)
+        with pytest.raises(SweepSpecError, match=r"random.plant.coil_mass: the length of plant.coil_mass differs "
+                                                 r"between the swept machines \(flexible_beam: 3, .*: 1\); give "
+                                                 r"random.plant.coil_mass.size"):
+            toml = folder / "machine.toml"
+            toml.write_text(toml.read_text().replace("probe_mass = { low = 0.0, high = 0.1, length = 2,",
+                                                     "coil_mass = { low = 0.0, high = 0.1, length = 0,"))
+            parse_spec({"sweep": {"name": "v", "seed": 1, "samples": 2}, "base": {"trials": 2},
+                        "grid": {"machine": ["flexible_beam", str(folder)]},
+                        "random": {"plant": {"coil_mass": {"dist": "uniform", "low": 0.0, "high": 0.01}}}})
+    finally:
+        set_trust_machine_code(False)
