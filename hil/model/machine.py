@@ -480,7 +480,10 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "reference": ("distance", "v_max", "a_max", "j_max", "s_max", "t_start", "duration"),
     "reference.AXIS": ("distance", "v_max", "a_max", "j_max", "s_max"),
     "parameters.*": ("low", "high", "length", "unit"),
-    "realism": ("kf_gain", "coupling_masses", "coupling_x", "mass_placement", "floor_direction"),
+    "realism": ("kf_gain", "coupling_masses", "coupling_x", "mass_placement", "floor_direction",
+                "actuation_delay_ticks", "measurement_delay_ticks", "amplifier_bandwidth_hz", "sensor_quantization",
+                "noise_white_std", "noise_drift_std", "noise_drift_corner_hz", "floor_velocity_rms", "floor_band_hz",
+                "kf_curvature"),
 }
 
 

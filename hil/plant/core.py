@@ -233,7 +233,7 @@ class PlantCore:
         fx = Effects() if effects is None else effects
         if not isinstance(fx, Effects):
             raise TypeError(f"effects must be an Effects or None; got effects={effects!r}")
-        check_physical(fx, current_limit=mach.current_limit)
+        check_physical(fx, current_limit=mach.current_limit, tick=mach.tick)
         if fx.dac_resolution and not actuator.current_resolution:
             actuator = replace(actuator, current_resolution=fx.dac_resolution)
         if fx.sensor_quantization is not None:  # the ADC is the sensors' one quantiser (effects module)

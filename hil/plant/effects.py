@@ -55,7 +55,8 @@ from sdff._validation import check_int, check_nonnegative
 __all__ = ["Effects", "EffectRange", "EffectsError", "PhysicalLimit", "PHYSICAL_LIMITS", "check_physical",
            "is_assumption", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES", "PROFILES", "NOMINAL",
            "EXPERIMENT", "profile_effects", "machine_effects", "machine_nominal", "range_table", "NoiseStream",
-           "FloorStream", "model_with_masses", "machine_model_with_masses", "floor_direction", "DAC_BITS"]
+           "FloorStream", "model_with_masses", "machine_model_with_masses", "floor_direction", "DAC_BITS",
+           "REALISM_VALUES"]
 
 #: Names of the effects, in the order of :data:`RANGES`.
 EFFECT_NAMES: tuple[str, ...] = ("delay", "amplifier", "dac", "adc", "sensor_noise", "floor", "force_constant",
@@ -146,8 +147,8 @@ class Effects:
             raise ValueError(f"noise_drift_corner_hz must be > 0 when the drift is on; "
                              f"got noise_drift_corner_hz={self.noise_drift_corner_hz!r}")
         lo, hi = (float(v) for v in self.floor_band_hz)
-        if not 0 < lo < hi < 512.0:
-            raise ValueError(f"floor_band_hz must be (lo, hi) with 0 < lo < hi < 512 Hz; "
+        if not (math.isfinite(hi) and 0 < lo < hi):  # below the machine's Nyquist frequency: check_physical
+            raise ValueError(f"floor_band_hz must be (lo, hi) with 0 < lo < hi Hz; "
                              f"got floor_band_hz={self.floor_band_hz!r}")
         set_(self, "floor_band_hz", (lo, hi))
         if self.sensor_quantization is not None:
@@ -267,7 +268,7 @@ PHYSICAL_LIMITS: tuple[PhysicalLimit, ...] = (
 )
 
 
-def check_physical(fx: "Effects", *, current_limit: float | None = None) -> None:
+def check_physical(fx: "Effects", *, current_limit: float | None = None, tick: float | None = None) -> None:
     """Refuse a value of ``fx`` outside its physical range (:data:`PHYSICAL_LIMITS`).
 
     Parameters
@@ -276,6 +277,9 @@ def check_physical(fx: "Effects", *, current_limit: float | None = None) -> None
     current_limit : float, optional
         The machine's amplifier limit, A: the DAC's step must then be at most
         ``2 current_limit / 2**MIN_DAC_BITS``.
+    tick : float, optional
+        The machine's I/O tick, s: a floor vibration's band must then lie below its Nyquist
+        frequency ``1 / (2 tick)`` (the floor input is held per tick).
 
     Raises
     ------
@@ -294,6 +298,10 @@ def check_physical(fx: "Effects", *, current_limit: float | None = None) -> None
         if not lim.low <= v <= high:
             raise ValueError(f"{lim.field} must be 0 (off) or in [{lim.low:g}, {high:g}] {lim.unit} ({why}); "
                              f"got {lim.field}={v!r}")
+    if tick is not None and fx.floor_velocity_rms and not fx.floor_band_hz[1] < 0.5 / float(tick):
+        raise ValueError(f"floor_band_hz must lie below the machine's Nyquist frequency {0.5 / float(tick):g} Hz "
+                         f"(its I/O tick {float(tick):g} s holds the floor input); got floor_band_hz="
+                         f"{fx.floor_band_hz!r}")
 
 
 _V16 = 3.0 / 2**16  # 16 bit over the amplifier's +-1.5 A input range
@@ -476,12 +484,47 @@ def _realism_numbers(machine: Any, key: str, n: int | None = None) -> tuple[floa
     return tuple(float(x) for x in items)
 
 
+#: The nominal values a machine's ``[realism]`` table may set for itself (else :data:`NOMINAL`'s, the beam's
+#: sourced values): its own delay, amplifier, sensor chain, floor and force-stroke curve.
+REALISM_VALUES: tuple[str, ...] = ("actuation_delay_ticks", "measurement_delay_ticks", "amplifier_bandwidth_hz",
+                                   "sensor_quantization", "noise_white_std", "noise_drift_std",
+                                   "noise_drift_corner_hz", "floor_velocity_rms", "floor_band_hz", "kf_curvature")
+
+
+def _realism_values(machine: Any) -> dict[str, Any]:
+    """The nominal values of :data:`REALISM_VALUES` the machine sets (``[realism]``), and its sensors' ADC step:
+    a machine whose every sensor names its ``resolution`` (a digital encoder: its count is the only quantiser)
+    reads at that step, not at the beam's analog chain's ADC step."""
+    out: dict[str, Any] = {}
+    res = [s.resolution for s in machine.sensors]
+    if res and all(r is not None for r in res):
+        out["sensor_quantization"] = float(max(res))
+    for key in REALISM_VALUES:
+        if key not in machine.realism:
+            continue
+        v = machine.realism[key]
+        if key == "floor_band_hz":
+            ok = isinstance(v, (list, tuple)) and len(v) == 2 and all(
+                not isinstance(x, bool) and isinstance(x, (int, float)) for x in v)
+            v = tuple(float(x) for x in v) if ok else v
+        else:
+            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and v >= 0
+        if not ok:
+            raise EffectsError(f"machine {machine.name!r}: realism.{key} must be "
+                               + ("a (low, high) pair in Hz" if key == "floor_band_hz" else "a finite number >= 0")
+                               + f"; got {v!r}")
+        out[key] = v
+    return out
+
+
 def machine_nominal(machine: Any) -> tuple[Effects, tuple[float, ...], dict[str, str]]:
     """The nominal effects of a machine, where its coupling masses sit, and what it lacks.
 
-    The machine-independent values are :data:`NOMINAL`'s; the DAC's step is :data:`DAC_BITS`
-    bits over the machine's ``+-current_limit``; the force-constant mismatch, the coupling
-    masses and where they sit come from its ``[realism]`` table.
+    The machine-independent values are :data:`NOMINAL`'s unless its ``[realism]`` table sets
+    them (:data:`REALISM_VALUES`); the ADC step is its sensors' ``resolution`` when every sensor
+    names one; the DAC's step is :data:`DAC_BITS` bits over the machine's ``+-current_limit``;
+    the force-constant mismatch, the coupling masses and where they sit come from its
+    ``[realism]`` table.
 
     Returns
     -------
@@ -503,8 +546,16 @@ def machine_nominal(machine: Any) -> tuple[Effects, tuple[float, ...], dict[str,
                            f"the same length; got {len(cm)} and {len(cx)}")
     if _realism_numbers(machine, "floor_direction", 3) is None:
         missing["floor"] = _NEEDS["floor"]
-    fx = dataclasses.replace(NOMINAL, dac_resolution=2.0 * machine.current_limit / 2**DAC_BITS,
-                             kf_gain=kf or (), added_masses=tuple(zip(cm, cx)) if "coupling" not in missing else ())
+    try:
+        fx = dataclasses.replace(NOMINAL, dac_resolution=2.0 * machine.current_limit / 2**DAC_BITS,
+                                 kf_gain=kf or (), added_masses=tuple(zip(cm, cx)) if "coupling" not in missing else (),
+                                 **_realism_values(machine))
+        check_physical(fx, current_limit=machine.current_limit, tick=machine.tick)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, EffectsError):
+            raise
+        raise EffectsError(f"machine {machine.name!r}: its [realism] table gives a nominal value out of range: "
+                           f"{exc}") from None
     return (NOMINAL if fx == NOMINAL and tuple(cx) == COUPLING_X else fx), tuple(cx), missing
 
 
@@ -551,7 +602,9 @@ def machine_effects(machine: Any, profile: str = "ideal", switches: Mapping[str,
     if isinstance(gains, (list, tuple)) and len(gains) != machine.n_actuators:
         raise ValueError(f"kf_gain must hold one factor per actuator of machine {machine.name!r} "
                          f"({machine.n_actuators}: {list(machine.actuator_names)}); got kf_gain={list(gains)}")
-    return profile_effects(profile, switches, nominal=nominal, coupling_x=where)
+    fx = profile_effects(profile, switches, nominal=nominal, coupling_x=where)
+    check_physical(fx, current_limit=machine.current_limit, tick=machine.tick)
+    return fx
 
 
 def floor_direction(machine: Any) -> np.ndarray:

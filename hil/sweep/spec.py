@@ -179,19 +179,26 @@ def _swept_machines(base: Mapping[str, Any], grid: Mapping[str, Any], random: Ma
 
 def plant_lengths(base: Mapping[str, Any], grid: Mapping[str, Any], random: Mapping[str, Any]
                   ) -> dict[str, dict[str, int]]:
-    """Per ``[plant]`` key of the swept machines (:func:`_swept_machines`): ``{machine: length}`` from each
-    machine's ``[parameters]`` table (0: a scalar); a machine without the key is left out."""
+    """Per vector key of the swept machines (:func:`_swept_machines`), ``{machine: length}`` (0: a scalar): every
+    ``plant.*`` key of a machine's ``[parameters]`` table, ``effects.kf_gain`` (one factor per actuator) and
+    ``effects.coupling_masses`` (one mass per place of its ``[realism]`` coupling_x); a machine without the
+    key is left out."""
     from hil.campaign.scenario import plant_ranges
-    from hil.model.machine import MachineError
+    from hil.model.machine import MachineError, load_machine
 
     out: dict[str, dict[str, int]] = {}
     for m in _swept_machines(base, grid, random):
+        name = str(m or "the default machine")
         try:
-            ranges = plant_ranges(m)
+            ranges, mach = plant_ranges(m), load_machine(m)
         except (MachineError, TypeError, ValueError):  # the point's validation names a machine it cannot load
             continue
         for k, (_, _, n) in ranges.items():
-            out.setdefault(k, {})[str(m or "the default machine")] = int(n)
+            out.setdefault(f"plant.{k}", {})[name] = int(n)
+        out.setdefault("effects.kf_gain", {})[name] = mach.n_actuators
+        where = mach.realism.get("coupling_x")
+        if isinstance(where, list) and where:
+            out.setdefault("effects.coupling_masses", {})[name] = len(where)
     return out
 
 
@@ -205,7 +212,7 @@ def _dist_size(key: str, where: str, args: dict[str, Any],
     lengths = {len(x) for x in args.values() if isinstance(x, list)}
     if size is None and lengths:
         size = lengths.pop() if len(lengths) == 1 else -1
-    per = (plant or {}).get(key[6:], {}) if key.startswith("plant.") else {}
+    per = (plant or {}).get(key, {})
     if size is None and any(per.values()):
         if len(set(per.values())) > 1:
             raise SweepSpecError(f"{where}: the length of {key} differs between the swept machines "
@@ -337,7 +344,7 @@ class SweepSpec:
     def points(self) -> list[Point]:
         """Every point, validated (raises :class:`SweepSpecError` naming the key and value)."""
         lengths = plant_lengths(self.base, self.grid, self.random) if any(
-            k.startswith("plant.") for k in self.random) else {}
+            k.startswith(("plant.", "effects.")) for k in self.random) else {}
         dists = [_Distribution.parse(k, v, lengths) for k, v in self.random.items()]
         rngs = [np.random.default_rng([self.seed, zlib.crc32(d.key.encode())]) for d in dists]
         draws = [{d.key: d.draw(rng) for d, rng in zip(dists, rngs)} for _ in range(self.samples)]
@@ -475,7 +482,7 @@ def parse_spec(raw: dict[str, Any], *, base_dir: str | Path = ".") -> SweepSpec:
     if isinstance(random.get("machine"), dict):
         for v in random["machine"].get("values", []) or []:
             _check_machine_code(v, "random.machine")
-    lengths = plant_lengths(base, grid, random) if any(k.startswith("plant.") for k in random) else {}
+    lengths = plant_lengths(base, grid, random) if any(k.startswith(("plant.", "effects.")) for k in random) else {}
     for k, v in random.items():
         _Distribution.parse(k, v, lengths)
         if k in grid:

@@ -111,3 +111,53 @@ def test_the_floor_and_the_drive_superpose_on_a_linear_machine():
     scale = np.abs(only_drive).max()
     assert scale > 1e-3
     np.testing.assert_allclose(both - only_floor, only_drive, rtol=0, atol=1e-12 * scale)
+
+
+def _xy_copy(tmp_path, old: str, new: str):
+    import shutil
+
+    folder = tmp_path / "xy"
+    if not folder.exists():
+        shutil.copytree(XY, folder)
+    toml = folder / "machine.toml"
+    assert old in toml.read_text()
+    toml.write_text(toml.read_text().replace(old, new))
+    return load_machine(folder)
+
+
+def test_an_encoder_machine_reads_at_its_own_resolution_under_the_adc_effect(tmp_path):
+    """Before: the beam's analog chain's ADC step (0.1 um) replaced every machine's sensor step."""
+    m = _xy_copy(tmp_path, "resolution = 1e-7", "resolution = 1e-8")
+    assert machine_effects(m, "experiment").sensor_quantization == 1e-8
+    assert machine_effects(load_machine(None), "experiment").sensor_quantization == EXPERIMENT.sensor_quantization
+
+
+def test_a_machine_sets_its_own_nominal_values_in_its_realism_table(tmp_path):
+    m = _xy_copy(tmp_path, "[realism]\n", "[realism]\nnoise_white_std = 2e-8\namplifier_bandwidth_hz = 4000.0\n"
+                                          "floor_band_hz = [5.0, 600.0]\n")
+    fx = machine_effects(m, "experiment", {"floor": True})
+    assert (fx.noise_white_std, fx.amplifier_bandwidth_hz, fx.floor_band_hz) == (2e-8, 4000.0, (5.0, 600.0))
+    assert machine_effects(m, "experiment").floor_velocity_rms == 0.0  # the profile leaves the floor off
+    bad = _xy_copy(tmp_path, "floor_band_hz = [5.0, 600.0]", "floor_band_hz = [5.0, 3000.0]")
+    with pytest.raises(EffectsError, match=r"floor_band_hz must lie below the machine's Nyquist frequency 2000 Hz"):
+        machine_effects(bad, "ideal")
+    bad = _xy_copy(tmp_path, "noise_white_std = 2e-8", "noise_white_std = -1.0")
+    with pytest.raises(EffectsError, match=r"machine 'xy_stage': realism.noise_white_std must be a finite number "
+                                           r">= 0; got -1.0"):
+        machine_effects(bad, "ideal")
+
+
+def test_a_sweep_draws_kf_gain_one_factor_per_actuator_of_the_swept_machine():
+    """Before: a random effects.kf_gain without size was a scalar (every point refused)."""
+    from hil.model.trust import set_trust_machine_code
+    from hil.sweep import parse_spec
+
+    set_trust_machine_code(True)
+    try:
+        spec = parse_spec({"sweep": {"name": "kf", "seed": 3, "samples": 2},
+                           "base": {"machine": XY, "trials": 2, "profile": "experiment"},
+                           "random": {"effects": {"kf_gain": {"dist": "uniform", "low": 0.9, "high": 1.1}}}})
+    finally:
+        set_trust_machine_code(False)
+    gains = [p.params["effects.kf_gain"] for p in spec.points()]
+    assert all(len(g) == 2 and all(0.9 <= x <= 1.1 for x in g) for g in gains)
