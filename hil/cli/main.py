@@ -297,7 +297,11 @@ def _validate_machine_table(res: dict) -> str:
     lines += ["", f"{'largest relative FRF error ||Ga - Gb|| / ||Gb||':50s} {'below 0.8 f1':>13} {'all':>10}"]
     for key, label in (("frf_vs_mujoco_linearization", "FRF data vs MuJoCo linearization"),
                        ("frf_vs_linear_model", "FRF data vs linear model"),
-                       ("mujoco_linearization_vs_linear_model", "MuJoCo linearization vs linear model")):
+                       ("mujoco_linearization_vs_linear_model", "MuJoCo linearization vs linear model"),
+                       ("frf_vs_integrator_step", "FRF data vs the integrator's step, lifted to Ts"),
+                       ("integrator_step_vs_linear_model", "integrator's step vs linear model (its time step)")):
+        if key not in frf["max_rel_error"]:
+            continue
         b = frf["max_rel_error_below_0.8_first_mode"][key]
         lines.append(f"{label:50s} {'-' if b is None else f'{b:.3g}':>13} {frf['max_rel_error'][key]:10.3g}")
     lines.append(f"{frf['n_lines']} lines from {frf['f_range_hz'][0]:.3g} to {frf['f_range_hz'][1]:.3g} Hz, "

@@ -239,7 +239,7 @@ def _sensor_rows(model: mujoco.MjModel) -> np.ndarray:
 
 
 def linearize(
-    model: mujoco.MjModel, *, eps: float = 1e-6, centered: bool = True
+    model: mujoco.MjModel, *, eps: float = 1e-6, centered: bool = True, sensor_rows: Sequence[int] | None = None
 ) -> Linearization:
     r"""Discrete-time linearisation of one physics step at rest, for any integrator (RK4 included).
 
@@ -261,6 +261,9 @@ def linearize(
         Finite-difference step, > 0.
     centered : bool, optional
         Centred differences (``flg_centered`` of mjd_transitionFD; the RK4 route is always centred).
+    sensor_rows : sequence of int, optional
+        Rows of ``sensordata`` the outputs are (a machine's ``Machine.sensor_indices(model)``);
+        default the beam's y displacements of s1..s5.
 
     Returns
     -------
@@ -273,7 +276,7 @@ def linearize(
     if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
         if m.na:
             raise ValueError(f"model must have no actuator activations for the RK4 route; got na={m.na}")
-        c = continuous_linearization(m, eps=eps)
+        c = continuous_linearization(m, eps=eps, sensor_rows=sensor_rows)
         A, B = rk4_transition(c.A, c.B, dt)
         return Linearization(A=A, B=B, C=c.C, D=c.D, dt=dt)
     d = rest_data(m)
@@ -283,7 +286,7 @@ def linearize(
     C = np.zeros((m.nsensordata, nx))
     D = np.zeros((m.nsensordata, m.nu))
     mujoco.mjd_transitionFD(m, d, eps, bool(centered), A, B, C, D)
-    rows = _sensor_rows(m)
+    rows = _sensor_rows(m) if sensor_rows is None else np.asarray(sensor_rows, dtype=int)
     return Linearization(A=A, B=B, C=C[rows], D=D[rows], dt=dt)
 
 

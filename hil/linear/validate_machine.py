@@ -12,7 +12,14 @@ for every other machine description, from the description alone:
    every DFT bin of the controller samples from ``f_min`` to ``f_max`` (a full multisine),
    averaged over the steady-state periods; compared with the ZOH discretisations (at Ts) of
    both linear models;
-3. **Resonances of the data**: for every flexible mode of the linear model below the
+3. **The integrator's own step**: MuJoCo's one-step linearisation with the machine's integrator
+   (:func:`hil.linear.mujoco_model.linearize`), lifted to Ts (``(A^n, sum_j A^j B)`` for the ``n``
+   physics steps of a control period: the exact sampled-data model of the emulated physics). The
+   FRF data must equal it; its difference from the ZOH linear model is the integrator's
+   discretisation error (first order in the time step for ``implicitfast`` or ``Euler``: a phase
+   lead of about half a physics step, largest in relative terms near the controller's Nyquist
+   frequency, where the ZOH-equivalent response of a rigid body has its zero; RK4's is of fourth order);
+4. **Resonances of the data**: for every flexible mode of the linear model below the
    controller's Nyquist frequency, the peak of ``f^2 |G_ii|`` (the rigid body's roll-off
    taken out) of the measured FRF within +-10 % of it on the axis where the mode shows most,
    refined by intersecting the two flanks of its inverse (straight lines through the bins on
@@ -33,12 +40,14 @@ from sdff.trajectory import Reference, ZeroTrajectory
 
 from hil.linear.control_design import machine_feedback, rigid_body_data
 from hil.linear.machine_model import frequency_response, modes, mujoco_decoupled_model
+from hil.linear.mujoco_model import linearize
 from hil.linear.validate import multisine
 from hil.loop.emulator import BeamEmulator
 from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel
 
-__all__ = ["measure_machine_frf", "resonance_peaks", "validate_machine", "default_excitation", "bode_figure"]
+__all__ = ["measure_machine_frf", "resonance_peaks", "validate_machine", "default_excitation", "bode_figure",
+           "mujoco_step_model"]
 
 
 def default_excitation(machine: Machine) -> list[float]:
@@ -126,6 +135,21 @@ def _rel_err(Ga: np.ndarray, Gb: np.ndarray) -> np.ndarray:
     return np.linalg.norm(Ga - Gb, ord=2, axis=(1, 2)) / np.linalg.norm(Gb, ord=2, axis=(1, 2))
 
 
+def mujoco_step_model(emulator: BeamEmulator) -> control.StateSpace:
+    """MuJoCo's one-step linearisation (the machine's integrator) lifted to Ts and decoupled (module step 3)."""
+    mach, model = emulator.machine, emulator.model
+    lin = linearize(model, sensor_rows=mach.sensor_indices(model))
+    n = emulator.substeps * emulator.ticks_per_sample
+    A = np.asarray(lin.A)
+    Ak, S = np.eye(A.shape[0]), np.zeros_like(A)
+    for _ in range(n):
+        S = S + Ak
+        Ak = A @ Ak
+    iu, iy = list(mach.mimo_actuators), list(mach.mimo_sensors)
+    return control.ss(Ak, (S @ lin.B)[:, iu] @ mach.Tu, mach.Ty @ lin.C[iy, :],
+                      mach.Ty @ lin.D[np.ix_(iy, iu)] @ mach.Tu, emulator.Ts)
+
+
 def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_max: float | None = None,
                      period_s: float | None = None, periods: int = 3, rms: Sequence[float] | None = None,
                      progress: Callable[[str], None] | None = None, out_dir: str | Path | None = None
@@ -152,7 +176,8 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
     dict
         ``modes`` (``mujoco``, ``linear_model``: Hz and damping ratios), ``resonances`` (measured vs
         the linear model's modes), ``frf`` (largest relative errors of the data against both ZOH
-        models and of the two models against each other, below 0.8 x the first mode and overall),
+        models and of the two models against each other, and of the data and the linear model
+        against the integrator's lifted step (module step 3), below 0.8 x the first mode and overall),
         ``feedback`` and the experiment's settings.
     """
     mach = load_machine(machine)
@@ -173,8 +198,10 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
     say("comparison with the ZOH models")
     H_mj = frequency_response(control.c2d(G_mj, Ts, method="zoh"), f)
     H_lm = frequency_response(control.c2d(G_lm, Ts, method="zoh"), f)
+    H_step = frequency_response(mujoco_step_model(emu), f)
     pairs = {"frf_vs_mujoco_linearization": _rel_err(G, H_mj), "frf_vs_linear_model": _rel_err(G, H_lm),
-             "mujoco_linearization_vs_linear_model": _rel_err(H_mj, H_lm)}
+             "mujoco_linearization_vs_linear_model": _rel_err(H_mj, H_lm),
+             "frf_vs_integrator_step": _rel_err(G, H_step), "integrator_step_vs_linear_model": _rel_err(H_step, H_lm)}
     f1 = float(f_lm[0]) if f_lm.size else None
     below = f < 0.8 * f1 if f1 is not None else np.ones(f.size, dtype=bool)
     files: dict[str, Any] = {"figure": None, "frf_file": None}

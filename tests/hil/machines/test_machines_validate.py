@@ -86,3 +86,26 @@ def test_the_bode_figure_draws_the_models_up_to_the_ticks_nyquist(tmp_path, monk
 
     mach = load_machine("mass_damper_spring")
     assert max(top) == pytest.approx(0.5 / mach.tick) and res["frf"]["f_range_hz"][1] < 0.5 / mach.control_ts
+
+
+def test_the_frf_error_of_a_semi_implicit_machine_is_its_integrators_time_step(tmp_path):
+    """tests/machines/xyz_stage (implicitfast, 4 physics steps a tick, 32 a control period): the data equal
+    MuJoCo's own step lifted to Ts; what separates them from the exact linear model is the integrator's first-order
+    error (a lead of about half a physics step, largest near the controller's Nyquist frequency); with RK4 it is
+    gone. Not a wrong model, not a validation bug."""
+    import shutil
+
+    from hil.linear.validate_machine import validate_machine
+    from support import ROOT
+
+    res = validate_machine(ROOT / "tests" / "machines" / "xyz_stage", periods=2)["frf"]["max_rel_error"]
+    assert res["mujoco_linearization_vs_linear_model"] < 1e-9  # the linear model is MuJoCo's continuous one
+    assert res["frf_vs_integrator_step"] < 1e-6
+    assert res["frf_vs_linear_model"] > 0.1  # the time step's error near Nyquist, seen in the data ...
+    assert res["integrator_step_vs_linear_model"] == pytest.approx(res["frf_vs_linear_model"], rel=1e-3)  # ... is it
+    rk4 = tmp_path / "xyz_rk4"
+    shutil.copytree(ROOT / "tests" / "machines" / "xyz_stage", rk4)
+    xml = rk4 / "stage.xml"
+    xml.write_text(xml.read_text().replace('integrator="implicitfast"', 'integrator="RK4"'))
+    res = validate_machine(rk4, periods=2)["frf"]["max_rel_error"]
+    assert res["frf_vs_linear_model"] < 1e-4 and res["frf_vs_integrator_step"] < 1e-6
