@@ -37,7 +37,16 @@ __all__ = ["UntrustedMachineCode", "HOOK_KEYS", "TRUST_FLAG", "check_machine_cod
            "set_trust_machine_code", "trust_machine_code"]
 
 #: The keys of ``machine.toml`` whose value names Python that loading the machine may run.
-HOOK_KEYS: tuple[str, ...] = ("builder", "linear_model", "validation")
+HOOK_KEYS: tuple[str, ...] = ("builder", "linear_model", "validation", "feedback.design", "realism.mass_placement")
+
+
+def _hook(doc: Any, dotted: str) -> Any:
+    """``doc[a][b]`` of a dotted key (``None`` where a table or the key is missing)."""
+    for part in dotted.split("."):
+        if not isinstance(doc, dict):
+            return None
+        doc = doc.get(part)
+    return doc
 
 #: The command-line flag that allows a machine folder's code reached through data.
 TRUST_FLAG = "--trust-machine-code"
@@ -73,7 +82,7 @@ def library_hooks() -> frozenset[str]:
         except (OSError, ValueError):  # pragma: no cover - the library's own files parse
             continue
         for k in HOOK_KEYS:
-            v = doc.get(k)
+            v = _hook(doc, k)
             if isinstance(v, str) and not v.partition(":")[0].endswith(".py"):
                 out.add(v)
     return frozenset(out)
@@ -118,8 +127,8 @@ def machine_hooks(machine: Any) -> tuple[Path | None, list[tuple[str, str]]]:
     except (OSError, ValueError, RecursionError):  # the loader reports a machine.toml it cannot read
         return folder, []
     safe = library_hooks()
-    hooks = [(k, str(doc[k])) for k in HOOK_KEYS if doc.get(k) not in (None, "") and str(doc[k]) not in safe
-             and not _library_file(folder, str(doc[k]))]
+    hooks = [(k, str(_hook(doc, k))) for k in HOOK_KEYS if _hook(doc, k) not in (None, "")
+             and str(_hook(doc, k)) not in safe and not _library_file(folder, str(_hook(doc, k)))]
     return folder, hooks
 
 

@@ -186,3 +186,20 @@ def test_an_fmus_machine_description_with_python_needs_the_flag(evil, tmp_path, 
     with pytest.raises(FmiError, match=r"runs Python .*--trust-machine-code"):
         FmiPort(fmu)
     assert not list(tmp_path.rglob("RAN"))
+
+
+@pytest.mark.parametrize("table, key", [("realism", "mass_placement"), ("feedback", "design"), ("", "validation")])
+def test_a_hook_inside_a_table_is_a_hook_too(tmp_path, table, key):
+    """Before: only the top-level builder and linear_model were looked at; [realism] mass_placement (run by
+    --profile experiment) and [feedback] design ran from a run folder's machine without the flag."""
+    d = tmp_path / "stage"
+    shutil.copytree(STAGE, d)
+    text = (d / "machine.toml").read_text()
+    line = f'{key} = "evil.py:hook"\n'
+    text = text.replace("[feedback]\n", f"[feedback]\n{line}") if table == "feedback" else (
+        text + f"\n[realism]\n{line}" if table == "realism" else line + text)
+    (d / "machine.toml").write_text(text)
+    dotted = f"{table}.{key}" if table else key
+    assert (dotted, "evil.py:hook") in machine_hooks(str(d))[1]
+    with pytest.raises(UntrustedMachineCode, match=rf"{dotted} = 'evil.py:hook'"):
+        check_machine_code(str(d), origin="the test's data")
