@@ -408,12 +408,13 @@ def plant_ranges(machine: Any) -> dict[str, tuple[float, float, int]]:
     """The ``[plant]`` keys of a machine and their ranges: (low, high, length), length 0 for a scalar.
 
     From the ``[parameters]`` table of its ``machine.toml`` (:attr:`hil.model.machine.Machine.parameters`);
-    empty for a machine whose builder checks its keys itself (or that has no builder).
+    empty for a machine whose builder checks its keys itself (its table gives units only, or it has none)
+    or that has no builder.
     """
     from hil.model.machine import load_machine
 
     mach = load_machine(machine)
-    return {k: (v["low"], v["high"], int(v["length"])) for k, v in mach.parameters.items()}
+    return {k: (v["low"], v["high"], int(v["length"])) for k, v in mach.parameters.items() if v["low"] is not None}
 
 
 def __getattr__(name: str) -> Any:

@@ -424,7 +424,8 @@ def _short(v: Any) -> str:
 
 
 def _parameters(doc: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]:
-    """The ``[parameters]`` table: per builder parameter its range ``{low, high, length, unit}``."""
+    """The ``[parameters]`` table: per builder parameter its range ``{low, high, length, unit}``, or its ``unit``
+    alone (a machine whose builder checks the values itself: ``low`` and ``high`` are then ``None``)."""
     table = doc.get("parameters", {})
     if not isinstance(table, dict):
         raise MachineError(f"{where}: parameters must be a table of {{low, high}} tables; got {_short(table)}")
@@ -434,13 +435,24 @@ def _parameters(doc: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]
         if not isinstance(spec, dict):
             raise MachineError(f"{where}: {key} must be a table {{low, high[, length, unit]}}; got {_short(spec)}")
         lo, hi, n = spec.get("low"), spec.get("high"), spec.get("length", 0)
+        unit = spec.get("unit", "")
+        if not isinstance(unit, str):
+            raise MachineError(f"{where}: {key}.unit must be a string; got {unit!r}")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise MachineError(f"{where}: {key}.length must be a whole number >= 0 (0: a scalar); got {n!r}")
+        if lo is None and hi is None:  # a unit only: the builder checks the value
+            out[str(name)] = {"low": None, "high": None, "length": n, "unit": unit}
+            continue
         ok = all(not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in (lo, hi))
         if not ok or lo > hi:
             raise MachineError(f"{where}: {key}.low and .high must be finite numbers with low <= high; got "
                                f"low = {lo!r}, high = {hi!r}")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise MachineError(f"{where}: {key}.length must be a whole number >= 0 (0: a scalar); got {n!r}")
-        out[str(name)] = {"low": float(lo), "high": float(hi), "length": n, "unit": str(spec.get("unit", ""))}
+        out[str(name)] = {"low": float(lo), "high": float(hi), "length": n, "unit": unit}
+    ranged = [k for k, v in out.items() if v["low"] is not None]
+    if ranged and len(ranged) != len(out):
+        bare = sorted(set(out) - set(ranged))
+        raise MachineError(f"{where}: every [parameters] entry must give low and high, or none (a unit only, the "
+                           f"builder checking the values); got ranges for {ranged} and none for {bare}")
     return out
 
 

@@ -145,3 +145,12 @@ def test_an_unknown_key_of_a_parameter_range_is_refused(tmp_path):
     with pytest.raises(MachineError, match=r"unknown key 'parameters.tool_mass.hihg' \(did you mean 'high'\?\); "
                                            r"the known keys are low, high, length, unit"):
         load_machine(folder)
+
+
+def test_parameters_give_ranges_for_every_key_or_units_only(tmp_path):
+    def edit(folder):
+        with open(folder / "machine.toml", "a") as fh:
+            fh.write('\n[parameters]\na = { low = 0.0, high = 1.0, unit = "kg" }\nb = { unit = "m" }\n')
+    with pytest.raises(MachineError, match=r"every \[parameters\] entry must give low and high, or none .* got "
+                                           r"ranges for \['a'\] and none for \['b'\]"):
+        load_machine(_folder(tmp_path, edit))

@@ -88,3 +88,19 @@ def test_a_machine_axis_at_exactly_zero_and_a_numeric_grid_key(tmp_path, monkeyp
     assert out.stat().st_size > 10_000
     assert "final RMS exactly 0 at every point" in texts
     assert "plant.x_c" in xlabels[-1]  # the scatter panel: the final RMS against x_c
+
+
+def test_every_library_machine_names_the_unit_of_each_of_its_plant_keys():
+    """The sweep figure's units of plant.* come from each machine's [parameters] table (the H-gantry's: units
+    only, its builder checks the values), one entry per field of its builder's parameters."""
+    from dataclasses import fields
+
+    from hil.model.machine import load_machine
+    from hil.models.h_gantry.h_gantry_mjcf import GantryParameters
+
+    g = load_machine("h_gantry")
+    assert set(g.parameters) == {f.name for f in fields(GantryParameters)}
+    assert key_unit("plant.x_c", g) == "m" and key_unit("plant.connection_stiffness", g) == "N/m"
+    for name in ("flexible_beam", "h_gantry"):
+        m = load_machine(name)
+        assert all(v["unit"] or k == "n_segments" for k, v in m.parameters.items()), name
