@@ -37,7 +37,7 @@ def test_description_of_the_nominal_build_matches_the_builder():
     assert abs(base.feedback["notch_hz"][0] / natural_frequencies(p)[2] - 1) < 0.01
     m = base.load_mujoco()
     assert m.opt.timestep == p.timestep and m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
-    assert base.ticks_per_sample == 4 and round(base.tick / m.opt.timestep) == 4
+    assert base.ticks_per_sample == 4 and round(base.tick / m.opt.timestep) == 1  # one RK4 step per tick
 
 
 @pytest.mark.parametrize("x_c", [-0.075, 0.0, 0.075])
@@ -62,6 +62,8 @@ def test_parameters_are_checked():
         GantryParameters(n_segments=6)
     with pytest.raises(ValueError, match="slider_mass must be positive"):
         GantryParameters(slider_mass=0.0)
+    with pytest.raises(ValueError, match="hinge_armature must be >= 0; got hinge_armature=-1e-05"):
+        GantryParameters(hinge_armature=-1e-5)
     with pytest.raises(TypeError, match="params must be a GantryParameters"):
         load_machine("h_gantry", [0.01])
     with pytest.raises(ValueError, match=r"plant.xc is not a parameter of machine 'h_gantry'; expected one of \['plant.x_c'"):
@@ -81,17 +83,40 @@ def test_rigid_body_mass_matrix_is_the_closed_form(x_c):
 
 @pytest.mark.parametrize("x_c", X_CS)
 def test_modes_against_the_finite_element_model(x_c):
-    """Two rigid-body modes, then the first three flexible modes of the 7-segment chain against 12
-    Euler-Bernoulli elements: bending 1 with the carriage and the racking of the connections within 1 %,
-    bending 2 within 5 % (4.3 % at worst over the carriage range with the sliders' yaw held by the rails:
-    the chain's discretisation; 9 segments bring it to 1.3 % but double the physics steps, README)."""
+    """Two rigid-body modes, then the first three flexible modes of the 9-segment chain (with its hinge
+    armature) against 12 Euler-Bernoulli elements (no armature): bending 1 with the carriage and the racking
+    of the connections within 1 %, bending 2 within 4.5 % (4.34 % at worst over 61 carriage positions, at
+    x_c = +-0.03 m, where the carriage sits next to a hinge: the chain's discretisation; README, "Modes")."""
     p = GantryParameters(x_c=x_c)
     w = undamped_modes(mujoco.MjModel.from_xml_string(generate_mjcf(p)))[0] / (2 * np.pi)
     fe = natural_frequencies(p)
     assert w[1] < 1e-3 and fe[1] < 1e-3 * fe[2]
     np.testing.assert_allclose(w[2:4], fe[2:4], rtol=0.01)
-    np.testing.assert_allclose(w[4], fe[4], rtol=0.05)
+    np.testing.assert_allclose(w[4], fe[4], rtol=0.045)
     assert 200 < fe[2] < 260 and 450 < fe[3] < 520  # README's mode table
+
+
+@pytest.mark.parametrize("x_c", [-0.075, -0.03, 0.0, 0.075])
+def test_one_rk4_step_per_tick_is_stable(x_c):
+    """The chain's highest modes (lowered by the hinge armature) lie inside RK4's stability region at one
+    step per 8 kHz tick, with margin: every eigenvalue lambda of the continuous linearisation has
+    |lambda dt| <= 2.6 (the region reaches 2.83 on the imaginary axis, 2.79 on the real one) and every
+    non-rigid mode an RK4 amplification |R(lambda dt)| < 1. Without the armature the same chain is unstable
+    there (|R| > 1): the armature is what lets the step grow."""
+    from hil.linear.mujoco_model import continuous_linearization
+
+    def amplification(p):
+        m = mujoco.MjModel.from_xml_string(generate_mjcf(p))
+        z = np.linalg.eigvals(np.asarray(continuous_linearization(m, sensor_rows=[1, 4]).A)) * m.opt.timestep
+        return z, np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+
+    p = GantryParameters(x_c=x_c)
+    assert p.timestep == 1 / 8000
+    z, R = amplification(p)
+    rigid = np.abs(z) < 1e-6  # y and yaw: double integrators, R = 1
+    assert rigid.sum() == 4 and np.abs(z).max() <= 2.6 and R[~rigid].max() < 1.0
+    _, R0 = amplification(GantryParameters(x_c=x_c, hinge_armature=0.0))
+    assert R0.max() > 1.0
 
 
 def test_finite_elements_converge():
