@@ -9,7 +9,7 @@ MJCF's hinges) plus the connections' dampers. Inputs the motor forces F1, F2 on 
 outputs the encoder readings y1, y2 (the sliders); :func:`linear_model` decouples them with
 ``T_u``, ``T_y`` of the machine (inputs F_y [N], T_z [N m]; axes y [m], yaw [rad]).
 
-The MJCF (``h_gantry_mjcf.py``) is a Hencky chain of 7 rigid segments; the tests compare the
+The MJCF (``h_gantry_mjcf.py``) is a Hencky chain of rigid segments (9 by default); the tests compare the
 two (modes, frequency responses).
 """
 
