@@ -210,7 +210,7 @@ def machine_table(res: dict) -> str:
              "",
              ("Cheapest setting with both errors below "
               f"{100 * res['criterion']:g} % of the residual: **{ch['integrator']} at {ch['timestep']:.4g} s "
-              f"({ch['substeps']} steps per tick)**." if ch else "No setting of the grid passes.")]
+              f"({ch['substeps']} step{'s' if ch['substeps'] != 1 else ''} per tick)**." if ch else "No setting of the grid passes.")]
     return "\n".join(lines)
 
 
