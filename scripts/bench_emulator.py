@@ -11,7 +11,11 @@ ratios, not the seconds, are the result):
   and against the loop a user would write (``user_loop``: the same MJCF model, 1024 Hz
   ticks of ``substeps`` physics steps each, a numpy state-space controller with the same
   K at 128 Hz held over 8 ticks, the sensor readings stored at every tick), alternating
-  too; ratio = loop / user loop.
+  too; ratio = loop / user loop. That loop stores ``sensordata`` after each ``mj_step``: MuJoCo
+  computes sensors in the forward pass that starts a step, so its readings are the state one physics
+  step before the tick. ``user_loop_exact`` is the same loop with the reading of the tick itself
+  (``mj_forward`` before each read: RK4 has no ``mj_step1`` / ``mj_step2`` split, whose second half
+  integrates with Euler), what the emulator's readings are; ratio = loop / that loop.
 * ``batched``: ``--batch`` such trials (different noise seeds) one after the other in
   process against the same trials through :class:`hil.loop.BatchedRunner` with
   ``--workers`` threads, alternating; speed-up = sequential / batched wall time. The
@@ -54,8 +58,9 @@ def _setup(noise: float = 0.0):
 
 
 def _user_loop(model, K, r: np.ndarray, u_ff: np.ndarray, fine: int, substeps: int, Tu: np.ndarray,
-               Ty: np.ndarray, sensors: np.ndarray) -> np.ndarray:
-    """The loop a user would write around MuJoCo: 128 Hz numpy controller, ZOH over ``fine`` 1024 Hz ticks."""
+               Ty: np.ndarray, sensors: np.ndarray, exact: bool = False) -> np.ndarray:
+    """The loop a user would write around MuJoCo: 128 Hz numpy controller, ZOH over ``fine`` 1024 Hz ticks
+    (``exact``: ``mj_forward`` before each reading, so that it is the state at the tick, not a step before)."""
     d = mujoco.MjData(model)
     Ak, Bk, Ck, Dk = (np.asarray(M, float) for M in K)
     x = np.zeros(Ak.shape[0])
@@ -68,6 +73,8 @@ def _user_loop(model, K, r: np.ndarray, u_ff: np.ndarray, fine: int, substeps: i
         d.ctrl[:2] = Tu @ u
         for i in range(fine):
             mujoco.mj_step(model, d, substeps)
+            if exact:
+                mujoco.mj_forward(model, d)
             out[k * fine + i] = d.sensordata[sensors]
     return out
 
@@ -85,7 +92,7 @@ def bench_overhead(repeats: int) -> dict:
     Tu, Ty = decoupling_matrices(setup.emulator.params)
     K = controller_matrices(setup.feedback.K, runner.Ts)
     r = setup.reference(np.arange(setup.n_samples) * runner.Ts)
-    loop, raw, user, loop_cpu, user_cpu = [], [], [], [], []
+    loop, raw, user, loop_cpu, user_cpu, exact_cpu = [], [], [], [], [], []
     runner.run_emulator_trial(u_ff)  # warm-up
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -96,6 +103,9 @@ def bench_overhead(repeats: int) -> dict:
         _user_loop(core.model, K, r, u_ff, runner.fine, core.substeps, Tu, Ty, core.sensor_index)
         user.append(time.perf_counter() - t0)
         user_cpu.append(time.thread_time() - c0)
+        c0 = time.thread_time()
+        _user_loop(core.model, K, r, u_ff, runner.fine, core.substeps, Tu, Ty, core.sensor_index, exact=True)
+        exact_cpu.append(time.thread_time() - c0)
         core.start(0)
         core.data.ctrl[:] = 0.01
         t0 = time.perf_counter()
@@ -111,6 +121,8 @@ def bench_overhead(repeats: int) -> dict:
         "user_loop_wall_s_median": statistics.median(user),
         "loop_over_user_loop_median": statistics.median(a / b for a, b in zip(loop, user)),
         "loop_over_user_loop_cpu_median": statistics.median(a / b for a, b in zip(loop_cpu, user_cpu)),
+        "loop_over_exact_user_loop_cpu_median": statistics.median(a / b for a, b in zip(loop_cpu, exact_cpu)),
+        "loop_cpu_s_median": statistics.median(loop_cpu), "user_loop_cpu_s_median": statistics.median(user_cpu),
         "real_time_factor": sim / statistics.median(loop),
         "us_per_physics_step_raw": 1e6 * statistics.median(raw) / n_steps, "repeats": repeats,
     }
@@ -199,7 +211,10 @@ def docs_body(res: dict) -> str:
                      f"{o['us_per_physics_step_raw']:.2f} us per raw step", "`--only overhead`"])
         rows.append(["in-process trial / the loop a user would write (same model, integrator and step)",
                      f"{o['loop_over_user_loop_median']:.2f}x the wall time, {o['loop_over_user_loop_cpu_median']:.2f}x "
-                     "the CPU time (below 1: faster)", "`--only overhead`"])
+                     "the CPU time (below 1: faster); that loop's readings are one physics step before the tick",
+                     "`--only overhead`"])
+        rows.append(["in-process trial / the same user loop with the reading of the tick (`mj_forward` before each read)",
+                     f"{o['loop_over_exact_user_loop_cpu_median']:.2f}x the CPU time", "`--only overhead`"])
     if "batched" in res:
         b = res["batched"]
         rows.append([f"batched runner, {b['batch']} trials, {b['workers']} workers, over in-process",
@@ -263,6 +278,8 @@ def main() -> None:
         print(f"in-process trial / the loop a user would write (same model, numpy controller at 128 Hz, ZOH): "
               f"{o['loop_over_user_loop_median']:.2f}x wall, {o['loop_over_user_loop_cpu_median']:.2f}x CPU time "
               f"(median of {o['repeats']} interleaved pairs)")
+        print(f"in-process trial / the user loop with the reading of the tick (mj_forward before each read): "
+              f"{o['loop_over_exact_user_loop_cpu_median']:.2f}x CPU time")
     if "batched" in res:
         b = res["batched"]
         print(f"batched runner: {b['speedup_median']:.2f}x the trials per second of in-process "
