@@ -20,6 +20,7 @@ the description ``base`` read from the file.
 from __future__ import annotations
 
 import copy
+import difflib
 import importlib
 import importlib.util
 import math
@@ -129,6 +130,10 @@ class Machine:
         The ``[realism]`` table: the machine's own parts of the realism effects
         (:mod:`hil.plant.effects`): the force-constant mismatch per actuator, the coupling masses
         and where they sit, the floor's direction (module docstring of :mod:`hil.plant.effects`).
+    validation : str or None
+        The ``validation`` hook of ``machine.toml`` (``"module:function"`` or ``"file.py:function"``):
+        the machine's own ``hil validate`` (the beam's Fig. 9 comparison); ``None``: the generic
+        :func:`hil.linear.validate_machine.validate_machine`.
     """
 
     name: str
@@ -156,6 +161,7 @@ class Machine:
     builder: str | None = None
     parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, compare=False)
     realism: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    validation: str | None = None
 
     def __post_init__(self) -> None:
         _check_machine(self)
@@ -418,7 +424,8 @@ def _short(v: Any) -> str:
 
 
 def _parameters(doc: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]:
-    """The ``[parameters]`` table: per builder parameter its range ``{low, high, length, unit}``."""
+    """The ``[parameters]`` table: per builder parameter its range ``{low, high, length, unit}``, or its ``unit``
+    alone (a machine whose builder checks the values itself: ``low`` and ``high`` are then ``None``)."""
     table = doc.get("parameters", {})
     if not isinstance(table, dict):
         raise MachineError(f"{where}: parameters must be a table of {{low, high}} tables; got {_short(table)}")
@@ -428,13 +435,24 @@ def _parameters(doc: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]
         if not isinstance(spec, dict):
             raise MachineError(f"{where}: {key} must be a table {{low, high[, length, unit]}}; got {_short(spec)}")
         lo, hi, n = spec.get("low"), spec.get("high"), spec.get("length", 0)
+        unit = spec.get("unit", "")
+        if not isinstance(unit, str):
+            raise MachineError(f"{where}: {key}.unit must be a string; got {unit!r}")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise MachineError(f"{where}: {key}.length must be a whole number >= 0 (0: a scalar); got {n!r}")
+        if lo is None and hi is None:  # a unit only: the builder checks the value
+            out[str(name)] = {"low": None, "high": None, "length": n, "unit": unit}
+            continue
         ok = all(not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in (lo, hi))
         if not ok or lo > hi:
             raise MachineError(f"{where}: {key}.low and .high must be finite numbers with low <= high; got "
                                f"low = {lo!r}, high = {hi!r}")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise MachineError(f"{where}: {key}.length must be a whole number >= 0 (0: a scalar); got {n!r}")
-        out[str(name)] = {"low": float(lo), "high": float(hi), "length": n, "unit": str(spec.get("unit", ""))}
+        out[str(name)] = {"low": float(lo), "high": float(hi), "length": n, "unit": unit}
+    ranged = [k for k, v in out.items() if v["low"] is not None]
+    if ranged and len(ranged) != len(out):
+        bare = sorted(set(out) - set(ranged))
+        raise MachineError(f"{where}: every [parameters] entry must give low and high, or none (a unit only, the "
+                           f"builder checking the values); got ranges for {ranged} and none for {bare}")
     return out
 
 
@@ -458,6 +476,71 @@ def _sensors(doc: Mapping[str, Any], where: str) -> tuple[Sensor, ...]:
     return tuple(out)
 
 
+#: The keys a ``machine.toml`` may hold, per table (``[[actuators]]`` / ``[[sensors]]``: per entry); any other
+#: key is refused (a misspelt key would otherwise be ignored and its default used silently).
+KNOWN_KEYS: dict[str, tuple[str, ...]] = {
+    "": ("name", "description", "mjcf", "builder", "tick_hz", "control_hz", "stroke", "current_limit",
+         "linear_model", "actuators", "sensors", "decoupling", "feedback", "feedforward", "reference",
+         "parameters", "realism", "validation"),
+    "actuators": ("name", "mjcf", "force_constant", "description"),
+    "sensors": ("name", "mjcf", "component", "unit", "resolution", "description"),
+    "decoupling": ("inputs", "axes", "actuators", "sensors", "T_u", "T_y"),
+    "decoupling.inputs": ("name", "unit", "description"),
+    "decoupling.axes": ("name", "unit", "description"),
+    "feedback": ("bandwidth_hz", "modulus_margin_db", "design", "rigid_body", "damping", "stiffness", "notch_hz"),
+    "feedforward": ("orders", "structure"),
+    "reference": ("distance", "v_max", "a_max", "j_max", "s_max", "t_start", "duration"),
+    "reference.AXIS": ("distance", "v_max", "a_max", "j_max", "s_max"),
+    "parameters.*": ("low", "high", "length", "unit"),
+    "realism": ("kf_gain", "coupling_masses", "coupling_x", "mass_placement", "floor_direction",
+                "actuation_delay_ticks", "measurement_delay_ticks", "amplifier_bandwidth_hz", "sensor_quantization",
+                "noise_white_std", "noise_drift_std", "noise_drift_corner_hz", "floor_velocity_rms", "floor_band_hz",
+                "kf_curvature"),
+}
+
+
+def _refuse_unknown(table: Any, section: str, where: str, *, extra: tuple[str, ...] = (),
+                    label: str | None = None) -> None:
+    """One line naming the first key of ``table`` that :data:`KNOWN_KEYS` [section] does not list."""
+    if not isinstance(table, dict):
+        return
+    known = KNOWN_KEYS[section] + tuple(extra)
+    for key in table:
+        if key not in known:
+            near = difflib.get_close_matches(str(key), known, n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            name = f"{label or section}.{key}" if (label or section) else str(key)
+            raise MachineError(f"{where}: unknown key {name!r}{hint}; the known keys are {', '.join(known)}")
+
+
+def _check_keys(doc: Mapping[str, Any], where: str) -> None:
+    """Refuse every key of ``machine.toml`` the loader does not read (:data:`KNOWN_KEYS`)."""
+    _refuse_unknown(doc, "", where)
+    for section in ("actuators", "sensors"):
+        items = doc.get(section)
+        for k, item in enumerate(items if isinstance(items, list) else []):
+            label = f"{section}.{item.get('name', k)}" if isinstance(item, dict) else section
+            _refuse_unknown(item, section, where, label=label)
+    dec = doc.get("decoupling")
+    _refuse_unknown(dec, "decoupling", where)
+    for key in ("inputs", "axes"):
+        items = dec.get(key) if isinstance(dec, dict) else None
+        for item in items if isinstance(items, list) else []:
+            _refuse_unknown(item, f"decoupling.{key}", where)
+    for section in ("feedback", "feedforward", "realism"):
+        _refuse_unknown(doc.get(section), section, where)
+    axes = dec.get("axes") if isinstance(dec, dict) else None
+    names = tuple(str(a["name"]) for a in axes if isinstance(a, dict) and "name" in a) if isinstance(axes, list) else ()
+    ref = doc.get("reference")
+    _refuse_unknown(ref, "reference", where, extra=names)
+    for a in names:  # a [reference.AXIS] table sets the distance and the bounds of one axis
+        sub = ref.get(a) if isinstance(ref, dict) else None
+        _refuse_unknown(sub, "reference.AXIS", where, label=f"reference.{a}")
+    params = doc.get("parameters")
+    for name, spec in (params.items() if isinstance(params, dict) else ()):
+        _refuse_unknown(spec, "parameters.*", where, label=f"parameters.{name}")
+
+
 def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
     where = str(folder / "machine.toml")
     try:
@@ -475,6 +558,7 @@ def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
         for key in ("feedback", "feedforward", "reference", "realism"):
             if not isinstance(doc.get(key, {}), dict):
                 raise MachineError(f"{where}: {key} must be a table; got {key} = {_short(doc[key])}")
+        _check_keys(doc, where)
         return Machine(
             name=str(doc.get("name", folder.name)), description=str(doc.get("description", "")), folder=folder,
             mjcf=str(doc["mjcf"]), tick=1.0 / _positive(doc, "tick_hz", where, what=" (Hz)"),
@@ -486,7 +570,8 @@ def _from_toml(doc: Mapping[str, Any], folder: Path) -> Machine:
             feedback=dict(doc.get("feedback", {})), feedforward=dict(doc.get("feedforward", {})),
             reference=dict(doc.get("reference", {})), linear_model=doc.get("linear_model"),
             builder=None if doc.get("builder") is None else str(doc["builder"]),
-            parameters=_parameters(doc, where), realism=dict(doc.get("realism", {})))
+            parameters=_parameters(doc, where), realism=dict(doc.get("realism", {})),
+            validation=None if doc.get("validation") is None else str(doc["validation"]))
     except KeyError as exc:
         raise MachineError(f"{where}: a required key is missing: {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:
@@ -524,7 +609,9 @@ def _read_toml(doc_path: Path) -> dict[str, Any]:
                            "machine.toml nests tables a few levels at most)") from None
 
 
-_CACHE: dict[Path, Machine] = {}
+#: The description read from a folder's machine.toml, with the file's (mtime, size) it was read at: a
+#: machine.toml changed in a running process is read again.
+_CACHE: dict[Path, tuple[Any, Machine]] = {}
 _DOCS: dict[Path, tuple[tuple[int, int], dict[str, Any]]] = {}
 
 
@@ -551,9 +638,27 @@ def _read_doc(doc_path: Path) -> dict[str, Any]:
 def default_description() -> Machine:
     """The default machine's description as its ``machine.toml`` reads (no builder run, no physics)."""
     folder = machine_folder(DEFAULT_MACHINE)
-    if folder not in _CACHE:
-        _CACHE[folder] = _from_toml(_read_toml(folder / "machine.toml"), folder)
-    return _CACHE[folder]
+    return _cached(folder, None)
+
+
+def _stamp(doc_path: Path) -> Any:
+    try:
+        st = doc_path.stat()
+    except OSError:
+        return None
+    return (st.st_mtime_ns, st.st_size)
+
+
+def _cached(folder: Path, doc: dict[str, Any] | None) -> Machine:
+    """The description of ``folder`` (``doc``: its parsed machine.toml, read if None), cached per file stamp."""
+    stamp = _stamp(folder / "machine.toml")
+    hit = _CACHE.get(folder)
+    if hit is None or stamp is None or hit[0] != stamp:
+        m = _from_toml(_read_doc(folder / "machine.toml") if doc is None else doc, folder)
+        if stamp is None:
+            return m
+        hit = _CACHE[folder] = (stamp, m)
+    return hit[1]
 
 
 def load_machine(name_or_path: str | Path | Machine | None = None, params: Any = None) -> Machine:
@@ -575,9 +680,7 @@ def load_machine(name_or_path: str | Path | Machine | None = None, params: Any =
         name_or_path = name_or_path.folder or name_or_path.name
     folder = machine_folder(DEFAULT_MACHINE if name_or_path is None else name_or_path)
     doc = _read_doc(folder / "machine.toml")
-    if folder not in _CACHE:
-        _CACHE[folder] = _from_toml(doc, folder)
-    base = _CACHE[folder]
+    base = _cached(folder, doc)
     builder = doc.get("builder")
     if builder:
         return _load_callable(None, str(builder), folder)(base, params)
