@@ -60,6 +60,7 @@ import numpy as np
 
 from hil.fmi.archive import FmuArchiveError, extract_fmu, inspect_fmu
 from hil.fmi.variables import APPLIED_SUFFIX, FAULT_KINDS_BY_CODE, TRUE_SUFFIX, tick_name
+from hil.fmi.wrapper_exit import release_static_state
 from hil.loop.ports import PortRecord
 from hil.loop.transports import Transport, register_transport
 from hil.plant.safety import Fault, non_finite_reason, stroke_reason
@@ -182,6 +183,7 @@ class FmiPort:
         except BaseException:
             if self._fmu is not None:
                 try:
+                    release_static_state(self._fmu.dll)
                     self._fmu.freeLibrary()
                 except Exception:  # pragma: no cover - unloading after a refusal
                     pass
@@ -534,6 +536,7 @@ class FmiPort:
                         except Exception:  # free it all the same
                             pass
                     fmu.fmi2FreeInstance(self._component)
+                release_static_state(fmu.dll)  # pythonfmu's wrapper releases it twice at unload
                 fmu.freeLibrary()
             finally:
                 self._component = None

@@ -37,6 +37,7 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
 
+from hil.fmi.wrapper_exit import binaries_of, release_static_state
 from hil.fmi.variables import BASE_UNITS, FAULT_CODES, Variable, block_ticks, variable_table
 
 __all__ = ["MachineSlave", "FmuError", "CONFIG_FILE", "MACHINE_DIR", "ticks_of_step"]
@@ -396,5 +397,7 @@ class MachineSlave(Fmi2Slave):
             if len(idle) < _IDLE_MAX:
                 idle.append(self._port.core)
         self._port = None
+        for lib in binaries_of(self.resources or "."):  # a Python host would crash at exit otherwise
+            release_static_state(lib)
 
 

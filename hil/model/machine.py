@@ -481,7 +481,8 @@ def _sensors(doc: Mapping[str, Any], where: str) -> tuple[Sensor, ...]:
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "": ("name", "description", "mjcf", "builder", "tick_hz", "control_hz", "stroke", "current_limit",
          "linear_model", "actuators", "sensors", "decoupling", "feedback", "feedforward", "reference",
-         "parameters", "realism", "validation"),
+         "parameters", "realism", "validation", "fmi"),
+    "fmi": ("variables",),
     "actuators": ("name", "mjcf", "force_constant", "description"),
     "sensors": ("name", "mjcf", "component", "unit", "resolution", "description"),
     "decoupling": ("inputs", "axes", "actuators", "sensors", "T_u", "T_y"),
@@ -527,7 +528,7 @@ def _check_keys(doc: Mapping[str, Any], where: str) -> None:
         items = dec.get(key) if isinstance(dec, dict) else None
         for item in items if isinstance(items, list) else []:
             _refuse_unknown(item, f"decoupling.{key}", where)
-    for section in ("feedback", "feedforward", "realism"):
+    for section in ("feedback", "feedforward", "realism", "fmi"):  # [fmi]: a foreign FMU's variable names
         _refuse_unknown(doc.get(section), section, where)
     axes = dec.get("axes") if isinstance(dec, dict) else None
     names = tuple(str(a["name"]) for a in axes if isinstance(a, dict) and "name" in a) if isinstance(axes, list) else ()
