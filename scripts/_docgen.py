@@ -97,3 +97,23 @@ def markdown_table(header: list[str], rows: list[list[object]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def add_docs_options(parser) -> None:
+    """The two options every generating script takes: ``--write-docs`` and ``--docs-dir DIR``."""
+    parser.add_argument("--write-docs", action="store_true", help="write the fragment into docs/generated")
+    parser.add_argument("--docs-dir", default=None, help="write the fragment into this folder instead (tests)")
+
+
+def docs_target(parser, args) -> tuple[bool, str | None]:
+    """``(write, docs_dir)`` of the options of :func:`add_docs_options`; a ``--docs-dir`` that is a file
+    is one clear line (``parser.error``), before anything runs."""
+    d = getattr(args, "docs_dir", None)
+    if d is not None and Path(d).exists() and not Path(d).is_dir():
+        parser.error(f"--docs-dir must be a folder; got --docs-dir {d}")
+    return bool(getattr(args, "write_docs", False) or d is not None), d
+
+
+def load_text() -> str:
+    """The 1-min load average, for a fragment's body (``load 12.3``)."""
+    return f"{os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "unknown"

@@ -26,7 +26,10 @@ plant core alone (``PlantCore.advance`` and ``measured_now``), the FMU's Python 
 (``do_step`` + ``get_real`` of what the port reads, no FMI), and the port through FMI (pythonfmu's
 wrapper, ctypes and the port on top of the slave).
 
-Usage: ``python scripts/bench_fmi.py [--repeats 5] [--json]``
+Usage: ``python scripts/bench_fmi.py [--repeats 5] [--json] [--small] [--write-docs | --docs-dir DIR]``
+
+``--write-docs`` writes the ratios and the breakdown into ``docs/generated/bench-fmi.md``
+(``--docs-dir DIR``: into DIR); ``--small`` is ``--repeats 1`` (the tests).
 """
 
 from __future__ import annotations
@@ -42,6 +45,10 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's hil
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docgen import add_docs_options, docs_target, markdown_table, write_fragment  # noqa: E402
 
 
 def _setup():
@@ -229,15 +236,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="interleaved runs of each way (>= 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--small", action="store_true", help="--repeats 1 (a quick check)")
+    add_docs_options(ap)
     args = ap.parse_args(argv)
+    if args.small:
+        args.repeats = 1
     if args.repeats < 1:
         ap.error(f"--repeats must be >= 1; got {args.repeats}")
+    write, docs_dir = docs_target(ap, args)
     from hil.fmi.build import build_fmu
 
     load0 = os.getloadavg()[0]
     fmu_path = build_fmu(Path(tempfile.mkdtemp(prefix="bench_fmi_")) / "beam.fmu")
     out = {"load_1min_before": load0, "trials": bench_trials(fmu_path, args.repeats),
            "breakdown": bench_breakdown(fmu_path, args.repeats), "load_1min_after": os.getloadavg()[0]}
+    if write:
+        _fragment(out, args.repeats, docs_dir)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -255,6 +269,32 @@ def main(argv: list[str] | None = None) -> int:
               f"{sl:.1f} us (+{sl - c:.1f}: its outputs); through FMI {pf:.1f} us (+{pf - sl:.1f}: pythonfmu's "
               "wrapper, ctypes, the port)")
     return 0
+
+
+_WAYS = {"plant_fmi": "`--plant fmi://` (one `fmi2DoStep` of 8 ticks per period)",
+         "plant_fmi_tick": "`--plant fmi://`, one tick per `fmi2DoStep` (a foreign FMU's path)",
+         "fmpy_tick": "FMPy's API, `doStep` per tick, the controller at 128 Hz",
+         "fmpy_period": "FMPy's API, one `doStep` of 8 ticks per controller sample",
+         "simulate_fmu": "FMPy's `simulate_fmu`, open loop, an output every tick"}
+
+
+def _fragment(out: dict, repeats: int, docs_dir: str | None) -> None:
+    """The fragment ``bench-fmi``: trials per second against in-process, and CPU per tick."""
+    t, b = out["trials"], out["breakdown"]
+    rows = [["in process (`hil.loop.EmulatorRunner`)", f"{1e3 * t['median_s']['inprocess']:.0f}", "1"]]
+    rows += [[_WAYS.get(k, k), f"{1e3 * t['median_s'][k]:.0f}", f"{t['ratio_to_inprocess'][k]:.2f}"]
+             for k in t["median_s"] if k != "inprocess"]
+    br = [[f"{m}", f"{b[f'core_step{m}']:.1f}", f"{b[f'slave_python_step{m}']:.1f}", f"{b[f'port_fmi_step{m}']:.1f}"]
+          for m in (1, 8)]
+    body = (f"The beam's FMU against the in-process plant: the default 2 s trial, CPU time (one process and thread), "
+            f"medians of {repeats} interleaved runs; 1-min load {out['load_1min_before']:.1f} before, "
+            f"{out['load_1min_after']:.1f} after:\n\n"
+            + markdown_table(["way", "CPU ms per trial", "trials / s, x in process"], rows)
+            + f"\n\n`--plant fmi://` trials equal the in-process ones bit for bit: {t['plant_fmi_equals_inprocess']}. "
+            "CPU per tick (us), medians of 2048-tick runs:\n\n"
+            + markdown_table(["ticks per step", "plant core", "FMU slave in Python (no FMI)", "through FMI (the port)"],
+                             br))
+    write_fragment("bench-fmi", body, docs_dir=docs_dir)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,10 @@ Usage::
 
     .venv/bin/python scripts/bench_ilc.py [--sizes 1000 10000 100000 1000000]
         [--repeats 5] [--updates 5] [--basis random|structured] [--learner basis|lifted]
-        [--method auto|block|modal|loop] [--json out.json]
+        [--method auto|block|modal|loop] [--json out.json] [--small] [--write-docs | --docs-dir DIR]
+
+``--write-docs`` writes the table into ``docs/generated/bench-ilc-<learner>[-<basis>].md``
+(``--docs-dir DIR``: into DIR); ``--small`` is ``--sizes 1000 --repeats 1 --updates 1`` (the tests).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's sdff
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import argparse
 import json
@@ -48,6 +52,8 @@ import tracemalloc
 import warnings
 
 import numpy as np
+
+from _docgen import add_docs_options, docs_target, markdown_table, write_fragment  # noqa: E402
 
 
 def _setup():
@@ -100,7 +106,12 @@ def main(argv=None) -> int:
     ap.add_argument("--basis", default="random", choices=["random", "structured"])
     ap.add_argument("--learner", default="basis", choices=["basis", "lifted"])
     ap.add_argument("--json", dest="json_path", default=None, help="also write the JSON here")
+    ap.add_argument("--small", action="store_true", help="--sizes 1000 --repeats 1 --updates 1 (a quick check)")
+    add_docs_options(ap)
     args = ap.parse_args(argv)
+    if args.small:
+        args.sizes, args.repeats, args.updates = [1000], 1, 1
+    write, docs_dir = docs_target(ap, args)
     if args.repeats < 1 or args.updates < 1 or any(n < 1 for n in args.sizes) or args.n_theta < 1:
         ap.error("--sizes, --repeats, --updates and --n-theta must be >= 1")
 
@@ -181,10 +192,27 @@ def main(argv=None) -> int:
     }
     text = json.dumps(doc, indent=2)
     print(text)
+    if write:
+        _fragment(args, rows, load0, load1, int(SG.nstates), docs_dir)
     if args.json_path:
         with open(args.json_path, "w") as fh:
             fh.write(text)
     return 0
+
+
+def _fragment(args, rows: list[dict], load0: float, load1: float, nstates: int, docs_dir: str | None) -> None:
+    """The fragment ``bench-ilc-<learner>[-<basis>]``: construction and update per N."""
+    what = (f"basis learner (`sdff.ilc`), {args.basis} basis, n_theta = {args.n_theta}, method {args.method}"
+            if args.learner == "basis" else "lifted learner (`sdff.lifted_ilc`, W_dff = 1e-6)")
+    table = markdown_table(
+        ["N", "construction [s]", "one update [s] (min-max)", "peak memory: construction / update [MB]"],
+        [[f"{r['N']:,}", f"{r['construct_s']:.3g}", f"{r['update_s']:.3g} ({r['update_min_s']:.3g}-"
+          f"{r['update_max_s']:.3g})", f"{r['peak_construct_MB']:.1f} / {r['peak_update_MB']:.1f}"] for r in rows])
+    body = (f"ILC {what}; learning model S G_d of {nstates} states, n_u = 2. Medians: construction over the repeats, "
+            f"the update over all updates (repeats x {args.updates}); 1-min load {load0:.1f} at the start, "
+            f"{load1:.1f} at the end:\n\n" + table)
+    name = f"bench-ilc-{args.learner}" + (f"-{args.basis}" if args.learner == "basis" else "")
+    write_fragment(name, body, docs_dir=docs_dir)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,10 @@ rigid-body feedforward, 1 um quantisation), interleaved over ``--repeats`` round
 and, separately, the per-sample Python of the loop with MuJoCo's step functions replaced by
 no-ops (the controller sample, the hold's own Python, the stroke scan, ``measured_now``).
 
-Usage: ``python scripts/bench_overhead_breakdown.py [--repeats 9] [--json]``
+Usage: ``python scripts/bench_overhead_breakdown.py [--repeats 9] [--json] [--write-docs | --docs-dir DIR]``
+
+``--write-docs`` writes the fragment ``docs/generated/bench-overhead-breakdown.md`` (``--docs-dir DIR``:
+into DIR); ``--small`` is ``--repeats 1`` (the tests).
 """
 
 from __future__ import annotations
@@ -36,14 +39,23 @@ import types
 import mujoco
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docgen import add_docs_options, docs_target, load_text, markdown_table, write_fragment  # noqa: E402
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--small", action="store_true", help="--repeats 1 (a quick check)")
+    add_docs_options(ap)
     args = ap.parse_args()
+    if args.small:
+        args.repeats = 1
     if args.repeats < 1:
         ap.error(f"--repeats must be an integer >= 1; got {args.repeats}")
+    write, docs_dir = docs_target(ap, args)
+    load0 = load_text()
 
     import hil.plant.core as core_module
     from hil.loop import EmulatorRunner
@@ -56,7 +68,7 @@ def main() -> None:
     core, ctrl = runner.core, runner.controller_block
     N, F, ss = setup.n_samples, runner.fine, core.substeps
     m, d = core.model, core.data
-    step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
+    step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, core._step2  # the core's own second half (RK4)
 
     runner.run_emulator_trial(u_ff)  # warm-up, and the controls to replay
     forces = (core.tape.applied[:N * F:F] * core.actuator.force_constant).tolist()
@@ -114,7 +126,8 @@ def main() -> None:
 
     # the per-sample Python, with the physics replaced by no-ops
     noop = lambda *a: None  # noqa: E731
-    fake = types.SimpleNamespace(mj_step=noop, mj_step1=noop, mj_step2=noop, mj_getState=noop, mj_setState=noop)
+    fake = types.SimpleNamespace(mj_step=noop, mj_step1=noop, mj_step2=noop, mj_getState=noop, mj_setState=noop,
+                                 mj_forwardSkip=noop, mj_checkAcc=noop, mj_RungeKutta=noop)
     r = runner._r
 
     def stub(part: str) -> float:
@@ -160,6 +173,8 @@ def main() -> None:
         "raw_us_per_sample": 1e6 * med["raw"] / N,
         "python_us_per_sample_physics_stubbed": python_us,
     }
+    if write:
+        _fragment(res, load0, docs_dir)
     if args.json:
         print(json.dumps(res, indent=2))
         return
@@ -170,6 +185,27 @@ def main() -> None:
     print("per-sample Python with the physics stubbed out (min over runs):")
     for p, v in python_us.items():
         print(f"  {p:32s} {v:6.2f} us")
+
+
+def _fragment(res: dict, load0: str, docs_dir: str | None) -> None:
+    """The fragment ``bench-overhead-breakdown``: the wall-clock overheads and the per-sample Python."""
+    o, w = res["overhead_over_raw"], res["wall_ms_median"]
+    rows = [["raw `mj_step` for the trial's physics steps", f"{w['raw']:.1f} ms", "-"],
+            ["the trial's controls replayed per tick (`mj_step2` / `mj_step` / `mj_step1`, no other Python)",
+             f"{w['replay']:.1f} ms", f"{o['replay']:+.1%}"],
+            ["the same controls through one `mujoco.rollout` per sample", f"{w['rollout']:.1f} ms",
+             f"{o['rollout']:+.1%}"],
+            ["the in-process trial (`EmulatorRunner.run_emulator_trial`)", f"{w['loop']:.1f} ms", f"{o['loop']:+.1%}"]]
+    share = o["replay"] / o["loop"] if o["loop"] > 0 else float("nan")
+    py = [[p, f"{v:.2f}"] for p, v in res["python_us_per_sample_physics_stubbed"].items()]
+    body = (f"The default beam trial ({res['n_samples']} samples of {res['ticks_per_sample']} ticks, "
+            f"{res['substeps']} physics steps per tick), wall clock, medians of {res['repeats']} interleaved rounds "
+            f"(1-min load {load0} at the start, {load_text()} at the end):\n\n"
+            + markdown_table(["run", "wall (median)", "over raw"], rows)
+            + f"\n\nThe per-tick MuJoCo calls themselves are {share:.0%} of the in-process loop's overhead over raw "
+            "`mj_step`; the rest is the per-sample Python. That Python with MuJoCo's step functions replaced by "
+            "no-ops (min over the runs):\n\n" + markdown_table(["part", "us per sample"], py))
+    write_fragment("bench-overhead-breakdown", body, docs_dir=docs_dir)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,10 @@ medians and the load average printed with them).
 
 Usage: ``python scripts/bench_server.py [--repeats 5] [--rt-seconds 5] [--rt-repeats 1]
 [--spin-us 0] [--rt-trial] [--attack [--attack-rounds 3] [--before REV]] [--skip-lockstep]
-[--skip-realtime] [--json]``
+[--skip-realtime] [--json] [--small] [--write-docs | --docs-dir DIR]``
+
+``--write-docs`` writes what ran (lockstep, realtime) into ``docs/generated/bench-server.md``
+(``--docs-dir DIR``: into DIR); ``--small`` is ``--repeats 1 --skip-realtime`` (the tests).
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this tree's hil, not an installed one
+sys.path.insert(0, str(ROOT / "scripts"))
+from _docgen import add_docs_options, docs_target, markdown_table, write_fragment  # noqa: E402
 
 
 FLOOD = ROOT / "scripts" / "udp_flood.py"  # the attacker process
@@ -190,7 +195,13 @@ def main() -> None:
     ap.add_argument("--skip-lockstep", action="store_true")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--json", action="store_true", help="print only the JSON object")
+    ap.add_argument("--small", action="store_true", help="--repeats 1 --skip-realtime (a quick check)")
+    add_docs_options(ap)
     args = ap.parse_args()
+    if args.small:
+        args.repeats, args.skip_realtime = 1, True
+    write, docs_dir = docs_target(ap, args)
+    load0 = os.getloadavg()[0]
     for name in ("attack_rounds", "attack_packets"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be an integer >= 1; got {getattr(args, name)}")
@@ -347,6 +358,38 @@ def main() -> None:
                       f"{v['attacked_jitter_p99_us_median'] or float('nan'):<10.0f} {v['attack_pps_median'] or 0:8.0f}")
         print(f"(1-min load average {out['load_average_1min']:.2f} on {out['cpus']} CPUs: the machine is shared)\n")
     print(json.dumps(out, indent=2))
+    if write:
+        _fragment(out, load0, docs_dir)
+
+
+def _fragment(out: dict, load0: float, docs_dir: str | None) -> None:
+    """The fragment ``bench-server``: lockstep throughput against in-process, and the realtime run if any."""
+    parts = []
+    if "lockstep" in out:
+        lk = out["lockstep"]
+        rows = [["in process (`BeamEmulator.run`)", f"{lk['in_process_ticks_per_s']:,.0f}",
+                 f"{1 / lk['in_process_wall_s_median']:.2f}", "1"],
+                ["UDP lockstep, one COMMAND per tick", f"{lk['per_tick_ticks_per_s']:,.0f}",
+                 f"{lk['per_tick_trials_per_s']:.2f}", f"{1 / lk['slowdown_per_tick_vs_in_process']:.2f}"],
+                ["UDP lockstep, one HOLD per controller period", f"{lk['per_period_ticks_per_s']:,.0f}",
+                 f"{lk['per_period_trials_per_s']:.2f}", f"{1 / lk['slowdown_per_period_vs_in_process']:.2f}"]]
+        d = lk["max_abs_diff_e_fine_vs_in_process"]
+        parts.append(f"The default beam trial ({out['trial']['n_ticks']} ticks) through a lockstep server on "
+                     f"loopback, medians of {lk['repeats']} trials each:\n\n"
+                     + markdown_table(["run", "ticks / s", "trials / s", "x in process"], rows)
+                     + f"\n\nOne HOLD per period is {lk['speedup_per_period_vs_per_tick']:.2f}x one COMMAND per "
+                     f"tick; max |e(t) served - in process|: {d['per_tick']:.3g} (per tick), {d['per_period']:.3g} "
+                     "(per period).")
+    if "realtime" in out:
+        rt = out["realtime"]
+        parts.append(f"Realtime, {rt['seconds']:g} s at 1024 Hz against a zero-command client (median of "
+                     f"{rt['repeats']}, spin {rt['spin_us']:g} us): tick jitter p50 / p99 / max "
+                     f"{rt['jitter_p50_us']:.1f} / {rt['jitter_p99_us']:.1f} / {rt['jitter_max_us']:.1f} us, missed "
+                     f"deadlines {100 * rt['missed_deadline_fraction']:.3f} %, commands too late "
+                     f"{100 * rt['command_missing_fraction']:.3f} % (a loaded shared machine: read the jitter with "
+                     "the load).")
+    parts.append(f"1-min load {load0:.1f} at the start, {out['load_average_1min']:.1f} at the end.")
+    write_fragment("bench-server", "\n\n".join(parts), docs_dir=docs_dir)
 
 
 if __name__ == "__main__":

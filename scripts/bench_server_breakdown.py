@@ -16,7 +16,11 @@ that ``scripts/bench_server.py`` measures they give the costs behind its HOLD-vs
 speed-up: a HOLD period costs the 8 ticks of physics plus one exchange, a per-tick period 8
 exchanges.
 
-Usage: ``python scripts/bench_server_breakdown.py [--samples 256] [--repeats 7] [--json]``
+Usage: ``python scripts/bench_server_breakdown.py [--samples 256] [--repeats 7] [--json] [--small]
+[--write-docs | --docs-dir DIR]``
+
+``--write-docs`` writes the table into ``docs/generated/bench-server-breakdown.md`` (``--docs-dir
+DIR``: into DIR); ``--small`` is ``--samples 32 --repeats 1`` (the tests).
 """
 
 from __future__ import annotations
@@ -31,13 +35,22 @@ import json
 import statistics
 import time
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docgen import add_docs_options, docs_target, load_text, markdown_table, write_fragment  # noqa: E402
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=256, help="controller periods per trial (8 ticks each)")
     ap.add_argument("--repeats", type=int, default=7, help="interleaved rounds (median)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--small", action="store_true", help="--samples 32 --repeats 1 (a quick check)")
+    add_docs_options(ap)
     args = ap.parse_args()
+    if args.small:
+        args.samples, args.repeats = 32, 1
+    write, docs_dir = docs_target(ap, args)
+    load0 = load_text()
     if not 1 <= args.samples <= 100_000:
         ap.error(f"--samples must be an integer in 1..100000; got {args.samples}")
     if args.repeats < 1:
@@ -103,6 +116,19 @@ def main() -> None:
         "server_python_us_per_hold": us["hold"] - us["advance 8"],
         "server_python_us_per_tick_exchange": (us["tick"] - us["advance 1"]) / F,
     }
+    if write:
+        what = {"hold": "one HOLD of 8 ticks through `PlantServer.handle`",
+                "tick": "8 COMMANDs (one per tick) through `PlantServer.handle`",
+                "advance 8": "the plant core alone, `advance` of 8 ticks",
+                "advance 1": "the plant core alone, 8 x `advance` of 1 tick"}
+        body = (f"A lockstep `PlantServer` fed its own packets in process (no network), {args.samples} controller "
+                f"periods per trial, medians of {args.repeats} interleaved rounds (1-min load {load0} at the start, "
+                f"{load_text()} at the end):\n\n"
+                + markdown_table(["per controller period (8 ticks)", "wall [us]"],
+                                 [[what[k], f"{v:.1f}"] for k, v in us.items()])
+                + f"\n\nThe server's own Python: {res['server_python_us_per_hold']:.1f} us per HOLD, "
+                f"{res['server_python_us_per_tick_exchange']:.1f} us per per-tick exchange.")
+        write_fragment("bench-server-breakdown", body, docs_dir=docs_dir)
     if args.json:
         print(json.dumps(res, indent=2))
         return
