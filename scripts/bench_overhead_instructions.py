@@ -68,9 +68,9 @@ def _child(kind: str, k: int, path: Path) -> None:
             mujoco.mj_step(core.model, core.data, n_steps)
 
 
-def _count(kind: str, k: int, path: Path, tmp: Path) -> int:
+def _count(kind: str, k: int, path: Path, tmp: Path, valgrind: str = "valgrind") -> int:
     out = tmp / f"cg.{kind}.{k}"
-    cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, __file__,
+    cmd = [*valgrind.split(), "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, __file__,
            "--child", kind, str(k), str(path)]
     res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
     m = re.search(r"Collected : (\d+)", res.stderr)
@@ -85,6 +85,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=None, help="cut the trial to its first N controller samples")
     ap.add_argument("--small", action="store_true", help="--samples 16 (a quick check)")
     add_docs_options(ap)
+    ap.add_argument("--valgrind", default="valgrind", help="the valgrind command (the tests pass a stand-in)")
     ap.add_argument("--child", nargs=3, metavar=("KIND", "K", "NPZ"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -101,7 +102,7 @@ def main() -> None:
         npz = tmp / "setup.npz"
         _prepare(npz, args.samples)
         n_samples = int(np.load(npz)["r"].shape[0])
-        n = {(kind, k): _count(kind, k, npz, tmp) for kind in ("loop", "raw") for k in (1, 3)}
+        n = {(kind, k): _count(kind, k, npz, tmp, args.valgrind) for kind in ("loop", "raw") for k in (1, 3)}
     loop = n["loop", 3] - n["loop", 1]
     raw = n["raw", 3] - n["raw", 1]
     res = {"instructions_per_trial_loop": loop / 2, "instructions_per_trial_raw_mj_step": raw / 2,

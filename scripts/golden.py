@@ -44,7 +44,8 @@ PINNED: dict[str, dict[str, Any]] = {
     "default20": {},
     # issue 22 changed the experiment profile's physics on purpose (docs/realism.md)
     "experiment3": {"trials": 3, "profile": "experiment"},
-    # the old experiment profile through the new overrides
+    # the old experiment profile through the new overrides (its floor since issue 31 the one-third-octave
+    # spectrum at 50 um/s per band: that pin was rewritten then, the other effects are the old ones)
     "experiment3_before_issue22": {"trials": 3, "profile": "experiment",
                                    "effects": {"adc": False, "noise_white_std": 1e-6, "floor_velocity_rms": 50e-6,
                                                "kf_curvature": 1e4}},

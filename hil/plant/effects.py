@@ -55,7 +55,7 @@ from sdff._validation import check_int, check_nonnegative
 __all__ = ["Effects", "EffectRange", "EffectsError", "PhysicalLimit", "PHYSICAL_LIMITS", "check_physical",
            "is_assumption", "EFFECT_NAMES", "EFFECT_IDS", "PAPER_NAMED", "RANGES", "OVERRIDES", "PROFILES", "NOMINAL",
            "EXPERIMENT", "profile_effects", "machine_effects", "machine_nominal", "range_table", "NoiseStream",
-           "FloorStream", "model_with_masses", "machine_model_with_masses", "floor_direction", "DAC_BITS"]
+           "FloorStream", "third_octave_bands", "model_with_masses", "machine_model_with_masses", "floor_direction", "DAC_BITS"]
 
 #: Names of the effects, in the order of :data:`RANGES`.
 EFFECT_NAMES: tuple[str, ...] = ("delay", "amplifier", "dac", "adc", "sensor_noise", "floor", "force_constant",
@@ -108,9 +108,10 @@ class Effects:
     noise_drift_corner_hz : float
         Corner frequency of the drift, Hz (> 0 when the drift is on).
     floor_velocity_rms : float
-        RMS floor velocity along y in the band, m/s (0 = off).
+        RMS floor velocity in each one-third-octave band of ``floor_band_hz`` (the form of
+        the vibration criteria), m/s (0 = off); :class:`FloorStream`.
     floor_band_hz : tuple of 2 float
-        Pass band of the floor acceleration (4th-order Butterworth band pass), Hz.
+        The floor's frequency range: the one-third-octave bands whose centre lies in it, Hz.
     kf_curvature : float
         c of ``k_f(x) = k_f0 (1 - c x^2)``, 1/m^2 (x: coil displacement in its magnet).
     kf_gain : tuple of float
@@ -262,7 +263,7 @@ PHYSICAL_LIMITS: tuple[PhysicalLimit, ...] = (
     PhysicalLimit("noise_drift_std", 0.0, 1e-5, "m", "sensor drift above 10 um RMS is a broken sensor"),
     PhysicalLimit("noise_drift_corner_hz", 1e-3, 100.0, "Hz", "a drift is slow: its corner below 100 Hz"),
     PhysicalLimit("floor_velocity_rms", 0.0, 8e-4, "m/s",
-                  "ISO 2631-2 / ISO 10137's workshop curve (800 um/s) bounds the floors of buildings"),
+                  "ISO 2631-2 / ISO 10137's workshop curve (800 um/s in a one-third-octave band) bounds the floors of buildings"),
     PhysicalLimit("kf_curvature", 0.0, 1e5, "1/m^2", "a force-stroke loss above 10 % at 1 mm stroke"),
 )
 
@@ -321,11 +322,13 @@ RANGES: tuple[EffectRange, ...] = (
                 "a +-3 sigma band (low, 0.17 um RMS) or as the RMS (high); nominal their geometric mean"),
     EffectRange("sensor_noise", "noise_drift_std", 0.0, 0.1e-6, 0.3e-6, "m RMS, 0.5 Hz corner",
                 "assumption: slow drift of a reflectance sensor (source intensity, temperature)"),
-    EffectRange("floor", "floor_velocity_rms", 3.12e-6, 12.5e-6, 50e-6, "m/s RMS, 2-40 Hz",
+    EffectRange("floor", "floor_velocity_rms", 3.12e-6, 12.5e-6, 50e-6,
+                "m/s RMS in each one-third-octave band, 2-40 Hz",
                 "not named by the paper (off): vibration criteria VC-E / VC-C / VC-A (3.12 / 12.5 / 50 um/s) "
-                "of precision laboratory floors (Ungar and Gordon; IEST-RP-CC012) are one-third-octave band "
-                "limits; used here as the broadband 2-40 Hz RMS (assumption: a floor at the limit in every "
-                "band would be about 3.7x more)"),
+                "of precision laboratory floors (Ungar and Gordon; IEST-RP-CC012), one-third-octave band "
+                "limits: the floor is at the level in every band (a floor at the limit everywhere, the worst "
+                "such a floor allows); assumption: the band range 2-40 Hz (the criteria run 1-80 Hz, and "
+                "the original VC-A relaxes below 8 Hz)"),
     EffectRange("force_constant", "kf_curvature", 0.0, 1.0e4, 4.0e4, "1/m^2",
                 "not named by the paper (off): a voice coil's force-stroke curve, k_f(x) = k_f0 (1 - c x^2), "
                 "-1 % (nominal) to -4 % (high) at the 1 mm stroke (assumption; AVM19-5 stroke 5 mm)"),
@@ -612,41 +615,84 @@ class NoiseStream:
         return s
 
 
-class FloorStream:
-    """Floor acceleration along y, one value per tick (held over the tick), m/s^2.
+def third_octave_bands(band_hz: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The one-third-octave bands (IEC 61260, base 10) whose centre lies in ``band_hz``.
 
-    White Gaussian noise through a 4th-order Butterworth band pass (``floor_band_hz``),
-    scaled so that the floor *velocity* has the RMS ``floor_velocity_rms`` (computed from
-    the filter's response: ``v_rms^2 = int |H(f)|^2 (2 / f_s) / (2 pi f)^2 df``). The
-    filter is run for 8 s before the first tick, so the stream starts stationary.
+    Centres ``f_m = 10^(n/10)`` Hz (1.995, 2.512, 3.162, ... for the nominal 2, 2.5, 3.15, ...),
+    edges ``f_m 10^(+-1/20)``. Returns ``(centres, edges)``, edges of shape (n_bands, 2).
+    """
+    lo, hi = (float(v) for v in band_hz)
+    n = np.arange(math.ceil(10 * math.log10(lo) - 0.05), math.floor(10 * math.log10(hi) + 0.05) + 1)
+    fc = 10.0 ** (n / 10.0)
+    return fc, np.stack([fc * 10 ** -0.05, fc * 10 ** 0.05], axis=1)
+
+
+class FloorStream:
+    """Floor acceleration along the machine's floor direction, one value per tick (held), m/s^2.
+
+    The vibration criteria (VC-E ... VC-A, ISO 10137's curves) limit the RMS floor *velocity in
+    each one-third-octave band*, not a broadband RMS. The stream is therefore a sum of
+    independent bands: for every one-third-octave band whose centre lies in ``floor_band_hz``
+    (:func:`third_octave_bands`), white Gaussian noise through a 3rd-order Butterworth band pass
+    on the band's edges (the class of an IEC 61260 analyser's filter), with gains solved (non-negative
+    least squares over the filters' overlaps) so that the floor velocity's RMS in every band,
+    ``int_band S_a(f) / (2 pi f)^2 df`` with the one-sided PSD ``S_a = sum_b g_b^2 |H_b(f)|^2 2 / f_s``,
+    equals ``floor_velocity_rms``: a floor at the criterion in every band. Its broadband RMS is
+    about sqrt(number of bands) times the band level. The filters run for 8 s before the first
+    tick, so the stream starts stationary.
     """
 
     WARMUP_S = 8.0
 
     def __init__(self, fx: Effects, rng: np.random.Generator, fs: float) -> None:
-        from scipy.signal import butter, sosfilt, sosfilt_zi, sosfreqz
+        from scipy.optimize import nnls
+        from scipy.signal import butter, sosfilt, sosfilt_zi
 
-        self.sos = butter(2, fx.floor_band_hz, btype="bandpass", fs=fs, output="sos")
-        f = np.linspace(0.01, fs / 2, 200_000)
-        _, h = sosfreqz(self.sos, worN=f, fs=fs)
-        v2 = np.trapezoid(np.abs(h) ** 2 * (2.0 / fs) / (2 * np.pi * f) ** 2, f)
-        self.gain = fx.floor_velocity_rms / math.sqrt(v2)
-        self.rng, self.fs = rng, fs
+        self.fs = float(fs)
+        self.centres, self.edges = third_octave_bands(fx.floor_band_hz)
+        if self.edges[-1, 1] >= self.fs / 2:
+            raise ValueError(f"floor_band_hz must lie below the tick rate's Nyquist frequency ({self.fs / 2:g} Hz); "
+                             f"got floor_band_hz={fx.floor_band_hz!r}")
+        self.sos = [butter(3, tuple(e), btype="bandpass", fs=self.fs, output="sos") for e in self.edges]
+        # A[b, j]: velocity power of filter j (unit gain) inside band b
+        A = np.array([[self._band_power([j], e) for j in range(len(self.sos))] for e in self.edges])
+        g2, _ = nnls(A, np.full(len(self.edges), fx.floor_velocity_rms ** 2))
+        self.gains = np.sqrt(g2)
+        self.rng = rng
         self._sosfilt = sosfilt
-        self.zi = sosfilt_zi(self.sos) * 0.0
-        self.draw(int(self.WARMUP_S * fs))
+        self.zi = [sosfilt_zi(s) * 0.0 for s in self.sos]
+        self.draw(int(self.WARMUP_S * self.fs))
 
-    def psd(self, f: np.ndarray) -> np.ndarray:
-        """One-sided PSD of the floor acceleration, ``gain^2 |H(f)|^2 2 / f_s``, (m/s^2)^2/Hz."""
+    def _h2(self, j: int, f: np.ndarray) -> np.ndarray:
         from scipy.signal import sosfreqz
 
-        _, h = sosfreqz(self.sos, worN=np.asarray(f, dtype=float), fs=self.fs)
-        return self.gain**2 * np.abs(h) ** 2 * 2.0 / self.fs
+        _, h = sosfreqz(self.sos[j], worN=f, fs=self.fs)
+        return np.abs(h) ** 2
+
+    def _band_power(self, filters: list[int], edge: np.ndarray, gains: np.ndarray | None = None) -> float:
+        f = np.geomspace(edge[0], edge[1], 2001)
+        g = np.ones(len(self.sos)) if gains is None else gains
+        s = sum(g[j] ** 2 * self._h2(j, f) for j in filters) * 2.0 / self.fs
+        return float(np.trapezoid(s / (2 * np.pi * f) ** 2, f))
+
+    def psd(self, f: np.ndarray) -> np.ndarray:
+        """One-sided PSD of the floor acceleration, ``sum_b g_b^2 |H_b(f)|^2 2 / f_s``, (m/s^2)^2/Hz."""
+        f = np.asarray(f, dtype=float)
+        return sum(g ** 2 * self._h2(j, f) for j, g in enumerate(self.gains)) * 2.0 / self.fs
+
+    def band_velocity_rms(self, edges: np.ndarray | None = None) -> np.ndarray:
+        """The stated spectrum's RMS floor velocity in each band (default: its own bands), m/s."""
+        e = self.edges if edges is None else np.atleast_2d(np.asarray(edges, dtype=float))
+        return np.sqrt([self._band_power(list(range(len(self.sos))), b, self.gains) for b in e])
 
     def draw(self, n: int) -> np.ndarray:
         """The next ``n`` ticks' floor acceleration, m/s^2."""
-        a, self.zi = self._sosfilt(self.sos, self.rng.normal(0.0, 1.0, n), zi=self.zi)
-        return self.gain * a
+        w = self.rng.normal(0.0, 1.0, (len(self.sos), n))
+        out = np.zeros(n)
+        for j, (sos, g) in enumerate(zip(self.sos, self.gains)):
+            y, self.zi[j] = self._sosfilt(sos, w[j], zi=self.zi[j])
+            out += g * y
+        return out
 
 
 # ---------------------------------------------------------------------- model change

@@ -38,10 +38,35 @@ def test_overhead_breakdown_small_writes_its_rows(tmp_path):
     assert "| controller sample |" in text
 
 
+_SHIM = """import re, subprocess, sys
+args = [a for a in sys.argv[1:] if not a.startswith("--tool") and not a.startswith("--callgrind")]
+r = subprocess.run(args)  # the child, natively: it must run to the end
+kind, k = args[args.index("--child") + 1], int(args[args.index("--child") + 2])
+sys.stderr.write(f"==1== Collected : {(1000 if kind == 'loop' else 800) * k + 7}\\n")
+sys.exit(r.returncode)
+"""
+
+
+def test_overhead_instructions_small_writes_its_rows_with_a_stand_in_for_valgrind(tmp_path):
+    """The script's own path (the child trials, the counts' parsing, the fragment) with a stand-in that
+    runs the child natively and reports fixed counts: loop 1000 K + 7, raw 800 K + 7 instructions, so
+    the overhead is (2000 / 1600) - 1 = +25.0 %. The real count (valgrind under load: tens of minutes)
+    is the opt-in test below."""
+    shim = tmp_path / "valgrind_shim.py"
+    shim.write_text(_SHIM)
+    r = _run("scripts/bench_overhead_instructions.py", "--small", "--valgrind", f"{sys.executable} {shim}",
+             "--docs-dir", str(tmp_path / "docs"))
+    assert r.returncode == 0, r.stderr
+    text = _fragment(tmp_path / "docs" / "bench-overhead-instructions.md", "bench_overhead_instructions.py")
+    assert "(16 controller samples)" in text and "| loop overhead in instructions | +25.0 % |" in text
+    assert "| in-process trial (plant core + controller block) | 1000 |" in text
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
-def test_overhead_instructions_small_writes_its_rows(tmp_path):
-    r = _run("scripts/bench_overhead_instructions.py", "--small", "--docs-dir", str(tmp_path), timeout=1800)
+@pytest.mark.skipif(shutil.which("valgrind") is None or not os.environ.get("SDFF_VALGRIND_TESTS"),
+                    reason="needs valgrind and SDFF_VALGRIND_TESTS=1 (about 20 min at a load of 20)")
+def test_overhead_instructions_small_under_valgrind(tmp_path):
+    r = _run("scripts/bench_overhead_instructions.py", "--small", "--docs-dir", str(tmp_path), timeout=3600)
     assert r.returncode == 0, r.stderr
     text = _fragment(tmp_path / "bench-overhead-instructions.md", "bench_overhead_instructions.py")
     assert "(16 controller samples)" in text and "| loop overhead in instructions |" in text

@@ -152,43 +152,66 @@ def test_floor_vibration_moves_the_beam_as_a_base_excitation_in_its_band():
     band = (f >= 12) & (f <= 25)
     H = np.abs(Pya[band] / Paa[band]) * (2 * np.pi * f[band]) ** 2
     assert np.median(H) == pytest.approx(1.0, abs=0.15)
-    S = core._floor.psd(f)  # the stated spectrum: 4th-order Butterworth band pass 2-40 Hz
+    S = core._floor.psd(f)  # the stated spectrum: one-third-octave bands 2-40 Hz
     for lo, hi in ((3.0, 10.0), (10.0, 30.0)):
         b = (f >= lo) & (f <= hi)
         assert np.mean(Paa[b]) / np.mean(S[b]) == pytest.approx(1.0, abs=0.2), (lo, hi)
     assert Paa[(f >= 1) & (f <= 100)].sum() / Paa.sum() > 0.95
     assert np.mean(Paa[(f > 150) & (f < 400)]) < 1e-3 * np.mean(Paa[(f >= 5) & (f <= 20)])
     v2 = np.trapezoid(Paa[f > 0.5] / (2 * np.pi * f[f > 0.5]) ** 2, f[f > 0.5])
-    assert np.sqrt(v2) == pytest.approx(10e-6, rel=0.3)  # the stated RMS floor velocity
+    # 10 um/s in each of the 14 one-third-octave bands from 2 to 40 Hz: about sqrt(14) x 10 um/s broadband
+    assert np.sqrt(v2) == pytest.approx(np.sqrt(14) * 10e-6, rel=0.3)
 
 
-def test_floor_at_the_vc_a_end_of_its_range_is_within_vc_a_in_every_third_octave_band():
-    """The floor range's high end, 50 um/s RMS over the band (the VC-A criterion): no
-    one-third-octave band of the VC curves (4-80 Hz: 50 um/s from 8 Hz, 260 micro-g below)
-    exceeds VC-A. The floor is not named by the paper: off in the experiment profile."""
-    from hil.plant.effects import RANGES, FloorStream
+def test_the_floor_bands_are_the_iec_one_third_octave_bands_of_its_range():
+    from hil.plant.effects import third_octave_bands
 
-    hi = next(r.high for r in RANGES if r.key == "floor_velocity_rms")
-    assert hi == 50e-6 and EXPERIMENT.floor_velocity_rms == 0.0
-    fx = profile_effects("ideal", {"floor_velocity_rms": hi})
-    assert fx.floor_velocity_rms == 50e-6
-    stream = FloorStream(fx, np.random.default_rng(1), FS)
-    f = np.linspace(0.05, FS / 2, 200_000)
-    S_v = stream.psd(f) / (2 * np.pi * f) ** 2  # floor velocity PSD
-    assert np.sqrt(np.trapezoid(S_v, f)) == pytest.approx(50e-6, rel=1e-3)
-    band = (f >= 2) & (f <= 40)
-    S_x = S_v[band] / (2 * np.pi * f[band]) ** 2
-    assert np.sqrt(np.trapezoid(S_x, f[band])) == pytest.approx(1.94e-6, rel=0.02)  # the table's 1.9 um
-    for fc in (4, 5, 6.3, 8, 10, 12.5, 16, 20, 25, 31.5, 40, 50, 63, 80):
-        b = (f >= fc * 2 ** (-1 / 6)) & (f < fc * 2 ** (1 / 6))
-        v_band = np.sqrt(np.trapezoid(S_v[b], f[b]))
-        vc_a = 50e-6 if fc >= 8 else 260e-6 * 9.81 / (2 * np.pi * fc)
-        assert v_band < 0.4 * vc_a, fc
-    # a drawn stream has the stated RMS velocity (from its spectrum, above 0.5 Hz)
-    a = stream.draw(64 * 1024)
-    fw, Paa = welch(a, fs=FS, nperseg=8192)
-    k = fw > 0.5
-    assert np.sqrt(np.trapezoid(Paa[k] / (2 * np.pi * fw[k]) ** 2, fw[k])) == pytest.approx(50e-6, rel=0.15)
+    fc, edges = third_octave_bands((2.0, 40.0))
+    nominal = [2, 2.5, 3.15, 4, 5, 6.3, 8, 10, 12.5, 16, 20, 25, 31.5, 40]
+    np.testing.assert_allclose(fc, nominal, rtol=0.02)  # IEC 61260's nominal centres
+    np.testing.assert_allclose(edges[:, 1] / edges[:, 0], 10 ** 0.1)  # one third of an octave (base 10)
+    np.testing.assert_allclose(edges[1:, 0], edges[:-1, 1])  # contiguous
+    np.testing.assert_allclose(np.sqrt(edges[:, 0] * edges[:, 1]), fc)
+
+
+@pytest.mark.parametrize("fs", [FS, 8000.0])
+@pytest.mark.parametrize("level", [3.12e-6, 12.5e-6, 50e-6])  # VC-E, VC-C, VC-A
+def test_the_stated_floor_spectrum_is_at_the_level_in_every_one_third_octave_band(fs, level):
+    """The vibration criteria are one-third-octave band limits: the floor's stated velocity spectrum
+    has the level's RMS in each band of 2-40 Hz (by its gains, to the integration's accuracy), so
+    its broadband RMS is about sqrt(14) x the level, and falls off outside the range."""
+    from hil.plant.effects import FloorStream, third_octave_bands
+
+    st = FloorStream(Effects(floor_velocity_rms=level), np.random.default_rng(0), fs)
+    _, edges = third_octave_bands((2.0, 40.0))
+    f = np.geomspace(0.05, fs / 2, 400_000)
+    S_v = st.psd(f) / (2 * np.pi * f) ** 2
+    for lo, hi in edges:  # an independent integration of the stated PSD, per band
+        b = (f >= lo) & (f <= hi)
+        assert np.sqrt(np.trapezoid(S_v[b], f[b])) == pytest.approx(level, rel=2e-3), (lo, hi)
+    assert np.sqrt(np.trapezoid(S_v, f)) == pytest.approx(np.sqrt(14) * level, rel=0.05)
+    out = st.band_velocity_rms([[1.0, 1.26], [63.0, 79.4]])  # one band further out on each side
+    assert (out < 0.2 * level).all()
+
+
+def test_a_synthesised_floor_has_the_criterion_in_every_band():
+    """The drawn stream (10 min at 1024 Hz), measured as an analyser would: its velocity's Welch
+    spectrum integrated over each one-third-octave band gives the VC-C level within the
+    statistical spread of the estimate (the lowest band holds ~7 of its bins, averaged over
+    ~75 segments: ~5 % in RMS)."""
+    from hil.plant.effects import RANGES, FloorStream, third_octave_bands
+
+    vc_c = next(r.nominal for r in RANGES if r.key == "floor_velocity_rms")
+    assert vc_c == 12.5e-6 and EXPERIMENT.floor_velocity_rms == 0.0  # not named by the paper: off
+    st = FloorStream(profile_effects("ideal", {"floor": True}), np.random.default_rng(7), FS)
+    a = st.draw(600 * 1024)
+    f, Paa = welch(a, fs=FS, nperseg=16384)
+    k = f > 0
+    f, S_v = f[k], Paa[k] / (2 * np.pi * f[k]) ** 2
+    _, edges = third_octave_bands((2.0, 40.0))
+    band = [np.sqrt(np.trapezoid(S_v[(f >= lo) & (f <= hi)], f[(f >= lo) & (f <= hi)])) for lo, hi in edges]
+    np.testing.assert_allclose(band, vc_c, rtol=0.15)
+    assert np.median(np.abs(np.array(band) / vc_c - 1)) < 0.06
 
 
 def test_switching_the_floor_off_leaves_the_beam_at_rest_at_zero_command():
