@@ -9,7 +9,8 @@
 ``convergence``
     Trials until the measured RMS e(t) stays within max(1.1 x, final + 3 std) of its final
     level (mean of trials 11-20), per profile and variant; with ``--model-gain g`` the
-    learning model G_d is g x the nominal rigid-body model (an identification error).
+    learning model G_d is g x the machine's design model (``machine_design_model``, the nominal
+    rigid body: an identification error), designed without the design cache.
 
 The ``offset alone`` rows keep everything symmetric (``BeamParameters.symmetric``) but the
 suspension's x offset: their full-structure R_z residual against the as-built one is the share of
@@ -19,11 +20,15 @@ Usage::
 
     python scripts/realism_probes.py candidates [--trials 10] [--write-docs | --docs-dir DIR] [--small]
     python scripts/realism_probes.py ranges [--write-docs | --docs-dir DIR]
-    python scripts/realism_probes.py convergence [--model-gain 1 1.5 2 3]
+    python scripts/realism_probes.py convergence [--model-gain 1 1.5 2 3] [--trials 20] [--small]
+        [--write-docs | --docs-dir DIR]
 
 ``--write-docs`` writes the fragments ``realism-candidates`` (the table of docs/realism.md
 section 4) and ``realism-shares`` (the rigid and flexible shares) into ``docs/generated``;
-``--docs-dir DIR`` into DIR; ``--small`` runs two rows of 4 trials (the tests).
+``--docs-dir DIR`` into DIR; ``--small`` runs two rows of 4 trials (the tests). ``convergence
+--write-docs`` writes ``realism-convergence`` (per profile and variant, model gain 1) and
+``realism-convergence-gain`` (the ideal profile's full + multirate per model gain; ``--small``: 4
+trials of the ideal profile's full + multirate only).
 """
 
 from __future__ import annotations
@@ -188,25 +193,75 @@ def ranges_table() -> str:
 
 
 def _converged_at(v: np.ndarray) -> int:
-    fin = v[10:]
+    """The trial (1-based) from which the RMS stays within max(1.1 x, final + 3 std) of the final level,
+    final = the mean of the second half of the campaign (trials 11-20 of 20)."""
+    fin = v[len(v) // 2:]
     thr = max(1.1 * fin.mean(), fin.mean() + 3 * fin.std())
     return next(i for i in range(len(v)) if (v[i:] <= thr).all()) + 1
 
 
-def convergence(gains: list[float]) -> None:
+PROFILES = {"ideal (1 um quantiser)": {}, "ideal, no quantiser": Q0, "experiment (nominal)": {"profile": "experiment"}}
+
+
+def convergence(gains: list[float], trials: int = 20, profiles: list[str] | None = None,
+                variants: tuple = VARIANTS) -> dict:
+    """Trials to converge (module docstring): ``{"profiles": {(profile, st, df): {"y": n, "rz": n}},
+    "gains": {g: {"y": n, "rz": n}}}``; the profiles at model gain 1, the other gains on the ideal
+    profile, full structure + multirate (a gain of 1 is in both without a second run)."""
+    import os
+
+    import hil.linear.control_design as cd
+    import hil.linear.design_cache as dcache
+
     root = Path(tempfile.mkdtemp(prefix="convergence_"))
-    orig = learn.nominal_rigid_body_model
-    profiles = {"ideal": {}, "ideal, no quantiser": Q0, "experiment": {"profile": "experiment"}}
+    orig, cache = cd.machine_design_model, os.environ.get("HIL_CACHE_DIR")
+    out: dict = {"profiles": {}, "gains": {}, "trials": trials}
+
+    def one(g: float, name: str, st: str, df: str) -> dict:
+        if g != 1.0:  # the learning model G_d scaled by g: designed now (the design cache holds g = 1)
+            cd.machine_design_model = lambda m, Ts=None, g=g: orig(m, Ts) * g
+            os.environ["HIL_CACHE_DIR"] = "off"
+            dcache._memory.clear()  # the process's designs of g = 1 (and never keep a scaled one)
+        try:
+            tr = _campaign({**PROFILES[name], "structure": st, "differentiator": df, "trials": trials}, root,
+                           f"{g}_{name}_{st}_{df}".replace(" ", "_").replace(",", "").replace("(", "").replace(")", ""))
+        finally:
+            if g != 1.0:
+                dcache._memory.clear()
+            cd.machine_design_model = orig
+            if cache is None:
+                os.environ.pop("HIL_CACHE_DIR", None)
+            else:
+                os.environ["HIL_CACHE_DIR"] = cache
+        n = {a: _converged_at(np.array([t["rms_et"][a] for t in tr])) for a in ("y", "rz")}
+        print(f"model gain {g:4.2g}  {name:24s} {st:8s} {df:9s} converged at trial y {n['y']:2d}, R_z {n['rz']:2d}",
+              flush=True)
+        return n
+
+    for name in profiles or list(PROFILES):
+        for st, df in variants:
+            out["profiles"][name, st, df] = one(1.0, name, st, df)
     for g in gains:
-        learn.nominal_rigid_body_model = lambda p, Ts, g=g: orig(p, Ts) * g
-        for name, ov in profiles.items():
-            for st, df in VARIANTS:
-                tr = _campaign({**ov, "structure": st, "differentiator": df, "trials": 20}, root,
-                               f"{g}_{name}_{st}_{df}".replace(" ", "_").replace(",", ""))
-                n = {a: _converged_at(np.array([t["rms_et"][a] for t in tr])) for a in ("y", "rz")}
-                print(f"model gain {g:4.2g}  {name:20s} {st:8s} {df:9s} converged at trial y {n['y']:2d}, "
-                      f"R_z {n['rz']:2d}", flush=True)
-    learn.nominal_rigid_body_model = orig
+        key = ("ideal (1 um quantiser)", "full", "multirate")
+        out["gains"][g] = out["profiles"][key] if g == 1.0 and key in out["profiles"] else one(g, key[0], "full",
+                                                                                                "multirate")
+    return out
+
+
+def convergence_tables(res: dict) -> tuple[str, str]:
+    """The two fragments of docs/realism.md section 5: per profile and variant; per model gain."""
+    T = res["trials"]
+    names = list(dict.fromkeys(k[0] for k in res["profiles"]))
+    cols = list(dict.fromkeys((st, df) for _, st, df in res["profiles"]))
+    head = ["profile"] + [f"{st} + {df}: y / R_z" for st, df in cols]
+    rows = [[n] + [("{y} / {rz}".format(**res["profiles"][n, st, df]) if (n, st, df) in res["profiles"] else "-")
+                   for st, df in cols] for n in names]
+    a = (f"Trial at which the measured RMS e(t) stays within max(1.1 x, final + 3 std) of its final level "
+         f"(final: mean of trials {T // 2 + 1}-{T}), {T}-trial campaigns, model gain 1:\n\n" + markdown_table(head, rows))
+    g = markdown_table(["model gain g (G_d = g x the nominal rigid body)", "y", "R_z"],
+                       [[f"{k:g}", v["y"], v["rz"]] for k, v in res["gains"].items()])
+    b = (f"The same with the learning model scaled by g (ideal profile, full + multirate, {T} trials):\n\n" + g)
+    return a, b
 
 
 SMALL_ROWS = ["as built", "suspension offset 4 mm alone (as built)"]
@@ -225,6 +280,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--docs-dir", default=None, help="write the fragment into this folder")
     v = sub.add_parser("convergence", help="trials to converge per profile (section 5)")
     v.add_argument("--model-gain", type=float, nargs="+", default=[1.0])
+    v.add_argument("--trials", type=int, default=20)
+    v.add_argument("--small", action="store_true", help="4 trials, the ideal profile, full + multirate")
+    v.add_argument("--write-docs", action="store_true", help="write docs/generated/realism-convergence*.md")
+    v.add_argument("--docs-dir", default=None, help="write the fragments into this folder")
     args = ap.parse_args(argv)
     if args.cmd == "candidates":
         if args.small:
@@ -245,7 +304,18 @@ def main(argv: list[str] | None = None) -> int:
     else:
         if not all(g > 0 for g in args.model_gain):
             ap.error(f"--model-gain values must be > 0; got {args.model_gain}")
-        convergence(args.model_gain)
+        if args.small:
+            args.trials = 4
+        if args.trials < 4:
+            ap.error(f"--trials must be >= 4; got --trials {args.trials}")
+        if args.docs_dir is not None and Path(args.docs_dir).exists() and not Path(args.docs_dir).is_dir():
+            ap.error(f"--docs-dir must be a folder; got --docs-dir {args.docs_dir}")
+        res = convergence(args.model_gain, args.trials, ["ideal (1 um quantiser)"] if args.small else None,
+                          VARIANTS[:1] if args.small else VARIANTS)
+        if args.write_docs or args.docs_dir:
+            a, b = convergence_tables(res)
+            write_fragment("realism-convergence", a, docs_dir=args.docs_dir)
+            write_fragment("realism-convergence-gain", b, docs_dir=args.docs_dir)
     return 0
 
 
