@@ -20,7 +20,9 @@ Usage::
     python scripts/realism_findings.py [--samples 12] [--out runs/findings] [--workers 2]
         [--write-docs | --docs-dir DIR] [--small]
 
-``--out`` of an earlier run resumes its sweeps (points done are kept; more ``--samples`` add draws).
+``--out`` of an earlier run with the same ``--samples`` resumes its sweeps (points done are kept); another
+``--samples`` is another SPEC and needs a new ``--out`` (the draws are the specs' own, so its first
+draws are the same machines and noise).
 ``--small``: 2 draws of 4-trial campaigns on one worker (the tests).
 """
 
