@@ -742,10 +742,11 @@ class FloorStream:
 
     def draw(self, n: int) -> np.ndarray:
         """The next ``n`` ticks' floor acceleration, m/s^2."""
-        w = self.rng.normal(0.0, 1.0, (len(self.sos), n))
+        # one row of band inputs per tick: draws of n and m ticks equal one draw of n + m (a tape roll-over)
+        w = self.rng.normal(0.0, 1.0, (n, len(self.sos)))
         out = np.zeros(n)
         for j, (sos, g) in enumerate(zip(self.sos, self.gains)):
-            y, self.zi[j] = self._sosfilt(sos, w[j], zi=self.zi[j])
+            y, self.zi[j] = self._sosfilt(sos, w[:, j], zi=self.zi[j])
             out += g * y
         return out
 

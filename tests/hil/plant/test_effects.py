@@ -378,3 +378,12 @@ def test_scenario_effect_values_are_validated_before_running():
         validate_scenario({"effects": {"kf_gain": [1.0, 1.0]}})
     with pytest.raises(ScenarioError, match="effects.delay must be true or false"):
         validate_scenario({"effects": {"delay": 2}})
+
+
+def test_the_floor_stream_drawn_in_pieces_equals_one_draw():
+    """A trial's tape draws the floor per block (and again at a roll-over): the pieces are one stream."""
+    from hil.plant.effects import FloorStream
+
+    fx = Effects(floor_velocity_rms=12.5e-6)
+    a, b = (FloorStream(fx, np.random.default_rng(3), FS) for _ in range(2))
+    np.testing.assert_array_equal(np.concatenate([a.draw(700), a.draw(1), a.draw(3000)]), b.draw(3701))
