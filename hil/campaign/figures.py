@@ -27,6 +27,9 @@ __all__ = ["campaign_figures", "compare_figure", "compare_figures", "compare_lab
 #: Points a time series is drawn with at most (min/max envelope per bin beyond it: what a
 #: panel about 500 pixels wide can show, some five points per pixel column).
 MAX_POINTS = 2400
+#: zlib level of the PNGs (Pillow's default is 6): the same pixels, a few per cent larger files, in
+#: well under the encoding time.
+PNG_COMPRESS_LEVEL = 3
 #: Titles at a fixed height: matplotlib otherwise places each title clear of the tick labels above
 #: the axes, which needs the axes' tight bounding box (about a third of a figure's drawing time),
 #: and no panel here has tick labels on top.
@@ -57,7 +60,7 @@ def _save(fig, path: Path) -> Path:
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    fig.savefig(buf, format="png", dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     atomic_write_bytes(path, buf.getvalue())
     return path
 

@@ -323,7 +323,8 @@ def run_campaign(
     progress : callable, optional
         ``progress(j, trials, trial_summary)`` after each computed trial.
     figures : bool
-        Write the figures at the end.
+        Write the figures at the end (drawn in a figure process forked at the start, which loads
+        matplotlib while the trials run, where :func:`hil.campaign.figworker.can_prefork` allows).
     sinks : sequence of CampaignSink
         More sinks (they receive every trial, see :mod:`hil.sinks.base`).
     trials : int, optional
@@ -348,7 +349,15 @@ def run_campaign(
     CampaignError
         The run folder became unwritable during the run (the summary updated if it can be).
     """
-    rf, scenario, early = _locked_folder(scenario, run_dir, resume, plant, plant_secret, reference)
+    from hil.campaign.figworker import FigureWorker
+
+    worker = FigureWorker.start() if figures else None  # matplotlib loads beside the trials
+    try:
+        rf, scenario, early = _locked_folder(scenario, run_dir, resume, plant, plant_secret, reference)
+    except BaseException:
+        if worker is not None:
+            worker.close()
+        raise
     try:
         sc, done = _open_folder(rf, scenario, resume, trials, trust_machine_code)
         setup = early if early is not None else build(sc, plant=plant, plant_secret=plant_secret, reference=reference)
@@ -356,8 +365,10 @@ def run_campaign(
         all_sinks = _sinks(rf, rerun, progress, sinks)
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))
-        return _finish(rf, setup, out, all_sinks, figures)
+        return _finish(rf, setup, out, all_sinks, figures, worker)
     finally:
+        if worker is not None:
+            worker.close()
         rf.unlock()
 
 
@@ -384,7 +395,7 @@ def _locked_folder(scenario: Any, run_dir: str | Path | None, resume: bool, plan
 
 
 def _finish(rf: RunFolder, setup: Setup, out: CampaignOutcome, sinks: Sequence[CampaignSink],
-            figures: bool) -> dict[str, Any]:
+            figures: bool, worker: Any = None) -> dict[str, Any]:
     """The summary: on disk before the sinks close (a served Rerun stream lingers there), then with
     the sinks' warnings, then with the figures."""
     extra = {"stop_reason": out.stop_reason, "stream_warning": None, "timing": out.timing}
@@ -401,7 +412,8 @@ def _finish(rf: RunFolder, setup: Setup, out: CampaignOutcome, sinks: Sequence[C
     if figures:
         from hil.campaign.figures import campaign_figures
 
-        summary["figures"] = [str(p) for p in campaign_figures(rf.path)]
+        paths = worker.figures(rf.path) if worker is not None else campaign_figures(rf.path)
+        summary["figures"] = [str(p) for p in paths]
         rf.write_summary(summary)
     return summary
 

@@ -1,0 +1,146 @@
+"""A figure process started beside a campaign: matplotlib loaded and warmed while the trials run.
+
+A campaign with figures spends a large share of its figure time before it draws anything:
+importing matplotlib and its Agg backend, loading the fonts and building the first glyphs,
+markers and tick locators. None of that depends on the trials, so :class:`FigureWorker`
+forks a child at the start of the campaign that does it on another CPU while the
+physics runs; at the end the campaign hands it the run folder and waits for
+:func:`hil.campaign.figures.campaign_figures` to finish there (the figures are written before
+the campaign returns, as before). The PNGs are the same bytes as those drawn in the campaign's
+own process (the child runs the same code on the same files).
+
+The child reads the run folder only after the campaign has written its summary, ignores
+SIGINT (the campaign's own stop handling decides), and exits when its pipe closes (the
+campaign ended or was killed). If the child cannot be started or fails, the figures are
+drawn in the campaign's process, so a failure (a corrupt run folder) raises there, the
+same exception as without the worker.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from pathlib import Path
+from typing import Any
+
+__all__ = ["FigureWorker", "can_prefork"]
+
+
+def can_prefork() -> bool:
+    """A figure process may be forked here: ``fork`` exists, there is more than one usable CPU, and
+    this process runs no other Python thread (a child of a threaded process may inherit a held lock)."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return hasattr(os, "fork") and cpus > 1 and threading.active_count() == 1
+
+
+def _warm() -> None:
+    """Load what every campaign figure uses: pyplot on Agg, the fonts, a line, open markers, a log
+    axis with its locators, a legend and a PNG encode (into memory; nothing is written)."""
+    import io
+
+    from hil.campaign.figures import PNG_COMPRESS_LEVEL, _lean_log_axis, _plt
+    from sdff.paper.figstyle import QUANTITY_STYLE, RMS_STYLE
+
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(3, 2))
+    for q, style in QUANTITY_STYLE.items():
+        ax[0].plot([0.0, 1.0], [0.0, 1.0], label=q, **style)
+    for q, style in RMS_STYLE.items():
+        ax[1].plot([0, 1], [1e-6, 1e-7], label=q, **style)
+    ax[1].set_yscale("log")
+    _lean_log_axis(ax[1])
+    ax[0].set_title("e_y [µm]", fontsize=9, loc="left")
+    ax[0].text(0.5, 0.5, "x", fontsize=6.5, transform=ax[0].transAxes)
+    fig.legend(*ax[0].get_legend_handles_labels(), loc="upper right", fontsize=8, frameon=False)
+    fig.savefig(io.BytesIO(), format="png", dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    plt.close(fig)
+
+
+def _serve(conn: Any, parent_end: Any) -> None:
+    """The child: warm up, wait for a run folder (or the pipe closing), draw its figures, answer."""
+    import signal
+
+    parent_end.close()  # the campaign's end: only the campaign may hold it, or its end would never close
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        _warm()
+    except Exception:  # noqa: BLE001 - the real drawing below reports any real failure
+        pass
+    try:
+        run_dir = conn.recv()
+    except (EOFError, OSError):
+        return
+    if run_dir is None:
+        return
+    try:  # each figure in its own fork of this warm process, also on busy CPUs: the campaign waits for the
+        # figures, and three children get three shares of busy CPUs where one gets one
+        from hil.campaign.figures import campaign_figures
+
+        conn.send(("ok", [str(p) for p in campaign_figures(run_dir, parallel=can_prefork())]))
+    except BaseException as exc:  # noqa: BLE001 - the campaign draws again in its own process and raises
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+class FigureWorker:
+    """A forked figure process for one campaign (module docstring).
+
+    Use ``w = FigureWorker.start()`` when the campaign starts (``None`` where :func:`can_prefork`
+    says no), ``w.figures(run_dir)`` at its end, and ``w.close()`` in a ``finally``.
+    """
+
+    def __init__(self, process: Any, conn: Any) -> None:
+        self._process, self._conn = process, conn
+        self._asked = False
+
+    @classmethod
+    def start(cls) -> FigureWorker | None:
+        """Fork the figure process, or ``None`` where it cannot be (:func:`can_prefork`) or the fork failed."""
+        if not can_prefork():
+            return None
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        parent, child = ctx.Pipe()
+        try:
+            proc = ctx.Process(target=_serve, args=(child, parent), daemon=True, name="hil-figures")
+            proc.start()
+        except OSError:
+            parent.close()
+            child.close()
+            return None
+        child.close()
+        return cls(proc, parent)
+
+    def figures(self, run_dir: str | Path) -> list[Path]:
+        """The run's figures drawn in the figure process (:func:`hil.campaign.figures.campaign_figures`);
+        drawn in this process instead if the figure process failed or is gone."""
+        answer: tuple[str, Any] | None = None
+        try:
+            self._asked = True
+            self._conn.send(str(run_dir))
+            answer = self._conn.recv()
+        except (EOFError, OSError):
+            answer = None
+        finally:
+            self.close()
+        if answer is not None and answer[0] == "ok":
+            return [Path(p) for p in answer[1]]
+        from hil.campaign.figures import campaign_figures
+
+        return campaign_figures(run_dir)
+
+    def close(self) -> None:
+        """End the figure process and reap it; safe to call twice. A process that was never asked for
+        figures (the campaign failed) is killed at once (it has written nothing); one that answered
+        exits when its pipe closes."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        if self._process is not None:
+            if not self._asked:
+                self._process.kill()
+            self._process.join(timeout=10)
+            if self._process.is_alive():
+                self._process.kill()
+                self._process.join()
+            self._process = None

@@ -1,0 +1,92 @@
+"""The figure process beside a campaign (issue 34): the same PNGs, a fallback when it fails, no process left."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+
+import pytest
+
+from hil.campaign.figures import campaign_figures
+from hil.campaign.figworker import FigureWorker, can_prefork
+from hil.campaign.learn import run_campaign
+
+pytestmark = pytest.mark.skipif(not can_prefork(), reason="the figure process needs fork, 2 CPUs and one thread")
+
+
+def _digests(run):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (run / "figures").glob("*.png")}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("fw") / "run"
+    run_campaign({"trials": 2}, run, figures=False)
+    return run
+
+
+def test_the_figure_process_draws_the_same_bytes_as_this_process(finished_run):
+    serial = [p.name for p in campaign_figures(finished_run, parallel=False)]
+    here = _digests(finished_run)
+    w = FigureWorker.start()
+    assert w is not None
+    pid = w._process.pid
+    paths = w.figures(finished_run)
+    assert [p.name for p in paths] == serial == ["errors.png", "rms.png", "parameters.png"]
+    assert _digests(finished_run) == here
+    with pytest.raises(ProcessLookupError):  # reaped: nothing left running
+        os.kill(pid, 0)
+
+
+def test_a_figure_process_that_died_leaves_the_figures_to_this_process(finished_run):
+    for p in (finished_run / "figures").glob("*.png"):
+        p.unlink()
+    w = FigureWorker.start()
+    os.kill(w._process.pid, signal.SIGKILL)
+    w._process.join()
+    assert [p.name for p in w.figures(finished_run)] == ["errors.png", "rms.png", "parameters.png"]
+    assert all((finished_run / "figures" / n).stat().st_size > 0 for n in ("errors.png", "rms.png", "parameters.png"))
+
+
+def test_a_failure_in_the_figure_process_raises_here_as_without_it(tmp_path):
+    from hil.campaign.runfolder import RunFolderCorrupt
+
+    run_campaign({"trials": 1}, tmp_path / "run", figures=False)
+    (tmp_path / "run" / "summary.json").write_text("{not json")
+    w = FigureWorker.start()
+    with pytest.raises(RunFolderCorrupt):
+        w.figures(tmp_path / "run")
+    assert w._process is None
+
+
+def test_a_campaign_that_is_refused_ends_its_figure_process(tmp_path, monkeypatch):
+    import hil.campaign.figworker as fw
+
+    started = []
+    orig = fw.FigureWorker.start.__func__
+
+    def spy(cls):
+        w = orig(cls)
+        started.append(w)
+        return w
+
+    monkeypatch.setattr(fw.FigureWorker, "start", classmethod(spy))
+    with pytest.raises(Exception):
+        run_campaign({"trials": 0}, tmp_path / "run", figures=True)
+    assert started and started[0]._process is None and started[0]._conn is None
+
+
+def test_a_campaign_with_figures_draws_them_in_the_figure_process(tmp_path, monkeypatch):
+    import hil.campaign.figworker as fw
+
+    asked = []
+    orig = fw.FigureWorker.figures
+
+    def spy(self, run_dir):
+        asked.append(self._process.pid)
+        return orig(self, run_dir)
+
+    monkeypatch.setattr(fw.FigureWorker, "figures", spy)
+    s = run_campaign({"trials": 2}, tmp_path / "run", figures=True)
+    assert asked and [os.path.basename(p) for p in s["figures"]] == ["errors.png", "rms.png", "parameters.png"]
