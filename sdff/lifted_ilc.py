@@ -61,7 +61,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from sdff._validation import check_int, check_positive, check_signal
 from sdff.ilc import _discrete_ss, _weight, lifted_weight
@@ -242,6 +241,8 @@ class LiftedILC:
         R = D.T @ We @ D + self.W_ff + self.W_dff
         self._Qx, self._S, self._R = Qx, S, R
         stat = None
+        from scipy.linalg import solve_discrete_are  # here: listing the learners needs no scipy
+
         try:
             with np.errstate(all="ignore"):
                 P_inf = solve_discrete_are(A, B, Qx, R, s=S)

@@ -26,7 +26,7 @@ campaign, never per trial.
 A campaign writes each trial as one *group* (:meth:`RunFolder.write_trial_group`): the
 trial file (temporary, then renamed: never half there) and its ``trials.jsonl`` line are
 written, then synced once -- one ``fsync`` of the trial file, of ``trials/`` and of
-``trials.jsonl`` -- by a background thread while the next trial runs. The next group
+``trials.jsonl`` -- by a background thread (one per locked folder) while the next trial runs. The next group
 waits for that sync before it writes, and :meth:`RunFolder.sync_pending` (called by
 :meth:`RunFolder.write_summary` and :meth:`RunFolder.unlock`) waits for the last one. So a
 process killed at any moment (``kill -9``) loses at most the trial in progress: what was
@@ -57,6 +57,7 @@ import hashlib
 import io
 import json
 import os
+import queue
 import re
 import secrets
 import socket
@@ -505,7 +506,8 @@ class RunFolder:
         self.path = Path(path)
         self.layout = layout  # hil.campaign.records.TrialLayout: the shapes of the trial arrays (trial_layout())
         self._lock_fd: int | None = None
-        self._sync: threading.Thread | None = None  # the last group's sync (write_trial_group)
+        self._sync: threading.Thread | None = None  # the thread that syncs the groups (write_trial_group)
+        self._sync_queue: queue.Queue | None = None  # its groups to sync, in order; None: ends it
         self._sync_error: BaseException | None = None
 
     def __repr__(self) -> str:
@@ -634,6 +636,8 @@ class RunFolder:
             self.sync_pending()
         except OSError:
             pass  # reported by the sync_pending of the campaign's last summary already
+        finally:
+            self._stop_sync()
         fd, self._lock_fd = self._lock_fd, None
         if fd is None:
             return
@@ -958,18 +962,53 @@ class RunFolder:
             _close_all(fds)
             raise
         if background:
-            t = threading.Thread(target=self._sync_group, args=(fds,), name=f"runfolder-sync-{j}", daemon=True)
             try:
-                t.start()
-            finally:  # an interrupt inside start(): the group is synced here if its thread never ran
-                if t.ident is None:
+                self._start_sync()
+            finally:
+                if self._sync_queue is not None:
+                    self._sync_queue.put(fds)
+                else:  # an interrupt inside the thread's start: synced here, nothing left to wait for
                     self._sync_group(fds)
-                else:
-                    self._sync = t  # only a started thread is ever waited for
         else:
             self._sync_group(fds)
             self.sync_pending()
         return path
+
+    def _start_sync(self) -> None:
+        """Start the sync thread unless it runs (started at the first group, it lives until :meth:`unlock`):
+        a group is handed over with a queue put, which waits for nothing, where starting a thread per
+        group waits for the new thread to be scheduled (a long wait on busy CPUs). An interrupt inside
+        the start leaves no thread (and ``_sync_queue`` None)."""
+        if self._sync is not None:
+            return
+        q: queue.Queue = queue.Queue()
+        t = threading.Thread(target=self._sync_loop, args=(q,), name="runfolder-sync", daemon=True)
+        try:
+            t.start()
+        finally:  # an interrupt inside start(): only a started thread is ever waited for
+            if t.ident is not None:
+                self._sync, self._sync_queue = t, q
+
+    def _sync_loop(self, q: queue.Queue) -> None:
+        """The sync thread: sync each group put on ``q`` in order (``None`` ends it)."""
+        while True:
+            fds = q.get()
+            try:
+                if fds is None:
+                    return
+                self._sync_group(fds)  # an OSError is kept for sync_pending
+            except Exception as exc:  # noqa: BLE001 - anything else too: the thread must outlive it
+                self._sync_error = OSError(errno.EIO, f"{type(exc).__name__}: {exc}")
+            finally:
+                q.task_done()
+
+    def _stop_sync(self) -> None:
+        """End the sync thread (after its last group) and wait for it."""
+        t, q = self._sync, self._sync_queue
+        self._sync = self._sync_queue = None
+        if t is not None and q is not None:
+            q.put(None)
+            t.join()
 
     def _sync_group(self, fds: list[int]) -> None:
         try:
@@ -982,9 +1021,8 @@ class RunFolder:
 
     def sync_pending(self) -> None:
         """Wait for the last group's sync (:meth:`write_trial_group`); raise its :class:`OSError`, if any."""
-        t, self._sync = self._sync, None
-        if t is not None:
-            t.join()
+        if self._sync_queue is not None:
+            self._sync_queue.join()
         err, self._sync_error = self._sync_error, None
         if err is not None:
             raise OSError(err.errno, f"syncing the last trial of run folder {str(self.path)!r} to disk failed: "
