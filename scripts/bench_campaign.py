@@ -59,7 +59,7 @@ def timed(f):
             spent[0] += time.perf_counter() - t0
     return g
 for name in ("create", "write_trial", "write_trial_group", "append_record", "write_summary", "reset_records",
-             "write_manifest", "write_scenario"):
+             "write_manifest", "write_scenario", "unlock"):
     if hasattr(runfolder.RunFolder, name):
         setattr(runfolder.RunFolder, name, timed(getattr(runfolder.RunFolder, name)))
 from hil.campaign.learn import run_campaign
@@ -101,6 +101,12 @@ def _in_process(tree: Path, out: Path, trials: int, cache: str | None) -> dict:
 
 #: Issue 34's target for a campaign with figures: wall time within this factor of its physics.
 FIGURES_TARGET = 2.5
+#: Issue 34's target for the run-folder writes: at most this share of an in-process campaign's wall time.
+WRITES_TARGET = 0.03
+
+
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "not met"
 
 
 def _figures_time(run: Path, repeats: int) -> dict:
@@ -142,6 +148,11 @@ def startup(args: argparse.Namespace) -> None:
            "in_process_writes": {k: {"wall_s": med(r["wall_s"] for r in v), "writes_s": med(r["writes_s"] for r in v),
                                      "writes_fraction": med(r["writes_fraction"] for r in v),
                                      "load1": [r["load1"] for r in v]} for k, v in inproc.items()}}
+    if "cached_figures" in res["shell"] and "cached_no_figures" in res["shell"]:
+        # the figure process runs beside the trials: over the physics of the campaigns without figures too
+        # (a figure process that slowed the trials would flatter the first ratio, never this one)
+        res["figures_over_no_figures_physics"] = med(
+            a["wall_s"] / b["physics_s"] for a, b in zip(shell["cached_figures"], shell["cached_no_figures"]))
     _write_docs(args, "bench-startup", docs_startup(res))
     if args.json:
         print(json.dumps(res, indent=2))
@@ -154,12 +165,17 @@ def startup(args: argparse.Namespace) -> None:
             target = f" (target {FIGURES_TARGET:g}x: {met})"
         print(f"  {k:22s} wall {v['wall_s']:.2f} s, physics {v['physics_s']:.2f} s, wall/physics "
               f"{v['wall_over_physics']:.2f}x{target}; 1-min load {v['load1']}")
+    if "figures_over_no_figures_physics" in res:
+        r = res["figures_over_no_figures_physics"]
+        print(f"  with figures over the physics of the same round's campaign without figures: {r:.2f}x "
+              f"(target {FIGURES_TARGET:g}x: {_verdict(r <= FIGURES_TARGET)})")
     f = res["figures"]
     print(f"  figures alone (campaign_figures on a finished run, in process): {f['render_s_median']:.2f} s median, "
           f"matplotlib import {f['import_s']:.2f} s; 1-min load {f['load1']}")
     for k, v in res["in_process_writes"].items():
         print(f"  run-folder writes, in process ({k}): {v['writes_s'] * 1e3:.1f} ms of {v['wall_s']:.2f} s "
-              f"= {v['writes_fraction']:.1%}; 1-min load {v['load1']}")
+              f"= {v['writes_fraction']:.1%} (target {WRITES_TARGET:.0%}: {_verdict(v['writes_fraction'] <= WRITES_TARGET)}); "
+              f"1-min load {v['load1']}")
 
 
 # ---------------------------------------------------------------------- docs (generated fragments)
@@ -191,14 +207,29 @@ def docs_matrix(res: dict) -> str:
 
 def docs_startup(res: dict) -> str:
     """``bench-startup.md``: the shell campaign's wall time over its physics (the ``--startup`` result)."""
-    rows = [[k, f"{v['wall_s']:.2f}", f"{v['physics_s']:.2f}", f"{v['wall_over_physics']:.2f}x",
+    def target(k: str, v: dict) -> str:
+        if k.endswith("_figures") and not k.endswith("no_figures"):
+            return f"<= {FIGURES_TARGET:g}x: {_verdict(v['wall_over_physics'] <= FIGURES_TARGET)}"
+        return ""
+
+    rows = [[k, f"{v['wall_s']:.2f}", f"{v['physics_s']:.2f}", f"{v['wall_over_physics']:.2f}x", target(k, v),
              ", ".join(f"{x:.1f}" for x in v["load1"])] for k, v in res["shell"].items()]
     text = (f"`hil campaign` from the shell, {res['trials']} trials, medians of {res['repeats']} interleaved "
-            "rounds:\n\n" + markdown_table(["variant", "wall [s]", "physics [s]", "wall / physics", "1-min load"],
-                                              rows))
+            "rounds:\n\n" + markdown_table(["variant", "wall [s]", "physics [s]", "wall / physics",
+                                              "target (issue 34)", "1-min load"], rows))
+    if "figures_over_no_figures_physics" in res:
+        r = res["figures_over_no_figures_physics"]
+        text += (f"\n\nWith figures over the physics of the same round's campaign without figures (the figure "
+                 f"process runs beside the trials; this ratio is not flattered by trials it slows): {r:.2f}x "
+                 f"(target <= {FIGURES_TARGET:g}x: {_verdict(r <= FIGURES_TARGET)}).")
+    f = res.get("figures")
+    if f:
+        text += (f" The figures alone, drawn again on a finished run in one process: {f['render_s_median']:.2f} s "
+                 f"(matplotlib import {f['import_s']:.2f} s; load {f['load1']:.1f}).")
     for k, v in res["in_process_writes"].items():
-        text += (f"\n\nRun-folder writes in process ({k}): {v['writes_s'] * 1e3:.1f} ms of {v['wall_s']:.2f} s "
-                 f"({v['writes_fraction']:.1%}).")
+        text += (f"\n\nRun-folder writes in process ({k}; every RunFolder write method and the wait for the last "
+                 f"sync at unlock): {v['writes_s'] * 1e3:.1f} ms of {v['wall_s']:.2f} s ({v['writes_fraction']:.1%}; "
+                 f"target <= {WRITES_TARGET:.0%}: {_verdict(v['writes_fraction'] <= WRITES_TARGET)}).")
     return text
 
 

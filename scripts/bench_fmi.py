@@ -26,7 +26,12 @@ plant core alone (``PlantCore.advance`` and ``measured_now``), the FMU's Python 
 (``do_step`` + ``get_real`` of what the port reads, no FMI), and the port through FMI (pythonfmu's
 wrapper, ctypes and the port on top of the slave).
 
-Usage: ``python scripts/bench_fmi.py [--repeats 5] [--json]``
+Each FMU ratio is printed next to issue 34's target for the FMU at the controller rate (at least
+:data:`TARGET_FMU` of the in-process trials per second; the ways that step the FMU once per controller
+period: ``plant_fmi`` and ``fmpy_period``). ``--write-docs`` writes ``docs/generated/fmi-speed.md``
+(``--docs-dir DIR``: into DIR).
+
+Usage: ``python scripts/bench_fmi.py [--repeats 5] [--json] [--write-docs | --docs-dir DIR]``
 """
 
 from __future__ import annotations
@@ -225,10 +230,38 @@ def bench_breakdown(fmu_path: Path, repeats: int) -> dict:
     return {f"{name}_step{m}": statistics.median(v) for (name, m), v in out.items()}
 
 
+#: Issue 34's target: the FMU stepped at the controller rate at least this share of in-process trials per second.
+TARGET_FMU = 0.8
+#: The ways that step the FMU once per controller period (the target's ways).
+AT_CONTROLLER_RATE = ("plant_fmi", "fmpy_period")
+
+
+def _target(k: str, ratio: float) -> str:
+    if k not in AT_CONTROLLER_RATE:
+        return ""
+    return f"target >= {TARGET_FMU:g}x: {'met' if ratio >= TARGET_FMU else 'not met'}"
+
+
+def docs_fragment(out: dict) -> str:
+    """``fmi-speed.md``: each way's CPU per trial, its ratio and the target, with the load."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _docgen import markdown_table
+
+    t = out["trials"]
+    rows = [[k, f"{v * 1e3:.1f}", f"{1 / v:.2f}", "" if k == "inprocess" else f"{t['ratio_to_inprocess'][k]:.2f}x",
+             "" if k == "inprocess" else _target(k, t["ratio_to_inprocess"][k])] for k, v in t["median_s"].items()]
+    return (f"The default 2 s trial, medians of {t['repeats']} interleaved runs, CPU time of the one process; "
+            f"1-min load {out['load_1min_before']:.1f} before, {out['load_1min_after']:.1f} after. The "
+            f"`--plant fmi://` trials equal the in-process ones bit for bit: {t['plant_fmi_equals_inprocess']}.\n\n"
+            + markdown_table(["way", "CPU per trial [ms]", "trials/s", "over in process", "issue 34"], rows))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="interleaved runs of each way (>= 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--write-docs", action="store_true", help="write docs/generated/fmi-speed.md")
+    ap.add_argument("--docs-dir", default=None, help="write fmi-speed.md into this folder instead")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error(f"--repeats must be >= 1; got {args.repeats}")
@@ -238,6 +271,11 @@ def main(argv: list[str] | None = None) -> int:
     fmu_path = build_fmu(Path(tempfile.mkdtemp(prefix="bench_fmi_")) / "beam.fmu")
     out = {"load_1min_before": load0, "trials": bench_trials(fmu_path, args.repeats),
            "breakdown": bench_breakdown(fmu_path, args.repeats), "load_1min_after": os.getloadavg()[0]}
+    if args.write_docs or args.docs_dir:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _docgen import write_fragment
+
+        write_fragment("fmi-speed", docs_fragment(out), docs_dir=args.docs_dir)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -246,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
           f"medians of {args.repeats} interleaved 2 s trials, CPU time")
     for k, v in t["median_s"].items():
         ratio = "" if k == "inprocess" else f"   {t['ratio_to_inprocess'][k]:.2f} x in-process"
+        if k in AT_CONTROLLER_RATE:
+            ratio += f" ({_target(k, t['ratio_to_inprocess'][k])})"
         print(f"{k:14s} {v * 1e3:8.1f} ms CPU/trial  {1 / v:6.2f} trials/s{ratio}")
     print(f"--plant fmi:// trials (both paths) equal the in-process ones: {t['plant_fmi_equals_inprocess']}")
     b = out["breakdown"]

@@ -25,7 +25,11 @@
 Server and client are separate processes on loopback (the machine is shared: quote the
 medians and the load average printed with them).
 
-Usage: ``python scripts/bench_server.py [--repeats 5] [--rt-seconds 5] [--rt-repeats 1]
+The lockstep ratio (HOLD per period over in process) is printed next to issue 34's target (at most
+:data:`TARGET_LOCKSTEP`); ``--write-docs`` writes ``docs/generated/served-speed.md`` (``--docs-dir DIR``:
+into DIR) with the lockstep figures and the load.
+
+Usage: ``python scripts/bench_server.py [--write-docs | --docs-dir DIR] [--repeats 5] [--rt-seconds 5] [--rt-repeats 1]
 [--spin-us 0] [--rt-trial] [--attack [--attack-rounds 3] [--before REV]] [--skip-lockstep]
 [--skip-realtime] [--json]``
 """
@@ -173,6 +177,32 @@ def _median(vals: list) -> float | None:
     return float(statistics.median(vals)) if vals else None
 
 
+#: Issue 34's target: a lockstep campaign (one HOLD per controller period) within this factor of in process.
+TARGET_LOCKSTEP = 1.3
+
+
+def _lockstep_verdict(lk: dict) -> str:
+    r = lk["slowdown_per_period_vs_in_process"]
+    return f"target <= {TARGET_LOCKSTEP:g}x: {'met' if r <= TARGET_LOCKSTEP else 'not met'}"
+
+
+def docs_fragment(out: dict) -> str:
+    """``served-speed.md``: the lockstep trial's wall time per way, the ratios and the target, with the load."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _docgen import markdown_table
+
+    lk = out["lockstep"]
+    rows = [["in process (`BeamEmulator.run`)", f"{lk['in_process_wall_s_median']:.3f}", "1.00x", ""],
+            ["UDP lockstep, COMMAND per tick", f"{lk['per_tick_wall_s_median']:.3f}",
+             f"{lk['slowdown_per_tick_vs_in_process']:.2f}x", ""],
+            ["UDP lockstep, HOLD per controller period", f"{lk['per_period_wall_s_median']:.3f}",
+             f"{lk['slowdown_per_period_vs_in_process']:.2f}x", _lockstep_verdict(lk)]]
+    return (f"The default 2 s trial ({out['trial']['n_ticks']} ticks), server and client in two processes on "
+            f"loopback, wall time, medians of {lk['repeats']}; 1-min load {out['load_average_1min']:.1f} on "
+            f"{out['cpus']} CPUs.\n\n" + markdown_table(["way", "wall per trial [s]", "over in process", "issue 34"],
+                                                        rows))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="lockstep / in-process trials (median)")
@@ -190,6 +220,8 @@ def main() -> None:
     ap.add_argument("--skip-lockstep", action="store_true")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--json", action="store_true", help="print only the JSON object")
+    ap.add_argument("--write-docs", action="store_true", help="write docs/generated/served-speed.md (lockstep)")
+    ap.add_argument("--docs-dir", default=None, help="write served-speed.md into this folder instead")
     args = ap.parse_args()
     for name in ("attack_rounds", "attack_packets"):
         if getattr(args, name) < 1:
@@ -202,6 +234,8 @@ def main() -> None:
             ap.error(f"--{name.replace('_', '-')} must be an integer >= 1; got {getattr(args, name)}")
     if not args.rt_seconds > 0:
         ap.error(f"--rt-seconds must be > 0; got {args.rt_seconds}")
+    if (args.write_docs or args.docs_dir) and args.skip_lockstep:
+        ap.error("--write-docs / --docs-dir write the lockstep figures: drop --skip-lockstep")
 
     from hil.net.client import PlantClient, UdpPlantRunner
     from hil.campaign.setup import TrialSetup, nominal_theta
@@ -315,6 +349,11 @@ def main() -> None:
                                      args.before)
     out["load_average_1min"] = os.getloadavg()[0]
     out["cpus"] = os.cpu_count()
+    if (args.write_docs or args.docs_dir) and "lockstep" in out:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _docgen import write_fragment
+
+        write_fragment("served-speed", docs_fragment(out), docs_dir=args.docs_dir)
     if not args.json:
         if "lockstep" in out:
             lk = out["lockstep"]
@@ -325,6 +364,7 @@ def main() -> None:
                   f"{lk['per_tick_trials_per_s']:10.2f}")
             print(f"{'UDP lockstep, HOLD per period (8 ticks)':40s} {lk['per_period_ticks_per_s']:10.0f} "
                   f"{lk['per_period_trials_per_s']:10.2f}")
+            print(f"  per period vs in process: {lk['slowdown_per_period_vs_in_process']:.2f}x ({_lockstep_verdict(lk)})")
             print(f"  per period vs per tick: {lk['speedup_per_period_vs_per_tick']:.2f}x; "
                   f"max |e(t) udp - in-process| = {lk['max_abs_diff_e_fine_vs_in_process']}")
         if "realtime" in out:
