@@ -34,6 +34,8 @@ PNG_COMPRESS_LEVEL = 3
 #: the axes, which needs the axes' tight bounding box (about a third of a figure's drawing time),
 #: and no panel here has tick labels on top.
 _TITLE_Y = 1.0
+#: Panels per row of the parameter figure.
+_THETA_COLS = 4
 #: Width of the zoom on the last trial [s] (about 26 controller samples at 128 Hz).
 ZOOM_WIDTH = 0.2
 #: Scenario fields that tell compared runs apart (dotted paths into the scenario), in label order.
@@ -49,6 +51,42 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+#: Figures built ahead of the data (:func:`prepare_figures`), by their ``subplots`` arguments.
+_PREPARED: dict[tuple, list] = {}
+
+
+def _key(rows: int, cols: int, kw: dict[str, Any]) -> tuple:
+    return rows, cols, tuple(sorted(kw.items()))
+
+
+def _subplots(plt, rows: int, cols: int, **kw: Any):
+    """``plt.subplots(rows, cols, **kw)``, or a figure :func:`prepare_figures` built with the same arguments."""
+    pool = _PREPARED.get(_key(rows, cols, kw))
+    return pool.pop() if pool else plt.subplots(rows, cols, **kw)
+
+
+def _layouts(n_axes: int, parameter_rows: int) -> list[tuple[int, int, dict[str, Any]]]:
+    """The ``subplots`` arguments of :func:`campaign_figures`' three figures (errors, rms, parameters)."""
+    return [(n_axes, 3, {"figsize": (14, 3.0 * n_axes + 0.6), "squeeze": False}),
+            (1, n_axes, {"figsize": (max(7.0, 4.6 * n_axes), 4.4), "squeeze": False}),
+            (parameter_rows, _THETA_COLS, {"figsize": (3 * _THETA_COLS, 2.5 * parameter_rows + 0.9), "squeeze": False})]
+
+
+def prepare_figures(n_axes: int, parameter_rows: int, ticks: int = 9) -> None:
+    """Build :func:`campaign_figures`' figures before the data exist: the axes of ``n_axes`` output axes and
+    a parameter grid of ``parameter_rows`` rows, with ``ticks`` tick artists made on every axis (drawing
+    makes the ticks it needs, a large share of the drawing time; made here, the same are reused). A figure
+    whose arguments turn out different is simply built when drawn; the PNGs are the same bytes either way.
+    """
+    plt = _plt()
+    for rows, cols, kw in _layouts(n_axes, parameter_rows):
+        fig, ax = plt.subplots(rows, cols, **kw)
+        for a in ax.flat:
+            a.xaxis.get_major_ticks(ticks)
+            a.yaxis.get_major_ticks(ticks)
+        _PREPARED.setdefault(_key(rows, cols, kw), []).append((fig, ax))
 
 
 def _save(fig, path: Path) -> Path:
@@ -269,7 +307,7 @@ def _errors_figure(plt, first: tuple[int, dict], last: tuple[int, dict], path: P
     (j0, tr0), (j1, tr1) = first, last
     names, units, floor = run.axes, run.units, run.roundoff_floor()
     n = len(names)
-    fig, ax = plt.subplots(n, 3, figsize=(14, 3.0 * n + 0.6), squeeze=False)
+    fig, ax = _subplots(plt, n, 3, figsize=(14, 3.0 * n + 0.6), squeeze=False)
     ref = tr1["e_fine_true"] if "e_fine_true" in tr1 and np.isfinite(tr1["e_fine_true"]).any() else tr1["e_fine"]
     wins = [zoom_window(np.asarray(tr1["t_fine"]), ref[:, i]) for i in range(n)]
     cols = ((j0, tr0, None), (j1, tr1, None), (aborted[0], aborted[1], None) if aborted else (j1, tr1, "zoom"))
@@ -348,7 +386,7 @@ def _rms_panel(ax, tab: dict[str, np.ndarray], a: str, index: int | None = None,
 def _rms_figure(plt, tabs: Sequence[tuple[str, dict]], path: Path, title: str) -> Path:
     """RMS per trial, one panel per axis; one run (quantity colours) or several (run colours)."""
     axes = tabs[0][1]["axes"]
-    fig, ax = plt.subplots(1, len(axes), figsize=(max(7.0, 4.6 * len(axes)), 4.4), squeeze=False)
+    fig, ax = _subplots(plt, 1, len(axes), figsize=(max(7.0, 4.6 * len(axes)), 4.4), squeeze=False)
     ax = ax[0]
     for i, a in enumerate(axes):
         for idx, (label, tab) in enumerate(tabs):
@@ -365,9 +403,9 @@ def _rms_figure(plt, tabs: Sequence[tuple[str, dict]], path: Path, title: str) -
 
 
 def _theta_grid(plt, names: Sequence[str], units: dict[str, str]):
-    cols = 4
+    cols = _THETA_COLS
     rows = max(1, -(-len(names) // cols))
-    fig, ax = plt.subplots(rows, cols, figsize=(3 * cols, 2.5 * rows + 0.9), squeeze=False)
+    fig, ax = _subplots(plt, rows, cols, figsize=(3 * cols, 2.5 * rows + 0.9), squeeze=False)
     for idx in range(len(names), rows * cols):
         ax[idx // cols][idx % cols].axis("off")
     panels = []

@@ -66,12 +66,21 @@ def _serve(conn: Any, parent_end: Any) -> None:
         _warm()
     except Exception:  # noqa: BLE001 - the real drawing below reports any real failure
         pass
-    try:
-        run_dir = conn.recv()
-    except (EOFError, OSError):
-        return
-    if run_dir is None:
-        return
+    while True:
+        try:
+            run_dir = conn.recv()
+        except (EOFError, OSError):
+            return
+        if run_dir is None:
+            return
+        if isinstance(run_dir, str):
+            break
+        try:  # ("prepare", n_axes, parameter_rows): the figures built before their data
+            from hil.campaign.figures import prepare_figures
+
+            prepare_figures(int(run_dir[1]), int(run_dir[2]))
+        except Exception:  # noqa: BLE001 - an unprepared figure is built when drawn
+            pass
     try:  # each figure in its own fork of this warm process, also on busy CPUs: the campaign waits for the
         # figures, and three children get three shares of busy CPUs where one gets one
         from hil.campaign.figures import campaign_figures
@@ -111,6 +120,20 @@ class FigureWorker:
         child.close()
         return cls(proc, parent)
 
+    def prepare(self, n_axes: int, parameter_rows: int) -> None:
+        """Have the figure process build the figures' axes before the data exist
+        (:func:`hil.campaign.figures.prepare_figures`); nothing if it is gone."""
+        if self._conn is None:
+            return
+        try:
+            self._conn.send(("prepare", int(n_axes), int(parameter_rows)))
+        except OSError:
+            pass
+
+    def sink(self) -> PrepareSink:
+        """A campaign sink that calls :meth:`prepare` once, at the first trial (its parameters known)."""
+        return PrepareSink(self)
+
     def figures(self, run_dir: str | Path) -> list[Path]:
         """The run's figures drawn in the figure process (:func:`hil.campaign.figures.campaign_figures`);
         drawn in this process instead if the figure process failed or is gone."""
@@ -144,3 +167,33 @@ class FigureWorker:
                 self._process.kill()
                 self._process.join()
             self._process = None
+
+
+class PrepareSink:
+    """A campaign sink (:class:`hil.sinks.base.CampaignSink`) that asks the figure process, at the first trial
+    it sees, for the figures of the machine's axes and of a parameter grid as large as the parameters
+    non-zero in that trial's ``theta`` or ``theta_next`` (a guess: a grid of another size is built when drawn)."""
+
+    def __init__(self, worker: FigureWorker) -> None:
+        self._worker: FigureWorker | None = worker
+        self._axes = 0
+
+    def start(self, info: Any) -> None:
+        self._axes = len(info.axes)
+
+    def trial(self, record: Any) -> None:
+        if self._worker is None or not self._axes:
+            return
+        import numpy as np
+
+        a = record.arrays
+        theta = np.asarray(a.get("theta", ()), dtype=float).ravel()
+        nxt = np.asarray(a.get("theta_next", ()), dtype=float).ravel()
+        k = int(np.count_nonzero((theta != 0) | (nxt != 0))) if theta.shape == nxt.shape else int(np.count_nonzero(theta))
+        from hil.campaign.figures import _THETA_COLS
+
+        self._worker.prepare(self._axes, max(1, -(-k // _THETA_COLS)))
+        self._worker = None
+
+    def close(self, status: str, reason: str | None) -> str | None:
+        return None

@@ -362,7 +362,7 @@ def run_campaign(
         sc, done = _open_folder(rf, scenario, resume, trials, trust_machine_code)
         setup = early if early is not None else build(sc, plant=plant, plant_secret=plant_secret, reference=reference)
         rf.layout = layout_from_setup(setup)  # the trial files are read against the built campaign's shapes
-        all_sinks = _sinks(rf, rerun, progress, sinks)
+        all_sinks = _sinks(rf, rerun, progress, sinks) + ([worker.sink()] if worker is not None else [])
         out = learn(setup, None, all_sinks, folder=rf, done=done, resume=resume,
                     record_points=rerun not in (None, "off"))
         return _finish(rf, setup, out, all_sinks, figures, worker)

@@ -77,16 +77,40 @@ def test_a_campaign_that_is_refused_ends_its_figure_process(tmp_path, monkeypatc
     assert started and started[0]._process is None and started[0]._conn is None
 
 
-def test_a_campaign_with_figures_draws_them_in_the_figure_process(tmp_path, monkeypatch):
+def test_a_campaign_with_figures_draws_them_in_the_figure_process_with_its_figures_prepared(tmp_path, monkeypatch):
     import hil.campaign.figworker as fw
 
-    asked = []
-    orig = fw.FigureWorker.figures
+    asked, prepared = [], []
+    orig, orig_prepare = fw.FigureWorker.figures, fw.FigureWorker.prepare
 
     def spy(self, run_dir):
         asked.append(self._process.pid)
         return orig(self, run_dir)
 
+    def spy_prepare(self, n_axes, rows):
+        prepared.append((n_axes, rows))
+        return orig_prepare(self, n_axes, rows)
+
     monkeypatch.setattr(fw.FigureWorker, "figures", spy)
+    monkeypatch.setattr(fw.FigureWorker, "prepare", spy_prepare)
     s = run_campaign({"trials": 2}, tmp_path / "run", figures=True)
     assert asked and [os.path.basename(p) for p in s["figures"]] == ["errors.png", "rms.png", "parameters.png"]
+    assert prepared == [(2, 2)]  # the beam: y and R_z; eight learned parameters in rows of four
+    drawn = _digests(tmp_path / "run")
+    campaign_figures(tmp_path / "run", parallel=False)  # again here, nothing prepared
+    assert _digests(tmp_path / "run") == drawn
+
+
+def test_prepared_figures_draw_the_same_bytes(finished_run):
+    from hil.campaign import figures
+
+    campaign_figures(finished_run, parallel=False)
+    plain = _digests(finished_run)
+    figures.prepare_figures(2, 2)
+    try:
+        assert sum(len(v) for v in figures._PREPARED.values()) == 3
+        campaign_figures(finished_run, parallel=False)
+        assert not any(figures._PREPARED.values())  # every prepared figure was used
+    finally:
+        figures._PREPARED.clear()
+    assert _digests(finished_run) == plain
