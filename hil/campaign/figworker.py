@@ -99,7 +99,7 @@ class FigureWorker:
 
     def __init__(self, process: Any, conn: Any) -> None:
         self._process, self._conn = process, conn
-        self._asked = False
+        self._answered = False
 
     @classmethod
     def start(cls) -> FigureWorker | None:
@@ -139,9 +139,9 @@ class FigureWorker:
         drawn in this process instead if the figure process failed or is gone."""
         answer: tuple[str, Any] | None = None
         try:
-            self._asked = True
             self._conn.send(str(run_dir))
             answer = self._conn.recv()
+            self._answered = True
         except (EOFError, OSError):
             answer = None
         finally:
@@ -153,14 +153,14 @@ class FigureWorker:
         return campaign_figures(run_dir)
 
     def close(self) -> None:
-        """End the figure process and reap it; safe to call twice. A process that was never asked for
-        figures (the campaign failed) is killed at once (it has written nothing); one that answered
-        exits when its pipe closes."""
+        """End the figure process and reap it; safe to call twice. A process that has not answered (the
+        campaign failed, or was interrupted while it waited for the figures) is killed at once (a figure
+        it was writing is written atomically: there or not); one that answered exits when its pipe closes."""
         if self._conn is not None:
             self._conn.close()
             self._conn = None
         if self._process is not None:
-            if not self._asked:
+            if not self._answered:
                 self._process.kill()
             self._process.join(timeout=10)
             if self._process.is_alive():
