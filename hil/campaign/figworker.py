@@ -111,7 +111,7 @@ class FigureWorker:
         ctx = multiprocessing.get_context("fork")
         parent, child = ctx.Pipe()
         try:
-            proc = ctx.Process(target=_serve, args=(child, parent), daemon=True, name="hil-figures")
+            proc = ctx.Process(target=_serve, args=(child, parent), name="hil-figures")  # not daemonic: it forks
             proc.start()
         except OSError:
             parent.close()

@@ -26,12 +26,19 @@ def finished_run(tmp_path_factory):
     return run
 
 
-def test_the_figure_process_draws_the_same_bytes_as_this_process(finished_run):
+def test_the_figure_process_draws_the_same_bytes_as_this_process(finished_run, monkeypatch):
+    import hil.campaign.figures as figures
+
     serial = [p.name for p in campaign_figures(finished_run, parallel=False)]
     here = _digests(finished_run)
     w = FigureWorker.start()
     assert w is not None
     pid = w._process.pid
+
+    def not_here(*a, **k):
+        raise AssertionError("drawn in the campaign's process: the figure process failed")
+
+    monkeypatch.setattr(figures, "campaign_figures", not_here)  # after the fork: the child keeps the real one
     paths = w.figures(finished_run)
     assert [p.name for p in paths] == serial == ["errors.png", "rms.png", "parameters.png"]
     assert _digests(finished_run) == here
@@ -91,13 +98,25 @@ def test_a_campaign_with_figures_draws_them_in_the_figure_process_with_its_figur
         prepared.append((n_axes, rows))
         return orig_prepare(self, n_axes, rows)
 
+    import hil.campaign.figures as figures
+
+    real = figures.campaign_figures
+    drawers = tmp_path / "drawn_by"
+
+    def recording(*a, **k):  # inherited by the figure process: each drawer's pid, in a file
+        with open(drawers, "a") as f:
+            f.write(f"{os.getpid()}\n")
+        return real(*a, **k)
+
     monkeypatch.setattr(fw.FigureWorker, "figures", spy)
     monkeypatch.setattr(fw.FigureWorker, "prepare", spy_prepare)
+    monkeypatch.setattr(figures, "campaign_figures", recording)
     s = run_campaign({"trials": 2}, tmp_path / "run", figures=True)
     assert asked and [os.path.basename(p) for p in s["figures"]] == ["errors.png", "rms.png", "parameters.png"]
+    assert drawers.read_text().split() == [str(asked[0])]  # drawn in the figure process only
     assert prepared == [(2, 2)]  # the beam: y and R_z; eight learned parameters in rows of four
     drawn = _digests(tmp_path / "run")
-    campaign_figures(tmp_path / "run", parallel=False)  # again here, nothing prepared
+    real(tmp_path / "run", parallel=False)  # again here, nothing prepared
     assert _digests(tmp_path / "run") == drawn
 
 
