@@ -81,11 +81,10 @@ def _serve(conn: Any, parent_end: Any) -> None:
             prepare_figures(int(run_dir[1]), int(run_dir[2]))
         except Exception:  # noqa: BLE001 - an unprepared figure is built when drawn
             pass
-    try:  # each figure in its own fork of this warm process, also on busy CPUs: the campaign waits for the
-        # figures, and three children get three shares of busy CPUs where one gets one
+    try:  # in forks of this warm process where a CPU is idle (hil.campaign.figures._can_fork)
         from hil.campaign.figures import campaign_figures
 
-        conn.send(("ok", [str(p) for p in campaign_figures(run_dir, parallel=can_prefork())]))
+        conn.send(("ok", [str(p) for p in campaign_figures(run_dir)]))
     except BaseException as exc:  # noqa: BLE001 - the campaign draws again in its own process and raises
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
