@@ -34,26 +34,13 @@ def can_prefork() -> bool:
 
 
 def _warm() -> None:
-    """Load what every campaign figure uses: pyplot on Agg, the fonts, a line, open markers, a log
-    axis with its locators, a legend and a PNG encode (into memory; nothing is written)."""
-    import io
+    """Load what every campaign figure uses: pyplot on Agg (with the font list) and the figures module.
+    (Drawing a throwaway figure as well was measured to save the real figures nothing once their axes
+    are prepared, :func:`hil.campaign.figures.prepare_figures`.)"""
+    from hil.campaign.figures import _plt
 
-    from hil.campaign.figures import PNG_COMPRESS_LEVEL, _lean_log_axis, _plt
-    from sdff.paper.figstyle import QUANTITY_STYLE, RMS_STYLE
-
-    plt = _plt()
-    fig, ax = plt.subplots(1, 2, figsize=(3, 2))
-    for q, style in QUANTITY_STYLE.items():
-        ax[0].plot([0.0, 1.0], [0.0, 1.0], label=q, **style)
-    for q, style in RMS_STYLE.items():
-        ax[1].plot([0, 1], [1e-6, 1e-7], label=q, **style)
-    ax[1].set_yscale("log")
-    _lean_log_axis(ax[1])
-    ax[0].set_title("e_y [µm]", fontsize=9, loc="left")
-    ax[0].text(0.5, 0.5, "x", fontsize=6.5, transform=ax[0].transAxes)
-    fig.legend(*ax[0].get_legend_handles_labels(), loc="upper right", fontsize=8, frameon=False)
-    fig.savefig(io.BytesIO(), format="png", dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
-    plt.close(fig)
+    _plt()
+    import matplotlib.ticker  # noqa: F401 - the locators the figures set
 
 
 def _serve(conn: Any, parent_end: Any) -> None:
