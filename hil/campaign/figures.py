@@ -30,6 +30,9 @@ MAX_POINTS = 2400
 #: zlib level of the PNGs (Pillow's default is 6): the same pixels, a few per cent larger files, in
 #: well under the encoding time.
 PNG_COMPRESS_LEVEL = 3
+#: FreeType hinting of the figures' text: unhinted glyphs (anti-aliased as ever) take less time to
+#: render than matplotlib's default autohinting and read as well at these sizes.
+TEXT_HINTING = "no_hinting"
 #: Titles at a fixed height: matplotlib otherwise places each title clear of the tick labels above
 #: the axes, which needs the axes' tight bounding box (about a third of a figure's drawing time),
 #: and no panel here has tick labels on top.
@@ -90,15 +93,19 @@ def prepare_figures(n_axes: int, parameter_rows: int, ticks: int = 9) -> None:
 
 
 def _save(fig, path: Path) -> Path:
-    """Write a figure atomically (PNG rendered in memory, then temp file + rename).
+    """Write a figure atomically (PNG rendered in memory, then temp file + rename), its text with
+    :data:`TEXT_HINTING` and the PNG at :data:`PNG_COMPRESS_LEVEL`.
 
     The layouts are fixed (``subplots_adjust``), not ``tight_layout``: that would draw
     every figure twice.
     """
     import io
 
+    import matplotlib
+
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    with matplotlib.rc_context({"text.hinting": TEXT_HINTING}):
+        fig.savefig(buf, format="png", dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     atomic_write_bytes(path, buf.getvalue())
     return path
 
