@@ -148,11 +148,11 @@ def startup(args: argparse.Namespace) -> None:
            "in_process_writes": {k: {"wall_s": med(r["wall_s"] for r in v), "writes_s": med(r["writes_s"] for r in v),
                                      "writes_fraction": med(r["writes_fraction"] for r in v),
                                      "load1": [r["load1"] for r in v]} for k, v in inproc.items()}}
-    if "cached_figures" in res["shell"] and "cached_no_figures" in res["shell"]:
-        # the figure process runs beside the trials: over the physics of the campaigns without figures too
-        # (a figure process that slowed the trials would flatter the first ratio, never this one)
-        res["figures_over_no_figures_physics"] = med(
-            a["wall_s"] / b["physics_s"] for a, b in zip(shell["cached_figures"], shell["cached_no_figures"]))
+    # the figure process runs beside the trials: also over the physics of the same round's campaign without
+    # figures (a figure process that slowed the trials would flatter wall / physics, never this ratio)
+    res["figures_over_no_figures_physics"] = {
+        p: med(a["wall_s"] / b["physics_s"] for a, b in zip(shell[f"{p}_figures"], shell[f"{p}_no_figures"]))
+        for p in ("cached", "before") if f"{p}_figures" in shell and f"{p}_no_figures" in shell}
     _write_docs(args, "bench-startup", docs_startup(res))
     if args.json:
         print(json.dumps(res, indent=2))
@@ -165,9 +165,8 @@ def startup(args: argparse.Namespace) -> None:
             target = f" (target {FIGURES_TARGET:g}x: {met})"
         print(f"  {k:22s} wall {v['wall_s']:.2f} s, physics {v['physics_s']:.2f} s, wall/physics "
               f"{v['wall_over_physics']:.2f}x{target}; 1-min load {v['load1']}")
-    if "figures_over_no_figures_physics" in res:
-        r = res["figures_over_no_figures_physics"]
-        print(f"  with figures over the physics of the same round's campaign without figures: {r:.2f}x "
+    for p, r in res["figures_over_no_figures_physics"].items():
+        print(f"  {p}: with figures over the physics of the same round's campaign without figures: {r:.2f}x "
               f"(target {FIGURES_TARGET:g}x: {_verdict(r <= FIGURES_TARGET)})")
     f = res["figures"]
     print(f"  figures alone (campaign_figures on a finished run, in process): {f['render_s_median']:.2f} s median, "
@@ -217,10 +216,9 @@ def docs_startup(res: dict) -> str:
     text = (f"`hil campaign` from the shell, {res['trials']} trials, medians of {res['repeats']} interleaved "
             "rounds:\n\n" + markdown_table(["variant", "wall [s]", "physics [s]", "wall / physics",
                                               "target (issue 34)", "1-min load"], rows))
-    if "figures_over_no_figures_physics" in res:
-        r = res["figures_over_no_figures_physics"]
-        text += (f"\n\nWith figures over the physics of the same round's campaign without figures (the figure "
-                 f"process runs beside the trials; this ratio is not flattered by trials it slows): {r:.2f}x "
+    for p, r in res.get("figures_over_no_figures_physics", {}).items():
+        text += (f"\n\n`{p}`: with figures over the physics of the same round's campaign without figures (the "
+                 f"figure process runs beside the trials; this ratio is not flattered by trials it slows): {r:.2f}x "
                  f"(target <= {FIGURES_TARGET:g}x: {_verdict(r <= FIGURES_TARGET)}).")
     f = res.get("figures")
     if f:
