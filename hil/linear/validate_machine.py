@@ -12,7 +12,14 @@ for every other machine description, from the description alone:
    every DFT bin of the controller samples from ``f_min`` to ``f_max`` (a full multisine),
    averaged over the steady-state periods; compared with the ZOH discretisations (at Ts) of
    both linear models;
-3. **Resonances of the data**: for every flexible mode of the linear model below the
+3. **The integrator's own step**: MuJoCo's one-step linearisation with the machine's integrator
+   (:func:`hil.linear.mujoco_model.linearize`), lifted to Ts (``(A^n, sum_j A^j B)`` for the ``n``
+   physics steps of a control period: the exact sampled-data model of the emulated physics). The
+   FRF data must equal it; its difference from the ZOH linear model is the integrator's
+   discretisation error (first order in the time step for ``implicitfast`` or ``Euler``: a phase
+   lead of about half a physics step, largest in relative terms near the controller's Nyquist
+   frequency, where the ZOH-equivalent response of a rigid body has its zero; RK4's is of fourth order);
+4. **Resonances of the data**: for every flexible mode of the linear model below the
    controller's Nyquist frequency, the peak of ``f^2 |G_ii|`` (the rigid body's roll-off
    taken out) of the measured FRF within +-10 % of it on the axis where the mode shows most,
    refined by intersecting the two flanks of its inverse (straight lines through the bins on
@@ -33,12 +40,14 @@ from sdff.trajectory import Reference, ZeroTrajectory
 
 from hil.linear.control_design import machine_feedback, rigid_body_data
 from hil.linear.machine_model import frequency_response, modes, mujoco_decoupled_model
+from hil.linear.mujoco_model import linearize
 from hil.linear.validate import multisine
 from hil.loop.emulator import BeamEmulator
 from hil.model.machine import Machine, load_machine
 from hil.plant.io import SensorModel
 
-__all__ = ["measure_machine_frf", "resonance_peaks", "validate_machine", "default_excitation", "bode_figure"]
+__all__ = ["measure_machine_frf", "resonance_peaks", "validate_machine", "default_excitation", "bode_figure",
+           "mujoco_step_model"]
 
 
 def default_excitation(machine: Machine) -> list[float]:
@@ -103,16 +112,34 @@ def _flank_intersection(f: np.ndarray, inv: np.ndarray, k: int) -> float:
     return float(x) if f[k - 1] <= x <= f[k + 1] else float(f[k])
 
 
+def _mode_axis(mags: np.ndarray) -> int:
+    """The axis of ``mags`` (n_bins, n_axes) where a mode shows most: of the axes whose largest value lies
+    inside the band (a peak, not a neighbouring mode's flank), the one of the highest peak over its lower band
+    edge; without such an axis, the one of the highest peak over its median."""
+    k = np.argmax(mags, axis=0)
+    interior = (k > 0) & (k < mags.shape[0] - 1)
+    if interior.any():
+        score = mags.max(axis=0) / np.minimum(mags[0], mags[-1])
+        return int(np.flatnonzero(interior)[np.argmax(score[interior])])
+    return int(np.argmax(mags.max(axis=0) / np.median(mags, axis=0)))
+
+
 def resonance_peaks(f_hz: np.ndarray, G: np.ndarray, modes_hz: Sequence[float], *,
-                    band: float = 0.1) -> list[dict[str, Any]]:
-    """The measured resonance near each mode (module docstring, step 3); a mode without bins is skipped."""
+                    band: float = 0.1, model: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """The measured resonance near each mode (module docstring, step 3); a mode without bins is skipped.
+
+    ``model`` (the linear model's response at ``f_hz``, shaped as ``G``) picks the axis where each mode
+    shows most; without it the data do (on a machine of several close modes, a neighbouring mode's flank
+    can then outweigh the mode's own peak).
+    """
     out = []
     for fm in modes_hz:
         sel = np.flatnonzero(np.abs(f_hz - fm) <= band * fm)
         if sel.size < 5:
             continue
         mags = np.abs(np.diagonal(G[sel], axis1=1, axis2=2)) * f_hz[sel, None] ** 2  # (n_sel, n_axes)
-        i = int(np.argmax(mags.max(axis=0) / np.median(mags, axis=0)))
+        pick = mags if model is None else np.abs(np.diagonal(model[sel], axis1=1, axis2=2)) * f_hz[sel, None] ** 2
+        i = _mode_axis(pick)
         k = int(np.argmax(mags[:, i]))
         if k in (0, sel.size - 1):
             out.append({"mode_hz": float(fm), "axis": i, "measured_hz": None, "rel_diff": None})
@@ -124,6 +151,21 @@ def resonance_peaks(f_hz: np.ndarray, G: np.ndarray, modes_hz: Sequence[float], 
 
 def _rel_err(Ga: np.ndarray, Gb: np.ndarray) -> np.ndarray:
     return np.linalg.norm(Ga - Gb, ord=2, axis=(1, 2)) / np.linalg.norm(Gb, ord=2, axis=(1, 2))
+
+
+def mujoco_step_model(emulator: BeamEmulator) -> control.StateSpace:
+    """MuJoCo's one-step linearisation (the machine's integrator) lifted to Ts and decoupled (module step 3)."""
+    mach, model = emulator.machine, emulator.model
+    lin = linearize(model, sensor_rows=mach.sensor_indices(model))
+    n = emulator.substeps * emulator.ticks_per_sample
+    A = np.asarray(lin.A)
+    Ak, S = np.eye(A.shape[0]), np.zeros_like(A)
+    for _ in range(n):
+        S = S + Ak
+        Ak = A @ Ak
+    iu, iy = list(mach.mimo_actuators), list(mach.mimo_sensors)
+    return control.ss(Ak, (S @ lin.B)[:, iu] @ mach.Tu, mach.Ty @ lin.C[iy, :],
+                      mach.Ty @ lin.D[np.ix_(iy, iu)] @ mach.Tu, emulator.Ts)
 
 
 def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_max: float | None = None,
@@ -152,7 +194,8 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
     dict
         ``modes`` (``mujoco``, ``linear_model``: Hz and damping ratios), ``resonances`` (measured vs
         the linear model's modes), ``frf`` (largest relative errors of the data against both ZOH
-        models and of the two models against each other, below 0.8 x the first mode and overall),
+        models and of the two models against each other, and of the data and the linear model
+        against the integrator's lifted step (module step 3), below 0.8 x the first mode and overall),
         ``feedback`` and the experiment's settings.
     """
     mach = load_machine(machine)
@@ -173,8 +216,10 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
     say("comparison with the ZOH models")
     H_mj = frequency_response(control.c2d(G_mj, Ts, method="zoh"), f)
     H_lm = frequency_response(control.c2d(G_lm, Ts, method="zoh"), f)
+    H_step = frequency_response(mujoco_step_model(emu), f)
     pairs = {"frf_vs_mujoco_linearization": _rel_err(G, H_mj), "frf_vs_linear_model": _rel_err(G, H_lm),
-             "mujoco_linearization_vs_linear_model": _rel_err(H_mj, H_lm)}
+             "mujoco_linearization_vs_linear_model": _rel_err(H_mj, H_lm),
+             "frf_vs_integrator_step": _rel_err(G, H_step), "integrator_step_vs_linear_model": _rel_err(H_step, H_lm)}
     f1 = float(f_lm[0]) if f_lm.size else None
     below = f < 0.8 * f1 if f1 is not None else np.ones(f.size, dtype=bool)
     files: dict[str, Any] = {"figure": None, "frf_file": None}
@@ -193,7 +238,7 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
         "machine": mach.name, "Ts": Ts,
         "modes": {"mujoco": {"hz": f_mj.tolist(), "zeta": z_mj.tolist()},
                   "linear_model": {"hz": f_lm.tolist(), "zeta": z_lm.tolist()}},
-        "resonances": resonance_peaks(f, G, [x for x in f_lm if x < 0.5 / Ts]),
+        "resonances": resonance_peaks(f, G, [x for x in f_lm if x < 0.5 / Ts], model=H_lm),
         "frf": {"f_range_hz": [float(f[0]), float(f[-1])], "n_lines": int(f.size), "first_mode_hz": f1,
                 "max_rel_error_below_0.8_first_mode": {k: float(v[below].max()) if below.any() else None
                                                        for k, v in pairs.items()},
@@ -201,6 +246,11 @@ def validate_machine(machine: Machine | str, *, f_min: float | None = None, f_ma
                 "peak_displacement_m": peak, "excitation_rms": rms, "periods": periods, "period_s": period_s},
         "feedback": fb.as_dict(),
     }
+
+
+#: An off-diagonal panel of the Bode figure whose curves all stay below this fraction of the input's largest
+#: response (any axis) shows a coupling neither model has: its data are round-off, said in words, not drawn.
+ROUND_OFF = 1e-9
 
 
 def _unit(out: str, inp: str) -> str:
@@ -215,7 +265,9 @@ def bode_figure(path: str | Path, machine: Machine, f: np.ndarray, G: np.ndarray
     The FRF data and the ZOH-at-Ts views of both linear models up to the controller's Nyquist
     frequency ``1 / (2 Ts)`` (where the ZOH-equivalent responses begin to repeat), and both models'
     continuous responses up to the I/O tick's Nyquist frequency ``1 / (2 tick)``, so modes above the
-    controller's Nyquist frequency show; the linear model's modes marked.
+    controller's Nyquist frequency show; the linear model's modes marked. An off-diagonal pair that
+    neither model couples, and whose data stay at round-off (:data:`ROUND_OFF`), is said in words
+    (exactly 0, or the round-off's size) instead of drawn.
     """
     import io
 
@@ -234,12 +286,25 @@ def bode_figure(path: str | Path, machine: Machine, f: np.ndarray, G: np.ndarray
     for i in range(n):
         for j in range(n):
             a = ax[i][j]
-            a.loglog(f, np.abs(G[:, i, j]), ls="none", marker=".", ms=3, color="k", label="FRF data (multisine)")
-            a.loglog(f, np.abs(H_mj[:, i, j]), color="tab:blue", label="MuJoCo linearization, ZOH at Ts")
-            a.loglog(f, np.abs(H_lm[:, i, j]), color="tab:orange", ls="--", label="linear model, ZOH at Ts")
-            a.loglog(fc, np.abs(C_mj[:, i, j]), color="tab:blue", lw=0.7, alpha=0.6,
-                     label="MuJoCo linearization, continuous")
-            a.loglog(fc, np.abs(C_lm[:, i, j]), color="tab:green", lw=0.7, alpha=0.8, label="linear model, continuous")
+            col = max(float(np.abs(G[:, :, j]).max()), float(np.abs(H_lm[:, :, j]).max()))  # input j's response
+            panel = max(float(np.abs(x[:, i, j]).max()) for x in (G, H_mj, H_lm, C_mj, C_lm))
+            if i != j and panel <= ROUND_OFF * col:  # a coupling both models lack: the data are round-off
+                a.set_xscale("log")
+                a.set_xlim(float(fc[0]), float(fc[-1]))
+                a.set_yticks([])
+                peak = float(np.abs(G[:, i, j]).max())
+                data = ("FRF data exactly 0" if peak == 0 else f"FRF data at round-off: max {peak:.1e},\n"
+                        f"below {ROUND_OFF:g} x the largest response to {machine.input_names[j]}")
+                a.text(0.5, 0.5, f"no coupling in either model\n{data}", transform=a.transAxes, ha="center",
+                       va="center", fontsize=7, color="0.35")
+            else:
+                a.loglog(f, np.abs(G[:, i, j]), ls="none", marker=".", ms=3, color="k", label="FRF data (multisine)")
+                a.loglog(f, np.abs(H_mj[:, i, j]), color="tab:blue", label="MuJoCo linearization, ZOH at Ts")
+                a.loglog(f, np.abs(H_lm[:, i, j]), color="tab:orange", ls="--", label="linear model, ZOH at Ts")
+                a.loglog(fc, np.abs(C_mj[:, i, j]), color="tab:blue", lw=0.7, alpha=0.6,
+                         label="MuJoCo linearization, continuous")
+                a.loglog(fc, np.abs(C_lm[:, i, j]), color="tab:green", lw=0.7, alpha=0.8,
+                         label="linear model, continuous")
             a.axvline(f_ctrl, color="k", ls=":", lw=1)
             a.axvline(f_tick, color="k", ls="-.", lw=1)
             for fm in modes_hz:
