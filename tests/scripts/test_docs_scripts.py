@@ -217,3 +217,31 @@ def test_table1_integrators_small_writes_into_a_copy_of_the_readme(tmp_path):
     # RK4 at one step per 0.5 ms tick: every entry of Table 1 within 1 % of the exact ZOH table
     dev = float(block.split("| RK4 | 0.0005 | ")[1].split(" |")[0])
     assert dev < 1e-2
+def test_bench_server_small_writes_the_lockstep_ratio_next_to_its_target(tmp_path):
+    r = _run("scripts/bench_server.py", "--repeats", "1", "--skip-realtime", "--docs-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    text = _fragment(tmp_path / "served-speed.md")
+    assert "HOLD per controller period" in text and "target <= 1.3x:" in text
+    assert "per period vs in process:" in r.stdout
+
+
+def test_bench_server_refuses_docs_without_the_lockstep_part(tmp_path):
+    r = _run("scripts/bench_server.py", "--skip-lockstep", "--docs-dir", str(tmp_path))
+    assert r.returncode == 2 and "--skip-lockstep" in r.stderr.strip().splitlines()[-1]
+    assert not any(tmp_path.iterdir())
+
+
+def test_bench_fmi_small_writes_the_ratios_next_to_the_target(tmp_path):
+    r = _run("scripts/bench_fmi.py", "--repeats", "1", "--docs-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    text = _fragment(tmp_path / "fmi-speed.md")
+    assert "| plant_fmi |" in text and "| fmpy_period |" in text and "target >= 0.8x:" in text
+
+
+def test_bench_campaign_startup_small_writes_the_ratios_next_to_their_targets(tmp_path):
+    r = _run("scripts/bench_campaign.py", "--startup", "--trials", "1", "--repeats", "1", "--out",
+             str(tmp_path / "runs"), "--docs-dir", str(tmp_path / "docs"))
+    assert r.returncode == 0, r.stderr
+    text = _fragment(tmp_path / "docs" / "bench-startup.md")
+    assert "| cached_figures |" in text and "<= 2.5x:" in text and "target <= 3%:" in text
+    assert "over the physics of the same round's campaign without figures" in text
