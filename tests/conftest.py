@@ -41,8 +41,11 @@ def figures_drawn_in_this_process(monkeypatch):
     (``hil.campaign.figures._can_fork``), and a test must not. The forked path is tested on its own
     (``campaign_figures(..., parallel=True)``)."""
     import hil.campaign.figures as figures
+    import hil.campaign.figworker as figworker
 
     monkeypatch.setattr(figures, "_can_fork", lambda: False)
+    monkeypatch.setattr(figworker, "can_prefork", lambda: False)  # no figure process either (its own tests
+    # run it in a fresh interpreter: tests/hil/campaign/test_figworker.py)
 
 
 _START_DIR = os.getcwd()

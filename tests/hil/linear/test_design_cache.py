@@ -71,7 +71,7 @@ def test_a_cached_campaign_imports_no_control_nor_matplotlib_and_equals_an_uncac
 def test_figures_are_drawn_after_the_trials_only_when_asked(tmp_path, cache):
     _hil(tmp_path, cache, "campaign", "--trials", "2", "--no-figures", "--out", str(tmp_path / "warm"))
     drawn = _hil(tmp_path, cache, "campaign", "--trials", "2", "--out", str(tmp_path / "fig"))
-    assert drawn["matplotlib"] and not drawn["control"]
+    assert not drawn["control"]  # matplotlib loads in this process or in the figure process beside it
     assert sorted(p.suffix for p in (tmp_path / "fig" / "figures").iterdir()) and \
         not (tmp_path / "warm" / "figures").exists()
 
